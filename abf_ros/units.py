@@ -1,0 +1,66 @@
+"""The one place where physical and simulation units meet.
+
+The reduced-order (SDE) world uses the paper's simulation units: lengths in grid units of the capillary
+network (the 576 x 528 x 24 domain, inlet and outlet 20 units across), velocities relative to the mean inlet
+velocity U_in (so U_in = 1), and time in units of length / U_in. The paper does not state the length scale of
+its simulation unit. We take one unit = 1 um by default, because the network's inlet is 20 um and 20 units
+across, which makes U_in = 1 mm/s correspond to a time unit of 1 ms. With that choice the paper's measured
+D_sim = 542 um^2/s would be 0.542 units, not the 0.0123 it prints; we keep the paper's reduced-order numbers
+(U = 0.2, D = 0.1, D_sim = 0.0123, delta = 5, T_max = 500, dt = 0.1) as stated and expose the scale here so a
+lab can convert its own measurements.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from abf_ros.errors import check_range
+
+#: The paper's reduced-order noise level measured from blood simulations, in simulation units.
+D_SIM = 0.0123
+
+
+@dataclass(frozen=True)
+class UnitSystem:
+    """Scales that map one simulation unit to SI."""
+
+    length_m: float = 1e-6
+    """Length of one simulation unit in metres (default 1 um; see the module docstring)."""
+    velocity_m_s: float = 1e-3
+    """Velocity of one simulation unit in m/s: the mean inlet velocity U_in (paper: 1 mm/s)."""
+
+    def __post_init__(self) -> None:
+        check_range("length_m", self.length_m, 0.0, None, lo_open=True)
+        check_range("velocity_m_s", self.velocity_m_s, 0.0, None, lo_open=True)
+
+    @property
+    def time_s(self) -> float:
+        """Seconds per simulation time unit (length / velocity)."""
+        return self.length_m / self.velocity_m_s
+
+    @property
+    def diffusivity_m2_s(self) -> float:
+        """m^2/s per simulation diffusivity unit."""
+        return self.length_m**2 / self.time_s
+
+    def to_si_length(self, x: float) -> float:
+        return x * self.length_m
+
+    def to_si_time(self, t: float) -> float:
+        return t * self.time_s
+
+    def to_si_velocity(self, v: float) -> float:
+        return v * self.velocity_m_s
+
+    def to_sim_time(self, t_s: float) -> float:
+        return t_s / self.time_s
+
+    def to_sim_length(self, x_m: float) -> float:
+        return x_m / self.length_m
+
+    def to_sim_diffusivity(self, d_m2_s: float) -> float:
+        return d_m2_s / self.diffusivity_m2_s
+
+
+#: The default mapping (1 unit = 1 um, U_in = 1 mm/s, so 1 time unit = 1 ms).
+PAPER_UNITS = UnitSystem()

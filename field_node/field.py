@@ -1,0 +1,81 @@
+"""The rotating magnetic field that steers the ABF (main text, eq. for B(t)).
+
+    B(t) = B R_x(p) (0, cos(w (t - t0) + phase0), sin(w (t - t0) + phase0))
+
+R_x(p) is the rotation that takes e_x to p about the axis e_x x p. An ABF aligns its helix axis with the
+normal of the plane in which the field rotates and swims along it, so p, the rotation axis, is the swimming
+direction. Because R_x(p) is a proper rotation, B always rotates right-handedly about p.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from abf_ros.errors import ConfigError, check_range
+
+#: The paper's operating point: B = 3 mT, f = 1 kHz.
+PAPER_MAGNITUDE_T = 3e-3
+PAPER_FREQUENCY_HZ = 1e3
+
+
+def unit_direction(p: np.ndarray, field: str = "direction") -> np.ndarray:
+    """p / |p|, or ConfigError naming ``field`` when p is not a finite, non-zero 3-vector."""
+    p = np.asarray(p, dtype=float)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ConfigError(field, p.tolist() if p.size < 10 else p.shape, "a finite 3-vector")
+    n = float(np.linalg.norm(p))
+    if n < 1e-12:
+        raise ConfigError(field, p.tolist(), "a non-zero 3-vector")
+    return p / n
+
+
+def rotation_from_x(p: np.ndarray) -> np.ndarray:
+    """R_x(p): the 3x3 rotation taking e_x to unit p about e_x x p (about e_z by pi when p = -e_x)."""
+    p = unit_direction(p)
+    c = p[0]  # cos of the angle between e_x and p
+    axis = np.array([0.0, -p[2], p[1]])  # e_x x p
+    s = np.linalg.norm(axis)
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([-1.0, -1.0, 1.0])
+    k = axis / s
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + s * kx + (1.0 - c) * (kx @ kx)
+
+
+@dataclass(frozen=True)
+class RotatingField:
+    """A rotating-field command: everything a coil driver needs to synthesise B(t) on its own clock."""
+
+    axis: tuple[float, float, float]
+    """Unit rotation axis p (the swimming direction), in the capillary frame."""
+    frequency_hz: float = PAPER_FREQUENCY_HZ
+    """Rotation frequency f (omega = 2 pi f), Hz."""
+    magnitude_t: float = PAPER_MAGNITUDE_T
+    """Field magnitude B, tesla."""
+    reference_time_s: float = 0.0
+    """t0, seconds on the simulation clock, at which the phase is ``phase_rad``."""
+    phase_rad: float = 0.0
+    """Rotation phase at t0, radians; lets a new axis continue the old phase."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "axis", tuple(unit_direction(self.axis, "axis").tolist()))
+        check_range("frequency_hz", self.frequency_hz, 0.0, 1e6)
+        check_range("magnitude_t", self.magnitude_t, 0.0, 1.0)
+        check_range("reference_time_s", self.reference_time_s, None, None)
+        check_range("phase_rad", self.phase_rad, None, None)
+
+    @property
+    def omega(self) -> float:
+        return 2.0 * math.pi * self.frequency_hz
+
+    def phase_at(self, t_s: float | np.ndarray) -> float | np.ndarray:
+        return self.phase_rad + self.omega * (np.asarray(t_s) - self.reference_time_s)
+
+    def sample(self, t_s: float | np.ndarray) -> np.ndarray:
+        """B(t) in tesla, shape (3,) for a scalar time or (n, 3) for n times."""
+        ph = np.asarray(self.phase_at(t_s), dtype=float)
+        local = np.stack([np.zeros_like(ph), np.cos(ph), np.sin(ph)], axis=-1)
+        return self.magnitude_t * local @ rotation_from_x(np.asarray(self.axis)).T

@@ -1,0 +1,1 @@
+"""The simulator room: the worlds (SDE, DPD) and the ROS node that serves them."""

@@ -1,0 +1,1 @@
+"""Worlds the simulator node can run. Libraries only: nothing here imports rclpy."""
