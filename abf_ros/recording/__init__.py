@@ -1,0 +1,5 @@
+"""MCAP recording of the loop, readable by ROS tools, Rerun and Foxglove. No rclpy: bytes in, file out."""
+
+from abf_ros.recording.mcap_ros2 import McapRecorder, ros2msg_schema
+
+__all__ = ["McapRecorder", "ros2msg_schema"]

@@ -1,0 +1,172 @@
+"""Write ROS 2 messages (already CDR-serialised) to MCAP the way rosbag2 does, and survive crashes.
+
+Schemas use rosbag2's 'ros2msg' encoding: the type's own .msg text, then for each dependency (depth-first,
+each once) a line of 80 '=', 'MSG: pkg/Type' and its text (as rosbag2's local_message_definition_source does).
+The .msg files come from the installed packages' share folders, so custom types (abf_interfaces) work too.
+
+Crash safety: the file is written in small chunks, each flushed to the OS as soon as it is complete, so a run
+killed with SIGKILL leaves every finished chunk readable (mcap's recovery readers stop at the cut); ``close()``
+writes the summary, which Ctrl-C and normal ends reach.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import sys
+import time
+from functools import lru_cache
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+from abf_ros.errors import RecordingError
+
+_SEPARATOR = "=" * 80
+_PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32", "uint32",
+               "int64", "uint64", "string", "wstring", "time", "duration"}
+_FIELD = re.compile(r"^\s*([A-Za-z][\w/]*)(?:<=\d+)?(?:\[[^\]]*\])?\s+([a-z]\w*)(\s*=.*|\s+.*)?$")
+
+
+def _msg_path(pkg: str, name: str) -> Path:
+    """The installed .msg file: AMENT_PREFIX_PATH entries first, then this interpreter's prefix (the venv)."""
+    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p] + [sys.prefix]
+    for prefix in prefixes:
+        path = Path(prefix) / "share" / pkg / "msg" / f"{name}.msg"
+        if path.is_file():
+            return path
+    raise RecordingError(f"no message definition for {pkg}/{name} under {', '.join(prefixes)}")
+
+
+def _dependencies(pkg: str, text: str) -> list[str]:
+    deps: list[str] = []
+    for line in text.splitlines():
+        line = line.split("#", 1)[0].rstrip()
+        m = _FIELD.match(line)
+        if not m:
+            continue
+        ftype, _name, rest = m.groups()
+        if rest and rest.lstrip().startswith("=") and ftype in _PRIMITIVES:
+            continue  # a constant
+        if ftype in _PRIMITIVES:
+            continue
+        if ftype == "Header":
+            ftype = "std_msgs/Header"
+        if "/" not in ftype:
+            ftype = f"{pkg}/{ftype}"
+        ftype = ftype.replace("/msg/", "/")
+        if ftype not in deps:
+            deps.append(ftype)
+    return deps
+
+
+@lru_cache(maxsize=None)
+def ros2msg_schema(type_name: str) -> str:
+    """The ros2msg schema text for 'pkg/Type' or 'pkg/msg/Type', dependencies appended depth-first."""
+    pkg, _, name = type_name.replace("/msg/", "/").partition("/")
+    root = _msg_path(pkg, name).read_text()
+    parts = [root.rstrip("\n")]
+    seen: set[str] = {f"{pkg}/{name}"}
+
+    def visit(p: str, text: str) -> None:
+        for dep in _dependencies(p, text):
+            if dep in seen:
+                continue
+            seen.add(dep)
+            dpkg, _, dname = dep.partition("/")
+            dtext = _msg_path(dpkg, dname).read_text()
+            parts.append(f"{_SEPARATOR}\nMSG: {dep}\n{dtext.rstrip(chr(10))}")
+            visit(dpkg, dtext)
+
+    visit(pkg, root)
+    return "\n".join(parts) + "\n"
+
+
+class _FlushingFile:
+    """A write-through file: every complete record block the writer emits reaches the OS at once."""
+
+    def __init__(self, path: Path) -> None:
+        self._f = open(path, "wb", buffering=0)  # noqa: SIM115 (closed by McapRecorder.close)
+
+    def write(self, data: bytes) -> int:
+        return self._f.write(data)
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self._f.close()
+
+
+class McapRecorder:
+    """One MCAP file with profile 'ros2': channels per topic, CDR messages, metadata, crash-tolerant chunks."""
+
+    def __init__(self, path: str | Path, metadata: dict[str, dict[str, object]] | None = None,
+                 chunk_size: int = 64 * 1024) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = _FlushingFile(self.path)
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile="ros2", library="abf-ros")
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+        self.closed = False
+        for name, data in (metadata or {}).items():
+            self.add_metadata(name, data)
+
+    def add_metadata(self, name: str, data: dict[str, object]) -> None:
+        """MCAP metadata is string -> string; non-strings are stored as JSON."""
+        self._writer.add_metadata(name, {k: v if isinstance(v, str) else json.dumps(v) for k, v in data.items()})
+
+    def add_channel(self, topic: str, type_name: str, qos_yaml: str = "") -> int:
+        short = type_name.replace("/msg/", "/")
+        if short not in self._schemas:
+            self._schemas[short] = self._writer.register_schema(
+                name=short, encoding="ros2msg", data=ros2msg_schema(short).encode())
+        if topic not in self._channels:
+            meta = {"offered_qos_profiles": qos_yaml} if qos_yaml else {}
+            self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding="cdr", schema_id=self._schemas[short], metadata=meta)
+            self._sequence[topic] = 0
+            self.counts[topic] = 0
+        return self._channels[topic]
+
+    def write(self, topic: str, cdr: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
+        if self.closed:
+            return
+        if topic not in self._channels:
+            raise RecordingError(f"topic {topic} has no channel: call add_channel first")
+        self._writer.add_message(channel_id=self._channels[topic], log_time=int(log_time_ns), data=bytes(cdr),
+                                 publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
+                                 sequence=self._sequence[topic])
+        self._sequence[topic] += 1
+        self.counts[topic] += 1
+
+    def close(self, metadata: dict[str, dict[str, object]] | None = None) -> Path:
+        """Write final metadata (e.g. the outcome) and the summary; safe to call twice."""
+        if self.closed:
+            return self.path
+        for name, data in (metadata or {}).items():
+            self.add_metadata(name, data)
+        self._writer.finish()
+        self._file.close()
+        self.closed = True
+        return self.path
+
+
+def recording_path(directory: str | Path, world: str, policy: str, when: float | None = None) -> Path:
+    """recordings/<time>_<world>_<policy>.mcap, with names made filesystem-safe."""
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(time.time() if when is None else when))
+    safe = [re.sub(r"[^A-Za-z0-9.-]+", "-", s).strip("-") or "x" for s in (world, Path(policy).stem)]
+    path = Path(directory) / f"{stamp}_{safe[0]}_{safe[1]}.mcap"
+    n = 1
+    while path.exists():
+        path = Path(directory) / f"{stamp}_{safe[0]}_{safe[1]}-{n}.mcap"
+        n += 1
+    return path

@@ -1,0 +1,117 @@
+"""The recorder: every contract topic, as raw CDR, into one MCAP file that ROS tools and Rerun open as is.
+
+Messages are stamped in the file with their own header time (every contract type begins with a
+builtin_interfaces/Time: the header stamp, or the clock value), so the file's timeline is simulation time and
+identical between runs with the same seed. Episode events are also decoded to write the run's outcome as MCAP
+metadata when the file is closed.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import struct
+import sys
+from pathlib import Path
+
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message
+
+from abf_interfaces.msg import EpisodeEvent
+from abf_ros import __version__
+from abf_ros.params import Param
+from abf_ros.recording.mcap_ros2 import McapRecorder, recording_path
+from abf_ros.ros.params import declare
+from abf_ros.ros.qos import profile
+from abf_ros.ros.runtime import run_node
+from msgs_schema import contract
+
+RECORD_PARAMS: tuple[Param, ...] = (
+    Param("output", "", "Recording file (.mcap); empty: recordings/<time>_<world>_<policy>.mcap"),
+    Param("output_dir", "recordings", "Folder for automatically named recordings"),
+    Param("world", "sde", "World name used in the automatic file name"),
+    Param("policy", "unknown", "Policy name used in the automatic file name"),
+    Param("config_json", "{}", "The run's full configuration as JSON, stored as MCAP metadata 'config'"),
+)
+
+
+def message_class(type_name: str):
+    pkg, _, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+def stamp_ns(cdr: bytes) -> int:
+    """The leading builtin_interfaces/Time of a CDR message (after the 4-byte encapsulation header)."""
+    little = cdr[1] == 1
+    sec, nsec = struct.unpack_from("<iI" if little else ">iI", cdr, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def qos_yaml(topic: contract.Topic) -> str:
+    q = profile(topic.qos)
+    return (f"- history: {int(q.history)}\n  depth: {q.depth}\n  reliability: {int(q.reliability)}\n"
+            f"  durability: {int(q.durability)}\n")
+
+
+class RecorderNode(Node):
+    def __init__(self, parameter_overrides: list | None = None, extra_metadata: dict | None = None, **node_options) -> None:
+        super().__init__("recorder", parameter_overrides=parameter_overrides or [], **node_options)
+        self.values = declare(self, RECORD_PARAMS)
+        out = str(self.values["output"])
+        path = Path(out) if out else recording_path(self.values["output_dir"], str(self.values["world"]),
+                                                    str(self.values["policy"]))
+        config = json.loads(str(self.values["config_json"]) or "{}")
+        meta = {"run": {"package": "abf-ros", "version": __version__, "world": self.values["world"],
+                        "policy": self.values["policy"], "python": sys.version.split()[0]},
+                "config": config, **(extra_metadata or {})}
+        self.recorder = McapRecorder(path, meta)
+        self.events: list[dict] = []
+        for topic in contract.TOPICS:
+            self.recorder.add_channel(topic.name, topic.type, qos_yaml(topic))
+            self.create_subscription(message_class(topic.type), topic.name, self._writer_for(topic.name),
+                                     profile(topic.qos), raw=True)
+
+    @property
+    def path(self) -> Path:
+        return self.recorder.path
+
+    def _writer_for(self, name: str):
+        def write(cdr: bytes) -> None:
+            t = stamp_ns(cdr)
+            self.recorder.write(name, cdr, t)
+            if name == contract.EPISODE.name:
+                ev = deserialize_message(cdr, EpisodeEvent)
+                self.events.append({"episode": ev.episode, "outcome": ev.outcome, "elapsed_s": ev.elapsed,
+                                    "distance_to_target_m": ev.distance_to_target, "steps": ev.steps})
+
+        return write
+
+    def outcome(self) -> dict:
+        ends = [e for e in self.events if e["outcome"] != "started"]
+        reached = [e for e in ends if e["outcome"] == "reached"]
+        return {"episodes": len(ends), "reached": len(reached),
+                "time_to_target_s": [e["elapsed_s"] for e in reached], "events": ends}
+
+    def close(self) -> Path:
+        return self.recorder.close({"outcome": self.outcome()})
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def _report(node: RecorderNode) -> int:
+    node.close()
+    print(json.dumps({"recording": str(node.path), "counts": node.recorder.counts}), flush=True)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node("abf-record", "Record every topic of the abf-ros contract to an MCAP file (ros2 profile, CDR) "
+                    "until interrupted; Ctrl-C or SIGTERM closes the file properly, and a killed run stays readable "
+                    "up to its last chunk.", RECORD_PARAMS, lambda overrides: RecorderNode(overrides), argv,
+                    on_exit=_report)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

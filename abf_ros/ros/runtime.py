@@ -1,0 +1,77 @@
+"""Shared entry-point plumbing: network first, then rclpy, then a clean shutdown whatever happens.
+
+Follows ros2/examples (jazzy): main() catches KeyboardInterrupt and ExternalShutdownException, then
+destroy_node() and rclpy.try_shutdown(). ``use_sim_time`` is forced on every node, as the contract asks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from collections.abc import Callable, Sequence
+
+from abf_ros.errors import AbfError
+from abf_ros.params import Param, add_arguments, overrides_from_args
+from abf_ros.ros.network import configure_network
+
+
+def node_parser(prog: str, description: str, params: Sequence[Param]) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        epilog="Every flag is also a ROS parameter (e.g. --ros-args -p name:=value). Discovery stays on "
+               "localhost; ROS_DOMAIN_ID or --domain-id picks the domain.")
+    parser.add_argument("--domain-id", type=int, default=None, help="ROS domain id (default: $ROS_DOMAIN_ID or 42)")
+    add_arguments(parser, params)
+    return parser
+
+
+def parameter_overrides(values: dict[str, object]) -> list:
+    from rclpy.parameter import Parameter
+
+    return [Parameter("use_sim_time", value=True)] + [Parameter(k, value=v) for k, v in values.items()]
+
+
+def _terminate(signum, frame) -> None:
+    raise KeyboardInterrupt  # SIGTERM shuts down like Ctrl-C: recordings are closed, nodes destroyed
+
+
+def run_node(prog: str, description: str, params: Sequence[Param], make_node: Callable[[list], object],
+             argv: Sequence[str] | None = None, until: Callable[[object], bool] | None = None,
+             on_exit: Callable[[object], int] | None = None) -> int:
+    """Parse flags, init rclpy on loopback, spin the node (until ``until(node)`` if given), shut down cleanly."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
+    ours = argv[: len(argv) - len(ros_args)]
+    parser = node_parser(prog, description, params)
+    args = parser.parse_args(ours)
+    try:
+        overrides = overrides_from_args(args, params)
+    except AbfError as e:
+        parser.error(str(e))
+    configure_network(args.domain_id)
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    rclpy.init(args=["prog", *ros_args])
+    signal.signal(signal.SIGTERM, _terminate)
+    node = None
+    code = 0
+    try:
+        node = make_node(parameter_overrides(overrides))
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not (until is not None and until(node)):
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except AbfError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            if on_exit is not None:
+                code = on_exit(node) or code
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

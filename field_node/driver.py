@@ -1,0 +1,181 @@
+"""The field node's whole behaviour without ROS: direction in, rotating-field command and coil currents out.
+
+``FieldDriver`` is assembled from three named parts: ``FieldSynthesizer`` (directions -> phase-continuous
+commands), ``CoilModel`` + ``CurrentAllocator`` (field -> currents within limits) and ``Safety`` (input checks,
+watchdog, enable / e-stop). The ROS node only moves messages: ``on_direction`` for each direction,
+``on_pose`` for each pose, ``sample`` whenever it publishes B(t) and the currents, and the four services.
+
+Every command it hands out is within the limits: the magnitude is at most ``max_field_t`` and at most what the
+coils can sustain as a rotating field about that axis at that frequency (peak current and slew,
+``CoilModel.max_rotating_magnitude``), times the safety envelope. So a simulator that reads the command sees
+the field the hardware would really make, and a frequency beyond the amplifiers' reach weakens the field (and,
+through step-out, the swimmer; ``sim_node.worlds.stepout``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from abf_ros.errors import ConfigError, MessageRejected
+from field_node.coils import BUILTIN_MODELS, CoilModel, CurrentAllocator, coil_model
+from field_node.field import PAPER_FREQUENCY_HZ, PAPER_MAGNITUDE_T, RotatingField
+from field_node.safety import FieldState, Safety, SafetyEvent, checked_direction, checked_time
+from field_node.synthesis import FieldSynthesizer
+
+
+@dataclass(frozen=True)
+class FieldDriverConfig:
+    """The field node's settings; each field's metadata gives its unit and allowed range (for ROS parameters)."""
+
+    magnitude_t: float = field(default=PAPER_MAGNITUDE_T, metadata={"range": (0.0, 0.1), "unit": "T"})
+    """B, the rotating field's magnitude (paper: 3 mT). Lowered automatically where the coils cannot make it."""
+    frequency_hz: float = field(default=PAPER_FREQUENCY_HZ, metadata={"range": (0.0, 1e5), "unit": "Hz"})
+    """f, the rotation frequency, omega = 2 pi f (paper: 1 kHz)."""
+    max_field_t: float = field(default=0.02, metadata={"range": (0.0, 1.0), "unit": "T"})
+    """Hard cap on |B| whatever else is asked (a safety limit of the workspace); must be >= magnitude_t."""
+    max_axis_rate_rad_s: float = field(default=0.0, metadata={"range": (0.0, 1e9), "unit": "rad/s"})
+    """Fastest the rotation axis may turn; 0 = follow each direction at once (the paper's reduced model)."""
+    watchdog_timeout_s: float = field(default=0.1, metadata={"range": (1e-6, 1e3), "unit": "s"})
+    """No direction (or, once poses arrive, no pose) for this long and the field ramps down. 0.1 s suits a lab
+    tracker at tens of Hz; the simulated loop's control step is 1e-4 s, so it is a thousand missed steps there."""
+    ramp_time_s: float = field(default=0.05, metadata={"range": (0.0, 1e3), "unit": "s"})
+    """Time for the field to fall from full to zero after the watchdog trips or on disable; 0 = at once."""
+    coil_model: str = field(default="helmholtz", metadata={"unit": ""})
+    """A built-in coil model ("helmholtz", "octomag-illustrative") or the path of a .json/.yaml calibration."""
+    start_enabled: bool = field(default=True, metadata={"unit": ""})
+    """Whether the field may come on without an enable call; true for the simulated loop, false on hardware."""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.type in ("float", float):
+                lo, hi = f.metadata["range"]
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or not lo <= value <= hi:
+                    raise ConfigError(f.name, value, f"a finite number in [{lo:g}, {hi:g}] {f.metadata['unit']}")
+                object.__setattr__(self, f.name, float(value))
+            elif f.type in ("bool", bool) and not isinstance(value, bool):
+                raise ConfigError(f.name, value, "true or false")
+            elif f.type in ("str", str) and (not isinstance(value, str) or not value):
+                raise ConfigError(f.name, value, f"one of {list(BUILTIN_MODELS)} or a calibration file path")
+        if self.magnitude_t > self.max_field_t:
+            raise ConfigError("magnitude_t", self.magnitude_t, f"at most max_field_t = {self.max_field_t:g} T")
+
+
+@dataclass(frozen=True)
+class FieldSample:
+    """One sample of what the coils are doing at time t."""
+
+    t_s: float
+    """Time of the sample, seconds."""
+    b_commanded: np.ndarray
+    """Shape (3,): the field asked of the coils (command times the safety envelope), tesla."""
+    currents: np.ndarray
+    """Shape (N,): coil current set points, amperes (within current and slew limits)."""
+    b_actual: np.ndarray
+    """Shape (3,): the field those currents produce at the workspace centre, A I, tesla."""
+    scale: float
+    """Share of b_commanded the coils delivered along its direction (1 unless a limit bound)."""
+    state: FieldState
+    """The safety state at t."""
+
+
+class FieldDriver:
+    """Synthesis + coil model + safety: the one object the field node calls."""
+
+    def __init__(self, config: FieldDriverConfig | None = None, coils: CoilModel | None = None) -> None:
+        """``coils`` overrides ``config.coil_model`` (for a model built in code)."""
+        self.config = config or FieldDriverConfig()
+        c = self.config
+        self.coils = coils if coils is not None else coil_model(c.coil_model)
+        self.synthesizer = FieldSynthesizer(c.magnitude_t, c.frequency_hz, c.max_axis_rate_rad_s)
+        self.allocator = CurrentAllocator(self.coils)
+        self.safety = Safety(c.watchdog_timeout_s, c.ramp_time_s, enabled=c.start_enabled)
+        self._command: RotatingField | None = None  # the synthesised command at its feasible magnitude
+        self._clamping = {"axis": False, "magnitude": False}  # so a lasting clamp is reported once, not per step
+
+    @property
+    def state(self) -> FieldState:
+        return self.safety.state
+
+    @property
+    def command(self) -> RotatingField | None:
+        """The current command at full envelope (None before the first accepted direction)."""
+        return self._command
+
+    def on_direction(self, p: object, t_s: object) -> RotatingField | None:
+        """The command answering direction p stamped t_s, or None (and an event) if the input was rejected.
+
+        The answer always exists for an accepted direction, even when the field is off (magnitude 0), so a
+        lockstep simulator always gets its reply.
+        """
+        try:
+            t = checked_time(t_s)
+            last = self.safety.last_direction_s
+            if last is not None and t < last:
+                raise MessageRejected(f"direction stamped {t!r} s is older than the last one ({last!r} s)")
+            unit = checked_direction(p)
+        except MessageRejected as e:
+            self.safety.record("rejected", str(e))
+            return None
+        self.safety.on_direction(t)
+        cmd = self.synthesizer.update(unit, t)
+        turned_short = self.config.max_axis_rate_rad_s > 0.0 and float(np.dot(cmd.axis, unit)) < 1.0 - 1e-12
+        self._report("axis", turned_short, f"axis turn limited to {self.config.max_axis_rate_rad_s:g} rad/s")
+        feasible = min(cmd.magnitude_t, self.config.max_field_t,
+                       self.coils.max_rotating_magnitude(np.asarray(cmd.axis), cmd.frequency_hz))
+        self._report("magnitude", feasible < cmd.magnitude_t,
+                     f"B lowered to {feasible:.4g} T, the most the coils sustain at {cmd.frequency_hz:g} Hz "
+                     "about this axis")
+        self._command = dataclasses.replace(cmd, magnitude_t=feasible)
+        return dataclasses.replace(self._command, magnitude_t=feasible * self.safety.envelope(t))
+
+    def _report(self, what: str, clamped: bool, detail: str) -> None:
+        if clamped and not self._clamping[what]:
+            self.safety.record("clamped", detail)
+        elif not clamped and self._clamping[what]:
+            self.safety.record("clamped", f"{what} no longer clamped")
+        self._clamping[what] = clamped
+
+    def on_pose(self, t_s: object) -> None:
+        """A pose arrived (stamp t_s): feeds the tracking watchdog."""
+        try:
+            t = checked_time(t_s)
+        except MessageRejected as e:
+            self.safety.record("rejected", f"pose: {e}")
+            return
+        self.safety.on_pose(t)
+
+    def sample(self, t_s: float) -> FieldSample:
+        """B(t), the coil currents that make it and the field they actually produce, at t_s (monotone)."""
+        t = checked_time(t_s)
+        state = self.safety.update(t)
+        if state is FieldState.ESTOP:
+            self.allocator.reset(t)
+        g = self.safety.envelope(t)
+        b = g * self._command.sample(t) if self._command is not None and g > 0.0 else np.zeros(3)
+        a = self.allocator.allocate(b, t)
+        return FieldSample(t_s=t, b_commanded=b, currents=a.currents_a, b_actual=a.b_actual_t, scale=a.scale,
+                           state=state)
+
+    # -- services (std_srvs/Trigger-like: (success, message)) ----------------------------------------------
+    def enable(self) -> tuple[bool, str]:
+        return self.safety.enable()
+
+    def disable(self) -> tuple[bool, str]:
+        return self.safety.disable()
+
+    def estop(self) -> tuple[bool, str]:
+        """Zero field at once and latch; the currents drop to zero now, not at the next sample."""
+        ok, msg = self.safety.estop()
+        self.allocator.reset(self.allocator.time_s)
+        return ok, msg
+
+    def reset(self) -> tuple[bool, str]:
+        return self.safety.reset()
+
+    def drain_events(self) -> list[SafetyEvent]:
+        """Rejected and clamped inputs and state changes since the last call, for the node's log."""
+        return self.safety.drain_events()

@@ -1,0 +1,1 @@
+"""The topic contract of abf-ros (``msgs_schema.contract``) and the interface package the install builds."""

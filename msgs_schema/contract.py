@@ -1,0 +1,103 @@
+"""The topic contract: declared once, read by the nodes, the recorder, the replay and the docs.
+
+Units on the wire are SI (metres, seconds, tesla), as REP-103 asks and as a lab's tracker and coil driver
+speak; ``abf_ros.units`` converts to the simulation units of the worlds. Every message of one control step
+carries the stamp t_k of the pose it answers, which is how the simulator knows, in lockstep mode, that the
+answer to its latest pose has arrived.
+
+This module is plain data: importing it needs neither rclpy nor the message packages.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+#: The frame of every position and direction: the capillary network's grid frame, metres.
+WORLD_FRAME = "capillary"
+#: The frame of the ABF body (pose child): helix axis along +x.
+BODY_FRAME = "abf"
+
+
+class Qos(Enum):
+    """Named QoS profiles; ``abf_ros.ros.qos`` turns them into rclpy profiles."""
+
+    CONTROL = "control"
+    """RELIABLE, VOLATILE, KEEP_LAST 10: every message of the loop must arrive, in order."""
+    LATCHED = "latched"
+    """RELIABLE, TRANSIENT_LOCAL, KEEP_LAST 10: late joiners still get the latest values."""
+    CLOCK = "clock"
+    """RELIABLE, VOLATILE, KEEP_LAST 10: the simulation clock (rclpy's time source listens best-effort)."""
+    SENSOR = "sensor"
+    """BEST_EFFORT, VOLATILE, KEEP_LAST 10: high-rate samples where a lost one does not matter."""
+
+
+@dataclass(frozen=True)
+class Topic:
+    name: str
+    type: str
+    """ROS type name, 'package/msg/Type'."""
+    qos: Qos
+    publisher: str
+    subscribers: tuple[str, ...]
+    rate: str
+    frame: str
+    units: str
+    meaning: str
+
+    @property
+    def package(self) -> str:
+        return self.type.split("/")[0]
+
+    @property
+    def short_type(self) -> str:
+        """'package/Type', the form ros2msg schemas and rosbag2 use."""
+        pkg, _, name = self.type.split("/")
+        return f"{pkg}/{name}"
+
+
+TOPICS: tuple[Topic, ...] = (
+    Topic("/clock", "rosgraph_msgs/msg/Clock", Qos.CLOCK, "sim_node", ("all nodes (use_sim_time)", "recorder"),
+          "once per control step (sim time)", "-", "s",
+          "Simulation time. The simulator owns it; every node runs with use_sim_time."),
+    Topic("/abf/pose", "geometry_msgs/msg/PoseStamped", Qos.CONTROL, "sim_node",
+          ("policy_node", "field_node (watchdog)", "recorder"), "once per control step", WORLD_FRAME, "m",
+          "ABF centre of mass and orientation (helix axis = body x) at stamp t_k."),
+    Topic("/abf/target", "geometry_msgs/msg/PointStamped", Qos.LATCHED, "sim_node", ("policy_node", "recorder"),
+          "once per episode", WORLD_FRAME, "m", "The target position of the current episode."),
+    Topic("/abf/direction", "geometry_msgs/msg/Vector3Stamped", Qos.CONTROL, "policy_node",
+          ("field_node", "recorder"), "once per control step", WORLD_FRAME, "1 (unit vector; zero = do not swim)",
+          "Swimming direction p chosen by the policy for the pose stamped t_k."),
+    Topic("/field/command", "abf_interfaces/msg/RotatingField", Qos.CONTROL, "field_node",
+          ("sim_node (or coil hardware)", "recorder"), "once per control step", WORLD_FRAME,
+          "axis 1, frequency Hz, magnitude T, phase rad",
+          "Rotating-field command answering the pose stamped t_k; B(t) follows from it on the driver's clock."),
+    Topic("/field/sample", "sensor_msgs/msg/MagneticField", Qos.SENSOR, "field_node", ("recorder",),
+          "once per control step", WORLD_FRAME, "T", "B(t_k) sampled from the latest command."),
+    Topic("/abf/episode", "abf_interfaces/msg/EpisodeEvent", Qos.LATCHED, "sim_node", ("launcher", "recorder"),
+          "at each episode start and end", WORLD_FRAME, "s, m",
+          "Episode outcome: started, reached (within target_radius), timed_out (t_max), aborted."),
+)
+
+BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
+
+CLOCK = BY_NAME["/clock"]
+POSE = BY_NAME["/abf/pose"]
+TARGET = BY_NAME["/abf/target"]
+DIRECTION = BY_NAME["/abf/direction"]
+COMMAND = BY_NAME["/field/command"]
+FIELD_SAMPLE = BY_NAME["/field/sample"]
+EPISODE = BY_NAME["/abf/episode"]
+
+
+def markdown_table() -> str:
+    """The contract as the README shows it (``python -m msgs_schema.contract`` prints it)."""
+    rows = ["| topic | type | QoS | publisher | rate | frame | units | meaning |", "|---|---|---|---|---|---|---|---|"]
+    for t in TOPICS:
+        rows.append(f"| `{t.name}` | `{t.short_type}` | {t.qos.value} | {t.publisher} | {t.rate} | {t.frame} | "
+                    f"{t.units} | {t.meaning} |")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":
+    print(markdown_table())

@@ -1,0 +1,66 @@
+"""policy_node: maps each ABF pose to a swimming direction, stamped like the pose it answers.
+
+Wiring only: policies live in ``policy_node.policies`` (``load_policy``). A policy that returns a zero direction
+("do not swim") has no axis to send; the node then repeats its last direction and says so once. Switching the
+field off is the field node's business (its ``enabled`` parameter).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from rclpy.node import Node
+
+from abf_ros.errors import MessageRejected
+from abf_ros.ros import convert
+from abf_ros.ros.params import declare
+from abf_ros.ros.qos import profile
+from abf_ros.ros.runtime import run_node
+from abf_ros.units import UnitSystem
+from msgs_schema import contract
+from policy_node.config import POLICY_PARAMS
+from policy_node.policies import load_policy
+
+
+class PolicyNode(Node):
+    def __init__(self, parameter_overrides: list | None = None, flow=None, **node_options) -> None:
+        super().__init__("policy_node", parameter_overrides=parameter_overrides or [], **node_options)
+        self.values = declare(self, POLICY_PARAMS)
+        if flow is None:
+            from abf_ros.geometry.catalog import get_world
+
+            flow = get_world(str(self.values["geometry"]))
+        self.policy = load_policy(str(self.values["policy"]), flow)
+        self.units = UnitSystem()
+        self._order = convert.StampOrder("pose", strict=False)  # a re-sent pose is answered again
+        self._last = np.array([1.0, 0.0, 0.0])
+        self._warned_zero = False
+        self._pub = self.create_publisher(Vector3Stamped, contract.DIRECTION.name, profile(contract.DIRECTION.qos))
+        self.create_subscription(PoseStamped, contract.POSE.name, self._on_pose, profile(contract.POSE.qos))
+
+    def _on_pose(self, msg: PoseStamped) -> None:
+        try:
+            stamp, position_m, _ = convert.pose_from_msg(msg)
+            self._order.check(stamp)
+        except MessageRejected as e:
+            self.get_logger().warning(f"rejected pose: {e}")
+            return
+        p = np.asarray(self.policy(position_m[None] / self.units.length_m), dtype=float)[0]
+        n = float(np.linalg.norm(p))
+        if np.isfinite(n) and n > 1e-12:
+            self._last = p / n
+        elif not self._warned_zero:
+            self._warned_zero = True
+            self.get_logger().warning(f"policy {self.policy.name} returned {p.tolist()}: repeating the last direction")
+        self._pub.publish(convert.direction_msg(self._last, stamp))
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node("abf-policy", "Map each ABF pose to a swimming direction with a named or learned policy.",
+                    POLICY_PARAMS, lambda overrides: PolicyNode(overrides), argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,69 @@
+"""The one network of V-RACER: from a swimmer's position to its state value V(s) and a Gaussian policy.
+
+The observation is the position, normalised to the domain: s = (x - centre) / half_length per axis, so every
+component lies in [-1, 1] whatever the network's size in micrometres (tanh units saturate otherwise). The
+normalisation lives in the network as buffers, so a saved policy carries it and callers pass raw positions.
+
+Outputs, for a batch of positions (B, 3):
+  V(s)      (B,)   state value, in learning units (rewards divided by the config's reward_scale);
+  mu(s)     (B, 3) mean of the Gaussian policy: the un-normalised swimming direction p_hat;
+  sigma(s)  (B, 3) standard deviation per action component, softplus(.) so it stays positive, starting at the
+                   configured initial exploration noise.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+from abf_ros.geometry.world import CapillaryFlow
+
+ACTION_DIM = 3
+SIGMA_FLOOR = 1e-4
+"""A lower bound on sigma, so log pi stays finite when the policy grows confident."""
+
+
+def observation_normalisation(flow: CapillaryFlow) -> tuple[np.ndarray, np.ndarray]:
+    """(centre, half_length) of the flow's grid box, each (3,): s = (x - centre) / half_length lies in [-1, 1]."""
+    g = flow.grid
+    half = 0.5 * np.asarray(g.lengths, dtype=float)
+    return g.lower + half, half
+
+
+class PolicyValueNet(nn.Module):
+    """Shared tanh trunk with a linear head for [V, mu (3), sigma pre-activation (3)]."""
+
+    def __init__(self, centre: np.ndarray, half_length: np.ndarray, hidden: tuple[int, ...] = (64, 64),
+                 initial_sigma: float = 0.1) -> None:
+        super().__init__()
+        self.register_buffer("centre", torch.as_tensor(np.asarray(centre, dtype=np.float32)).reshape(3))
+        self.register_buffer("half_length", torch.as_tensor(np.asarray(half_length, dtype=np.float32)).reshape(3))
+        layers: list[nn.Module] = []
+        width = 3
+        for h in hidden:
+            layers += [nn.Linear(width, h), nn.Tanh()]
+            width = h
+        self.trunk = nn.Sequential(*layers)
+        self.head = nn.Linear(width, 1 + 2 * ACTION_DIM)
+        # Start from V = 0 and sigma = initial_sigma everywhere: small head weights, and a sigma bias b with
+        # softplus(b) + floor = initial_sigma.
+        with torch.no_grad():
+            self.head.weight.mul_(0.1)
+            self.head.bias.zero_()
+            s = initial_sigma - SIGMA_FLOOR
+            self.head.bias[1 + ACTION_DIM:] = s + math.log(-math.expm1(-s))  # inverse softplus
+        self.hidden = tuple(hidden)
+
+    def normalise(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.centre) / self.half_length
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Raw positions (B, 3) -> V (B,), mu (B, 3), sigma (B, 3)."""
+        out = self.head(self.trunk(self.normalise(x)))
+        value = out[:, 0]
+        mu = out[:, 1:1 + ACTION_DIM]
+        sigma = nn.functional.softplus(out[:, 1 + ACTION_DIM:]) + SIGMA_FLOOR
+        return value, mu, sigma

@@ -1,0 +1,124 @@
+"""A learned policy as a small file, and the loader ``policy_node.policies.load_policy`` calls for ``*.pt``.
+
+The file (``torch.save`` of plain tensors, lists and numbers; a few tens of kB) holds:
+  format, format_version    "abf-ros/vracer-policy", 1
+  state_dict                the network's weights, with the observation normalisation (centre, half_length)
+  hidden                    hidden layer widths
+  observation               {"centre": [3], "half_length": [3]}: s = (x - centre) / half_length, per axis
+  config                    the VRacerConfig of the training run (VRacerConfig.to_dict())
+  world                     {"name", "hash"}: the capillary network it was trained on (see ``world_identity``)
+  metrics                   final or best evaluation metrics of the run
+Acting is deterministic: the direction is the policy mean mu(s); the environment normalises it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from abf_ros.errors import ConfigError
+from abf_ros.geometry.world import CapillaryFlow
+from policy_node.rl.config import VRacerConfig
+from policy_node.rl.network import PolicyValueNet
+
+FORMAT = "abf-ros/vracer-policy"
+FORMAT_VERSION = 1
+
+
+def world_identity(flow: CapillaryFlow) -> dict:
+    """Name and content hash of a world: sha256 of its SDF, velocity, inlet and target (first 16 hex digits)."""
+    h = hashlib.sha256()
+    for a in (flow.sdf, flow.velocity, flow.inlet.astype(np.float64), flow.target.astype(np.float64)):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return {"name": flow.name, "hash": h.hexdigest()[:16]}
+
+
+def save_policy(path: str | Path, net: PolicyValueNet, config: VRacerConfig, flow: CapillaryFlow,
+                metrics: dict) -> Path:
+    """Write a learned-policy file (atomically: a reader never sees half a file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": FORMAT, "format_version": FORMAT_VERSION,
+        "state_dict": {k: v.detach().clone() for k, v in net.state_dict().items()},
+        "hidden": list(net.hidden),
+        "observation": {"centre": net.centre.tolist(), "half_length": net.half_length.tolist()},
+        "config": config.to_dict(), "world": world_identity(flow), "metrics": dict(metrics),
+    }
+    tmp = path.with_name(path.name + ".part")
+    torch.save(payload, tmp)
+    tmp.replace(path)
+    return path
+
+
+class LearnedPolicy:
+    """The deterministic policy mu(s) of a V-RACER network, with its state value V(s) for figures."""
+
+    def __init__(self, net: PolicyValueNet, config: VRacerConfig, world: dict, metrics: dict,
+                 name: str = "vracer") -> None:
+        self.net = net.eval()
+        self.config = config
+        self.world = world
+        self.metrics = metrics
+        self.name = name
+
+    @torch.no_grad()
+    def _forward(self, x: np.ndarray):
+        x = np.asarray(x, dtype=np.float32)
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ConfigError("x", x.shape, "positions of shape (N, 3)")
+        return self.net(torch.from_numpy(np.ascontiguousarray(x)))
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Swimming directions p_hat = mu(s), shape (N, 3), not normalised."""
+        return self._forward(x)[1].numpy().astype(float)
+
+    def value(self, x: np.ndarray) -> np.ndarray:
+        """State value V(s), shape (N,), in reward units (expected return from x under the training policy)."""
+        return self._forward(x)[0].numpy().astype(float) * self.config.reward_scale
+
+    def distribution(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(mu, sigma) of the Gaussian policy, each (N, 3): what exploration looked like at x."""
+        _, mu, sigma = self._forward(x)
+        return mu.numpy().astype(float), sigma.numpy().astype(float)
+
+
+def read_policy_file(path: str | Path) -> dict:
+    """The raw contents of a learned-policy file, validated."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError("policy", str(path), "an existing learned-policy file")
+    try:
+        d = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types for a corrupt or foreign file
+        raise ConfigError("policy", str(path), f"a readable {FORMAT} file ({e})") from e
+    if not isinstance(d, dict) or d.get("format") != FORMAT:
+        raise ConfigError("policy", str(path), f"a {FORMAT} file")
+    if d.get("format_version") != FORMAT_VERSION:
+        raise ConfigError("policy.format_version", d.get("format_version"), str(FORMAT_VERSION))
+    return d
+
+
+def load_policy(path: str | Path, flow: CapillaryFlow | None = None, check_world: bool = True,
+                name: str | None = None) -> LearnedPolicy:
+    """Load a learned policy. With ``flow`` and check_world, refuse one trained on a differently named world
+    (a position-to-direction map means nothing elsewhere) and warn when only the content hash differs."""
+    d = read_policy_file(path)
+    config = VRacerConfig.from_dict(d["config"])
+    obs = d["observation"]
+    net = PolicyValueNet(np.asarray(obs["centre"]), np.asarray(obs["half_length"]), tuple(d["hidden"]),
+                         config.initial_sigma)
+    net.load_state_dict(d["state_dict"])
+    if flow is not None and check_world:
+        ident = world_identity(flow)
+        if ident["name"] != d["world"]["name"]:
+            raise ConfigError("policy", str(path), f"a policy trained on world {ident['name']!r}; this one was "
+                              f"trained on {d['world']['name']!r} (pass check_world=False to use it anyway)")
+        if ident["hash"] != d["world"]["hash"]:
+            warnings.warn(f"{path}: trained on {d['world']['name']!r} with content hash {d['world']['hash']}, "
+                          f"this world's is {ident['hash']}", stacklevel=2)
+    return LearnedPolicy(net, config, d["world"], d.get("metrics", {}), name=name or Path(path).stem)

@@ -1,0 +1,391 @@
+"""``abf-train``: learn a navigation policy with V-RACER on the batch SDE engine.
+
+Many walkers run in parallel, each an independent stream of episodes; after every control step their experiences
+enter the replay memory and the learner owes ``updates_per_experience`` gradient steps per new experience. A run
+writes into its output folder:
+  metrics.jsonl     one JSON object per log line (charts/..., losses/..., eval/...), keyed by global_step
+  checkpoint.pt     everything needed to resume bit-for-bit (network, Adam, beta, replay, RNGs, walkers)
+  best.pt, final.pt learned-policy files (see policy_node.rl.policy), best by deterministic evaluation
+  config.json       the VRacerConfig
+  training.png      the training curves
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import time
+from collections import deque
+from dataclasses import fields, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from abf_ros.errors import ConfigError
+from abf_ros.geometry.world import CapillaryFlow
+from policy_node.rl.config import VRacerConfig, field_docs
+from policy_node.rl.policy import save_policy, world_identity
+from policy_node.rl.vracer import CONTINUES, TERMINAL, TRUNCATED, VRacer
+from sim_node.worlds.sde import SDEParams, SDEWorld, walker_seeds
+
+EVAL_ID_OFFSET = 1 << 40
+"""Evaluation episodes draw SDE noise from walker ids at and above this; training episodes use ids below it."""
+LEARNING_STARTS_BATCHES = 8
+"""Updates begin once the replay holds this many mini-batches (and a Retrace sweep has run)."""
+SUCCESS_WINDOW = 200
+"""Training success rate and return are averaged over this many most recent episodes."""
+
+
+def load_world(spec: str) -> CapillaryFlow:
+    """A world by catalog name or .npz path."""
+    try:
+        from abf_ros.geometry.catalog import get_world
+    except ModuleNotFoundError:  # until the geometry room's catalog lands: the toy world or a file
+        from abf_ros.geometry.toy import bifurcation
+
+        return bifurcation() if spec == "toy-bifurcation" else CapillaryFlow.load(spec)
+    return get_world(spec)
+
+
+class StartSampler:
+    """Where training episodes begin: the supplementary's sampler where the SDE room provides it, else the inlet."""
+
+    def __init__(self, flow: CapillaryFlow, params: SDEParams, seed: int) -> None:
+        self.flow = flow
+        self.rng = np.random.default_rng([seed, 2])
+
+    def __call__(self, n: int) -> np.ndarray:
+        return np.broadcast_to(self.flow.inlet, (n, 3)).copy()
+
+
+# -- the SDE engine's per-walker state ----------------------------------------------------------------------
+# SDEWorld draws walker k's noise from (seed, walker id k, step), and a reset starts the step count at 0, so a
+# walker would replay the same noise in every episode. Each training episode therefore gets its own id (its
+# global episode number), and a checkpoint stores and restores the walkers' positions, steps and seeds. Both
+# reach into SDEWorld's arrays; SDEWorld has no public call for either yet.
+def reseed_walkers(world: SDEWorld, mask: np.ndarray, episode_ids: np.ndarray) -> None:
+    seeds = world._seeds.numpy()
+    seeds[mask] = walker_seeds(world.seed, episode_ids[mask])
+    world._seeds.assign(seeds)
+
+
+def world_state(world: SDEWorld) -> dict:
+    return {"x": world._x.numpy().copy(), "step": world._step.numpy().copy(), "seeds": world._seeds.numpy().copy(),
+            "done": world._done.copy(), "dist": np.asarray(world._dist).copy()}
+
+
+def restore_world_state(world: SDEWorld, d: dict) -> None:
+    world._x.assign(d["x"])
+    world._step.assign(d["step"])
+    world._seeds.assign(d["seeds"])
+    world._done[...] = d["done"]
+    world._dist = d["dist"].copy()
+
+
+def evaluate(act, flow: CapillaryFlow, params: SDEParams, walkers: int, seed: int,
+             start: np.ndarray | None = None) -> dict:
+    """Run ``walkers`` episodes of a deterministic policy ``act(x) -> p_hat`` from ``start`` (default: inlet) on
+    evaluation noise ids; success rate, mean return and mean time to target of the successful ones."""
+    world = SDEWorld(flow, params, walkers, seed=seed, walker_ids=EVAL_ID_OFFSET + np.arange(walkers))
+    x = world.reset(start)
+    ret = np.zeros(walkers)
+    reached = np.zeros(walkers, bool)
+    t_end = np.full(walkers, np.nan)
+    while not world.done.all():
+        res = world.step(act(x))
+        ret += res.reward
+        reached |= res.reached
+        t_end = np.where(res.reached, res.time, t_end)
+        x = res.position
+    return {"success_rate": float(reached.mean()), "return": float(ret.mean()),
+            "time_to_target": float(np.nanmean(t_end)) if reached.any() else float("nan")}
+
+
+class Trainer:
+    """One training run: the world, the walkers, the learner and the bookkeeping; ``run`` drives it."""
+
+    def __init__(self, config: VRacerConfig, out_dir: str | Path, flow: CapillaryFlow | None = None) -> None:
+        self.config = config
+        self.out = Path(out_dir)
+        self.flow = flow if flow is not None else load_world(config.world)
+        torch.set_num_threads(config.torch_threads)
+        self.params = config.sde_params()
+        n = config.num_walkers
+        self.world = SDEWorld(self.flow, self.params, n, seed=config.seed, device=config.device)
+        g = self.flow.grid
+        self.agent = VRacer(config, g.lower + 0.5 * g.lengths, 0.5 * g.lengths)
+        self.starts = StartSampler(self.flow, self.params, config.seed)
+        self.episode_ids = np.arange(n, dtype=np.int64)
+        self.next_episode = n
+        reseed_walkers(self.world, np.ones(n, bool), self.episode_ids)
+        self.x = self.world.reset(self.starts(n))
+        self.ep_return = np.zeros(n)
+        self.experiences = 0
+        self.owed_updates = 0.0
+        self.since_sweep = 0
+        self.episodes = 0
+        self.recent_success: deque[float] = deque(maxlen=SUCCESS_WINDOW)
+        self.recent_return: deque[float] = deque(maxlen=SUCCESS_WINDOW)
+        self.best = {"success_rate": -1.0, "return": -np.inf}
+        self.last_eval: dict = {}
+
+    # -- one control step of every walker, then the updates it pays for ------------------------------------
+    def step(self) -> None:
+        cfg, agent = self.config, self.agent
+        a, mu, sigma, v = agent.act(self.x)
+        res = self.world.step(a)
+        ending = np.where(res.reached, TERMINAL, np.where(res.truncated, TRUNCATED, CONTINUES)).astype(np.int8)
+        agent.memory.append(self.x, a, res.reward / cfg.reward_scale, mu, sigma, ending, res.position, v)
+        self.ep_return += res.reward
+        done = ending != CONTINUES
+        if done.any():
+            for k in np.nonzero(done)[0]:
+                self.recent_success.append(float(res.reached[k]))
+                self.recent_return.append(float(self.ep_return[k]))
+            self.episodes += int(done.sum())
+            self.ep_return[done] = 0.0
+            k = int(done.sum())
+            self.episode_ids[done] = self.next_episode + np.arange(k)
+            self.next_episode += k
+            reseed_walkers(self.world, done, self.episode_ids)
+            x0 = res.position.copy()
+            x0[done] = self.starts(k)
+            self.world.reset(x0, mask=done)
+        self.x = self.world.position
+        self.experiences += cfg.num_walkers
+
+        if agent.memory.size < LEARNING_STARTS_BATCHES * cfg.batch_size:
+            return
+        if agent.updates == 0:
+            agent.refresh_targets(self.x)
+        self.owed_updates += cfg.num_walkers * cfg.updates_per_experience
+        while self.owed_updates >= 1.0:
+            agent.update()
+            self.owed_updates -= 1.0
+            self.since_sweep += 1
+            if self.since_sweep >= cfg.retrace_interval:
+                agent.refresh_targets(self.x)
+                self.since_sweep = 0
+
+    # -- evaluation, checkpoints, logs ---------------------------------------------------------------------
+    def evaluate(self) -> dict:
+        net = self.agent.net
+
+        @torch.no_grad()
+        def act(x: np.ndarray) -> np.ndarray:
+            return net(torch.as_tensor(x, dtype=torch.float32))[1].numpy()
+
+        self.last_eval = evaluate(act, self.flow, self.params, self.config.eval_walkers, self.config.seed)
+        key = (self.last_eval["success_rate"], self.last_eval["return"])
+        if key > (self.best["success_rate"], self.best["return"]):
+            self.best = dict(self.last_eval, global_step=self.experiences)
+            save_policy(self.out / "best.pt", net, self.config, self.flow, self.metrics_summary(self.best))
+        return self.last_eval
+
+    def metrics_summary(self, evaluation: dict) -> dict:
+        return {"global_step": self.experiences, "updates": self.agent.updates, "episodes": self.episodes,
+                "eval": dict(evaluation), "train_success_rate": _mean(self.recent_success),
+                "train_return": _mean(self.recent_return), "beta": self.agent.beta}
+
+    def state_dict(self) -> dict:
+        return {"config": self.config.to_dict(), "agent": self.agent.state_dict(),
+                "world": world_state(self.world), "x": self.x, "ep_return": self.ep_return,
+                "episode_ids": self.episode_ids, "next_episode": self.next_episode,
+                "experiences": self.experiences, "owed_updates": self.owed_updates, "since_sweep": self.since_sweep,
+                "episodes": self.episodes, "recent_success": list(self.recent_success),
+                "recent_return": list(self.recent_return), "best": self.best, "last_eval": self.last_eval,
+                "starts_rng": self.starts.rng.bit_generator.state, "torch_rng": torch.get_rng_state()}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.agent.load_state_dict(d["agent"])
+        restore_world_state(self.world, d["world"])
+        self.x, self.ep_return = d["x"], d["ep_return"]
+        self.episode_ids, self.next_episode = d["episode_ids"], int(d["next_episode"])
+        self.experiences, self.owed_updates = int(d["experiences"]), float(d["owed_updates"])
+        self.since_sweep, self.episodes = int(d["since_sweep"]), int(d["episodes"])
+        self.recent_success.extend(d["recent_success"])
+        self.recent_return.extend(d["recent_return"])
+        self.best, self.last_eval = d["best"], d["last_eval"]
+        self.starts.rng.bit_generator.state = d["starts_rng"]
+        torch.set_rng_state(d["torch_rng"])
+
+    def save_checkpoint(self) -> Path:
+        path = self.out / "checkpoint.pt"
+        tmp = path.with_name(path.name + ".part")
+        torch.save(self.state_dict(), tmp)
+        tmp.replace(path)
+        return path
+
+    def resume(self) -> None:
+        path = self.out / "checkpoint.pt"
+        if not path.is_file():
+            raise ConfigError("resume", str(path), "an existing checkpoint in the output folder")
+        d = torch.load(path, map_location="cpu", weights_only=False)
+        saved = VRacerConfig.from_dict(d["config"])
+        if replace(saved, total_experiences=self.config.total_experiences) != self.config:
+            diff = {f.name for f in fields(saved) if getattr(saved, f.name) != getattr(self.config, f.name)}
+            raise ConfigError("resume", sorted(diff - {"total_experiences"}),
+                              "the checkpoint's configuration (only total_experiences may change)")
+        self.load_state_dict(d)
+
+    def run(self, max_seconds: float | None = None, progress: bool = True) -> dict:
+        """Train until total_experiences (or max_seconds of wall time); returns the final metrics."""
+        cfg = self.config
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+        log = open(self.out / "metrics.jsonl", "a")
+        t0 = time.perf_counter()
+        mark = {"t": t0, "exp": self.experiences, "upd": self.agent.updates}
+        next_log = _next_multiple(self.experiences, cfg.log_interval)
+        next_ckpt = _next_multiple(self.experiences, cfg.checkpoint_interval)
+        next_eval = _next_multiple(self.experiences, cfg.eval_interval) if cfg.eval_interval else None
+        bar = tqdm(total=cfg.total_experiences, initial=self.experiences, unit="exp", unit_scale=True,
+                   disable=not progress, desc=f"V-RACER {cfg.world}")
+        interrupted = False
+        previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+        try:
+            while self.experiences < cfg.total_experiences:
+                if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
+                    break
+                before = self.experiences
+                self.step()
+                bar.update(self.experiences - before)
+                if next_eval is not None and self.experiences >= next_eval:
+                    self.evaluate()
+                    next_eval += cfg.eval_interval
+                if self.experiences >= next_log:
+                    now = time.perf_counter()
+                    row = self._log_row(now - mark["t"], self.experiences - mark["exp"],
+                                        self.agent.updates - mark["upd"])
+                    log.write(json.dumps(row) + "\n")
+                    log.flush()
+                    bar.set_postfix(success=f"{row['charts/success_rate']:.2f}", beta=f"{self.agent.beta:.2f}")
+                    mark = {"t": now, "exp": self.experiences, "upd": self.agent.updates}
+                    next_log += cfg.log_interval
+                if self.experiences >= next_ckpt:
+                    self.save_checkpoint()
+                    next_ckpt += cfg.checkpoint_interval
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+            bar.close()
+        self.save_checkpoint()
+        final_eval = self.evaluate() if cfg.eval_interval else {}
+        log.write(json.dumps({"global_step": self.experiences, **{f"eval/{k}": v for k, v in final_eval.items()},
+                              "charts/wall_seconds": time.perf_counter() - t0}) + "\n")
+        log.close()
+        summary = self.metrics_summary(final_eval)
+        summary.update(best=self.best, wall_seconds=time.perf_counter() - t0, interrupted=interrupted)
+        save_policy(self.out / "final.pt", self.agent.net, cfg, self.flow, summary)
+        (self.out / "metrics.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
+        plot_training(self.out / "metrics.jsonl", self.out / "training.png", title=f"V-RACER on {cfg.world}")
+        return summary
+
+    def _log_row(self, seconds: float, experiences: int, updates: int) -> dict:
+        a = self.agent
+        row = {"global_step": self.experiences, "updates": a.updates, "episodes": self.episodes,
+               "charts/episodic_return": _mean(self.recent_return), "charts/success_rate": _mean(self.recent_success),
+               "charts/beta": a.beta, "charts/far_policy_fraction": a.far_fraction, "charts/c_max": a.c_max,
+               "charts/learning_rate": a.eta, "charts/experiences_per_second": experiences / max(seconds, 1e-9),
+               "charts/updates_per_second": updates / max(seconds, 1e-9)}
+        row.update({f"losses/{k}": v for k, v in a.losses().items()})
+        row.update({f"eval/{k}": v for k, v in self.last_eval.items()})
+        return row
+
+
+def _mean(values) -> float:
+    return float(np.mean(values)) if len(values) else float("nan")
+
+
+def _next_multiple(value: int, interval: int) -> int:
+    return (value // interval + 1) * interval
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def plot_training(log_path: str | Path, out_path: str | Path, title: str = "V-RACER") -> Path:
+    """Training curves from a metrics log: success rates, return, ReF-ER's beta and far-policy fraction, loss."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(line) for line in Path(log_path).read_text().splitlines() if line.strip()]
+    rows = [r for r in rows if "charts/success_rate" in r]
+
+    def series(key):
+        pts = [(r["global_step"], r[key]) for r in rows if key in r and r[key] == r[key]]
+        return (np.array([p[0] for p in pts]), np.array([p[1] for p in pts])) if pts else (np.array([]),) * 2
+
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex=True)
+    ax = axes[0, 0]
+    ax.plot(*series("charts/success_rate"), label="training episodes (exploring)")
+    ax.plot(*series("eval/success_rate"), "o-", label="evaluation, mu(s) from the inlet")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(fontsize=8)
+    axes[0, 1].plot(*series("charts/episodic_return"))
+    axes[0, 1].set_ylabel("episodic return")
+    ax = axes[1, 0]
+    ax.plot(*series("charts/beta"), label="beta")
+    ax.plot(*series("charts/far_policy_fraction"), label="far-policy fraction")
+    ax.set_ylabel("ReF-ER")
+    ax.legend(fontsize=8)
+    axes[1, 1].semilogy(*series("losses/value_loss"))
+    axes[1, 1].set_ylabel("value loss (learning units)")
+    for ax in axes[1]:
+        ax.set_xlabel("experiences")
+    fig.suptitle(title)
+    fig.tight_layout()
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_path, dpi=120)
+    plt.close(fig)
+    return out_path
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="abf-train",
+        description="Learn a navigation policy for the reduced-order ABF model with V-RACER and ReF-ER "
+                    "(Novati & Koumoutsakos 2019). Defaults are the paper's hyper-parameters. Writes metrics, "
+                    "checkpoints, learned-policy files (best.pt, final.pt) and a training-curve figure into --out.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--out", default=None, help="output folder (default: runs/<world>-vracer-seed<seed>)")
+    p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="stop (checkpoint, evaluate, save) after this much wall time")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    docs = field_docs()
+    for f in fields(VRacerConfig):
+        flag = "--" + f.name.replace("_", "-")
+        if f.name == "hidden":
+            p.add_argument(flag, type=int, nargs="+", default=list(f.default), help=docs[f.name])
+        else:
+            p.add_argument(flag, type=type(f.default), default=f.default, help=docs[f.name])
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    config = VRacerConfig(**{f.name: getattr(args, f.name) for f in fields(VRacerConfig)})
+    out = Path(args.out or f"runs/{Path(config.world).stem}-vracer-seed{config.seed}")
+    trainer = Trainer(config, out)
+    if args.resume:
+        trainer.resume()
+    summary = trainer.run(None if args.max_minutes is None else 60.0 * args.max_minutes,
+                          progress=not args.no_progress)
+    best = summary["best"]
+    print(json.dumps({"out": str(out), "world": world_identity(trainer.flow), "experiences": summary["global_step"],
+                      "wall_seconds": round(summary["wall_seconds"], 1), "best_eval": best}, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

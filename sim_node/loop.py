@@ -1,0 +1,176 @@
+"""The simulator's side of the closed loop, without ROS: episodes, the control-step clock, lockstep matching.
+
+The node (``sim_node/node.py``) only moves messages in and out of a ``SimLoop``. A ``SimLoop`` owns the
+simulation clock: step k has stamp t_k = k * dt exactly (integer nanoseconds), it advances the world over
+[t_k, t_k + dt] with the field command that answers the pose stamped t_k, and it decides when an episode ends
+(within target_radius of the target: reached; at t_max: timed out). Worlds plug in through ``LoopWorld``, so the
+SDE world, the DPD world and, later, a hardware bridge are interchangeable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from abf_ros.errors import ConfigError
+from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.units import UnitSystem
+from field_node.field import RotatingField, rotation_from_x
+
+
+class LoopWorld(Protocol):
+    """What the loop needs of a world; positions in simulation length units."""
+
+    def reset(self, episode: int, start: np.ndarray) -> None: ...
+
+    def advance(self, command: RotatingField | None, t0_s: float, duration_s: float) -> None:
+        """Integrate over [t0, t0 + duration] (seconds of simulated time) under ``command`` (None: field off)."""
+        ...
+
+    @property
+    def position(self) -> np.ndarray: ...
+
+    @property
+    def orientation(self) -> np.ndarray:
+        """Unit quaternion (x, y, z, w) of the body frame (helix axis = body x)."""
+        ...
+
+    @property
+    def reached(self) -> bool:
+        """True once the world saw the swimmer within target_radius (during the last advance)."""
+        ...
+
+
+def quaternion_from_x(p: np.ndarray) -> np.ndarray:
+    """Quaternion (x, y, z, w) of R_x(p): the body whose axis is e_x, turned to swim along p."""
+    r = rotation_from_x(p)
+    w = np.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2.0
+    if w > 1e-6:
+        q = np.array([(r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w), w])
+    else:  # rotation by pi: axis from the diagonal
+        axis = np.sqrt(np.clip((np.diag(r) + 1.0) / 2.0, 0.0, None))
+        i = int(np.argmax(axis))
+        for j in range(3):
+            if j != i and r[i, j] < 0:
+                axis[j] = -axis[j]
+        q = np.array([*axis, 0.0])
+    return q / np.linalg.norm(q)
+
+
+@dataclass
+class Event:
+    """An episode event for /abf/episode."""
+
+    episode: int
+    outcome: str
+    t_ns: int
+    elapsed_s: float
+    distance: float
+    """Distance to the target, simulation length units."""
+    steps: int
+
+
+@dataclass
+class SimLoop:
+    world: LoopWorld
+    flow: CapillaryFlow
+    dt: float
+    """Control step, simulation time units."""
+    t_max: float
+    """Episode time limit, simulation time units."""
+    target_radius: float
+    episodes: int = 1
+    units: UnitSystem = field(default_factory=UnitSystem)
+    starts: list[np.ndarray] | None = None
+    """Start position per episode (simulation units); default: the flow's inlet."""
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ConfigError("episodes", self.episodes, "an integer >= 1")
+        self.dt_ns = int(round(self.dt * self.units.time_s * 1e9))
+        if self.dt_ns <= 0:
+            raise ConfigError("dt", self.dt, "a control step of at least 1 ns of physical time")
+        self.max_steps = int(np.ceil(self.t_max / self.dt - 1e-9))
+        self.k = 0  # global step counter: the clock never goes back, across episodes too
+        self.episode = -1
+        self.episode_start_k = 0
+        self.finished = False
+        self.outcomes: list[Event] = []
+
+    # -- time ---------------------------------------------------------------------------------------------
+    @property
+    def t_ns(self) -> int:
+        return self.k * self.dt_ns
+
+    @property
+    def steps_in_episode(self) -> int:
+        return self.k - self.episode_start_k
+
+    # -- state for publishing --------------------------------------------------------------------------------
+    def pose_si(self) -> tuple[np.ndarray, np.ndarray]:
+        """(position in metres, orientation quaternion xyzw)."""
+        return self.world.position * self.units.length_m, self.world.orientation
+
+    def target_si(self) -> np.ndarray:
+        return self.flow.target * self.units.length_m
+
+    def distance(self) -> float:
+        d = self.world.position - self.flow.target
+        g = self.flow.grid
+        for a in range(3):
+            if g.periodic[a]:
+                d[a] -= g.lengths[a] * np.round(d[a] / g.lengths[a])
+        return float(np.linalg.norm(d))
+
+    # -- episodes ------------------------------------------------------------------------------------------
+    def start_next(self) -> Event:
+        self.episode += 1
+        self.episode_start_k = self.k
+        start = self.flow.inlet if self.starts is None else self.starts[self.episode % len(self.starts)]
+        self.world.reset(self.episode, np.asarray(start, dtype=float))
+        return self._event("started")
+
+    def _event(self, outcome: str) -> Event:
+        ev = Event(self.episode, outcome, self.t_ns, self.steps_in_episode * self.dt * self.units.time_s,
+                   self.distance(), self.steps_in_episode)
+        if outcome != "started":
+            self.outcomes.append(ev)
+        return ev
+
+    def advance(self, command: RotatingField | None) -> list[Event]:
+        """One control step under ``command``; returns the episode events it caused (end, next start)."""
+        if self.finished:
+            return []
+        self.world.advance(command, self.t_ns / 1e9, self.dt_ns / 1e9)
+        self.k += 1
+        if self.world.reached:
+            end = self._event("reached")
+        elif self.steps_in_episode >= self.max_steps:
+            end = self._event("timed_out")
+        else:
+            return []
+        if self.episode + 1 >= self.episodes:
+            self.finished = True
+            return [end]
+        return [end, self.start_next()]
+
+    def abort(self, reason: str) -> Event:
+        self.finished = True
+        ev = self._event("aborted")
+        ev.outcome = "aborted"
+        self.abort_reason = reason
+        return ev
+
+    def summary(self) -> dict:
+        """The run's outcome, as printed by abf-run and stored in the recording's metadata."""
+        reached = [e for e in self.outcomes if e.outcome == "reached"]
+        return {
+            "episodes": len(self.outcomes),
+            "reached": len(reached),
+            "success_rate": len(reached) / max(1, len(self.outcomes)),
+            "time_to_target_s": [e.elapsed_s for e in reached],
+            "outcomes": [{"episode": e.episode, "outcome": e.outcome, "elapsed_s": e.elapsed_s,
+                          "distance_to_target": e.distance, "steps": e.steps} for e in self.outcomes],
+        }

@@ -1,0 +1,428 @@
+"""Warp kernels of the DPD engine: cell lists, pair forces, integration, bounce-back, rigid bodies.
+
+State arrays are structure-of-arrays over all particles of a simulation, length N, in a fixed order (a
+particle's index never changes, so rigid bodies and samplers can address their particles): x (vec3, wrapped into
+the periodic box), v (vec3, the half-step velocity of the leapfrog form of velocity-Verlet), vt (vec3, the
+predicted velocity the dissipative force sees), f (vec3), kind (int32, index into the per-kind tables) and pid
+(int32, a global id that seeds the pair-symmetric random numbers). Every step the particles are binned into cells
+of edge >= r_c with a stable radix sort, and copies of x, vt, kind, pid are gathered in cell order so that the
+pair kernel reads neighbours contiguously; forces are scattered back to the fixed order.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from sim_node.worlds.sde import sample_scalar, sample_vec3
+
+# Per-kind flags (bit field in the ``kind_flags`` table).
+FLAG_INTEGRATED = 1  # moved by the velocity-Verlet integrator
+FLAG_DRIVEN = 2  # receives the body force
+FLAG_RIGID = 4  # moved by a rigid body
+FLAG_BOUNCED = 8  # bounced back from walls and rigid surfaces
+FLAG_NEEDS_FORCE = 16  # pair forces are computed for it
+
+
+@wp.func
+def _mix32(h: wp.uint32) -> wp.uint32:
+    """A 32-bit avalanche finaliser (lowbias32): every input bit affects every output bit."""
+    h = h ^ (h >> wp.uint32(16))
+    h = h * wp.uint32(0x7FEB352D)
+    h = h ^ (h >> wp.uint32(15))
+    h = h * wp.uint32(0x846CA68B)
+    h = h ^ (h >> wp.uint32(16))
+    return h
+
+
+@wp.func
+def pair_random(pid_i: int, pid_j: int, step: int, seed: int) -> float:
+    """xi_ij = xi_ji, uniform with zero mean and unit variance, from (sorted pair ids, step, seed) only."""
+    lo = wp.uint32(wp.min(pid_i, pid_j))
+    hi = wp.uint32(wp.max(pid_i, pid_j))
+    h = _mix32(wp.uint32(seed) ^ _mix32(wp.uint32(step) * wp.uint32(0x9E3779B1)))
+    h = _mix32(h ^ (lo * wp.uint32(0x85EBCA77)))
+    h = _mix32(h ^ (hi * wp.uint32(0xC2B2AE3D)))
+    u = float(h >> wp.uint32(8)) * (1.0 / 16777216.0)
+    return (2.0 * u - 1.0) * 1.7320508075688772
+
+
+@wp.func
+def dpd_pair_force(d: wp.vec3, dv: wp.vec3, a: float, gamma: float, sigma: float, power: float, rc: float,
+                   xi: float, inv_sqrt_dt: float) -> wp.vec3:
+    """Conservative + dissipative + random force on i from j, d = x_i - x_j, dv = v_i - v_j."""
+    r2 = wp.dot(d, d)
+    if r2 >= rc * rc or r2 < 1.0e-12:
+        return wp.vec3(0.0, 0.0, 0.0)
+    r = wp.sqrt(r2)
+    e = d / r
+    q = 1.0 - r / rc
+    w_r = wp.pow(q, power)
+    return (a * q - (gamma * w_r * wp.dot(e, dv) - sigma * xi * inv_sqrt_dt) * w_r) * e
+
+
+@wp.func
+def cell_coords(x: wp.vec3, lower: wp.vec3, cell: wp.vec3, ncell: wp.vec3i) -> wp.vec3i:
+    c = wp.vec3i(0, 0, 0)
+    for a in range(3):
+        ia = int(wp.floor((x[a] - lower[a]) / cell[a]))
+        c[a] = wp.clamp(ia, 0, ncell[a] - 1)
+    return c
+
+
+@wp.func
+def min_image(d: wp.vec3, box: wp.vec3) -> wp.vec3:
+    return wp.vec3(d[0] - box[0] * wp.round(d[0] / box[0]), d[1] - box[1] * wp.round(d[1] / box[1]),
+                   d[2] - box[2] * wp.round(d[2] / box[2]))
+
+
+@wp.kernel
+def eval_cell_keys(x: wp.array(dtype=wp.vec3), lower: wp.vec3, cell: wp.vec3, ncell: wp.vec3i,
+                   keys: wp.array(dtype=wp.int32), order: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    c = cell_coords(x[i], lower, cell, ncell)
+    keys[i] = (c[2] * ncell[1] + c[1]) * ncell[0] + c[0]
+    order[i] = i
+
+
+@wp.kernel
+def eval_cell_ranges(keys: wp.array(dtype=wp.int32), n: int, cell_start: wp.array(dtype=wp.int32),
+                     cell_end: wp.array(dtype=wp.int32)):
+    s = wp.tid()
+    k = keys[s]
+    if s == 0:
+        cell_start[k] = s
+    elif keys[s - 1] != k:
+        cell_start[k] = s
+    if s == n - 1:
+        cell_end[k] = s + 1
+    elif keys[s + 1] != k:
+        cell_end[k] = s + 1
+
+
+@wp.kernel
+def eval_gather(order: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
+                kind: wp.array(dtype=wp.int32), pid: wp.array(dtype=wp.int32), xs: wp.array(dtype=wp.vec3),
+                vs: wp.array(dtype=wp.vec3), ks: wp.array(dtype=wp.int32), ps: wp.array(dtype=wp.int32)):
+    s = wp.tid()
+    i = order[s]
+    xs[s] = x[i]
+    vs[s] = vt[i]
+    ks[s] = kind[i]
+    ps[s] = pid[i]
+
+
+@wp.kernel
+def eval_pair_forces(xs: wp.array(dtype=wp.vec3), vs: wp.array(dtype=wp.vec3), ks: wp.array(dtype=wp.int32),
+                     ps: wp.array(dtype=wp.int32), order: wp.array(dtype=wp.int32),
+                     cell_start: wp.array(dtype=wp.int32), cell_end: wp.array(dtype=wp.int32),
+                     lower: wp.vec3, box: wp.vec3, cell: wp.vec3, ncell: wp.vec3i, nkinds: int,
+                     pair_on: wp.array(dtype=wp.int32), pair_a: wp.array(dtype=float),
+                     pair_gamma: wp.array(dtype=float), pair_sigma: wp.array(dtype=float),
+                     pair_power: wp.array(dtype=float), kind_flags: wp.array(dtype=wp.int32), rc: float,
+                     step: wp.array(dtype=wp.int32), seed: int, inv_sqrt_dt: float, f: wp.array(dtype=wp.vec3)):
+    """f_i = sum_j F_ij over the 27 cells around i's cell (minimum image); writes f in the fixed order."""
+    s = wp.tid()
+    ki = ks[s]
+    if (kind_flags[ki] & FLAG_NEEDS_FORCE) == 0:
+        return
+    xi = xs[s]
+    vi = vs[s]
+    pi = ps[s]
+    st = step[0]
+    c = cell_coords(xi, lower, cell, ncell)
+    fi = wp.vec3(0.0, 0.0, 0.0)
+    for dz in range(-1, 2):
+        cz = (c[2] + dz + ncell[2]) % ncell[2]
+        for dy in range(-1, 2):
+            cy = (c[1] + dy + ncell[1]) % ncell[1]
+            row = (cz * ncell[1] + cy) * ncell[0]
+            for dx in range(-1, 2):
+                cx = (c[0] + dx + ncell[0]) % ncell[0]
+                cid = row + cx
+                for t in range(cell_start[cid], cell_end[cid]):
+                    if t != s:
+                        kj = ks[t]
+                        pk = ki * nkinds + kj
+                        if pair_on[pk] != 0:
+                            d = min_image(xi - xs[t], box)
+                            if wp.dot(d, d) < rc * rc:
+                                xi_r = pair_random(pi, ps[t], st, seed)
+                                fi += dpd_pair_force(d, vi - vs[t], pair_a[pk], pair_gamma[pk], pair_sigma[pk],
+                                                     pair_power[pk], rc, xi_r, inv_sqrt_dt)
+    f[order[s]] = fi
+
+
+@wp.func
+def body_force(x: wp.vec3, mode: int, g: wp.vec3, axis: int, lower: wp.vec3, box: wp.vec3) -> wp.vec3:
+    """Force per unit mass. mode 0: none; 1: uniform g; 2: reverse Poiseuille, +g where the coordinate along
+    ``axis`` lies in the lower half of the box and -g in the upper half."""
+    if mode == 1:
+        return g
+    if mode == 2:
+        if x[axis] - lower[axis] < 0.5 * box[axis]:
+            return g
+        return -g
+    return wp.vec3(0.0, 0.0, 0.0)
+
+
+@wp.kernel
+def eval_body_forces(x: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32),
+                     kind_flags: wp.array(dtype=wp.int32), kind_mass: wp.array(dtype=float), mode: int, g: wp.vec3,
+                     axis: int, lower: wp.vec3, box: wp.vec3, field: wp.array3d(dtype=wp.vec3),
+                     field_lower: wp.vec3, field_h: float, field_shape: wp.vec3i, field_periodic: wp.vec3i,
+                     field_scale: float, f: wp.array(dtype=wp.vec3)):
+    """Adds m g(x) (analytic modes) or m * field_scale * field(x) (mode 3: a gridded acceleration field)."""
+    i = wp.tid()
+    k = kind[i]
+    if (kind_flags[k] & FLAG_DRIVEN) == 0:
+        return
+    acc = wp.vec3(0.0, 0.0, 0.0)
+    if mode == 3:
+        acc = field_scale * sample_vec3(field, x[i], field_lower, field_h, field_shape, field_periodic)
+    else:
+        acc = body_force(x[i], mode, g, axis, lower, box)
+    f[i] = f[i] + kind_mass[k] * acc
+
+
+@wp.func
+def wrap_box(x: wp.vec3, lower: wp.vec3, box: wp.vec3) -> wp.vec3:
+    y = x
+    for a in range(3):
+        r = wp.mod(x[a] - lower[a], box[a])
+        if r < 0.0:
+            r += box[a]
+        if r >= box[a]:
+            r = 0.0
+        y[a] = lower[a] + r
+    return y
+
+
+@wp.func
+def crossing_fraction(sdf: wp.array3d(dtype=float), x0: wp.vec3, x1: wp.vec3, lower: wp.vec3, h: float,
+                      shape: wp.vec3i, periodic: wp.vec3i, sign: float) -> float:
+    """Fraction alpha in [0, 1] along x0 -> x1 where sign * sdf changes from < 0 to >= 0 (bisection)."""
+    lo = float(0.0)
+    hi = float(1.0)
+    for _it in range(12):
+        mid = 0.5 * (lo + hi)
+        if sign * sample_scalar(sdf, x0 + mid * (x1 - x0), lower, h, shape, periodic) < 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@wp.kernel
+def integrate_particles(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
+                        f: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32),
+                        kind_flags: wp.array(dtype=wp.int32), kind_mass: wp.array(dtype=float), dt: float,
+                        lam: float, lower: wp.vec3, box: wp.vec3, has_wall: int, wall_sdf: wp.array3d(dtype=float),
+                        wall_lower: wp.vec3, wall_h: float, wall_shape: wp.vec3i, wall_periodic: wp.vec3i,
+                        bounces: wp.array(dtype=wp.int32)):
+    """Leapfrog velocity-Verlet (v holds v(t - dt/2)) with Groot-Warren's predicted velocity
+    vt = v(t) + lam dt f/m, then bounce-back from the wall (solid where wall_sdf >= 0)."""
+    i = wp.tid()
+    k = kind[i]
+    if (kind_flags[k] & FLAG_INTEGRATED) == 0:
+        return
+    a = f[i] / kind_mass[k]
+    v_full = v[i] + 0.5 * dt * a  # v(t)
+    vh = v_full + 0.5 * dt * a  # v(t + dt/2)
+    x0 = x[i]
+    x1 = x0 + dt * vh
+    vpred = v_full + lam * dt * a
+    if has_wall != 0 and (kind_flags[k] & FLAG_BOUNCED) != 0:
+        if sample_scalar(wall_sdf, x1, wall_lower, wall_h, wall_shape, wall_periodic) >= 0.0:
+            alpha = crossing_fraction(wall_sdf, x0, x1, wall_lower, wall_h, wall_shape, wall_periodic, 1.0)
+            xc = x0 + alpha * (x1 - x0)
+            vh = -vh
+            vpred = -vpred
+            x1 = xc + (1.0 - alpha) * dt * vh
+            if sample_scalar(wall_sdf, x1, wall_lower, wall_h, wall_shape, wall_periodic) >= 0.0:
+                x1 = x0
+            wp.atomic_add(bounces, 0, 1)
+    x[i] = wrap_box(x1, lower, box)
+    v[i] = vh
+    vt[i] = vpred
+
+
+@wp.kernel
+def advance_step(step: wp.array(dtype=wp.int32)):
+    step[0] = step[0] + 1
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Rigid bodies. Body state is float64 (com, velocity, angular momentum, accumulated force and torque): the body
+# integrates small increments over millions of steps. Particles of body b are indices first[b] .. first[b]+count[b].
+
+
+@wp.kernel
+def eval_rigid_reduce(f: wp.array(dtype=wp.vec3), body_of: wp.array(dtype=wp.int32),
+                      local: wp.array(dtype=wp.vec3), quat: wp.array(dtype=wp.quatd),
+                      force: wp.array(dtype=wp.vec3d), torque: wp.array(dtype=wp.vec3d)):
+    """Sum the pair and body forces on a body's frozen particles into its force and torque about the com."""
+    i = wp.tid()
+    b = body_of[i]
+    if b < 0:
+        return
+    fi = wp.vec3d(f[i])
+    r = wp.quat_rotate(quat[b], wp.vec3d(local[i]))
+    wp.atomic_add(force, b, fi)
+    wp.atomic_add(torque, b, wp.cross(r, fi))
+
+
+@wp.func
+def field_at(t: wp.float64, field: wp.array(dtype=wp.float64), b: int) -> wp.vec3d:
+    """B(t) of a RotatingField from its packed parameters (simulation field units):
+    [B, omega, t0, phase, R_x(p) row-major (9)] -> B R (0, cos(w (t - t0) + phase), sin(...))."""
+    o = b * 13
+    ph = field[o + 1] * (t - field[o + 2]) + field[o + 3]
+    c = wp.cos(ph)
+    s = wp.sin(ph)
+    bm = field[o + 0]
+    return wp.vec3d(bm * (field[o + 5] * c + field[o + 6] * s), bm * (field[o + 8] * c + field[o + 9] * s),
+                    bm * (field[o + 11] * c + field[o + 12] * s))
+
+
+@wp.kernel
+def integrate_rigid(com: wp.array(dtype=wp.vec3d), quat: wp.array(dtype=wp.quatd), vel: wp.array(dtype=wp.vec3d),
+                    angmom: wp.array(dtype=wp.vec3d), force: wp.array(dtype=wp.vec3d),
+                    torque: wp.array(dtype=wp.vec3d), omega: wp.array(dtype=wp.vec3d),
+                    inv_inertia: wp.array(dtype=wp.mat33d), mass: wp.array(dtype=wp.float64),
+                    moment: wp.array(dtype=wp.vec3d), field: wp.array(dtype=wp.float64),
+                    step: wp.array(dtype=wp.int32), t0: float, dt: float, magnetic_torque: wp.array(dtype=wp.vec3d)):
+    """Symplectic Euler for a rigid body: torque = hydrodynamic + m_world x B(t) at this step's time."""
+    b = wp.tid()
+    q = quat[b]
+    t = wp.float64(t0) + wp.float64(dt) * wp.float64(step[0])
+    m_world = wp.quat_rotate(q, moment[b])
+    tm = wp.cross(m_world, field_at(t, field, b))
+    magnetic_torque[b] = tm
+    ddt = wp.float64(dt)
+    v = vel[b] + force[b] * (ddt / mass[b])
+    L = angmom[b] + (torque[b] + tm) * ddt
+    rot = wp.quat_to_matrix(q)
+    w = rot * (inv_inertia[b] * (wp.transpose(rot) * L))
+    dq = wp.quatd(w[0], w[1], w[2], wp.float64(0.0)) * q
+    q = wp.normalize(q + dq * (wp.float64(0.5) * ddt))
+    com[b] = com[b] + v * ddt
+    quat[b] = q
+    vel[b] = v
+    angmom[b] = L
+    omega[b] = w
+    force[b] = wp.vec3d(0.0, 0.0, 0.0)
+    torque[b] = wp.vec3d(0.0, 0.0, 0.0)
+
+
+@wp.kernel
+def integrate_rigid_particles(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
+                              body_of: wp.array(dtype=wp.int32), local: wp.array(dtype=wp.vec3),
+                              com: wp.array(dtype=wp.vec3d), quat: wp.array(dtype=wp.quatd),
+                              vel: wp.array(dtype=wp.vec3d), omega: wp.array(dtype=wp.vec3d), lower: wp.vec3,
+                              box: wp.vec3):
+    i = wp.tid()
+    b = body_of[i]
+    if b < 0:
+        return
+    r = wp.quat_rotate(quat[b], wp.vec3d(local[i]))
+    x[i] = wrap_box(wp.vec3(com[b] + r), lower, box)
+    vi = wp.vec3(vel[b] + wp.cross(omega[b], r))
+    v[i] = vi
+    vt[i] = vi
+
+
+@wp.func
+def sdf_gradient(sdf: wp.array3d(dtype=float), y: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i) -> wp.vec3:
+    """Central-difference gradient of a non-periodic gridded sdf."""
+    e = 0.5 * h
+    nper = wp.vec3i(0, 0, 0)
+    g = wp.vec3(0.0, 0.0, 0.0)
+    for a in range(3):
+        de = wp.vec3(0.0, 0.0, 0.0)
+        de[a] = e
+        g[a] = (sample_scalar(sdf, y + de, lower, h, shape, nper) - sample_scalar(sdf, y - de, lower, h, shape, nper)) \
+            / (2.0 * e)
+    return g
+
+
+@wp.kernel
+def bounce_rigid(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
+                 kind: wp.array(dtype=wp.int32), kind_flags: wp.array(dtype=wp.int32),
+                 kind_mass: wp.array(dtype=float), nbodies: int, com: wp.array(dtype=wp.vec3d),
+                 quat: wp.array(dtype=wp.quatd), vel: wp.array(dtype=wp.vec3d), omega: wp.array(dtype=wp.vec3d),
+                 radius: wp.array(dtype=float), sdf: wp.array3d(dtype=float), sdf_lower: wp.vec3, sdf_h: float,
+                 sdf_shape: wp.vec3i, dt: float, lower: wp.vec3, box: wp.vec3, force: wp.array(dtype=wp.vec3d),
+                 torque: wp.array(dtype=wp.vec3d), bounces: wp.array(dtype=wp.int32)):
+    """Bounce particles back from rigid surfaces (solid where the body-frame sdf < 0), at the body's new pose.
+    The momentum a particle loses goes to the body, as force and torque for its next step. All bodies share
+    one shape (one body-frame sdf grid)."""
+    i = wp.tid()
+    k = kind[i]
+    if (kind_flags[k] & FLAG_BOUNCED) == 0:
+        return
+    for b in range(nbodies):
+        c = wp.vec3(com[b])
+        d1 = min_image(x[i] - c, box)
+        if wp.length(d1) < radius[b]:
+            q = wp.quat(quat[b])
+            qi = wp.quat_inverse(q)
+            nper = wp.vec3i(0, 0, 0)
+            y1 = wp.quat_rotate(qi, d1)
+            if sample_scalar(sdf, y1, sdf_lower, sdf_h, sdf_shape, nper) < 0.0:
+                vh = v[i]
+                y0 = wp.quat_rotate(qi, d1 - dt * vh)
+                alpha = float(1.0)
+                yc = y1
+                if sample_scalar(sdf, y0, sdf_lower, sdf_h, sdf_shape, nper) < 0.0:
+                    # inside already at the old position (the body moved onto it): leave along the gradient
+                    for _it in range(8):
+                        phi = sample_scalar(sdf, yc, sdf_lower, sdf_h, sdf_shape, nper)
+                        if phi < 0.0:
+                            g = sdf_gradient(sdf, yc, sdf_lower, sdf_h, sdf_shape)
+                            gl = wp.length(g)
+                            if gl > 1.0e-12:
+                                yc = yc - (phi - 0.02 * sdf_h) * g / gl
+                else:
+                    alpha = crossing_fraction(sdf, y0, y1, sdf_lower, sdf_h, sdf_shape, nper, -1.0)
+                    yc = y0 + alpha * (y1 - y0)
+                rc_world = wp.quat_rotate(q, yc)
+                u = wp.vec3(vel[b] + wp.cross(omega[b], wp.vec3d(rc_world)))
+                vnew = 2.0 * u - vh
+                xn = rc_world + (1.0 - alpha) * dt * vnew
+                if sample_scalar(sdf, wp.quat_rotate(qi, xn), sdf_lower, sdf_h, sdf_shape, nper) < 0.0:
+                    xn = rc_world
+                m = kind_mass[k]
+                dp = wp.vec3d(m * (vh - vnew) / dt)
+                wp.atomic_add(force, b, dp)
+                wp.atomic_add(torque, b, wp.cross(wp.vec3d(rc_world), dp))
+                x[i] = wrap_box(c + xn, lower, box)
+                v[i] = vnew
+                vt[i] = vnew
+                wp.atomic_add(bounces, 1, 1)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Samplers
+
+
+@wp.kernel
+def eval_profile(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32),
+                 kind_id: int, mode: int, axis: int, center: wp.vec3, direction: wp.vec3, lo: float, hi: float,
+                 nbins: int, counts: wp.array(dtype=wp.float64), sums: wp.array(dtype=wp.float64)):
+    """Bin the velocity component along ``direction`` by the coordinate along ``axis`` (mode 0) or by the
+    distance from the line through ``center`` along ``direction`` (mode 1)."""
+    i = wp.tid()
+    if kind[i] != kind_id:
+        return
+    xi = x[i]
+    s = float(0.0)
+    if mode == 0:
+        s = xi[axis]
+    else:
+        d = xi - center
+        s = wp.length(d - wp.dot(d, direction) * direction)
+    bi = int(wp.floor((s - lo) / (hi - lo) * float(nbins)))
+    if bi < 0 or bi >= nbins:
+        return
+    wp.atomic_add(counts, bi, wp.float64(1.0))
+    wp.atomic_add(sums, bi, wp.float64(wp.dot(v[i], direction)))

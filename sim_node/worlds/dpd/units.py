@@ -1,0 +1,211 @@
+"""The one place where DPD parameters come from physical ones.
+
+DPD units: lengths in cutoff radii r_c, masses in particle masses m, energies in k_B T of the solvent.
+The pair force between particles i and j at distance r < r_c (e = (r_i - r_j) / r, v_ij = v_i - v_j) is
+
+    F_ij = [a (1 - r/r_c) - gamma w_D(r) (e . v_ij) + sigma w_R(r) xi_ij / sqrt(dt)] e,
+    w_R = (1 - r/r_c)^s,  w_D = w_R^2,  sigma^2 = 2 gamma k_B T,
+
+with s the kernel power (Mirheo's ``power``; blood models use s = 0.125, so w_D = (1 - r/r_c)^0.25) and xi_ij a
+pair-symmetric unit-variance random number.
+
+What comes from physics, and how:
+- a, from the fluid's dimensionless compressibility kappa^-1 (water: about 16) through Groot & Warren (1997)'s
+  equation of state p = rho k_B T + alpha a rho^2 (alpha = 0.101): a = (kappa^-1 - 1) k_B T / (2 alpha rho).
+- The viscosity eta follows from (rho, gamma, k_B T, s) by kinetic theory (Marsh; Groot & Warren 1997, eq. 38,
+  generalised to any s): eta = 3 m k_B T / (2 gamma Int w_D) + gamma rho^2 Int r^2 w_D / 30, the integrals over
+  the ball of radius r_c. ``bench/dpd_validation.py`` measures eta by reverse Poiseuille flow and reports the
+  ratio to this value; ``DPDParams.viscosity_correction`` carries that measured ratio, so the viscosity every
+  conversion below uses is ``DPDParams.viscosity`` = kinetic theory x correction (1 until measured).
+- Scales: one r_c is ``length_m`` metres; the mass scale is set by matching the fluid's physical viscosity, and
+  the time scale either directly (``time_s``, for the swimmer: it only has to keep the rotation Reynolds number
+  small) or from a target inlet Reynolds number (``DPDUnitSystem.for_reynolds``, for flows: the blood runs of the
+  paper scaled the body force that way).
+Everything in SI goes through ``DPDUnitSystem``; the SDE world's units (``abf_ros.units.UnitSystem``) map DPD
+lengths to the lengths the policies see.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+from abf_ros.errors import check_range
+from abf_ros.units import PAPER_UNITS, UnitSystem
+
+#: Groot & Warren's coefficient of the excess pressure, p = rho kT + ALPHA a rho^2 (valid for rho > 2).
+ALPHA_GW = 0.101
+#: Dimensionless compressibility of water at room temperature (Groot & Warren 1997).
+WATER_COMPRESSIBILITY = 16.0
+#: Water's dynamic viscosity at 20 C, Pa s: the medium of the Mhanna et al. 2014 experiments.
+WATER_VISCOSITY_PA_S = 1.0e-3
+#: Blood plasma's dynamic viscosity, Pa s.
+PLASMA_VISCOSITY_PA_S = 1.2e-3
+
+
+def _ball_moment(k: float, n: int) -> float:
+    """Int over the unit ball of |r|^n (1 - |r|)^k d^3r = 4 pi Gamma(n + 3) Gamma(k + 1) / Gamma(n + k + 4)."""
+    return 4.0 * math.pi * math.exp(math.lgamma(n + 3) + math.lgamma(k + 1) - math.lgamma(n + k + 4))
+
+
+def conservative_from_compressibility(compressibility: float, number_density: float, kBT: float) -> float:
+    """Repulsion a that gives the dimensionless compressibility kappa^-1 = 1 + 2 alpha a rho / kT."""
+    return (compressibility - 1.0) * kBT / (2.0 * ALPHA_GW * number_density)
+
+
+def kinetic_viscosity(number_density: float, gamma: float, kBT: float, power: float, rc: float = 1.0,
+                      mass: float = 1.0) -> float:
+    """Kinetic-theory dynamic viscosity of a DPD fluid in DPD units (gas part + dissipative part)."""
+    k = 2.0 * power  # exponent of w_D
+    int_wd = _ball_moment(k, 0) * rc**3
+    int_r2wd = _ball_moment(k, 2) * rc**5
+    return 1.5 * mass * kBT / (gamma * int_wd) + gamma * number_density**2 * int_r2wd / 30.0
+
+
+@dataclass(frozen=True)
+class DPDParams:
+    """Solvent parameters in DPD units. Defaults: a blood-model solvent (Mirheo-style) at number density 10."""
+
+    number_density: float = 10.0
+    """rho: particles per r_c^3 (blood models: 10)."""
+    kBT: float = 1.0
+    """k_B T, the energy unit."""
+    gamma: float = 10.0
+    """gamma: dissipative coefficient; sets the viscosity (see ``viscosity``) and limits dt (gamma rho dt small)."""
+    power: float = 0.125
+    """s: w_R = (1 - r/r_c)^s, w_D = w_R^2 (Mirheo's ``power``; blood models 0.125; Groot-Warren 1)."""
+    compressibility: float = WATER_COMPRESSIBILITY
+    """kappa^-1, from which the conservative repulsion a is derived."""
+    rc: float = 1.0
+    """Cutoff radius, the length unit."""
+    mass: float = 1.0
+    """Particle mass, the mass unit."""
+    dt: float = 0.005
+    """Time step in DPD time units."""
+    viscosity_correction: float = 1.0
+    """Measured eta / kinetic-theory eta (from reverse Poiseuille runs); 1 until a measurement is plugged in."""
+
+    def __post_init__(self) -> None:
+        check_range("number_density", self.number_density, 0.0, 100.0, lo_open=True)
+        check_range("kBT", self.kBT, 0.0, 100.0, lo_open=True)
+        check_range("gamma", self.gamma, 0.0, 1e4, lo_open=True)
+        check_range("power", self.power, 0.0, 4.0, lo_open=True)
+        check_range("compressibility", self.compressibility, 1.0, 1e4)
+        check_range("rc", self.rc, 0.0, None, lo_open=True)
+        check_range("mass", self.mass, 0.0, None, lo_open=True)
+        check_range("dt", self.dt, 0.0, 0.1, lo_open=True)
+        check_range("viscosity_correction", self.viscosity_correction, 0.1, 10.0)
+
+    @property
+    def a(self) -> float:
+        """Conservative repulsion a (same-species), from the compressibility."""
+        return conservative_from_compressibility(self.compressibility, self.number_density, self.kBT)
+
+    @property
+    def sigma(self) -> float:
+        """Random-force amplitude, sigma = sqrt(2 gamma kBT) (fluctuation-dissipation)."""
+        return math.sqrt(2.0 * self.gamma * self.kBT)
+
+    @property
+    def kinetic_viscosity(self) -> float:
+        return kinetic_viscosity(self.number_density, self.gamma, self.kBT, self.power, self.rc, self.mass)
+
+    @property
+    def viscosity(self) -> float:
+        """Dynamic viscosity eta in DPD units, the value every conversion uses."""
+        return self.kinetic_viscosity * self.viscosity_correction
+
+    @property
+    def mass_density(self) -> float:
+        return self.number_density * self.mass
+
+    @property
+    def sound_speed(self) -> float:
+        """Isothermal sound speed, sqrt(kappa^-1 kT / m): keep flow speeds well below it."""
+        return math.sqrt(self.compressibility * self.kBT / self.mass)
+
+
+@dataclass(frozen=True)
+class DPDUnitSystem:
+    """SI scales of one DPD length, time and mass; mass from matching ``viscosity_pa_s`` to ``params.viscosity``."""
+
+    params: DPDParams = field(default_factory=DPDParams)
+    """The solvent in DPD units."""
+    length_m: float = 1e-6
+    """Metres per r_c (1 um: the Fig. 2 ABF's 1.19 um thin cross-section is then about 12 particles across)."""
+    time_s: float = 5e-3
+    """Seconds per DPD time unit."""
+    viscosity_pa_s: float = WATER_VISCOSITY_PA_S
+    """The physical fluid's dynamic viscosity."""
+    sde: UnitSystem = PAPER_UNITS
+    """The SDE world's units: how DPD lengths map to the lengths the policies see."""
+
+    def __post_init__(self) -> None:
+        check_range("length_m", self.length_m, 0.0, 1.0, lo_open=True)
+        check_range("time_s", self.time_s, 0.0, 1e3, lo_open=True)
+        check_range("viscosity_pa_s", self.viscosity_pa_s, 0.0, 10.0, lo_open=True)
+
+    @classmethod
+    def for_reynolds(cls, params: DPDParams, reynolds: float, diameter_m: float, velocity_m_s: float,
+                     length_m: float = 1e-6, viscosity_pa_s: float = PLASMA_VISCOSITY_PA_S,
+                     sde: UnitSystem = PAPER_UNITS) -> DPDUnitSystem:
+        """Time scale such that a flow of mean speed ``velocity_m_s`` through ``diameter_m`` has Reynolds number
+        ``reynolds`` = rho_sim U_sim D_sim / eta_sim in the simulation."""
+        check_range("reynolds", reynolds, 0.0, 1e3, lo_open=True)
+        d_sim = diameter_m / length_m
+        u_sim = reynolds * params.viscosity / (params.mass_density * d_sim)
+        return cls(params=params, length_m=length_m, time_s=length_m * u_sim / velocity_m_s,
+                   viscosity_pa_s=viscosity_pa_s, sde=sde)
+
+    def with_params(self, params: DPDParams) -> DPDUnitSystem:
+        return replace(self, params=params)
+
+    @property
+    def mass_kg(self) -> float:
+        """Kilograms per DPD mass unit: eta_phys = eta_sim M / (L T)."""
+        return self.viscosity_pa_s * self.length_m * self.time_s / self.params.viscosity
+
+    @property
+    def velocity_m_s(self) -> float:
+        return self.length_m / self.time_s
+
+    @property
+    def torque_n_m(self) -> float:
+        """N m per DPD torque (energy) unit."""
+        return self.mass_kg * self.length_m**2 / self.time_s**2
+
+    def to_sim_time(self, t_s: float) -> float:
+        return t_s / self.time_s
+
+    def to_si_time(self, t: float) -> float:
+        return t * self.time_s
+
+    def to_sim_length(self, x_m: float) -> float:
+        return x_m / self.length_m
+
+    def to_si_length(self, x: float) -> float:
+        return x * self.length_m
+
+    def to_sim_velocity(self, v_m_s: float) -> float:
+        return v_m_s / self.velocity_m_s
+
+    def to_si_velocity(self, v: float) -> float:
+        return v * self.velocity_m_s
+
+    def to_sim_torque(self, t_n_m: float) -> float:
+        return t_n_m / self.torque_n_m
+
+    def to_sim_magnetic_field(self, b_t: float) -> float:
+        """Field in simulation units where the magnetic moment stays in N m / T: m [N m/T] x B_sim = torque_sim."""
+        return b_t / self.torque_n_m
+
+    def to_sde_length(self, x: float) -> float:
+        """DPD length -> SDE world length units (``abf_ros.units``)."""
+        return self.to_si_length(x) / self.sde.length_m
+
+    def to_dpd_from_sde_length(self, x: float) -> float:
+        return self.to_sim_length(x * self.sde.length_m)
+
+    def reynolds(self, velocity: float, length: float) -> float:
+        """rho U L / eta for a DPD speed and length."""
+        return self.params.mass_density * velocity * length / self.params.viscosity
