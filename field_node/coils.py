@@ -251,23 +251,28 @@ class CurrentAllocator:
         want = m.pinv @ b
         prev = self.currents_a
         step = m.max_slew_a_s * dt
+        imax = m.max_current_a
         # The largest s in [0, 1] with |s want_i| <= Imax_i and |s want_i - prev_i| <= step_i for every coil:
         # each coil that is asked for current bounds s to an interval, the others must already be within reach.
-        on = np.abs(want) > 1e-300
-        w = want[on]
-        ends = np.stack([(prev[on] - step[on]) / w, (prev[on] + step[on]) / w])
-        lo = max(0.0, float(np.max(ends.min(axis=0), initial=0.0)))
-        hi = min(1.0, float(np.min(ends.max(axis=0), initial=1.0)),
-                 float(np.min(m.max_current_a[on] / np.abs(w), initial=1.0)))
-        feasible = bool(np.all(np.abs(prev[~on]) <= step[~on])) and lo <= hi + 1e-12
+        # (A plain loop over Python floats: N is a handful, and this runs at every field sample.)
+        lo, hi, reachable = 0.0, 1.0, True
+        for w, p, d, cap in zip(want.tolist(), prev.tolist(), step.tolist(), imax.tolist(), strict=True):
+            if abs(w) < 1e-300:
+                reachable = reachable and abs(p) <= d
+                continue
+            a, c = sorted(((p - d) / w, (p + d) / w))
+            lo, hi = max(lo, a), min(hi, c, cap / abs(w))
+        feasible = reachable and lo <= hi + 1e-12
         if feasible:
-            currents = np.clip(np.clip(hi * want, prev - step, prev + step), -m.max_current_a, m.max_current_a)
+            currents = np.minimum(np.maximum(hi * want, prev - step), prev + step)
+            currents = np.minimum(np.maximum(currents, -imax), imax)
         else:
             # Head straight for the current-limited target as far as the slowest coil allows: a convex
             # combination of two in-limit set points, so currents and |A I| stay within what either had.
-            target = want * min(1.0, float(np.min(m.max_current_a[on] / np.abs(w), initial=1.0)))
+            target = want * min(1.0, float(np.min(imax / np.maximum(np.abs(want), 1e-300))))
             gap = np.abs(target - prev)
-            frac = min(1.0, float(np.min(step[gap > 0] / gap[gap > 0], initial=1.0)))
+            moving = gap > 0
+            frac = min(1.0, float(np.min(step[moving] / gap[moving], initial=1.0)))
             currents = prev + frac * (target - prev)
         actual = m.actuation @ currents
         bb = float(b @ b)

@@ -129,8 +129,9 @@ class FieldDriver:
         self._report("magnitude", feasible < cmd.magnitude_t,
                      f"B lowered to {feasible:.4g} T, the most the coils sustain at {cmd.frequency_hz:g} Hz "
                      "about this axis")
-        self._command = dataclasses.replace(cmd, magnitude_t=feasible)
-        return dataclasses.replace(self._command, magnitude_t=feasible * self.safety.envelope(t))
+        self._command = cmd if feasible == cmd.magnitude_t else dataclasses.replace(cmd, magnitude_t=feasible)
+        g = self.safety.envelope(t)
+        return self._command if g == 1.0 else dataclasses.replace(self._command, magnitude_t=feasible * g)
 
     def _report(self, what: str, clamped: bool, detail: str) -> None:
         if clamped and not self._clamping[what]:

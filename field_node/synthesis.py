@@ -14,6 +14,7 @@ reversal has no unique great circle; we turn about the current field vector, whi
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -30,13 +31,18 @@ def rotate_about(v: np.ndarray, k: np.ndarray, angle: float) -> np.ndarray:
     return v * c + np.cross(k, v) * s + k * float(k @ v) * (1.0 - c)
 
 
+def angle_between(u: np.ndarray, v: np.ndarray) -> float:
+    """Angle between unit vectors u and v (rad), accurate near 0 and pi, where acos of the dot product is not."""
+    return math.atan2(float(np.linalg.norm(np.cross(u, v))), float(u @ v))
+
+
 def turn_towards(p: np.ndarray, target: np.ndarray, max_angle: float, pivot: np.ndarray) -> np.ndarray:
     """Unit p turned towards unit target along the great circle by at most ``max_angle`` (rad).
 
     ``pivot`` (a unit vector perpendicular to p) is the turning axis when target = -p, where the great circle
     is not unique.
     """
-    angle = math.acos(float(np.clip(p @ target, -1.0, 1.0)))
+    angle = angle_between(p, target)
     if angle <= max_angle:
         return target.copy()
     k = np.cross(p, target)
@@ -57,7 +63,7 @@ def continuing_phase(b_unit: np.ndarray, p_old: np.ndarray, axis: np.ndarray) ->
     proj = b_unit - float(b_unit @ axis) * axis
     if np.linalg.norm(proj) < 1e-9:
         k = np.cross(p_old, axis)
-        proj = rotate_about(b_unit, k / np.linalg.norm(k), math.acos(float(np.clip(p_old @ axis, -1.0, 1.0))))
+        proj = rotate_about(b_unit, k / np.linalg.norm(k), angle_between(p_old, axis))
     return math.atan2(float(proj @ e3), float(proj @ e2)) % (2.0 * math.pi)
 
 
@@ -88,8 +94,9 @@ class FieldSynthesizer:
         if t_s < old.reference_time_s:
             raise ConfigError("t_s", t_s, f"a time >= the current command's reference time {old.reference_time_s!r}")
         p_old = np.asarray(old.axis)
-        # The old command's unit field at t_s (independent of its magnitude, which may be zero).
-        b_unit = RotatingField(old.axis, old.frequency_hz, 1.0, old.reference_time_s, old.phase_rad).sample(t_s)
+        # The old command's unit field at t_s (its magnitude may be zero, and the phase is all that matters).
+        unit_old = old if old.magnitude_t == 1.0 else dataclasses.replace(old, magnitude_t=1.0)
+        b_unit = unit_old.sample(t_s)
         if self.max_axis_rate_rad_s > 0.0:
             max_angle = self.max_axis_rate_rad_s * (t_s - old.reference_time_s)
             axis = turn_towards(p_old, target, max_angle, b_unit)

@@ -8,8 +8,11 @@ cell on the staircase of fluid cells. The viscous term uses the SDF to place the
 neighbour outside the fluid (Dirichlet u = 0 at fraction theta of the link), in the symmetric form of Gibou,
 Fedkiw, Cheng & Kang (J. Comput. Phys. 176, 2002), which is second-order accurate and keeps the matrix symmetric:
 the saddle-point system [[A, D^T], [D, 0]] is symmetric indefinite, the case MINRES is made for. The
-preconditioner is block diagonal: one smoothed-aggregation AMG V-cycle for the viscous block and 1/mu for the
-pressure (the Schur complement of Stokes is spectrally equivalent to the identity divided by mu).
+preconditioner is block diagonal: a classical (Ruge-Stuben) AMG V-cycle for the viscous block, and for the
+pressure the scaled least-squares commutator of Elman, Howle, Shadid, Shuttleworth & Tuminaro (SIAM J. Sci.
+Comput. 27, 2006) with smoothed-aggregation AMG for its pressure Laplacian. The usual choice, identity / mu,
+is spectrally equivalent to the Schur complement only for compact domains: in long thin vessels the pressure
+modes along a vessel see the Poiseuille resistance 8 mu / R^2 and MINRES needed 10-30 times more iterations.
 
 The network is periodic with its inlet and outlet joined through the seam in x, so no inflow boundary is needed:
 a uniform body force along x drives the flow (it equals a pressure jump across the seam) and, Stokes being
@@ -47,7 +50,7 @@ class StokesConfig:
     """mu, simulation units; velocity is normalised, so mu only scales pressure and body force."""
     inlet_profile: str = "mean"
     """Normalise the inlet velocity to unit "mean" (the paper's U_in = 1) or unit "max"."""
-    rtol: float = 1e-7
+    rtol: float = 1e-8
     """MINRES stopping tolerance on the preconditioned residual, relative to the right-hand side."""
     maxiter: int = 1000
     """MINRES iteration cap; reaching it without meeting rtol is a FlowError."""
@@ -174,7 +177,7 @@ def solve_stokes(grid: Grid, sdf: np.ndarray, inlet: np.ndarray, config: StokesC
     if not grid.periodic[0]:
         raise FlowError("the flow is driven through the periodic seam in x, but the grid is not periodic in x")
     t_start = time.perf_counter()
-    h, mu = grid.spacing, cfg.viscosity
+    h = grid.spacing
     phi = np.asarray(sdf, dtype=np.float64)
     fluid = connected_fluid(grid, phi < 0, inlet)
     n_p = int(fluid.sum())
@@ -182,6 +185,105 @@ def solve_stokes(grid: Grid, sdf: np.ndarray, inlet: np.ndarray, config: StokesC
     bar = _Progress(progress)
     bar.stage("assemble")
 
+    A, D, unknown = assemble(grid, phi, fluid, cfg)
+    n_u = A.shape[0]
+    K = sp.bmat([[A, D.T], [D, None]], format="csr")
+    rhs = np.zeros(n_u + n_p)
+    rhs[: int(unknown[0].sum())] = 1.0  # body force (1, 0, 0) on the x faces, which are numbered first
+    t_assemble = time.perf_counter() - t_start
+
+    bar.stage("multigrid setup")
+    t0 = time.perf_counter()
+    amg_a = pyamg.ruge_stuben_solver(A, max_coarse=500).aspreconditioner(cycle="V")
+    q_inv = 1.0 / A.diagonal()
+    Ls = (D @ sp.diags(q_inv) @ D.T).tocsr()  # pressure Laplacian weighted by diag(A)^-1
+    # Ls is singular (constant pressure); a shift far below its smallest useful eigenvalue keeps the AMG
+    # hierarchy positive definite, which MINRES and the projection's CG both require.
+    Ls = (Ls + sp.identity(n_p, format="csr") * (1e-10 * Ls.diagonal().mean())).tocsr()
+    amg_l = pyamg.smoothed_aggregation_solver(Ls, symmetry="symmetric", max_coarse=500)
+    amg_ls = amg_l.aspreconditioner(cycle="V")
+
+    def schur_inv(r: np.ndarray) -> np.ndarray:
+        """Scaled least-squares commutator: S^-1 ~ Ls^-1 (D Q^-1 A Q^-1 D^T) Ls^-1, Q = diag(A)."""
+        y = amg_ls.matvec(r)
+        return amg_ls.matvec(D @ (q_inv * (A @ (q_inv * (D.T @ y)))))
+
+    M = LinearOperator(K.shape, matvec=lambda r: np.concatenate([amg_a.matvec(r[:n_u]), schur_inv(r[n_u:])]),
+                       dtype=np.float64)
+    t_setup = time.perf_counter() - t0
+
+    bar.stage("MINRES")
+    t0 = time.perf_counter()
+    iters = [0]
+
+    def count(_x: np.ndarray) -> None:
+        iters[0] += 1
+        bar.tick()
+
+    x, code = minres(K, rhs, M=M, rtol=cfg.rtol, maxiter=cfg.maxiter, callback=count)
+    if code != 0 or not np.all(np.isfinite(x)):
+        raise FlowError(f"MINRES did not converge to rtol={cfg.rtol:g} in {iters[0]} iterations (code {code}); "
+                        "raise maxiter or rtol")
+    t_minres = time.perf_counter() - t0
+    residual = float(np.linalg.norm(K @ x - rhs) / np.linalg.norm(rhs))
+    vel, p = x[:n_u], x[n_u:]
+
+    bar.stage("projection")
+    t0 = time.perf_counter()
+    # Weighted projection u <- u - Q^-1 D^T Ls^-1 D u makes D u = 0 to solver precision (reuses Ls's AMG).
+    corr = amg_l.solve(D @ vel, tol=1e-12, accel="cg", maxiter=500)
+    vel = vel - q_inv * (D.T @ corr)
+    t_project = time.perf_counter() - t0
+    momentum_residual = float(np.linalg.norm(A @ vel + D.T @ p - rhs[:n_u]) / np.linalg.norm(rhs[:n_u]))
+
+    faces = []
+    offset = 0
+    for a in range(3):
+        f = np.zeros(grid.shape)
+        f[unknown[a]] = vel[offset: offset + int(unknown[a].sum())]
+        offset += int(unknown[a].sum())
+        faces.append(f)
+    pressure = np.zeros(grid.shape)
+    pressure[fluid] = p - p.mean()
+    sol = StokesSolution(grid, tuple(faces), pressure, fluid, np.array([1.0, 0.0, 0.0]))
+
+    inlet_stats = _inlet_section(sol, unknown[0], inlet)
+    scale = 1.0
+    if normalise:
+        ref = inlet_stats["mean"] if cfg.inlet_profile == "mean" else inlet_stats["max"]
+        if not ref > 0:
+            raise FlowError(f"the inlet sees no inflow along +x (inlet {cfg.inlet_profile} velocity {ref:.3g}): "
+                            "the inlet must be upstream (low x) of the outlet, joined through the seam in x")
+        scale = 1.0 / ref
+        sol.faces = tuple(f * scale for f in faces)
+        sol.pressure = pressure * scale
+        sol.body_force = sol.body_force * scale
+    _fill_outside(sol.pressure, fluid)
+
+    speed = np.linalg.norm(sol.cell_velocity(), axis=-1)
+    flux = sol.flux_through_planes(0)
+    sol.info = {
+        "method": "MAC finite volumes; MINRES, AMG + scaled LSC block preconditioner; divergence projection",
+        "fluid_cells": n_p, "velocity_unknowns": n_u, "minres_iterations": iters[0],
+        "minres_relative_residual": residual, "momentum_relative_residual": momentum_residual,
+        "divergence_max_over_speed_max": float(np.abs(sol.divergence()).max() * h / speed.max()),
+        "flux_spread_over_x_planes": float((flux.max() - flux.min()) / abs(flux.mean())),
+        "flux": float(flux.mean()), "max_speed": float(speed.max()),
+        "inlet_mean": inlet_stats["mean"] * scale, "inlet_max": inlet_stats["max"] * scale,
+        "inlet_faces": inlet_stats["faces"], "scale": scale, "fluid_cells_dropped": int((phi < 0).sum() - n_p),
+        "seconds": {"assemble": t_assemble, "amg_setup": t_setup, "minres": t_minres, "projection": t_project,
+                    "total": time.perf_counter() - t_start},
+    }
+    bar.close()
+    return sol
+
+
+def assemble(grid: Grid, phi: np.ndarray, fluid: np.ndarray, cfg: StokesConfig) -> tuple[
+        sp.csr_matrix, sp.csr_matrix, list[np.ndarray]]:
+    """The viscous matrix A (SPD, velocity faces), the negative divergence D (fluid cells x faces) and,
+    per axis, the mask of faces that are unknowns; faces are numbered x first, then y, then z."""
+    h, mu = grid.spacing, cfg.viscosity
+    n_p = int(fluid.sum())
     pidx = np.full(grid.shape, -1, dtype=np.int64)
     pidx[fluid] = np.arange(n_p)
     unknown, fidx, n_u = [], [], 0
@@ -229,85 +331,7 @@ def solve_stokes(grid: Grid, sdf: np.ndarray, inlet: np.ndarray, config: StokesC
         d_cols += [idx[u], idx[u]]
         d_vals += [np.full(int(u.sum()), 1.0 / h), np.full(int(u.sum()), -1.0 / h)]
     D = sp.csr_matrix((np.concatenate(d_vals), (np.concatenate(d_rows), np.concatenate(d_cols))), shape=(n_p, n_u))
-    K = sp.bmat([[A, D.T], [D, None]], format="csr")
-    rhs = np.zeros(n_u + n_p)
-    rhs[: int(unknown[0].sum())] = 1.0  # body force (1, 0, 0) on the x faces, which are numbered first
-    t_assemble = time.perf_counter() - t_start
-
-    bar.stage("multigrid setup")
-    t0 = time.perf_counter()
-    ml = pyamg.smoothed_aggregation_solver(A, symmetry="symmetric", max_coarse=500)
-    amg = ml.aspreconditioner(cycle="V")
-    M = LinearOperator(
-        K.shape, matvec=lambda r: np.concatenate([amg.matvec(r[:n_u]), r[n_u:] / mu]), dtype=np.float64)
-    t_setup = time.perf_counter() - t0
-
-    bar.stage("MINRES")
-    t0 = time.perf_counter()
-    iters = [0]
-
-    def count(_x: np.ndarray) -> None:
-        iters[0] += 1
-        bar.tick()
-
-    x, code = minres(K, rhs, M=M, rtol=cfg.rtol, maxiter=cfg.maxiter, callback=count)
-    if code != 0 or not np.all(np.isfinite(x)):
-        raise FlowError(f"MINRES did not converge to rtol={cfg.rtol:g} in {iters[0]} iterations (code {code}); "
-                        "raise maxiter or rtol")
-    t_minres = time.perf_counter() - t0
-    residual = float(np.linalg.norm(K @ x - rhs) / np.linalg.norm(rhs))
-    vel, p = x[:n_u], x[n_u:]
-
-    bar.stage("projection")
-    t0 = time.perf_counter()
-    div_before = D @ vel
-    L = (D @ D.T).tocsr()
-    ml_p = pyamg.smoothed_aggregation_solver(L, symmetry="symmetric", max_coarse=500)
-    corr = ml_p.solve(div_before, tol=1e-12, accel="cg", maxiter=200)
-    vel = vel - D.T @ corr
-    t_project = time.perf_counter() - t0
-    momentum_residual = float(np.linalg.norm(A @ vel + D.T @ p - rhs[:n_u]) / np.linalg.norm(rhs[:n_u]))
-
-    faces = []
-    offset = 0
-    for a in range(3):
-        f = np.zeros(grid.shape)
-        f[unknown[a]] = vel[offset: offset + int(unknown[a].sum())]
-        offset += int(unknown[a].sum())
-        faces.append(f)
-    pressure = np.zeros(grid.shape)
-    pressure[fluid] = p - p.mean()
-    sol = StokesSolution(grid, tuple(faces), pressure, fluid, np.array([1.0, 0.0, 0.0]))
-
-    inlet_stats = _inlet_section(sol, unknown[0], inlet)
-    scale = 1.0
-    if normalise:
-        ref = inlet_stats["mean"] if cfg.inlet_profile == "mean" else inlet_stats["max"]
-        if not ref > 0:
-            raise FlowError(f"the inlet sees no inflow along +x (inlet {cfg.inlet_profile} velocity {ref:.3g}): "
-                            "the inlet must be upstream (low x) of the outlet, joined through the seam in x")
-        scale = 1.0 / ref
-        sol.faces = tuple(f * scale for f in faces)
-        sol.pressure = pressure * scale
-        sol.body_force = sol.body_force * scale
-    _fill_outside(sol.pressure, fluid)
-
-    speed = np.linalg.norm(sol.cell_velocity(), axis=-1)
-    flux = sol.flux_through_planes(0)
-    sol.info = {
-        "method": "MAC finite volumes, MINRES + smoothed-aggregation AMG, divergence projection",
-        "fluid_cells": n_p, "velocity_unknowns": n_u, "minres_iterations": iters[0],
-        "minres_relative_residual": residual, "momentum_relative_residual": momentum_residual,
-        "divergence_max_over_speed_max": float(np.abs(sol.divergence()).max() * h / speed.max()),
-        "flux_spread_over_x_planes": float((flux.max() - flux.min()) / abs(flux.mean())),
-        "flux": float(flux.mean()), "max_speed": float(speed.max()),
-        "inlet_mean": inlet_stats["mean"] * scale, "inlet_max": inlet_stats["max"] * scale,
-        "inlet_faces": inlet_stats["faces"], "scale": scale, "fluid_cells_dropped": int((phi < 0).sum() - n_p),
-        "seconds": {"assemble": t_assemble, "amg_setup": t_setup, "minres": t_minres, "projection": t_project,
-                    "total": time.perf_counter() - t_start},
-    }
-    bar.close()
-    return sol
+    return A, D, unknown
 
 
 def _inlet_section(sol: StokesSolution, x_faces: np.ndarray, inlet: np.ndarray) -> dict:

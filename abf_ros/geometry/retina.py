@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from abf_ros.errors import ConfigError, check_range
+from abf_ros.geometry.ports import join_ports
 from abf_ros.geometry.tubes import Tubes, periodic_grid, sdf_on_grid
 from abf_ros.geometry.world import CapillaryFlow
 
@@ -193,10 +194,8 @@ def generate(spec: RetinaSpec) -> Network:
             tubes.append(Tubes.polyline(np.stack([capillaries[k][i], capillaries[k + 1][j]]),
                                         spec.capillary_radius))
     # The join: one cylinder from the outlet's tree root to the inlet's root, through the periodic seam in x.
-    join = Tubes(np.array([[Lx - x_root, y0, z0]]), np.array([[Lx + x_root, y0, z0]]), np.array([spec.port_radius]))
-    all_tubes = join
-    for t in tubes:
-        all_tubes = all_tubes + t
+    all_tubes = Tubes.concatenate([join_ports(np.array([x_root, y0, z0]), np.array([Lx - x_root, y0, z0]),
+                                              spec.port_radius, Lx), *tubes])
 
     # The default target: in the least-perfused vessel of the chosen generation (ties: the first drawn).
     candidates = [e for e in art_edges if e[0] == spec.target_generation]

@@ -52,9 +52,11 @@ class Tubes:
     def __len__(self) -> int:
         return len(self.radius)
 
-    def __add__(self, other: Tubes) -> Tubes:
-        return Tubes(np.vstack([self.a, other.a]), np.vstack([self.b, other.b]),
-                     np.concatenate([self.radius, other.radius]))
+    @classmethod
+    def concatenate(cls, parts: list[Tubes]) -> Tubes:
+        """The union of several tube sets."""
+        return cls(np.vstack([t.a for t in parts]), np.vstack([t.b for t in parts]),
+                   np.concatenate([t.radius for t in parts]))
 
     @classmethod
     def polyline(cls, points: np.ndarray, radius: float | np.ndarray) -> Tubes:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import struct
 import sys
 import time
 from functools import lru_cache
@@ -125,14 +126,15 @@ class McapRecorder:
         self._writer.add_metadata(name, {k: v if isinstance(v, str) else json.dumps(v) for k, v in data.items()})
 
     def add_channel(self, topic: str, type_name: str, qos_yaml: str = "") -> int:
-        short = type_name.replace("/msg/", "/")
-        if short not in self._schemas:
-            self._schemas[short] = self._writer.register_schema(
-                name=short, encoding="ros2msg", data=ros2msg_schema(short).encode())
+        pkg, _, name = type_name.replace("/msg/", "/").partition("/")
+        full = f"{pkg}/msg/{name}"  # rosbag2 names schemas by the full type, dependencies by pkg/Type
+        if full not in self._schemas:
+            self._schemas[full] = self._writer.register_schema(
+                name=full, encoding="ros2msg", data=ros2msg_schema(f"{pkg}/{name}").encode())
         if topic not in self._channels:
             meta = {"offered_qos_profiles": qos_yaml} if qos_yaml else {}
             self._channels[topic] = self._writer.register_channel(
-                topic=topic, message_encoding="cdr", schema_id=self._schemas[short], metadata=meta)
+                topic=topic, message_encoding="cdr", schema_id=self._schemas[full], metadata=meta)
             self._sequence[topic] = 0
             self.counts[topic] = 0
         return self._channels[topic]
@@ -170,3 +172,33 @@ def recording_path(directory: str | Path, world: str, policy: str, when: float |
         path = Path(directory) / f"{stamp}_{safe[0]}_{safe[1]}-{n}.mcap"
         n += 1
     return path
+
+
+def iter_recovered(path: str | Path):
+    """(schema, channel, message) records of a possibly cut file, up to its last complete chunk.
+
+    A run killed with SIGKILL has no summary section and may end inside a chunk; mcap's indexed reader refuses
+    such files, so this streams through the records and stops quietly at the cut.
+    """
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    with open(path, "rb") as f:
+        records = StreamReader(f, skip_magic=False, emit_chunks=False).records
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                return
+            except (McapError, EOFError, ValueError, struct.error):
+                return  # the cut: everything before it has been yielded
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message) and record.channel_id in channels:
+                channel = channels[record.channel_id]
+                yield schemas.get(channel.schema_id), channel, record

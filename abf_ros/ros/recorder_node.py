@@ -48,9 +48,13 @@ def stamp_ns(cdr: bytes) -> int:
 
 
 def qos_yaml(topic: contract.Topic) -> str:
+    """The offered QoS in rosbag2's channel-metadata YAML (zero durations mean the defaults)."""
     q = profile(topic.qos)
+    zero = "\n    sec: 0\n    nsec: 0"
     return (f"- history: {int(q.history)}\n  depth: {q.depth}\n  reliability: {int(q.reliability)}\n"
-            f"  durability: {int(q.durability)}\n")
+            f"  durability: {int(q.durability)}\n  deadline:{zero}\n  lifespan:{zero}\n"
+            f"  liveliness: {int(q.liveliness)}\n  liveliness_lease_duration:{zero}\n"
+            f"  avoid_ros_namespace_conventions: false\n")
 
 
 class RecorderNode(Node):

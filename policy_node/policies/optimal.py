@@ -55,8 +55,8 @@ def sample_reached(time: wp.array3d(dtype=float), x: wp.vec3, lower: wp.vec3, h:
     requiring all corners reached stalls the front where it meets walls at an angle.
     """
     i0, f = _cell(x, lower, h, shape, periodic)
-    acc = float(0.0)
-    wsum = float(0.0)
+    acc = wp.float32(0.0)
+    wsum = wp.float32(0.0)
     for c in range(8):
         cx = c & 1
         cy = (c >> 1) & 1
@@ -109,8 +109,8 @@ def integrate_travel_time(
         hi_i = idx
         lo_i[a] = idx[a] - 1
         hi_i[a] = idx[a] + 1
-        ok_lo = int(1)
-        ok_hi = int(1)
+        ok_lo = wp.int32(1)
+        ok_hi = wp.int32(1)
         if periodic[a] != 0:
             lo_i[a] = (lo_i[a] + shape[a]) % shape[a]
             hi_i[a] = hi_i[a] % shape[a]
@@ -160,7 +160,7 @@ def integrate_travel_time(
                     best_p = p
                 continue
         foot = wrap_position(x + tau * v, lower, length, periodic)
-        inside = int(1)
+        inside = wp.int32(1)
         for a in range(3):
             if periodic[a] == 0 and (foot[a] < lower[a] or foot[a] > lower[a] + length[a]):
                 inside = 0

@@ -29,7 +29,7 @@ from abf_ros.geometry.world import CapillaryFlow
 from policy_node.rl.config import VRacerConfig, field_docs
 from policy_node.rl.policy import save_policy, world_identity
 from policy_node.rl.vracer import CONTINUES, TERMINAL, TRUNCATED, VRacer
-from sim_node.worlds.sde import SDEParams, SDEWorld, walker_seeds
+from sim_node.worlds.sde import SDEParams, SDEWorld
 
 EVAL_ID_OFFSET = 1 << 40
 """Evaluation episodes draw SDE noise from walker ids at and above this; training episodes use ids below it."""
@@ -59,30 +59,6 @@ class StartSampler:
 
     def __call__(self, n: int) -> np.ndarray:
         return np.broadcast_to(self.flow.inlet, (n, 3)).copy()
-
-
-# -- the SDE engine's per-walker state ----------------------------------------------------------------------
-# SDEWorld draws walker k's noise from (seed, walker id k, step), and a reset starts the step count at 0, so a
-# walker would replay the same noise in every episode. Each training episode therefore gets its own id (its
-# global episode number), and a checkpoint stores and restores the walkers' positions, steps and seeds. Both
-# reach into SDEWorld's arrays; SDEWorld has no public call for either yet.
-def reseed_walkers(world: SDEWorld, mask: np.ndarray, episode_ids: np.ndarray) -> None:
-    seeds = world._seeds.numpy()
-    seeds[mask] = walker_seeds(world.seed, episode_ids[mask])
-    world._seeds.assign(seeds)
-
-
-def world_state(world: SDEWorld) -> dict:
-    return {"x": world._x.numpy().copy(), "step": world._step.numpy().copy(), "seeds": world._seeds.numpy().copy(),
-            "done": world._done.copy(), "dist": np.asarray(world._dist).copy()}
-
-
-def restore_world_state(world: SDEWorld, d: dict) -> None:
-    world._x.assign(d["x"])
-    world._step.assign(d["step"])
-    world._seeds.assign(d["seeds"])
-    world._done[...] = d["done"]
-    world._dist = d["dist"].copy()
 
 
 def evaluate(act, flow: CapillaryFlow, params: SDEParams, walkers: int, seed: int,
@@ -118,9 +94,11 @@ class Trainer:
         g = self.flow.grid
         self.agent = VRacer(config, g.lower + 0.5 * g.lengths, 0.5 * g.lengths)
         self.starts = StartSampler(self.flow, self.params, config.seed)
+        # SDEWorld draws a walker's noise from (seed, walker id, step): one id per episode (its global number)
+        # gives every episode fresh noise.
         self.episode_ids = np.arange(n, dtype=np.int64)
         self.next_episode = n
-        reseed_walkers(self.world, np.ones(n, bool), self.episode_ids)
+        self.world.reseed(self.episode_ids)
         self.x = self.world.reset(self.starts(n))
         self.ep_return = np.zeros(n)
         self.experiences = 0
@@ -150,7 +128,7 @@ class Trainer:
             k = int(done.sum())
             self.episode_ids[done] = self.next_episode + np.arange(k)
             self.next_episode += k
-            reseed_walkers(self.world, done, self.episode_ids)
+            self.world.reseed(self.episode_ids, mask=done)
             x0 = res.position.copy()
             x0[done] = self.starts(k)
             self.world.reset(x0, mask=done)
@@ -192,7 +170,7 @@ class Trainer:
 
     def state_dict(self) -> dict:
         return {"config": self.config.to_dict(), "agent": self.agent.state_dict(),
-                "world": world_state(self.world), "x": self.x, "ep_return": self.ep_return,
+                "world": self.world.state(), "x": self.x, "ep_return": self.ep_return,
                 "episode_ids": self.episode_ids, "next_episode": self.next_episode,
                 "experiences": self.experiences, "owed_updates": self.owed_updates, "since_sweep": self.since_sweep,
                 "episodes": self.episodes, "recent_success": list(self.recent_success),
@@ -201,7 +179,7 @@ class Trainer:
 
     def load_state_dict(self, d: dict) -> None:
         self.agent.load_state_dict(d["agent"])
-        restore_world_state(self.world, d["world"])
+        self.world.load_state(d["world"])
         self.x, self.ep_return = d["x"], d["ep_return"]
         self.episode_ids, self.next_episode = d["episode_ids"], int(d["next_episode"])
         self.experiences, self.owed_updates = int(d["experiences"]), float(d["owed_updates"])

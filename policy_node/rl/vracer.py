@@ -96,11 +96,12 @@ class ReplayMemory:
     Arrays (R = replay_size // walkers rows, W walkers), float32:
       state (R, W, 3), action (R, W, 3), reward (R, W) in learning units, behaviour_mean/sigma (R, W, 3),
       ending (R, W) int8 (CONTINUES / TERMINAL / TRUNCATED), final_state (R, W, 3) (s_T where TRUNCATED),
-      value, rho, v_tbc, q_ret (R, W): the latest V(s_t), rho_t and their Retrace targets.
+      value, rho, v_tbc, q_ret (R, W): the latest V(s_t), rho_t and their Retrace targets,
+      far (R, W) bool: whether rho_t was outside ReF-ER's trust region, with far_count its sum.
     """
 
     ARRAYS = ("state", "action", "reward", "behaviour_mean", "behaviour_sigma", "ending", "final_state",
-              "value", "rho", "v_tbc", "q_ret")
+              "value", "rho", "v_tbc", "q_ret", "far")
 
     def __init__(self, capacity: int, walkers: int) -> None:
         self.walkers = int(walkers)
@@ -117,6 +118,8 @@ class ReplayMemory:
         self.rho = np.ones((r, w), np.float32)
         self.v_tbc = np.zeros((r, w), np.float32)
         self.q_ret = np.zeros((r, w), np.float32)
+        self.far = np.zeros((r, w), bool)
+        self.far_count = 0
         self.head = 0
         """Next row to write (the oldest row once full)."""
         self.filled = 0
@@ -134,9 +137,21 @@ class ReplayMemory:
         self.behaviour_mean[h], self.behaviour_sigma[h] = behaviour_mean, behaviour_sigma
         self.ending[h], self.final_state[h], self.value[h] = ending, final_state, value
         self.rho[h] = 1.0  # the behaviour policy is the current one when it acts
+        self.far_count -= int(self.far[h].sum())
+        self.far[h] = False
         self.v_tbc[h] = self.q_ret[h] = value
         self.head = (h + 1) % self.rows
         self.filled = min(self.filled + 1, self.rows)
+
+    def count_far(self, c_max: float) -> None:
+        """Recount the far-policy experiences from the cached rho (after c_max changed, or to check)."""
+        stored = self.rho[: self.filled]
+        self.far[: self.filled] = ~near_policy(stored, c_max)
+        self.far_count = int(self.far[: self.filled].sum())
+
+    @property
+    def far_fraction(self) -> float:
+        return self.far_count / max(self.size, 1)
 
     def chronological_rows(self) -> np.ndarray:
         """Row indices from oldest to newest."""
@@ -150,14 +165,15 @@ class ReplayMemory:
         return a.reshape(self.rows * self.walkers, *a.shape[2:])
 
     def state_dict(self) -> dict:
-        return {"head": self.head, "filled": self.filled, **{k: getattr(self, k).copy() for k in self.ARRAYS}}
+        return {"head": self.head, "filled": self.filled, "far_count": self.far_count,
+                **{k: getattr(self, k).copy() for k in self.ARRAYS}}
 
     def load_state_dict(self, d: dict) -> None:
         for k in self.ARRAYS:
             if d[k].shape != getattr(self, k).shape:
                 raise ValueError(f"replay array {k} has shape {d[k].shape}, expected {getattr(self, k).shape}")
             getattr(self, k)[...] = d[k]
-        self.head, self.filled = int(d["head"]), int(d["filled"])
+        self.head, self.filled, self.far_count = int(d["head"]), int(d["filled"]), int(d["far_count"])
 
 
 # -- the learner -----------------------------------------------------------------------------------------------
@@ -168,15 +184,19 @@ class VRacer:
         self.config = config
         torch.manual_seed(config.seed)
         self.net = PolicyValueNet(centre, half_length, config.hidden, config.initial_sigma)
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate)
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate, fused=True)
         self.memory = ReplayMemory(config.replay_size, config.num_walkers)
         self.rng = np.random.default_rng([config.seed, 1])
         self.beta = float(config.beta)
         self.updates = 0
-        self.far_fraction = 0.0
         self._last: dict[str, torch.Tensor] = {}
         # Torch views of the replay arrays: mini-batches gather and scatter without copies of the whole memory.
         self._t = {k: torch.from_numpy(self.memory.flat(k)) for k in ReplayMemory.ARRAYS}
+
+    @property
+    def far_fraction(self) -> float:
+        """Fraction of the replay memory that is far-policy (by each experience's latest rho)."""
+        return self.memory.far_fraction
 
     @property
     def c_max(self) -> float:
@@ -211,6 +231,7 @@ class VRacer:
         v_tbc, q_ret = retrace(m.reward[rows], m.value[rows], m.rho[rows], ending, truncated_value,
                                self.values(current_state), self.config.gamma)
         m.v_tbc[rows], m.q_ret[rows] = v_tbc, q_ret
+        m.count_far(self.c_max)
 
     def update(self) -> None:
         """One mini-batch gradient step of V-RACER with ReF-ER, then the beta update."""
@@ -222,7 +243,7 @@ class VRacer:
 
         value, mean, sigma = self.net(s)
         log_pi = gaussian_log_prob(a, mean, sigma)
-        rho = torch.exp(log_pi.detach() - gaussian_log_prob(a, mu_b, sigma_b))
+        rho = importance_weight(a, mean.detach(), sigma.detach(), mu_b, sigma_b)
         near = near_policy(rho, self.c_max).float()
         advantage = q_ret - value.detach()
 
@@ -237,11 +258,15 @@ class VRacer:
         loss.backward()
         self.optimizer.step()
 
-        # What this mini-batch learnt about its samples feeds the next Retrace sweep and the far-policy count.
+        # What this mini-batch learnt about its samples feeds the next Retrace sweep and the far-policy count
+        # (counted over distinct samples: a mini-batch may draw one experience twice).
         t["value"][idx] = value.detach()
         t["rho"][idx] = rho
-        stored = t["rho"][: self.memory.size]
-        self.far_fraction = 1.0 - near_policy(stored, self.c_max).float().mean().item()
+        distinct = torch.unique(idx)
+        far = t["far"]
+        self.memory.far_count -= int(far[distinct].sum())
+        far[idx] = near == 0
+        self.memory.far_count += int(far[distinct].sum())
         self.beta = updated_beta(self.beta, self.far_fraction, cfg.far_policy_tolerance, self.eta)
         self.updates += 1
         self._last = {"value_loss": value_loss.detach(), "policy_loss": policy_loss.detach(), "kl": kl.detach(),
@@ -253,12 +278,12 @@ class VRacer:
 
     def state_dict(self) -> dict:
         return {"net": self.net.state_dict(), "optimizer": self.optimizer.state_dict(), "beta": self.beta,
-                "updates": self.updates, "far_fraction": self.far_fraction, "rng": self.rng.bit_generator.state,
+                "updates": self.updates, "rng": self.rng.bit_generator.state,
                 "memory": self.memory.state_dict()}
 
     def load_state_dict(self, d: dict) -> None:
         self.net.load_state_dict(d["net"])
         self.optimizer.load_state_dict(d["optimizer"])
-        self.beta, self.updates, self.far_fraction = float(d["beta"]), int(d["updates"]), float(d["far_fraction"])
+        self.beta, self.updates = float(d["beta"]), int(d["updates"])
         self.rng.bit_generator.state = d["rng"]
         self.memory.load_state_dict(d["memory"])

@@ -6,14 +6,24 @@ u is the Stokes velocity of the capillary network (trilinear on its grid), U the
 swimming direction held for one control step dt, and xi white noise. We read D as the diffusion coefficient the
 paper calibrates (the slope of <|dx|^2> against 6t), so each Euler-Maruyama substep adds sqrt(2 D h) N(0, 1) per
 axis. A substep that ends outside the vessel (SDF >= 0) is undone, the paper's bounce-back. An episode ends when
-a walker comes within target_radius of the target (terminal) or when its time reaches t_max (truncated).
+a walker comes closer than target_radius to the target (terminal) or when its time reaches t_max (truncated).
 
-Every random number a walker draws is a function of (seed, walker index, step, substep) only, so walker k of a
-batch and a single walker with index k follow the same trajectory: the ROS sim node is this engine with N = 1.
+Every random number a walker draws is a function of (seed, walker id, step) only, so walker k of a batch and a
+single walker with id k follow the same trajectory: the ROS sim node is this engine with N = 1.
+
+Layout (Model/State split): ``SDEModel`` is the static part (grid, velocity and SDF packed into one vec4 field so
+a substep gathers its 8 trilinear corners once), shared by every world on the same flow and device; the walkers'
+state arrays live on the device and one kernel, ``integrate_sde``, advances them by a control step and writes the
+reward, the terminal and truncation flags. On the CPU, Warp runs a kernel on one thread, so a large batch is cut
+into ``threads`` contiguous chunks launched concurrently (the launch releases the GIL); each walker's arithmetic
+is the same whatever the chunking, so results do not depend on it.
 """
 
 from __future__ import annotations
 
+import os
+import weakref
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +33,9 @@ from abf_ros.errors import ConfigError, check_range
 from abf_ros.geometry.world import CapillaryFlow
 
 wp.config.quiet = True
+
+#: Below this many walkers per thread, splitting a CPU launch costs more than it saves.
+MIN_WALKERS_PER_THREAD = 512
 
 
 @dataclass(frozen=True)
@@ -38,7 +51,8 @@ class SDEParams:
     substeps: int = 10
     """Euler-Maruyama substeps per control step."""
     target_radius: float = 5.0
-    """delta: an episode succeeds once the walker is this close to the target (paper: 5)."""
+    """delta: an episode succeeds once the walker is closer than this to the target (paper: 5). Zero: never (a
+    release from the target, as the start sampler does)."""
     t_max: float = 500.0
     """T_max: episode time limit (paper: 500)."""
     time_penalty: float = 1.0
@@ -50,7 +64,7 @@ class SDEParams:
         check_range("dt", self.dt, 0.0, 1e3, lo_open=True)
         if not isinstance(self.substeps, (int, np.integer)) or not 1 <= self.substeps <= 10_000:
             raise ConfigError("substeps", self.substeps, "an integer in [1, 10000]")
-        check_range("target_radius", self.target_radius, 0.0, 1e6, lo_open=True)
+        check_range("target_radius", self.target_radius, 0.0, 1e6)
         check_range("t_max", self.t_max, 0.0, 1e9, lo_open=True)
         check_range("time_penalty", self.time_penalty, 0.0, 1e6)
 
@@ -59,8 +73,9 @@ class SDEParams:
         return int(np.ceil(self.t_max / self.dt - 1e-9))
 
 
+# -- grid sampling (shared with the DPD walls and the travel-time solver) ---------------------------------------
 @wp.func
-def _wrap_index(i: int, n: int, periodic: int) -> int:
+def wrap_index(i: int, n: int, periodic: int) -> int:
     if periodic != 0:
         r = i % n
         if r < 0:
@@ -70,7 +85,7 @@ def _wrap_index(i: int, n: int, periodic: int) -> int:
 
 
 @wp.func
-def _cell(x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i, periodic: wp.vec3i):
+def cell_stencil(x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i, periodic: wp.vec3i):
     """Lower corner index and fractional offsets of the trilinear stencil around x."""
     s = (x - lower) / h
     i0 = wp.vec3i(0, 0, 0)
@@ -88,38 +103,49 @@ def _cell(x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i, periodic: wp.ve
 
 
 @wp.func
+def corner_weight(c: int, f: wp.vec3) -> float:
+    """Trilinear weight of stencil corner c (bits: x, y, z) at fractional offsets f."""
+    return wp.where((c & 1) == 1, f[0], 1.0 - f[0]) * wp.where(((c >> 1) & 1) == 1, f[1], 1.0 - f[1]) * \
+        wp.where(((c >> 2) & 1) == 1, f[2], 1.0 - f[2])
+
+
+@wp.func
+def corner_index(c: int, i0: wp.vec3i, shape: wp.vec3i, periodic: wp.vec3i) -> wp.vec3i:
+    return wp.vec3i(wrap_index(i0[0] + (c & 1), shape[0], periodic[0]),
+                    wrap_index(i0[1] + ((c >> 1) & 1), shape[1], periodic[1]),
+                    wrap_index(i0[2] + ((c >> 2) & 1), shape[2], periodic[2]))
+
+
+@wp.func
 def sample_scalar(field: wp.array3d(dtype=float), x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i,
                   periodic: wp.vec3i) -> float:
-    i0, f = _cell(x, lower, h, shape, periodic)
-    acc = float(0.0)
+    i0, f = cell_stencil(x, lower, h, shape, periodic)
+    acc = wp.float32(0.0)
     for c in range(8):
-        cx = c & 1
-        cy = (c >> 1) & 1
-        cz = (c >> 2) & 1
-        w = wp.where(cx == 1, f[0], 1.0 - f[0]) * wp.where(cy == 1, f[1], 1.0 - f[1]) * \
-            wp.where(cz == 1, f[2], 1.0 - f[2])
-        ix = _wrap_index(i0[0] + cx, shape[0], periodic[0])
-        iy = _wrap_index(i0[1] + cy, shape[1], periodic[1])
-        iz = _wrap_index(i0[2] + cz, shape[2], periodic[2])
-        acc += w * field[ix, iy, iz]
+        j = corner_index(c, i0, shape, periodic)
+        acc += corner_weight(c, f) * field[j[0], j[1], j[2]]
     return acc
 
 
 @wp.func
 def sample_vec3(field: wp.array3d(dtype=wp.vec3), x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i,
                 periodic: wp.vec3i) -> wp.vec3:
-    i0, f = _cell(x, lower, h, shape, periodic)
+    i0, f = cell_stencil(x, lower, h, shape, periodic)
     acc = wp.vec3(0.0, 0.0, 0.0)
     for c in range(8):
-        cx = c & 1
-        cy = (c >> 1) & 1
-        cz = (c >> 2) & 1
-        w = wp.where(cx == 1, f[0], 1.0 - f[0]) * wp.where(cy == 1, f[1], 1.0 - f[1]) * \
-            wp.where(cz == 1, f[2], 1.0 - f[2])
-        ix = _wrap_index(i0[0] + cx, shape[0], periodic[0])
-        iy = _wrap_index(i0[1] + cy, shape[1], periodic[1])
-        iz = _wrap_index(i0[2] + cz, shape[2], periodic[2])
-        acc += w * field[ix, iy, iz]
+        j = corner_index(c, i0, shape, periodic)
+        acc += corner_weight(c, f) * field[j[0], j[1], j[2]]
+    return acc
+
+
+@wp.func
+def sample_vec4(field: wp.array3d(dtype=wp.vec4), x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i,
+                periodic: wp.vec3i) -> wp.vec4:
+    i0, f = cell_stencil(x, lower, h, shape, periodic)
+    acc = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    for c in range(8):
+        j = corner_index(c, i0, shape, periodic)
+        acc += corner_weight(c, f) * field[j[0], j[1], j[2]]
     return acc
 
 
@@ -145,17 +171,29 @@ def offset_to(x: wp.vec3, target: wp.vec3, length: wp.vec3, periodic: wp.vec3i) 
     return d
 
 
+# -- the SDE ------------------------------------------------------------------------------------------------
+@wp.func
+def box_muller(u1: float, u2: float) -> wp.vec2:
+    """Two independent N(0, 1) from two uniforms on [0, 1) (wp.randn keeps only one of them)."""
+    r = wp.sqrt(-2.0 * wp.log(u1 + 5.96e-8))
+    phi = 6.2831853 * u2
+    return wp.vec2(r * wp.cos(phi), r * wp.sin(phi))
+
+
 @wp.kernel
 def integrate_sde(
+    offset: int,
     x: wp.array(dtype=wp.vec3),
     direction: wp.array(dtype=wp.vec3),
     swim_speed: wp.array(dtype=float),
-    active: wp.array(dtype=wp.int32),
     walker_seed: wp.array(dtype=wp.int32),
     step: wp.array(dtype=wp.int32),
+    done: wp.array(dtype=wp.int32),
+    distance: wp.array(dtype=float),
+    reward: wp.array(dtype=float),
     reached: wp.array(dtype=wp.int32),
-    sdf: wp.array3d(dtype=float),
-    velocity: wp.array3d(dtype=wp.vec3),
+    truncated: wp.array(dtype=wp.int32),
+    field: wp.array3d(dtype=wp.vec4),
     lower: wp.vec3,
     length: wp.vec3,
     h: float,
@@ -166,39 +204,119 @@ def integrate_sde(
     dt_sub: float,
     substeps: int,
     noise_amp: float,
+    max_steps: int,
+    step_penalty: float,
 ):
-    """Advance each active walker by one control step of ``substeps`` Euler-Maruyama substeps."""
-    i = wp.tid()
-    if active[i] == 0:
+    """Advance each walker that is not done by one control step of ``substeps`` Euler-Maruyama substeps.
+
+    ``field`` packs (u_x, u_y, u_z, sdf); ``step_penalty`` is C dt. Done walkers get zero reward and no flags.
+    """
+    i = wp.tid() + offset
+    if done[i] != 0:
+        reward[i] = 0.0
+        reached[i] = 0
+        truncated[i] = 0
         return
-    state = wp.rand_init(walker_seed[i], step[i] * substeps * 3)
+    state = wp.rand_init(walker_seed[i], step[i])
+    p = direction[i]
+    pn = wp.length(p)
+    drive = wp.vec3(0.0, 0.0, 0.0)
+    if pn > 0.0:  # zero (or NaN) means "do not swim"
+        drive = (swim_speed[i] / pn) * p
     xi = x[i]
-    drive = swim_speed[i] * direction[i]
-    hit = int(0)
-    for _s in range(substeps):
-        noise = wp.vec3(wp.randn(state), wp.randn(state), wp.randn(state))
+    here = sample_vec4(field, xi, lower, h, shape, periodic)
+    r2 = target_radius * target_radius
+    hit = wp.int32(0)
+    spare = wp.float32(0.0)
+    for s in range(substeps):
+        # Three normals per substep from 1.5 Box-Muller pairs: the odd substep keeps the pair's second half.
+        # (The RNG state advances only in the kernel body: a wp.func would get a copy of it.)
+        g = box_muller(wp.randf(state), wp.randf(state))
+        noise = wp.vec3(g[0], g[1], spare)
+        if s % 2 == 0:
+            g2 = box_muller(wp.randf(state), wp.randf(state))
+            noise = wp.vec3(g[0], g[1], g2[0])
+            spare = g2[1]
         if hit == 0:
-            u = sample_vec3(velocity, xi, lower, h, shape, periodic)
+            u = wp.vec3(here[0], here[1], here[2])
             cand = wrap_position(xi + (u + drive) * dt_sub + noise_amp * noise, lower, length, periodic)
-            if sample_scalar(sdf, cand, lower, h, shape, periodic) < 0.0:
+            there = sample_vec4(field, cand, lower, h, shape, periodic)
+            if there[3] < 0.0:  # still inside the vessel; otherwise bounce back (stay)
                 xi = cand
-            if wp.length(offset_to(xi, target, length, periodic)) <= target_radius:
+                here = there
+            d = offset_to(xi, target, length, periodic)
+            if wp.dot(d, d) < r2:
                 hit = 1
     x[i] = xi
-    step[i] = step[i] + 1
+    n = step[i] + 1
+    step[i] = n
+    dist = wp.length(offset_to(xi, target, length, periodic))
+    reward[i] = -step_penalty + distance[i] - dist
+    distance[i] = dist
     reached[i] = hit
+    trunc = wp.where(hit == 0 and n >= max_steps, 1, 0)
+    truncated[i] = trunc
+    done[i] = wp.where(hit != 0 or trunc != 0, 1, 0)
+
+
+@wp.kernel
+def integrate_reset(
+    x0: wp.array(dtype=wp.vec3),
+    mask: wp.array(dtype=wp.int32),
+    x: wp.array(dtype=wp.vec3),
+    step: wp.array(dtype=wp.int32),
+    done: wp.array(dtype=wp.int32),
+    distance: wp.array(dtype=float),
+    length: wp.vec3,
+    periodic: wp.vec3i,
+    target: wp.vec3,
+):
+    i = wp.tid()
+    if mask[i] != 0:
+        x[i] = x0[i]
+        step[i] = 0
+        done[i] = 0
+        distance[i] = wp.length(offset_to(x0[i], target, length, periodic))
 
 
 def walker_seeds(seed: int, walker_ids: np.ndarray) -> np.ndarray:
     """Per-walker int32 RNG seeds that depend only on (seed, walker id) (a splitmix64 finaliser)."""
     mask = (1 << 64) - 1
     out = []
-    for wid in np.asarray(walker_ids, dtype=np.int64).tolist():
+    for wid in np.asarray(walker_ids, dtype=np.int64).reshape(-1).tolist():
         z = (int(seed) * 0x9E3779B97F4A7C15 + (wid + 1) * 0xBF58476D1CE4E5B9) & mask
         z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & mask
         z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & mask
         out.append((z ^ (z >> 31)) & 0x7FFFFFFF)
     return np.asarray(out, dtype=np.int32)
+
+
+class SDEModel:
+    """The static part of a world: the grid and the packed (u, sdf) field on one device."""
+
+    def __init__(self, flow: CapillaryFlow, device: wp.context.Device) -> None:
+        g = flow.grid
+        self.device = device
+        self.lower = wp.vec3(*g.lower)
+        self.length = wp.vec3(*g.lengths)
+        self.spacing = float(g.spacing)
+        self.shape = wp.vec3i(*g.shape)
+        self.periodic = wp.vec3i(*(int(p) for p in g.periodic))
+        packed = np.concatenate([flow.velocity, flow.sdf[..., None]], axis=-1).astype(np.float32)
+        self.field = wp.array(packed, dtype=wp.vec4, device=device)
+
+    _cache: dict[tuple[int, str], tuple[weakref.ref, SDEModel]] = {}
+
+    @classmethod
+    def of(cls, flow: CapillaryFlow, device: wp.context.Device) -> SDEModel:
+        """The model of ``flow`` on ``device``, built once: the ROS node makes a world per episode."""
+        key = (id(flow), str(device))
+        hit = cls._cache.get(key)
+        if hit is not None and hit[0]() is flow:
+            return hit[1]
+        model = cls(flow, device)
+        cls._cache[key] = (weakref.ref(flow, lambda _r, k=key: cls._cache.pop(k, None)), model)
+        return model
 
 
 @dataclass
@@ -217,11 +335,35 @@ class StepResult:
     """Episode time after this step."""
 
 
+@dataclass
+class DeviceStepResult:
+    """``step_device``'s answer: Warp arrays on the world's device, views of its state (valid until the next step).
+
+    ``wp.to_torch`` turns each into a torch tensor without a copy.
+    """
+
+    position: wp.array
+    """x_t, (N,) vec3 (float32)."""
+    reward: wp.array
+    """r_t, (N,) float32."""
+    reached: wp.array
+    """(N,) int32, 1 where terminal this step."""
+    truncated: wp.array
+    """(N,) int32, 1 where truncated this step."""
+    step: wp.array
+    """(N,) int32, control steps since the episode's start (time = step * dt)."""
+
+
 class SDEWorld:
-    """N walkers in one capillary flow; state lives on ``device`` ('cpu' or 'cuda:0')."""
+    """N walkers in one capillary flow; state lives on ``device`` ('cpu' or 'cuda:0').
+
+    ``threads`` (CPU only) splits each step's launch over that many threads; by default as many as this process
+    has CPUs, but no more than one per MIN_WALKERS_PER_THREAD walkers (so N = 1 stays one plain launch).
+    """
 
     def __init__(self, flow: CapillaryFlow, params: SDEParams | None = None, num_walkers: int = 1,
-                 seed: int = 0, device: str | None = None, walker_ids: np.ndarray | None = None) -> None:
+                 seed: int = 0, device: str | None = None, walker_ids: np.ndarray | None = None,
+                 threads: int | None = None) -> None:
         if not isinstance(num_walkers, (int, np.integer)) or num_walkers < 1:
             raise ConfigError("num_walkers", num_walkers, "an integer >= 1")
         self.flow = flow
@@ -229,27 +371,49 @@ class SDEWorld:
         self.n = int(num_walkers)
         self.seed = int(seed)
         self.device = wp.get_device(device)
-        g = flow.grid
-        self._lower = wp.vec3(*g.lower)
-        self._length = wp.vec3(*g.lengths)
-        self._shape = wp.vec3i(*g.shape)
-        self._periodic = wp.vec3i(*(int(p) for p in g.periodic))
-        self._target = wp.vec3(*flow.target)
-        self._sdf = wp.array(flow.sdf, dtype=float, device=self.device)
-        self._vel = wp.array(flow.velocity, dtype=wp.vec3, device=self.device)
+        self.model = SDEModel.of(flow, self.device)
         ids = np.arange(self.n) if walker_ids is None else np.asarray(walker_ids)
         if ids.shape != (self.n,):
             raise ConfigError("walker_ids", ids.shape, f"shape ({self.n},)")
-        self._seeds = wp.array(walker_seeds(self.seed, ids), dtype=wp.int32, device=self.device)
-        z = np.zeros(self.n, dtype=np.int32)
-        self._x = wp.zeros(self.n, dtype=wp.vec3, device=self.device)
-        self._p = wp.zeros(self.n, dtype=wp.vec3, device=self.device)
-        self._speed = wp.full(self.n, self.params.swim_speed, dtype=float, device=self.device)
-        self._active = wp.array(z, dtype=wp.int32, device=self.device)
-        self._step = wp.array(z, dtype=wp.int32, device=self.device)
-        self._reached = wp.array(z, dtype=wp.int32, device=self.device)
-        self._done = np.ones(self.n, dtype=bool)
-        self._dist = np.zeros(self.n)
+        dev = self.device
+        self._seeds = wp.array(walker_seeds(self.seed, ids), dtype=wp.int32, device=dev)
+        self._x = wp.zeros(self.n, dtype=wp.vec3, device=dev)
+        self._p = wp.zeros(self.n, dtype=wp.vec3, device=dev)
+        self._speed = wp.full(self.n, self.params.swim_speed, dtype=float, device=dev)
+        self._step = wp.zeros(self.n, dtype=wp.int32, device=dev)
+        self._done_flags = wp.ones(self.n, dtype=wp.int32, device=dev)
+        self._distance = wp.zeros(self.n, dtype=float, device=dev)
+        self._reward = wp.zeros(self.n, dtype=float, device=dev)
+        self._reached = wp.zeros(self.n, dtype=wp.int32, device=dev)
+        self._truncated = wp.zeros(self.n, dtype=wp.int32, device=dev)
+        self._x0 = wp.zeros(self.n, dtype=wp.vec3, device=dev)
+        self._mask = wp.zeros(self.n, dtype=wp.int32, device=dev)
+        if threads is None:
+            avail = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+            threads = max(1, min(avail, self.n // MIN_WALKERS_PER_THREAD))
+        if not isinstance(threads, (int, np.integer)) or threads < 1:
+            raise ConfigError("threads", threads, "an integer >= 1")
+        self.threads = int(threads) if dev.is_cpu else 1
+        self._launches = self._record_launches()
+        self._pool = ThreadPoolExecutor(self.threads - 1) if self.threads > 1 else None
+
+    def _record_launches(self) -> list:
+        m, prm = self.model, self.params
+        bounds = np.linspace(0, self.n, self.threads + 1).astype(int)
+        launches = []
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+            launches.append(wp.launch(integrate_sde, dim=int(b - a), device=self.device, record_cmd=True, inputs=[
+                int(a), self._x, self._p, self._speed, self._seeds, self._step, self._done_flags, self._distance,
+                self._reward, self._reached, self._truncated, m.field, m.lower, m.length, m.spacing, m.shape,
+                m.periodic, wp.vec3(*self.flow.target), float(prm.target_radius),
+                float(prm.dt / prm.substeps), int(prm.substeps),
+                float(np.sqrt(2.0 * prm.noise_D * prm.dt / prm.substeps)), int(prm.max_steps),
+                float(prm.time_penalty * prm.dt)]))
+        return launches
+
+    def __del__(self) -> None:
+        if getattr(self, "_pool", None) is not None:
+            self._pool.shutdown(wait=False)
 
     # -- queries -------------------------------------------------------------------------------------------
     @property
@@ -262,7 +426,7 @@ class SDEWorld:
 
     @property
     def done(self) -> np.ndarray:
-        return self._done.copy()
+        return self._done_flags.numpy() != 0
 
     def distance_to_target(self, x: np.ndarray) -> np.ndarray:
         d = np.asarray(x, dtype=float) - self.flow.target
@@ -275,7 +439,7 @@ class SDEWorld:
     # -- control -------------------------------------------------------------------------------------------
     def reset(self, x0: np.ndarray | None = None, mask: np.ndarray | None = None) -> np.ndarray:
         """Start new episodes at x0 (N, 3) (default: the inlet) for the walkers in mask (default: all)."""
-        mask = np.ones(self.n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        mask = np.ones(self.n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool).reshape(self.n)
         x0 = np.broadcast_to(self.flow.inlet if x0 is None else np.asarray(x0, dtype=float), (self.n, 3))
         if not np.all(np.isfinite(x0[mask])):
             raise ConfigError("x0", x0[mask][~np.all(np.isfinite(x0[mask]), axis=1)][0].tolist(), "finite")
@@ -283,41 +447,98 @@ class SDEWorld:
         if np.any(sdf0 >= 0):
             bad = x0[mask][np.argmax(sdf0 >= 0)]
             raise ConfigError("x0", bad.tolist(), "a position inside the vessels (sdf < 0)")
-        x = self._x.numpy()
-        x[mask] = x0[mask]
-        step = self._step.numpy()
-        step[mask] = 0
-        self._x.assign(x)
-        self._step.assign(step)
-        self._done[mask] = False
-        self._dist = self.distance_to_target(x)
-        return x.astype(float)
+        self._x0.assign(np.ascontiguousarray(x0, dtype=np.float32))
+        self._mask.assign(mask.astype(np.int32))
+        m = self.model
+        wp.launch(integrate_reset, dim=self.n, device=self.device, inputs=[
+            self._x0, self._mask, self._x, self._step, self._done_flags, self._distance, m.length, m.periodic,
+            wp.vec3(*self.flow.target)])
+        return self.position
+
+    def reseed(self, walker_ids: np.ndarray, mask: np.ndarray | None = None) -> None:
+        """Give the walkers in mask (default: all) new ids, hence new noise streams (e.g. one id per episode)."""
+        mask = np.ones(self.n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool).reshape(self.n)
+        ids = np.broadcast_to(np.asarray(walker_ids, dtype=np.int64), (self.n,))
+        seeds = self._seeds.numpy().copy()
+        seeds[mask] = walker_seeds(self.seed, ids[mask])
+        self._seeds.assign(seeds)
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Everything that evolves, as host arrays: with ``load_state`` a run resumes bit for bit."""
+        return {"x": self._x.numpy().copy(), "step": self._step.numpy().copy(), "seeds": self._seeds.numpy().copy(),
+                "done": self._done_flags.numpy().copy(), "distance": self._distance.numpy().copy(),
+                "swim_speed": self._speed.numpy().copy()}
+
+    def load_state(self, state: dict[str, np.ndarray]) -> None:
+        for key, arr, dtype in (("x", self._x, np.float32), ("step", self._step, np.int32),
+                                ("seeds", self._seeds, np.int32), ("done", self._done_flags, np.int32),
+                                ("distance", self._distance, np.float32), ("swim_speed", self._speed, np.float32)):
+            arr.assign(np.ascontiguousarray(state[key], dtype=dtype))
+
+    def _launch(self) -> None:
+        if self._pool is None:
+            for launch in self._launches:
+                launch.launch()
+            return
+        futures = [self._pool.submit(launch.launch) for launch in self._launches[1:]]
+        self._launches[0].launch()
+        for f in futures:
+            f.result()
+
+    def step_device(self, direction: wp.array | None = None,
+                    swim_speed: wp.array | None = None) -> DeviceStepResult:
+        """One control step without leaving the device: for trainers that keep their tensors there.
+
+        ``direction``: (N,) vec3 or (N, 3) float32 Warp array, or a torch tensor (through ``wp.from_torch``), on
+        the world's device; None repeats the last one. Zero or non-finite rows mean "do not swim".
+        """
+        if direction is not None:
+            wp.copy(self._p, self._as_vec3(direction))
+        if swim_speed is not None:
+            wp.copy(self._speed, self._as_float(swim_speed))
+        self._launch()
+        return DeviceStepResult(self._x, self._reward, self._reached, self._truncated, self._step)
 
     def step(self, direction: np.ndarray, swim_speed: np.ndarray | float | None = None) -> StepResult:
         """Hold ``direction`` (N, 3; normalised here, zero means no swimming) for one control step."""
-        p = np.asarray(direction, dtype=float).reshape(self.n, 3)
-        norm = np.linalg.norm(p, axis=1, keepdims=True)
-        p = np.where(norm > 0, p / np.where(norm > 0, norm, 1.0), 0.0)
+        p = np.asarray(direction, dtype=np.float32).reshape(self.n, 3)
         if not np.all(np.isfinite(p)):
             raise ConfigError("direction", p[~np.all(np.isfinite(p), axis=1)][0].tolist(), "finite components")
-        self._p.assign(p.astype(np.float32))
+        self._p.assign(p)
         if swim_speed is not None:
             self._speed.assign(np.broadcast_to(np.asarray(swim_speed, dtype=np.float32), (self.n,)).copy())
-        active = ~self._done
-        self._active.assign(active.astype(np.int32))
-        prm = self.params
-        wp.launch(integrate_sde, dim=self.n, device=self.device, inputs=[
-            self._x, self._p, self._speed, self._active, self._seeds, self._step, self._reached,
-            self._sdf, self._vel, self._lower, self._length, float(self.flow.grid.spacing), self._shape,
-            self._periodic, self._target, float(prm.target_radius), float(prm.dt / prm.substeps),
-            int(prm.substeps), float(np.sqrt(2.0 * prm.noise_D * prm.dt / prm.substeps))])
-        x = self._x.numpy().astype(float)
-        reached = (self._reached.numpy() != 0) & active
+        self._launch()
         steps = self._step.numpy()
-        truncated = active & ~reached & (steps >= prm.max_steps)
-        dist = self.distance_to_target(x)
-        reward = np.where(active, -prm.time_penalty * prm.dt + self._dist - dist, 0.0)
-        self._dist = dist
-        self._done |= reached | truncated
-        return StepResult(position=x, reward=reward, reached=reached, truncated=truncated,
-                          time=steps * prm.dt)
+        return StepResult(position=self._x.numpy().astype(float), reward=self._reward.numpy().astype(float),
+                          reached=self._reached.numpy() != 0, truncated=self._truncated.numpy() != 0,
+                          time=steps * self.params.dt)
+
+    def _as_vec3(self, a) -> wp.array:
+        if not isinstance(a, wp.array):  # a torch tensor (N, 3)
+            return wp.from_torch(a.detach().contiguous().float(), dtype=wp.vec3)
+        if a.dtype == wp.vec3 and a.shape == (self.n,):
+            return a
+        if a.dtype == wp.float32 and a.shape == (self.n, 3) and a.is_contiguous:
+            return wp.array(ptr=a.ptr, dtype=wp.vec3, shape=(self.n,), device=a.device, copy=False)
+        raise ConfigError("direction", f"{a.dtype.__name__} array of shape {a.shape}",
+                          f"({self.n},) vec3 or ({self.n}, 3) float32")
+
+    def _as_float(self, a) -> wp.array:
+        return a if isinstance(a, wp.array) else wp.from_torch(a.detach().contiguous().float())
+
+    # -- older callers reached into these; prefer state() / load_state() / reseed() ------------------------
+    @property
+    def _done(self) -> np.ndarray:
+        return self.done
+
+    @_done.setter
+    def _done(self, value: np.ndarray) -> None:
+        self._done_flags.assign(np.asarray(value, dtype=np.int32))
+
+    @property
+    def _dist(self) -> np.ndarray:
+        return self._distance.numpy().astype(float)
+
+    @_dist.setter
+    def _dist(self, value: np.ndarray) -> None:
+        self._distance.assign(np.asarray(value, dtype=np.float32))

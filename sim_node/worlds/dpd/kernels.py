@@ -19,8 +19,9 @@ from sim_node.worlds.sde import sample_scalar, sample_vec3
 FLAG_INTEGRATED = 1  # moved by the velocity-Verlet integrator
 FLAG_DRIVEN = 2  # receives the body force
 FLAG_RIGID = 4  # moved by a rigid body
-FLAG_BOUNCED = 8  # bounced back from walls and rigid surfaces
+FLAG_BOUNCED = 8  # bounced back from the wall
 FLAG_NEEDS_FORCE = 16  # pair forces are computed for it
+FLAG_BOUNCED_RIGID = 32  # bounced back from rigid surfaces
 
 
 @wp.func
@@ -253,7 +254,8 @@ def advance_step(step: wp.array(dtype=wp.int32)):
 
 # ---------------------------------------------------------------------------------------------------------------
 # Rigid bodies. Body state is float64 (com, velocity, angular momentum, accumulated force and torque): the body
-# integrates small increments over millions of steps. Particles of body b are indices first[b] .. first[b]+count[b].
+# integrates small increments over millions of steps. body_of[i] is particle i's body (-1: none), local[i] its
+# offset from the body's com in the body frame.
 
 
 @wp.kernel
@@ -358,7 +360,7 @@ def bounce_rigid(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.
     one shape (one body-frame sdf grid)."""
     i = wp.tid()
     k = kind[i]
-    if (kind_flags[k] & FLAG_BOUNCED) == 0:
+    if (kind_flags[k] & FLAG_BOUNCED_RIGID) == 0:
         return
     for b in range(nbodies):
         c = wp.vec3(com[b])

@@ -1,0 +1,157 @@
+"""The ABF's shape: a helical tail of elliptical cross-section with an optional spherical head, as an SDF.
+
+Body frame: the helix axis is e_x, the tail's centreline runs from x = -length/2 to +length/2 at radius
+helix_diameter/2, right-handed by default (a right-handed helix turned about +e_x swims towards +e_x, so an
+ABF whose moment is perpendicular to e_x swims along the rotation axis p of the field). The cross-section's
+first diameter lies along the centreline's normal (towards the axis), the second along its binormal. The head,
+if any, is a sphere on the axis at the tail's -x end. The SDF (negative inside the solid) is computed exactly
+for the centreline distance (Newton on the helix parameter) and with Quilez's ellipsoid bound for the
+cross-section, then sampled on a grid: that grid, trilinearly interpolated, IS the surface the DPD bounce-back
+and the frozen particles use, and ``mesh()`` extracts its zero level.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from abf_ros.errors import ConfigError, check_range
+from abf_ros.geometry.grid import Grid, trilinear
+
+
+@dataclass(frozen=True)
+class HelixShape:
+    """Defaults: the ABF of the paper's Fig. 2 (Mhanna et al. 2014), lengths in um = DPD units at 1 um/r_c."""
+
+    helix_diameter: float = 5.294
+    """Diameter of the centreline's helix."""
+    length: float = 15.75
+    """Axial length of the tail's centreline."""
+    turns: float = 3.0
+    """Number of turns over ``length``."""
+    cross_section: tuple[float, float] = (1.192, 2.231)
+    """Diameters of the elliptical cross-section: along the normal, along the binormal."""
+    head_radius: float = 0.0
+    """Radius of a spherical head at the -x end (0: none, as in Fig. 2; the network ABF of the paper: 2 um)."""
+    right_handed: bool = True
+    sdf_spacing: float = 0.1
+    """Grid spacing of the sampled SDF."""
+
+    def __post_init__(self) -> None:
+        check_range("helix_diameter", self.helix_diameter, 0.0, 1e3, lo_open=True)
+        check_range("length", self.length, 0.0, 1e3, lo_open=True)
+        check_range("turns", self.turns, 0.0, 100.0, lo_open=True)
+        if len(self.cross_section) != 2 or min(self.cross_section) <= 0:
+            raise ConfigError("cross_section", self.cross_section, "two diameters > 0")
+        check_range("head_radius", self.head_radius, 0.0, 1e3)
+        check_range("sdf_spacing", self.sdf_spacing, 0.0, min(self.cross_section) / 2, lo_open=True)
+
+    @property
+    def pitch(self) -> float:
+        return self.length / self.turns
+
+    def sdf(self, p: np.ndarray) -> np.ndarray:
+        """Signed distance (approximate off the surface, exact zero level), points (..., 3) -> (...)."""
+        p = np.asarray(p, dtype=float)
+        lead = p.shape[:-1]
+        p = p.reshape(-1, 3)
+        R = 0.5 * self.helix_diameter
+        c = self.pitch / (2 * math.pi) * (1.0 if self.right_handed else -1.0)
+        th_a, th_b = sorted((-0.5 * self.length / c, 0.5 * self.length / c))
+        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        r = np.hypot(y, z)
+        phi = np.arctan2(z, y)
+        k = np.round((x / c - phi) / (2 * math.pi))
+        best_d2 = np.full(len(p), np.inf)
+        best_th = np.zeros(len(p))
+        cands = [phi + 2 * math.pi * (k + j) for j in (-1, 0, 1)]
+        for th in cands:
+            for _ in range(8):
+                g = -c * (x - c * th) + r * R * np.sin(th - phi)
+                gp = c * c + r * R * np.cos(th - phi)
+                th = th - np.where(gp > 1e-9, g / np.maximum(gp, 1e-9), 0.1 * np.sign(g))
+            th = np.clip(th, th_a, th_b)
+            d2 = (x - c * th) ** 2 + r**2 + R**2 - 2 * r * R * np.cos(th - phi)
+            better = d2 < best_d2
+            best_d2 = np.where(better, d2, best_d2)
+            best_th = np.where(better, th, best_th)
+        for th_end in (th_a, th_b):
+            d2 = (x - c * th_end) ** 2 + r**2 + R**2 - 2 * r * R * np.cos(th_end - phi)
+            better = d2 < best_d2
+            best_d2 = np.where(better, d2, best_d2)
+            best_th = np.where(better, th_end, best_th)
+        th = best_th
+        centre = np.stack([c * th, R * np.cos(th), R * np.sin(th)], axis=1)
+        tangent = np.stack([np.full_like(th, c), -R * np.sin(th), R * np.cos(th)], axis=1)
+        tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+        normal = np.stack([np.zeros_like(th), -np.cos(th), -np.sin(th)], axis=1)
+        binormal = np.cross(tangent, normal)
+        o = p - centre
+        semi = np.array([0.5 * self.cross_section[0], 0.5 * self.cross_section[1], 0.5 * min(self.cross_section)])
+        q = np.stack([np.sum(o * normal, 1), np.sum(o * binormal, 1), np.sum(o * tangent, 1)], axis=1)
+        k0 = np.linalg.norm(q / semi, axis=1)
+        k1 = np.linalg.norm(q / semi**2, axis=1)
+        d = np.where(k1 > 1e-12, k0 * (k0 - 1.0) / np.maximum(k1, 1e-12), -semi.min())
+        if self.head_radius > 0:
+            head = np.array([-0.5 * self.length, 0.0, 0.0])
+            d = np.minimum(d, np.linalg.norm(p - head, axis=1) - self.head_radius)
+        return d.reshape(lead)
+
+    @property
+    def half_extent(self) -> np.ndarray:
+        """Half-size of a box holding the solid, plus a margin of two grid cells."""
+        w = max(self.cross_section)
+        hx = 0.5 * self.length + 0.5 * w + (self.head_radius * 2 if self.head_radius > 0 else 0.0)
+        hr = 0.5 * self.helix_diameter + 0.5 * w
+        hr = max(hr, self.head_radius)
+        return np.array([hx, hr, hr]) + 2 * self.sdf_spacing
+
+    @cached_property
+    def _grid_sdf(self) -> tuple[Grid, np.ndarray]:
+        h = self.sdf_spacing
+        he = self.half_extent
+        shape = tuple(int(n) for n in np.ceil(2 * he / h).astype(int) + 1)
+        grid = Grid(shape, h, tuple((-he).tolist()), (False, False, False))
+        return grid, self.sdf(grid.points()).astype(np.float32)
+
+    def sdf_grid(self) -> tuple[Grid, np.ndarray]:
+        """The sampled SDF (body frame, non-periodic; positive on the grid's boundary)."""
+        return self._grid_sdf
+
+    def grid_sdf_at(self, p: np.ndarray) -> np.ndarray:
+        grid, sdf = self._grid_sdf
+        return trilinear(grid, sdf, p)
+
+    @property
+    def bounding_radius(self) -> float:
+        """Radius of a ball about the shape's origin that holds the solid."""
+        return float(np.linalg.norm(self.half_extent))
+
+    @property
+    def volume(self) -> float:
+        grid, sdf = self._grid_sdf
+        return float(np.count_nonzero(sdf < 0) * grid.spacing**3)
+
+    def interior_points(self, number_density: float, rng: np.random.Generator) -> np.ndarray:
+        """Uniformly random points inside the (gridded) solid at ``number_density``, shape (n, 3)."""
+        he = self.half_extent
+        n = rng.poisson(number_density * float(np.prod(2 * he)))
+        pts = (rng.random((n, 3)) * 2 - 1) * he
+        return pts[self.grid_sdf_at(pts) < 0]
+
+    def mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        """Triangle mesh (vertices (nv, 3), faces (nf, 3)) of the gridded surface, by marching cubes."""
+        from skimage.measure import marching_cubes
+
+        grid, sdf = self._grid_sdf
+        verts, faces, _, _ = marching_cubes(sdf, level=0.0, spacing=(grid.spacing,) * 3)
+        return verts + grid.lower, faces
+
+
+#: The ABF of Fig. 2 (Mhanna et al. 2014): helix 5.294 um across, 15.75 um long, 3 turns, 1.192 x 2.231 um.
+FIG2_ABF = HelixShape()
+#: The paper's network ABF: radius 2 um and length 18.37 um with a spherical head (tail sized to fit).
+NETWORK_ABF = HelixShape(helix_diameter=2.8, length=14.37, turns=3.0, cross_section=(0.8, 1.2), head_radius=2.0)

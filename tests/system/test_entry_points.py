@@ -1,0 +1,106 @@
+"""The loop with every node as its own process, started from the entry points; crashes leave readable files."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+
+from abf_ros.recording.mcap_ros2 import iter_recovered
+
+ROOT = Path(__file__).resolve().parents[2]
+BIN = Path(sys.executable).parent
+RUN = [sys.executable, "-m", "abf_ros.launch", "--geometry", "toy-bifurcation", "--policy", "greedy"]
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str((int(os.environ["ROS_DOMAIN_ID"]) + 1) % 100)  # apart from in-process tests
+    return env
+
+
+def _topic_counts(path: Path) -> dict[str, int]:
+    from mcap_ros2.reader import read_ros2_messages
+
+    counts: dict[str, int] = {}
+    for m in read_ros2_messages(str(path)):
+        counts[m.channel.topic] = counts.get(m.channel.topic, 0) + 1
+    return counts
+
+
+@pytest.mark.parametrize("name", ["abf-run", "abf-sim", "abf-policy", "abf-field", "abf-record"])
+def test_every_entry_point_explains_itself(name):
+    out = subprocess.run([str(BIN / name), "--help"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "usage:" in out.stdout and len(out.stdout) > 400
+
+
+def test_bad_parameter_is_named_with_its_range():
+    out = subprocess.run([*RUN, "--swim-speed", "-1"], capture_output=True, text=True, timeout=60, env=_env())
+    assert out.returncode == 2
+    assert "swim_speed=" in out.stderr and "[0, 100]" in out.stderr
+
+
+def test_three_node_processes_reach_the_target(tmp_path):
+    path = tmp_path / "procs.mcap"
+    out = subprocess.run([*RUN, "--processes", "--output", str(path), "--seed", "3"], capture_output=True,
+                         text=True, timeout=240, env=_env(), cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    assert summary["reached"] == 1 and summary["error"] is None
+    counts = _topic_counts(path)
+    steps = summary["outcomes"][0]["steps"]
+    assert counts["/abf/pose"] == counts["/field/command"] == steps
+    assert counts["/abf/episode"] == 2
+
+
+def _wait_for_bytes(path: Path, n: int, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and path.stat().st_size > n:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"{path} never grew past {n} bytes")
+
+
+def test_killed_run_leaves_a_readable_file(tmp_path):
+    path = tmp_path / "killed.mcap"
+    proc = subprocess.Popen([*RUN, "--episodes", "1000", "--output", str(path), "--quiet"], env=_env(), cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_for_bytes(path, 300_000, 120)
+    finally:
+        proc.kill()
+        proc.wait()
+    with open(path, "rb") as f, pytest.raises(McapError):
+        make_reader(f).get_summary()  # no summary: the run never closed the file
+    messages = list(iter_recovered(path))
+    assert len(messages) > 1000  # everything up to the last complete chunk
+    assert {c.topic for _s, c, _m in messages} >= {"/abf/pose", "/field/command"}
+
+
+def test_ctrl_c_closes_the_recording_properly(tmp_path):
+    path = tmp_path / "interrupted.mcap"
+    proc = subprocess.Popen([*RUN, "--episodes", "1000", "--output", str(path)], env=_env(), cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for_bytes(path, 150_000, 120)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        meta = {m.name for m in reader.iter_metadata()}
+    assert summary is not None and summary.statistics.message_count > 1000
+    assert {"run", "config", "outcome"} <= meta

@@ -1,0 +1,36 @@
+"""Libraries never import rclpy: only abf_ros.ros, the launcher and the node modules may."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+ALLOWED = ("abf_ros.ros", "abf_ros.launch", "sim_node.node", "policy_node.node", "field_node.node")
+
+SCRIPT = """
+import importlib, json, pkgutil, sys
+allowed = tuple(json.loads(sys.argv[1]))
+checked, offenders = [], []
+for top in ("abf_ros", "sim_node", "policy_node", "field_node", "msgs_schema"):
+    pkg = importlib.import_module(top)
+    for info in pkgutil.walk_packages(pkg.__path__, top + "."):
+        if info.name.startswith(allowed) or info.name.endswith("__main__"):
+            continue
+        importlib.import_module(info.name)
+        checked.append(info.name)
+        if "rclpy" in sys.modules:
+            offenders.append(info.name)
+            break
+print(json.dumps({"checked": checked, "offenders": offenders}))
+"""
+
+
+def test_no_library_module_imports_rclpy():
+    out = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps(ALLOWED)], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert {"sim_node.worlds.sde", "abf_ros.recording.mcap_ros2", "field_node.field", "msgs_schema.contract",
+            "policy_node.policies.base"} <= set(result["checked"])
+    assert result["offenders"] == [], f"{result['offenders'][0]} imports rclpy"

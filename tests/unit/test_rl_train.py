@@ -1,0 +1,100 @@
+"""The trainer end to end on a tiny world: it learns, it resumes bit for bit, and it ships a loadable policy."""
+
+import numpy as np
+import pytest
+import torch
+
+from abf_ros.geometry.grid import Grid
+from abf_ros.geometry.world import CapillaryFlow
+from policy_node.policies import load_policy as load_any_policy
+from policy_node.rl.config import VRacerConfig
+from policy_node.rl.policy import load_policy, save_policy
+from policy_node.rl.train import Trainer, build_parser, evaluate
+
+
+def straight_tube() -> CapillaryFlow:
+    """A closed tube along x without flow: the best policy swims straight from the inlet to the target."""
+    grid = Grid((41, 11, 11), 1.0)
+    x = grid.points()
+    radial = np.hypot(x[..., 1] - 5.0, x[..., 2] - 5.0) - 4.0
+    sdf = np.maximum(radial, np.maximum(1.0 - x[..., 0], x[..., 0] - 39.0))
+    return CapillaryFlow(grid=grid, sdf=sdf, velocity=np.zeros((*grid.shape, 3)), inlet=np.array([5.0, 5.0, 5.0]),
+                         target=np.array([25.0, 5.0, 5.0]), meta={"name": "test-tube"})
+
+
+def tiny_config(**overrides) -> VRacerConfig:
+    base = dict(world="test-tube", swim_speed=1.0, noise_D=0.01, dt=0.5, substeps=2, target_radius=2.0, t_max=40.0,
+                num_walkers=16, replay_size=2048, batch_size=64, learning_rate=1e-3, updates_per_experience=0.5,
+                retrace_interval=32, total_experiences=4096, eval_interval=0, eval_walkers=16,
+                checkpoint_interval=10**6, log_interval=1024, initial_sigma=0.3)
+    base.update(overrides)
+    return VRacerConfig(**base)
+
+
+def deterministic_return(trainer: Trainer) -> dict:
+    net = trainer.agent.net
+
+    def act(x):
+        with torch.no_grad():
+            return net(torch.as_tensor(x, dtype=torch.float32))[1].numpy()
+
+    return evaluate(act, trainer.flow, trainer.params, 32, seed=7)
+
+
+def test_training_improves_the_return_on_a_straight_tube(tmp_path):
+    trainer = Trainer(tiny_config(total_experiences=24_000), tmp_path, flow=straight_tube())
+    before = deterministic_return(trainer)
+    summary = trainer.run(progress=False)
+    after = deterministic_return(trainer)
+    # 20 units at speed 1: the best return is about -C*18 + 18 = 0, a policy that does not swim gets -40.
+    assert after["return"] > before["return"] + 10.0, (before, after)
+    assert after["success_rate"] >= 0.9, after
+    assert summary["global_step"] >= 24_000
+    assert (tmp_path / "training.png").is_file() and (tmp_path / "final.pt").is_file()
+
+
+def test_resume_continues_exactly_as_an_uninterrupted_run(tmp_path):
+    flow = straight_tube()
+    whole = Trainer(tiny_config(total_experiences=3072), tmp_path / "whole", flow=flow)
+    whole.run(progress=False)
+
+    first = Trainer(tiny_config(total_experiences=1536), tmp_path / "split", flow=flow)
+    first.run(progress=False)
+    second = Trainer(tiny_config(total_experiences=3072), tmp_path / "split", flow=flow)
+    second.resume()
+    second.run(progress=False)
+
+    for (k, a), (_, b) in zip(whole.agent.net.state_dict().items(), second.agent.net.state_dict().items(),
+                              strict=True):
+        assert torch.equal(a, b), k
+    assert whole.agent.beta == second.agent.beta
+    np.testing.assert_array_equal(whole.x, second.x)
+    with pytest.raises(ValueError, match="resume"):
+        Trainer(tiny_config(total_experiences=3072, seed=1), tmp_path / "split", flow=flow).resume()
+
+
+def test_policy_file_is_small_and_loads_through_the_policy_registry(tmp_path):
+    flow = straight_tube()
+    trainer = Trainer(tiny_config(), tmp_path, flow=flow)
+    path = save_policy(tmp_path / "p.pt", trainer.agent.net, trainer.config, flow, {"eval": {"success_rate": 1.0}})
+    assert path.stat().st_size < 100_000
+    policy = load_any_policy(str(path), flow)
+    x = np.array([[5.0, 5.0, 5.0], [20.0, 6.0, 4.0]])
+    with torch.no_grad():
+        v, mu, _ = trainer.agent.net(torch.as_tensor(x, dtype=torch.float32))
+    np.testing.assert_allclose(policy(x), mu.numpy(), rtol=1e-6)
+    np.testing.assert_allclose(policy.value(x), v.numpy() * trainer.config.reward_scale, rtol=1e-6)
+    assert policy.metrics["eval"]["success_rate"] == 1.0 and policy.name == "p"
+    other = CapillaryFlow(grid=flow.grid, sdf=flow.sdf, velocity=flow.velocity, inlet=flow.inlet,
+                          target=flow.target, meta={"name": "another-network"})
+    with pytest.raises(ValueError, match="another-network"):
+        load_policy(path, other)
+    assert load_policy(path, other, check_world=False)(x).shape == (2, 3)
+
+
+def test_every_hyper_parameter_has_a_command_line_flag_with_help():
+    parser = build_parser()
+    text = parser.format_help()
+    assert "--c-max" in text and "ReF-ER cut-off" in text and "--updates-per-experience" in text
+    args = parser.parse_args(["--hidden", "32", "32", "--c-max", "2"])
+    assert args.hidden == [32, 32] and args.c_max == 2.0

@@ -1,0 +1,123 @@
+"""V-RACER's formulas against hand-computed values: Retrace, rho and the trust region, beta, the KL penalty."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from policy_node.rl.config import VRacerConfig
+from policy_node.rl.vracer import (
+    CONTINUES,
+    TERMINAL,
+    TRUNCATED,
+    ReplayMemory,
+    annealed,
+    gaussian_kl,
+    gaussian_log_prob,
+    importance_weight,
+    near_policy,
+    retrace,
+    updated_beta,
+)
+
+
+def test_retrace_matches_a_hand_computed_episode():
+    # One walker: a 3-step episode ending at the target, then a 2-step episode cut by the time limit.
+    r = np.array([1.0, 2.0, 3.0, 0.5, -1.0])
+    v = np.array([10.0, 20.0, 30.0, 4.0, 5.0])
+    rho = np.array([0.5, 2.0, 1.0, 0.25, 1.0])
+    end = np.array([CONTINUES, CONTINUES, TERMINAL, CONTINUES, TRUNCATED])
+    v_final = np.array([0, 0, 0, 0, 7.0])  # V(s_T) after the time limit
+    gamma = 0.9
+    # By hand, backwards (c = min(1, rho)):
+    # episode 2: t=4 truncated: Q = -1 + 0.9*7 = 5.3; Vtbc = 5 + 1*(5.3 - 5) = 5.3
+    #            t=3: Q = 0.5 + 0.9*5.3 = 5.27; Vtbc = 4 + 0.25*(5.27 - 4) = 4.3175
+    # episode 1: t=2 terminal: Q = 3; Vtbc = 30 + 1*(3 - 30) = 3
+    #            t=1: Q = 2 + 0.9*3 = 4.7; Vtbc = 20 + 1*(4.7 - 20) = 4.7
+    #            t=0: Q = 1 + 0.9*4.7 = 5.23; Vtbc = 10 + 0.5*(5.23 - 10) = 7.615
+    v_tbc, q_ret = retrace(r[:, None], v[:, None], rho[:, None], end[:, None], v_final[:, None],
+                           np.array([123.0]), gamma)
+    np.testing.assert_allclose(q_ret[:, 0], [5.23, 4.7, 3.0, 5.27, 5.3])
+    np.testing.assert_allclose(v_tbc[:, 0], [7.615, 4.7, 3.0, 4.3175, 5.3])
+
+
+def test_retrace_bootstraps_a_running_episode_and_keeps_walkers_apart():
+    r = np.array([[1.0, 0.0], [1.0, 0.0]])
+    v = np.zeros((2, 2))
+    rho = np.ones((2, 2))
+    end = np.array([[CONTINUES, CONTINUES], [CONTINUES, TERMINAL]])
+    v_tbc, q_ret = retrace(r, v, rho, end, np.zeros((2, 2)), np.array([10.0, 99.0]), 1.0)
+    # walker 0 is still running: its last experience continues into the current state, V = 10
+    np.testing.assert_allclose(v_tbc[:, 0], [12.0, 11.0])
+    # walker 1 ended: its current state (already a new episode) must not leak in
+    np.testing.assert_allclose(v_tbc[:, 1], [0.0, 0.0])
+
+
+def test_replay_is_fifo_per_walker():
+    m = ReplayMemory(capacity=6, walkers=2)
+    assert m.rows == 3
+    for k in range(5):
+        m.append(np.full((2, 3), k), np.zeros((2, 3)), np.full(2, k), np.zeros((2, 3)), np.ones((2, 3)),
+                 np.zeros(2, np.int8), np.zeros((2, 3)), np.zeros(2))
+    rows = m.chronological_rows()
+    np.testing.assert_array_equal(m.reward[rows, 0], [2, 3, 4])
+    assert m.size == 6
+
+
+def test_importance_weight_is_the_density_ratio():
+    a = torch.tensor([[0.3, -0.2, 1.0]])
+    mean, sigma = torch.tensor([[0.1, 0.0, 0.8]]), torch.tensor([[0.2, 0.3, 0.5]])
+    mean_b, sigma_b = torch.tensor([[0.0, 0.1, 1.0]]), torch.tensor([[0.1, 0.1, 0.1]])
+
+    def pdf(x, m, s):
+        return np.prod(np.exp(-0.5 * ((x - m) / s) ** 2) / (s * math.sqrt(2 * math.pi)))
+
+    expected = pdf(a.numpy(), mean.numpy(), sigma.numpy()) / pdf(a.numpy(), mean_b.numpy(), sigma_b.numpy())
+    rho = importance_weight(a, mean, sigma, mean_b, sigma_b)
+    assert rho.item() == pytest.approx(expected, rel=1e-5)
+    assert gaussian_log_prob(a, mean, sigma).item() == pytest.approx(math.log(pdf(a.numpy(), mean.numpy(),
+                                                                                 sigma.numpy())), abs=1e-5)
+
+
+def test_near_policy_is_the_open_interval_between_one_over_c_and_c():
+    rho = torch.tensor([0.2, 0.25, 0.26, 1.0, 3.99, 4.0, 7.0])
+    assert near_policy(rho, 4.0).tolist() == [False, False, True, True, True, False, False]
+
+
+def test_beta_shrinks_when_too_far_and_relaxes_otherwise():
+    eta = 1e-4
+    assert updated_beta(0.3, 0.2, 0.1, eta) == pytest.approx((1 - eta) * 0.3)
+    assert updated_beta(0.3, 0.05, 0.1, eta) == pytest.approx((1 - eta) * 0.3 + eta)
+    beta = 0.3
+    for _ in range(20000):
+        beta = updated_beta(beta, 0.0, 0.1, 1e-3)
+    assert beta == pytest.approx(1.0, abs=1e-6)  # fixed point of the relaxation
+    assert annealed(1e-4, 0.0, 10**6) == 1e-4
+    assert annealed(1e-4, 1e-3, 1000) == pytest.approx(5e-5)
+
+
+def test_kl_penalty_pulls_the_policy_towards_the_behaviour():
+    mean_b, sigma_b = torch.tensor([[0.0, 0.0, 0.0]]), torch.tensor([[0.1, 0.2, 0.3]])
+    mean = torch.tensor([[0.5, -0.3, 0.0]], requires_grad=True)
+    sigma = torch.tensor([[0.1, 0.4, 0.1]], requires_grad=True)
+    kl = gaussian_kl(mean_b, sigma_b, mean, sigma)
+    reference = torch.distributions.kl_divergence(torch.distributions.Normal(mean_b, sigma_b),
+                                                  torch.distributions.Normal(mean, sigma)).sum(-1)
+    assert kl.item() == pytest.approx(reference.item(), rel=1e-6)
+    kl.sum().backward()
+    # gradient descent on KL(mu || pi) moves pi's mean towards mu's and its sigma towards mu's sigma
+    assert mean.grad[0, 0] > 0 and mean.grad[0, 1] < 0 and mean.grad[0, 2] == 0
+    assert sigma.grad[0, 1] > 0 and sigma.grad[0, 2] < 0
+    assert gaussian_kl(mean_b, sigma_b, mean_b, sigma_b).item() == pytest.approx(0.0, abs=1e-7)
+
+
+def test_config_validates_and_round_trips():
+    cfg = VRacerConfig(num_walkers=8, replay_size=64, batch_size=16)
+    assert VRacerConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="c_max"):
+        VRacerConfig(c_max=1.0)
+    with pytest.raises(ValueError, match="replay_size"):
+        VRacerConfig(num_walkers=64, replay_size=100)
+    with pytest.raises(ValueError, match="config"):
+        VRacerConfig.from_dict({"no_such_field": 1})

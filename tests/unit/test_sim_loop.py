@@ -1,0 +1,59 @@
+"""The simulator's loop logic without ROS: exact clock, episode ends, time limits."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from abf_ros.errors import ConfigError
+from abf_ros.geometry.toy import bifurcation
+from field_node.field import RotatingField
+from sim_node.loop import SimLoop
+from sim_node.worlds.sde import SDEParams
+from sim_node.worlds.sde_loop import SDELoopWorld
+from abf_ros.units import UnitSystem
+
+
+def _loop(**kw):
+    flow = bifurcation()
+    params = SDEParams(noise_D=0.0123, t_max=kw.pop("t_max", 500.0))
+    world = SDELoopWorld(flow, params, seed=1, units=UnitSystem())
+    return SimLoop(world=world, flow=flow, dt=params.dt, t_max=params.t_max, target_radius=params.target_radius,
+                   **kw)
+
+
+def test_clock_is_exact_integer_nanoseconds():
+    loop = _loop()
+    loop.start_next()
+    assert loop.dt_ns == 100_000  # 0.1 time units of 1 ms
+    for _ in range(10):
+        loop.advance(RotatingField(axis=(1, 0, 0)))
+    assert loop.t_ns == 1_000_000
+
+
+def test_field_off_means_no_swimming_and_a_timeout():
+    loop = _loop(t_max=20.0)
+    loop.start_next()
+    events = []
+    while not loop.finished:
+        events += loop.advance(None)  # passive tracer: carried by the flow only
+    assert [e.outcome for e in events] == ["timed_out"]
+    assert events[0].steps == 200
+
+
+def test_swimming_towards_the_target_reaches_it_and_starts_the_next_episode():
+    loop = _loop(episodes=2)
+    loop.start_next()
+    events = []
+    while not loop.finished:
+        p = loop.flow.target - loop.world.position
+        events += loop.advance(RotatingField(axis=tuple(p)))
+    assert [e.outcome for e in events] == ["reached", "started", "reached"]
+    assert all(e.distance <= 5.0 for e in events if e.outcome == "reached")
+    assert loop.summary()["success_rate"] == 1.0
+    assert np.isclose(loop.summary()["time_to_target_s"][0], events[0].steps * 1e-4)
+
+
+def test_episodes_must_be_positive():
+    with pytest.raises(ConfigError):
+        _loop(episodes=0)
