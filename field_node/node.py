@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import sys
 
+from abf_interfaces.msg import RotatingField as RotatingFieldMsg
 from geometry_msgs.msg import Vector3Stamped
 from rclpy.node import Node
 from sensor_msgs.msg import MagneticField
 
-from abf_interfaces.msg import RotatingField as RotatingFieldMsg
 from abf_ros.errors import MessageRejected
 from abf_ros.ros import convert
 from abf_ros.ros.params import declare

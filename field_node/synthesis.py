@@ -94,9 +94,11 @@ class FieldSynthesizer:
         if t_s < old.reference_time_s:
             raise ConfigError("t_s", t_s, f"a time >= the current command's reference time {old.reference_time_s!r}")
         p_old = np.asarray(old.axis)
-        # The old command's unit field at t_s (its magnitude may be zero, and the phase is all that matters).
-        unit_old = old if old.magnitude_t == 1.0 else dataclasses.replace(old, magnitude_t=1.0)
-        b_unit = unit_old.sample(t_s)
+        # The old command's unit field at t_s (only its phase matters; its magnitude may be zero).
+        if old.magnitude_t > 0.0:
+            b_unit = old.sample(t_s) / old.magnitude_t
+        else:
+            b_unit = dataclasses.replace(old, magnitude_t=1.0).sample(t_s)
         if self.max_axis_rate_rad_s > 0.0:
             max_angle = self.max_axis_rate_rad_s * (t_s - old.reference_time_s)
             axis = turn_towards(p_old, target, max_angle, b_unit)

@@ -156,12 +156,10 @@ class SimLoop:
             return [end]
         return [end, self.start_next()]
 
-    def abort(self, reason: str) -> Event:
+    def abort(self) -> Event:
+        """End the run now (the loop broke, e.g. no answer arrived)."""
         self.finished = True
-        ev = self._event("aborted")
-        ev.outcome = "aborted"
-        self.abort_reason = reason
-        return ev
+        return self._event("aborted")
 
     def summary(self) -> dict:
         """The run's outcome, as printed by abf-run and stored in the recording's metadata."""

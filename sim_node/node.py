@@ -11,18 +11,19 @@ import json
 import sys
 import time
 
+from abf_interfaces.msg import EpisodeEvent
+from abf_interfaces.msg import RotatingField as RotatingFieldMsg
+from geometry_msgs.msg import PointStamped, PoseStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
 
-from abf_interfaces.msg import EpisodeEvent, RotatingField as RotatingFieldMsg
 from abf_ros.errors import LoopError, MessageRejected
 from abf_ros.ros import convert
 from abf_ros.ros.params import declare
 from abf_ros.ros.qos import profile
 from abf_ros.ros.runtime import run_node
-from geometry_msgs.msg import PointStamped, PoseStamped
 from msgs_schema import contract
-from rosgraph_msgs.msg import Clock as ClockMsg
 from sim_node.config import SIM_PARAMS, build_loop
 
 RESEND_AFTER_S = 0.5
@@ -128,7 +129,7 @@ class SimNode(Node):
     def _fail(self, error: Exception) -> None:
         self.error = str(error)
         self.get_logger().error(self.error)
-        self._publish_events([self.loop.abort(self.error)])
+        self._publish_events([self.loop.abort()])
 
 
 def _report(node: SimNode) -> int:

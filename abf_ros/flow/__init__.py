@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from abf_ros.errors import GeometryError
-from abf_ros.flow.stokes import StokesConfig, StokesSolution, nearest_cell, solve_stokes
-from abf_ros.geometry.ports import check_connected
+from abf_ros.flow.stokes import StokesConfig, StokesSolution, solve_stokes
+from abf_ros.geometry.ports import check_connected, nearest_index
 from abf_ros.geometry.world import CapillaryFlow
 
 __all__ = ["StokesConfig", "StokesSolution", "solve_stokes", "solve_world"]
@@ -22,7 +22,7 @@ def solve_world(world: CapillaryFlow, config: StokesConfig | None = None, progre
     if world.outlet is not None:
         check_connected(world.grid, world.sdf, world.inlet, world.outlet)
     sol = solve_stokes(world.grid, world.sdf, world.inlet, cfg, progress=progress)
-    if not sol.fluid[nearest_cell(world.grid, world.target)]:
+    if not sol.fluid[nearest_index(world.grid, world.target)]:
         raise GeometryError(f"the target {np.round(world.target, 3).tolist()} is in vessels not connected to the "
                             "inlet: no flow reaches it")
     meta = dict(world.meta)

@@ -33,6 +33,7 @@ from scipy.sparse.linalg import LinearOperator, minres
 
 from abf_ros.errors import ConfigError, FlowError, check_range
 from abf_ros.geometry.grid import Grid
+from abf_ros.geometry.ports import nearest_index
 
 #: Bumped whenever the solver's output for given inputs changes (it is part of the cache key).
 SOLVER_VERSION = 1
@@ -141,16 +142,10 @@ def connected_fluid(grid: Grid, fluid: np.ndarray, seed_point: np.ndarray) -> np
             if ri != rj:
                 parent[max(ri, rj)] = min(ri, rj)
     roots = np.array([find(i) for i in range(count + 1)])
-    seed = nearest_cell(grid, seed_point)
+    seed = nearest_index(grid, seed_point)
     if labels[seed] == 0:
         raise FlowError(f"the inlet point {np.round(seed_point, 3).tolist()} is not in a fluid cell")
     return roots[labels] == roots[labels[seed]]
-
-
-def nearest_cell(grid: Grid, x: np.ndarray) -> tuple[int, int, int]:
-    idx = np.rint((np.asarray(x, dtype=float) - grid.lower) / grid.spacing).astype(int)
-    return tuple(int(np.clip(i, 0, n - 1)) if not p else int(i % n)
-                 for i, n, p in zip(idx, grid.shape, grid.periodic, strict=True))
 
 
 def check_solve_memory(grid: Grid, n_fluid: int, limit_bytes: float | None = None) -> None:
@@ -338,7 +333,7 @@ def _inlet_section(sol: StokesSolution, x_faces: np.ndarray, inlet: np.ndarray) 
     """Mean and maximum x velocity over the inlet's cross-section: the x-face plane nearest the inlet point,
     restricted to the connected patch of fluid faces around the inlet axis."""
     g = sol.grid
-    i, j, k = nearest_cell(g, inlet)
+    i, j, k = nearest_index(g, inlet)
     plane = x_faces[i]
     labels, _ = ndimage.label(plane)
     if labels[j, k] == 0:

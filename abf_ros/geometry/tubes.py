@@ -83,8 +83,9 @@ def _capsule_sdf(x: np.ndarray, a: np.ndarray, b: np.ndarray, r: float) -> np.nd
     return np.linalg.norm(x - a - t[..., None] * ab, axis=-1) - r
 
 
-def periodic_grid(domain: tuple[float, float, float], spacing: float) -> Grid:
-    """The cell-centred, fully periodic grid of a box [0, domain]: samples at (i + 1/2) * spacing.
+def periodic_grid(domain: tuple[float, float, float], spacing: float,
+                  lower: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Grid:
+    """The cell-centred, fully periodic grid of the box [lower, lower + domain]: samples at lower + (i + 1/2) h.
 
     Cell centres are where the Stokes solver puts its pressure, so the SDF, velocity and pressure of a world
     share one set of samples; the domain length along each axis is exactly ``domain`` (it must be a whole
@@ -99,7 +100,7 @@ def periodic_grid(domain: tuple[float, float, float], spacing: float) -> Grid:
         if not (np.isfinite(n) and n >= 2 and abs(n - round(n)) < 1e-6):
             raise ConfigError(f"domain.{axis}", L, f"a positive multiple of spacing={h:g} (at least 2 cells)")
         shape.append(int(round(n)))
-    return Grid(tuple(shape), h, (h / 2, h / 2, h / 2), (True, True, True))
+    return Grid(tuple(shape), h, tuple(float(lo) + h / 2 for lo in lower), (True, True, True))
 
 
 def check_grid_memory(grid: Grid, bytes_per_cell: float, what: str, limit_bytes: float | None = None) -> None:
@@ -166,10 +167,10 @@ def sdf_on_grid(tubes: Tubes, grid: Grid, band: float | None = None, progress: b
     if not np.any(sdf < 0):
         raise GeometryError("the tubes leave no fluid on the grid: every sample is outside (radius below the "
                             f"spacing {h:g}, or the tubes lie outside the domain {grid.lower} - {grid.upper})")
-    return _complete_far_field(sdf, grid, band)
+    return complete_far_field(sdf, grid, band)
 
 
-def _complete_far_field(sdf: np.ndarray, grid: Grid, band: float) -> np.ndarray:
+def complete_far_field(sdf: np.ndarray, grid: Grid, band: float) -> np.ndarray:
     """Replace the values beyond ``band`` (upper bounds only) by band + distance to the band, periodically."""
     far = sdf > band
     if not np.any(far):

@@ -17,7 +17,7 @@ import re
 import struct
 import sys
 import time
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
@@ -62,7 +62,7 @@ def _dependencies(pkg: str, text: str) -> list[str]:
     return deps
 
 
-@lru_cache(maxsize=None)
+@cache
 def ros2msg_schema(type_name: str) -> str:
     """The ros2msg schema text for 'pkg/Type' or 'pkg/msg/Type', dependencies appended depth-first."""
     pkg, _, name = type_name.replace("/msg/", "/").partition("/")

@@ -10,12 +10,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from abf_interfaces.msg import EpisodeEvent
+from abf_interfaces.msg import RotatingField as RotatingFieldMsg
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import MagneticField
 
-from abf_interfaces.msg import EpisodeEvent, RotatingField as RotatingFieldMsg
 from abf_ros.errors import ConfigError, MessageRejected
 from field_node.field import RotatingField
 from msgs_schema.contract import WORLD_FRAME

@@ -14,10 +14,10 @@ import struct
 import sys
 from pathlib import Path
 
+from abf_interfaces.msg import EpisodeEvent
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 
-from abf_interfaces.msg import EpisodeEvent
 from abf_ros import __version__
 from abf_ros.params import Param
 from abf_ros.recording.mcap_ros2 import McapRecorder, recording_path
@@ -58,7 +58,8 @@ def qos_yaml(topic: contract.Topic) -> str:
 
 
 class RecorderNode(Node):
-    def __init__(self, parameter_overrides: list | None = None, extra_metadata: dict | None = None, **node_options) -> None:
+    def __init__(self, parameter_overrides: list | None = None, extra_metadata: dict | None = None,
+                 **node_options) -> None:
         super().__init__("recorder", parameter_overrides=parameter_overrides or [], **node_options)
         self.values = declare(self, RECORD_PARAMS)
         out = str(self.values["output"])

@@ -33,7 +33,7 @@ from scipy import ndimage
 from abf_ros.errors import ConfigError, check_range
 from abf_ros.geometry.grid import Grid, trilinear
 from abf_ros.geometry.world import CapillaryFlow
-from sim_node.worlds.sde import _cell, _wrap_index, offset_to, sample_scalar, wrap_position
+from sim_node.worlds.sde import offset_to, sample_scalar, stencil_axis, wrap_position
 
 #: Bump when the solver changes, so cached fields computed by an older one are not reused.
 SOLVER_VERSION = 1
@@ -54,17 +54,17 @@ def sample_reached(time: wp.array3d(dtype=float), x: wp.vec3, lower: wp.vec3, h:
     Blending with the 1e30 of unreached corners would give huge but finite values that then creep down forever;
     requiring all corners reached stalls the front where it meets walls at an angle.
     """
-    i0, f = _cell(x, lower, h, shape, periodic)
+    x0, x1, fx = stencil_axis(x[0], lower[0], h, shape[0], periodic[0])
+    y0, y1, fy = stencil_axis(x[1], lower[1], h, shape[1], periodic[1])
+    z0, z1, fz = stencil_axis(x[2], lower[2], h, shape[2], periodic[2])
     acc = wp.float32(0.0)
     wsum = wp.float32(0.0)
     for c in range(8):
         cx = c & 1
         cy = (c >> 1) & 1
         cz = (c >> 2) & 1
-        w = wp.where(cx == 1, f[0], 1.0 - f[0]) * wp.where(cy == 1, f[1], 1.0 - f[1]) * \
-            wp.where(cz == 1, f[2], 1.0 - f[2])
-        v = time[_wrap_index(i0[0] + cx, shape[0], periodic[0]), _wrap_index(i0[1] + cy, shape[1], periodic[1]),
-                 _wrap_index(i0[2] + cz, shape[2], periodic[2])]
+        w = wp.where(cx == 1, fx, 1.0 - fx) * wp.where(cy == 1, fy, 1.0 - fy) * wp.where(cz == 1, fz, 1.0 - fz)
+        v = time[wp.where(cx == 1, x1, x0), wp.where(cy == 1, y1, y0), wp.where(cz == 1, z1, z0)]
         if v < 1e29:
             acc += w * v
             wsum += w

@@ -75,78 +75,66 @@ class SDEParams:
 
 # -- grid sampling (shared with the DPD walls and the travel-time solver) ---------------------------------------
 @wp.func
-def wrap_index(i: int, n: int, periodic: int) -> int:
-    if periodic != 0:
-        r = i % n
-        if r < 0:
-            r += n
-        return r
-    return wp.clamp(i, 0, n - 1)
-
-
-@wp.func
-def cell_stencil(x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i, periodic: wp.vec3i):
-    """Lower corner index and fractional offsets of the trilinear stencil around x."""
+def stencil_axis(x: float, lower: float, h: float, n: int, periodic: int):
+    """Along one axis: the two sample indices around x (wrapped or clamped) and the weight of the upper one."""
     s = (x - lower) / h
-    i0 = wp.vec3i(0, 0, 0)
-    f = wp.vec3(0.0, 0.0, 0.0)
-    for a in range(3):
-        sa = s[a]
-        if periodic[a] == 0:
-            sa = wp.clamp(sa, 0.0, float(shape[a] - 1))
-            ia = wp.min(int(wp.floor(sa)), shape[a] - 2)
-        else:
-            ia = int(wp.floor(sa))
-        i0[a] = ia
-        f[a] = sa - float(ia)
-    return i0, f
-
-
-@wp.func
-def corner_weight(c: int, f: wp.vec3) -> float:
-    """Trilinear weight of stencil corner c (bits: x, y, z) at fractional offsets f."""
-    return wp.where((c & 1) == 1, f[0], 1.0 - f[0]) * wp.where(((c >> 1) & 1) == 1, f[1], 1.0 - f[1]) * \
-        wp.where(((c >> 2) & 1) == 1, f[2], 1.0 - f[2])
-
-
-@wp.func
-def corner_index(c: int, i0: wp.vec3i, shape: wp.vec3i, periodic: wp.vec3i) -> wp.vec3i:
-    return wp.vec3i(wrap_index(i0[0] + (c & 1), shape[0], periodic[0]),
-                    wrap_index(i0[1] + ((c >> 1) & 1), shape[1], periodic[1]),
-                    wrap_index(i0[2] + ((c >> 2) & 1), shape[2], periodic[2]))
+    if periodic != 0:
+        fl = wp.floor(s)
+        i0 = int(fl) % n
+        if i0 < 0:
+            i0 += n
+        i1 = i0 + 1
+        if i1 == n:
+            i1 = 0
+        return i0, i1, s - fl
+    s = wp.clamp(s, 0.0, float(n - 1))
+    i0 = wp.min(int(s), n - 2)
+    return i0, i0 + 1, s - float(i0)
 
 
 @wp.func
 def sample_scalar(field: wp.array3d(dtype=float), x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i,
                   periodic: wp.vec3i) -> float:
-    i0, f = cell_stencil(x, lower, h, shape, periodic)
-    acc = wp.float32(0.0)
-    for c in range(8):
-        j = corner_index(c, i0, shape, periodic)
-        acc += corner_weight(c, f) * field[j[0], j[1], j[2]]
-    return acc
+    x0, x1, fx = stencil_axis(x[0], lower[0], h, shape[0], periodic[0])
+    y0, y1, fy = stencil_axis(x[1], lower[1], h, shape[1], periodic[1])
+    z0, z1, fz = stencil_axis(x[2], lower[2], h, shape[2], periodic[2])
+    gx = 1.0 - fx
+    gy = 1.0 - fy
+    gz = 1.0 - fz
+    return (gx * (gy * (gz * field[x0, y0, z0] + fz * field[x0, y0, z1])
+                  + fy * (gz * field[x0, y1, z0] + fz * field[x0, y1, z1]))
+            + fx * (gy * (gz * field[x1, y0, z0] + fz * field[x1, y0, z1])
+                    + fy * (gz * field[x1, y1, z0] + fz * field[x1, y1, z1])))
 
 
 @wp.func
 def sample_vec3(field: wp.array3d(dtype=wp.vec3), x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i,
                 periodic: wp.vec3i) -> wp.vec3:
-    i0, f = cell_stencil(x, lower, h, shape, periodic)
-    acc = wp.vec3(0.0, 0.0, 0.0)
-    for c in range(8):
-        j = corner_index(c, i0, shape, periodic)
-        acc += corner_weight(c, f) * field[j[0], j[1], j[2]]
-    return acc
+    x0, x1, fx = stencil_axis(x[0], lower[0], h, shape[0], periodic[0])
+    y0, y1, fy = stencil_axis(x[1], lower[1], h, shape[1], periodic[1])
+    z0, z1, fz = stencil_axis(x[2], lower[2], h, shape[2], periodic[2])
+    gx = 1.0 - fx
+    gy = 1.0 - fy
+    gz = 1.0 - fz
+    return (gx * (gy * (gz * field[x0, y0, z0] + fz * field[x0, y0, z1])
+                  + fy * (gz * field[x0, y1, z0] + fz * field[x0, y1, z1]))
+            + fx * (gy * (gz * field[x1, y0, z0] + fz * field[x1, y0, z1])
+                    + fy * (gz * field[x1, y1, z0] + fz * field[x1, y1, z1])))
 
 
 @wp.func
 def sample_vec4(field: wp.array3d(dtype=wp.vec4), x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i,
                 periodic: wp.vec3i) -> wp.vec4:
-    i0, f = cell_stencil(x, lower, h, shape, periodic)
-    acc = wp.vec4(0.0, 0.0, 0.0, 0.0)
-    for c in range(8):
-        j = corner_index(c, i0, shape, periodic)
-        acc += corner_weight(c, f) * field[j[0], j[1], j[2]]
-    return acc
+    x0, x1, fx = stencil_axis(x[0], lower[0], h, shape[0], periodic[0])
+    y0, y1, fy = stencil_axis(x[1], lower[1], h, shape[1], periodic[1])
+    z0, z1, fz = stencil_axis(x[2], lower[2], h, shape[2], periodic[2])
+    gx = 1.0 - fx
+    gy = 1.0 - fy
+    gz = 1.0 - fz
+    return (gx * (gy * (gz * field[x0, y0, z0] + fz * field[x0, y0, z1])
+                  + fy * (gz * field[x0, y1, z0] + fz * field[x0, y1, z1]))
+            + fx * (gy * (gz * field[x1, y0, z0] + fz * field[x1, y0, z1])
+                    + fy * (gz * field[x1, y1, z0] + fz * field[x1, y1, z1])))
 
 
 @wp.func

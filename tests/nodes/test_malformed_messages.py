@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 import rclpy
+from abf_interfaces.msg import RotatingField as RotatingFieldMsg
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 
-from abf_interfaces.msg import RotatingField as RotatingFieldMsg
 from abf_ros.geometry.toy import bifurcation
 from abf_ros.ros import convert
 from abf_ros.ros.qos import profile

@@ -1,9 +1,10 @@
 """No packet leaves loopback: a node started the way our entry points start it sends nothing on another interface.
 
-The test gives a private network namespace a second interface (one end of a veth pair), listens on it with a raw packet socket for TCP and UDP
-and starts a ROS node twice: once as our code configures it (expect silence) and once without localhost-only
-discovery (expect Fast DDS's multicast discovery), which proves the listener would have seen packets. Needs
-root and util-linux `unshare`; skipped elsewhere. Nothing leaves the namespace: both ends of the pair live in it.
+The test gives a private network namespace a second interface (one end of a veth pair), listens on it with a raw
+packet socket for TCP and UDP, and starts a ROS node twice: once as our code configures it (expect silence) and
+once without localhost-only discovery (expect Fast DDS's multicast discovery), which proves the listener would
+have seen packets. Needs root, util-linux `unshare` and iproute2; skipped elsewhere. Nothing leaves the namespace:
+both ends of the pair live in it.
 """
 
 from __future__ import annotations

@@ -148,3 +148,13 @@ def test_bad_directions_and_times_are_refused(p):
     with pytest.raises(ConfigError) as e:
         synth.update(np.array([0.0, 1.0, 0.0]), 0.5)
     assert e.value.field == "t_s"
+
+
+def test_a_zero_magnitude_rotation_still_carries_its_phase():
+    on, off = FieldSynthesizer(magnitude_t=3e-3), FieldSynthesizer(magnitude_t=0.0)
+    rng = np.random.default_rng(5)
+    for k in range(20):
+        p, t = rng.normal(size=3), k * 1.1e-4
+        a, b = on.update(p, t), off.update(p, t)
+        assert b.magnitude_t == 0.0 and b.axis == a.axis
+        assert b.phase_rad == pytest.approx(a.phase_rad, abs=1e-12)

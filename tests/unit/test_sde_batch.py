@@ -111,7 +111,7 @@ def test_reaching_the_target_ends_the_episode(flow):
     w = SDEWorld(flow, SDEParams(swim_speed=2.0, noise_D=0.0), num_walkers=1)
     w.reset(start[None])
     for _ in range(100):
-        res = w.step((flow.target - w.position))
+        res = w.step(flow.target - w.position)
         if res.reached[0]:
             break
     assert res.reached[0] and w.done[0]

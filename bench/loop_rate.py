@@ -1,0 +1,110 @@
+"""Benchmark the ROS loop: lockstep control steps per second in one process, recording overhead, and the
+cross-process round trip from a pose to the field command that answers it.
+
+Targets (issue 2): >= 1,000 control steps/s with all three nodes in one process; p99 <= 2 ms across processes;
+recording overhead <= 5% of loop time. Writes bench/results/loop_rate.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from bench.machine import write_result
+
+
+def loop_rate(executor: str, record: bool, episodes: int, tmp: str) -> dict:
+    from pathlib import Path
+
+    from abf_ros.geometry.toy import bifurcation
+    from abf_ros.launch import ALL_PARAMS, run_in_process
+    from abf_ros.params import resolve
+
+    values = resolve(ALL_PARAMS, {"geometry": "toy-bifurcation", "policy": "greedy", "episodes": episodes})
+    t0 = time.perf_counter()
+    summary = run_in_process(values, Path(tmp) / f"bench-{executor}.mcap" if record else None, executor,
+                             flow=bifurcation())
+    wall = time.perf_counter() - t0
+    steps = sum(o["steps"] for o in summary["outcomes"])
+    return {"executor": executor, "record": record, "steps": steps, "wall_s": wall, "steps_per_s": steps / wall}
+
+
+def round_trip(n: int) -> dict:
+    """Pose out from this process, command back from policy and field node processes; RTT per pose."""
+    import rclpy
+    from abf_interfaces.msg import RotatingField
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.executors import SingleThreadedExecutor
+
+    from abf_ros.ros import convert
+    from abf_ros.ros.qos import profile
+    from msgs_schema import contract
+
+    py = sys.executable
+    procs = [subprocess.Popen([py, "-m", "policy_node.node", "--policy", "greedy", "--geometry", "toy-bifurcation"]),
+             subprocess.Popen([py, "-m", "field_node.node"])]
+    rclpy.init()
+    node = rclpy.create_node("bench_probe")
+    pub = node.create_publisher(PoseStamped, contract.POSE.name, profile(contract.POSE.qos))
+    got: dict[int, float] = {}
+    node.create_subscription(RotatingField, contract.COMMAND.name,
+                             lambda m: got.setdefault(convert.time_ns(m.header.stamp), time.perf_counter()),
+                             profile(contract.COMMAND.qos))
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    x = np.array([8e-6, 40e-6, 12e-6])
+    q = np.array([0, 0, 0, 1.0])
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and 1 not in got:  # wait until the whole chain answers
+            pub.publish(convert.pose_msg(x, q, 1))
+            ex.spin_once(timeout_sec=0.2)
+        rtts = []
+        for k in range(2, n + 2):
+            t0 = time.perf_counter()
+            pub.publish(convert.pose_msg(x, q, k))
+            while k not in got:
+                ex.spin_once(timeout_sec=1.0)
+            rtts.append((got[k] - t0) * 1e3)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+        for p in procs:
+            p.send_signal(2)
+            p.wait(timeout=10)
+    r = np.array(rtts)
+    return {"round_trips": n, "median_ms": float(np.median(r)), "p99_ms": float(np.percentile(r, 99)),
+            "max_ms": float(r.max())}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--episodes", type=int, default=10, help="episodes per loop-rate run (about 600 steps each)")
+    parser.add_argument("--round-trips", type=int, default=2000, help="poses sent for the latency measurement")
+    parser.add_argument("--tmp", default="/tmp", help="where the benchmark's recordings go")
+    args = parser.parse_args(argv)
+    from abf_ros.ros.network import configure_network
+
+    configure_network(int(os.environ.get("ROS_DOMAIN_ID", "91")))
+    runs = [loop_rate(ex, rec, args.episodes, args.tmp) for ex in ("events", "single") for rec in (False, True)]
+    by = {(r["executor"], r["record"]): r for r in runs}
+    overhead = {ex: by[(ex, True)]["wall_s"] / by[(ex, False)]["wall_s"] * by[(ex, False)]["steps"] /
+                by[(ex, True)]["steps"] - 1.0 for ex in ("events", "single")}
+    rtt = round_trip(args.round_trips)
+    path = write_result("loop_rate", {"loop": runs, "recording_overhead": overhead, "cross_process": rtt,
+                                      "targets": {"steps_per_s": 1000, "p99_ms": 2.0, "recording_overhead": 0.05}})
+    for r in runs:
+        print(f"{r['executor']:>6} record={r['record']!s:5} {r['steps_per_s']:8.0f} steps/s")
+    print(f"recording overhead: {overhead}")
+    print(f"cross-process pose->command RTT: median {rtt['median_ms']:.3f} ms, p99 {rtt['p99_ms']:.3f} ms")
+    print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
