@@ -78,7 +78,6 @@ def part_flow(args: argparse.Namespace, params: DPDParams) -> dict:
                     "max_relative_error_measured_viscosity": res["measured_viscosity"]["max_relative_error"],
                     "max_relative_error_unit_conversion_viscosity":
                         res["unit_conversion_viscosity"]["max_relative_error"]}}
-    _plot_flow(out, Path(args.out) / "dpd_flow_validation.png", params)
     return out
 
 
@@ -127,6 +126,9 @@ def _units(u: DPDUnitSystem) -> dict:
 
 
 def part_figure(args: argparse.Namespace) -> dict:
+    flow = Path(args.out, "dpd_flow_validation.json")
+    if flow.is_file():
+        _plot_flow(json.loads(flow.read_text()), Path(args.out) / "dpd_flow_validation.png", DPDParams())
     import matplotlib
 
     matplotlib.use("Agg")
@@ -159,14 +161,16 @@ def part_figure(args: argparse.Namespace) -> dict:
            "fit_dpd": {"a_um": a_dpd, "omega_c": wc_dpd, "step_out_hz": wc_dpd / (2 * math.pi)},
            "fit_experiment": {"a_um": a_exp, "omega_c": wc_exp, "step_out_hz": wc_exp / (2 * math.pi)},
            "max_relative_error_below_step_out": float(rel.max()) if rel.size else None,
-           "relative_errors_below_step_out": dict(zip(f_dpd[below].tolist(), rel.tolist(), strict=True))}
+           "relative_errors_below_step_out": dict(zip(f_dpd[below].tolist(), rel.tolist(), strict=True)),
+           "runs": rows}
     print(json.dumps({k: v for k, v in out.items() if k != "rotation_hz"}, indent=1))
     return out
 
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--part", choices=["flow", "abf", "figure"], required=True, help="which validation to run")
+    ap.add_argument("--part", choices=["flow", "abf", "figure"], required=True,
+                    help="flow: viscosity and tube runs; abf: swimming runs; figure: merge, fit and plot (no GPU)")
     ap.add_argument("--device", default=None, help="warp device (default: cuda:0 if present, else cpu)")
     ap.add_argument("--out", default="bench/results", help="folder for JSON and figures")
     ap.add_argument("--frequencies", type=float, nargs="*", default=[3, 5, 7, 8, 9, 10, 11, 13],

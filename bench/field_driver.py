@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from field_node.driver import FieldDriver, FieldDriverConfig
 from field_node.field import RotatingField
+from field_node.safety import FieldState
 
 DT = 1e-4  # the simulated loop's control step, seconds
 
@@ -54,7 +55,8 @@ def bench_model(model: str, n: int, repeats: int, bar: tqdm) -> dict[str, object
     rng = np.random.default_rng(0)
     directions = rng.normal(size=(n, 3))
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
-    driver = FieldDriver(FieldDriverConfig(coil_model=model))
+    # A watchdog longer than the whole run, so every timed sample is of a live field (not of an idle one).
+    driver = FieldDriver(FieldDriverConfig(coil_model=model, watchdog_timeout_s=1e3))
     clock = {"t": 0.0}
 
     def step(k: int) -> object:
@@ -69,6 +71,9 @@ def bench_model(model: str, n: int, repeats: int, bar: tqdm) -> dict[str, object
     out["control_step"] = cpu_time_per_call(step, n, repeats, bar)
     driver.on_direction(directions[0], clock["t"])
     out["sample"] = cpu_time_per_call(sample, n, repeats, bar)
+    last = driver.sample(clock["t"])
+    if last.state is not FieldState.ACTIVE or not np.any(last.currents):
+        raise RuntimeError(f"benchmark measured a dead field ({last.state}); the timings would be meaningless")
     return out
 
 

@@ -12,6 +12,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -19,7 +20,6 @@ from bench.machine import write_result
 
 
 def loop_rate(executor: str, record: bool, episodes: int, tmp: str) -> dict:
-    from pathlib import Path
 
     from abf_ros.geometry.toy import bifurcation
     from abf_ros.launch import ALL_PARAMS, run_in_process
@@ -93,8 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     configure_network(int(os.environ.get("ROS_DOMAIN_ID", "91")))
     runs = [loop_rate(ex, rec, args.episodes, args.tmp) for ex in ("events", "single") for rec in (False, True)]
     by = {(r["executor"], r["record"]): r for r in runs}
-    overhead = {ex: by[(ex, True)]["wall_s"] / by[(ex, False)]["wall_s"] * by[(ex, False)]["steps"] /
-                by[(ex, True)]["steps"] - 1.0 for ex in ("events", "single")}
+    overhead = {ex: by[(ex, False)]["steps_per_s"] / by[(ex, True)]["steps_per_s"] - 1.0 for ex in ("events", "single")}
     rtt = round_trip(args.round_trips)
     path = write_result("loop_rate", {"loop": runs, "recording_overhead": overhead, "cross_process": rtt,
                                       "targets": {"steps_per_s": 1000, "p99_ms": 2.0, "recording_overhead": 0.05}})

@@ -1,12 +1,21 @@
-"""The field node's parameters."""
+"""The field node's parameters: one per ``FieldDriverConfig`` field, with its description, unit and range."""
 
 from __future__ import annotations
 
-from abf_ros.params import Param
-from field_node.field import PAPER_FREQUENCY_HZ, PAPER_MAGNITUDE_T
+import dataclasses
 
-FIELD_PARAMS: tuple[Param, ...] = (
-    Param("magnitude", PAPER_MAGNITUDE_T, "Field magnitude B, tesla (paper: 3 mT)", (0.0, 0.1)),
-    Param("frequency", PAPER_FREQUENCY_HZ, "Rotation frequency f, Hz (paper: 1 kHz)", (0.0, 1e5)),
-    Param("enabled", True, "Whether the field is on; off means the ABF does not swim (a passive tracer)"),
-)
+from abf_ros.params import Param
+from field_node.driver import FieldDriverConfig
+
+
+def _params() -> tuple[Param, ...]:
+    defaults = FieldDriverConfig()
+    return tuple(Param(f.name, getattr(defaults, f.name), f.metadata["description"], f.metadata.get("range"))
+                 for f in dataclasses.fields(FieldDriverConfig))
+
+
+FIELD_PARAMS: tuple[Param, ...] = _params()
+
+
+def driver_config(values: dict) -> FieldDriverConfig:
+    return FieldDriverConfig(**{p.name: values[p.name] for p in FIELD_PARAMS})

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -26,34 +27,48 @@ from field_node.safety import FieldState, Safety, SafetyEvent, checked_direction
 from field_node.synthesis import FieldSynthesizer
 
 
+def _setting(default: float | str | bool, description: str, unit: str = "",
+             allowed: tuple[float, float] | None = None) -> Any:
+    """A config field whose metadata carries what a ROS parameter descriptor needs: description, unit, range."""
+    metadata: dict[str, object] = {"description": description, "unit": unit}
+    if allowed is not None:
+        metadata["range"] = allowed
+    return field(default=default, metadata=metadata)
+
+
 @dataclass(frozen=True)
 class FieldDriverConfig:
-    """The field node's settings; each field's metadata gives its unit and allowed range (for ROS parameters)."""
+    """The field node's settings. Metadata per field: ``description``, ``unit`` and, for numbers, ``range``
+    (inclusive), so the node can declare typed, ranged ROS parameters straight from ``dataclasses.fields``."""
 
-    magnitude_t: float = field(default=PAPER_MAGNITUDE_T, metadata={"range": (0.0, 0.1), "unit": "T"})
-    """B, the rotating field's magnitude (paper: 3 mT). Lowered automatically where the coils cannot make it."""
-    frequency_hz: float = field(default=PAPER_FREQUENCY_HZ, metadata={"range": (0.0, 1e5), "unit": "Hz"})
-    """f, the rotation frequency, omega = 2 pi f (paper: 1 kHz)."""
-    max_field_t: float = field(default=0.02, metadata={"range": (0.0, 1.0), "unit": "T"})
-    """Hard cap on |B| whatever else is asked (a safety limit of the workspace); must be >= magnitude_t."""
-    max_axis_rate_rad_s: float = field(default=0.0, metadata={"range": (0.0, 1e9), "unit": "rad/s"})
-    """Fastest the rotation axis may turn; 0 = follow each direction at once (the paper's reduced model)."""
-    watchdog_timeout_s: float = field(default=0.1, metadata={"range": (1e-6, 1e3), "unit": "s"})
-    """No direction (or, once poses arrive, no pose) for this long and the field ramps down. 0.1 s suits a lab
-    tracker at tens of Hz; the simulated loop's control step is 1e-4 s, so it is a thousand missed steps there."""
-    ramp_time_s: float = field(default=0.05, metadata={"range": (0.0, 1e3), "unit": "s"})
-    """Time for the field to fall from full to zero after the watchdog trips or on disable; 0 = at once."""
-    coil_model: str = field(default="helmholtz", metadata={"unit": ""})
-    """A built-in coil model ("helmholtz", "octomag-illustrative") or the path of a .json/.yaml calibration."""
-    start_enabled: bool = field(default=True, metadata={"unit": ""})
-    """Whether the field may come on without an enable call; true for the simulated loop, false on hardware."""
+    magnitude_t: float = _setting(PAPER_MAGNITUDE_T, "Rotating field magnitude B, tesla (paper: 3 mT)", "T",
+                                  (0.0, 0.1))
+    """Lowered automatically, and reported, where the coils cannot sustain it at this frequency and axis."""
+    frequency_hz: float = _setting(PAPER_FREQUENCY_HZ, "Rotation frequency f, Hz (paper: 1 kHz)", "Hz", (0.0, 1e5))
+    """omega = 2 pi f. Above step-out the ABF slows down (sim_node.worlds.stepout), and high f costs field."""
+    max_field_t: float = _setting(0.02, "Hard cap on |B| whatever is asked, tesla", "T", (0.0, 1.0))
+    """A workspace safety limit independent of the coils; must be >= magnitude_t."""
+    max_axis_rate_rad_s: float = _setting(0.0, "Fastest turn of the rotation axis, rad/s (0: no limit)", "rad/s",
+                                          (0.0, 1e9))
+    """0 follows each direction at once, the paper's reduced model (the swimmer reorients instantly)."""
+    watchdog_timeout_s: float = _setting(0.1, "Silence (no direction, or no pose once poses arrive) before the "
+                                              "field ramps down, seconds", "s", (1e-6, 1e3))
+    """0.1 s suits a lab tracker at tens of Hz; the simulated loop's step is 1e-4 s, so 1000 missed steps there."""
+    ramp_time_s: float = _setting(0.05, "Time for the field to fall from full to zero after the watchdog trips "
+                                        "or on disable, seconds (0: at once)", "s", (0.0, 1e3))
+    """Ramping rather than cutting limits the inductive voltage spike and the kick to the swimmer."""
+    coil_model: str = _setting("helmholtz", "Coil model: helmholtz, octomag-illustrative, or a .json/.yaml "
+                                            "calibration file path")
+    """Built-ins: three Helmholtz pairs (field_node.coils.helmholtz_pairs) and an illustrative 8-coil example."""
+    start_enabled: bool = _setting(True, "Whether the field may come on without an enable call")
+    """True suits the simulated loop; on hardware start disabled and enable deliberately."""
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if f.type in ("float", float):
                 lo, hi = f.metadata["range"]
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or not lo <= value <= hi:
+                if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or not lo <= value <= hi:
                     raise ConfigError(f.name, value, f"a finite number in [{lo:g}, {hi:g}] {f.metadata['unit']}")
                 object.__setattr__(self, f.name, float(value))
             elif f.type in ("bool", bool) and not isinstance(value, bool):

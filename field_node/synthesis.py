@@ -79,14 +79,12 @@ class FieldSynthesizer:
         self.command: RotatingField | None = None
         """The latest command, or None before the first direction."""
 
-    def reset(self) -> None:
-        """Forget the current rotation: the next direction starts a fresh one at phase 0."""
-        self.command = None
-
     def update(self, p: np.ndarray, t_s: float) -> RotatingField:
         """The command that steers towards direction p from time t_s on, continuing the current rotation."""
         target = unit_direction(p, "direction")
         t_s = check_range("t_s", t_s, None, None)
+        if not math.isfinite(t_s):
+            raise ConfigError("t_s", t_s, "a finite time in seconds")
         old = self.command
         if old is None:
             self.command = RotatingField(tuple(target), self.frequency_hz, self.magnitude_t, t_s, 0.0)

@@ -73,7 +73,11 @@ TOPICS: tuple[Topic, ...] = (
           "axis 1, frequency Hz, magnitude T, phase rad",
           "Rotating-field command answering the pose stamped t_k; B(t) follows from it on the driver's clock."),
     Topic("/field/sample", "sensor_msgs/msg/MagneticField", Qos.SENSOR, "field_node", ("recorder",),
-          "once per control step", WORLD_FRAME, "T", "B(t_k) sampled from the latest command."),
+          "once per control step", WORLD_FRAME, "T", "B(t_k): the field the coil currents produce at the workspace "
+          "centre."),
+    Topic("/field/coils", "abf_interfaces/msg/CoilState", Qos.CONTROL, "field_node", ("recorder", "coil driver"),
+          "once per control step and on watchdog ticks", WORLD_FRAME, "A, T",
+          "Coil current set points, the field they produce, the saturation scale and the driver's safety state."),
     Topic("/abf/episode", "abf_interfaces/msg/EpisodeEvent", Qos.LATCHED, "sim_node", ("launcher", "recorder"),
           "at each episode start and end", WORLD_FRAME, "s, m",
           "Episode outcome: started, reached (within target_radius), timed_out (t_max), aborted."),
@@ -87,6 +91,7 @@ TARGET = BY_NAME["/abf/target"]
 DIRECTION = BY_NAME["/abf/direction"]
 COMMAND = BY_NAME["/field/command"]
 FIELD_SAMPLE = BY_NAME["/field/sample"]
+COILS = BY_NAME["/field/coils"]
 EPISODE = BY_NAME["/abf/episode"]
 
 

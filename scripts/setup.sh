@@ -10,7 +10,11 @@ py=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$py" -m venv .venv
 pip=(.venv/bin/python -m pip install -q --disable-pip-version-check -c scripts/ros2-jazzy-constraints.txt)
 "${pip[@]}" -e ".[test]" -r scripts/ros2-build-requirements.txt
-if ! .venv/bin/python -c 'import abf_interfaces.msg' 2>/dev/null; then
+# Rebuild the messages whenever msgs_schema/abf_interfaces changed since the last build.
+want=$(cd msgs_schema/abf_interfaces && find . -type f | LC_ALL=C sort | xargs sha256sum | sha256sum | cut -c1-64)
+stamp=.venv/share/abf_interfaces/source.sha256
+if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ] || ! .venv/bin/python -c 'import abf_interfaces.msg' 2>/dev/null; then
   scripts/build_interfaces.sh .venv
+  echo "$want" > "$stamp"
 fi
 echo "abf-ros is set up in $root/.venv"

@@ -7,6 +7,7 @@ from abf_ros.params import Param
 from abf_ros.units import D_SIM, UnitSystem
 from sim_node.loop import SimLoop
 from sim_node.worlds.sde import SDEParams
+from sim_node.worlds.stepout import DEFAULT_STEP_OUT_FREQUENCY_HZ, StepOutModel, swim_speed
 
 _SDE = SDEParams()
 
@@ -22,6 +23,8 @@ SIM_PARAMS: tuple[Param, ...] = (
           "velocity", (0.0, 100.0)),
     Param("noise_D", D_SIM, "D, diffusion coefficient in simulation units (paper: D_sim = 0.0123 in blood, 0.1 "
           "for training)", (0.0, 1000.0)),
+    Param("step_out_frequency", DEFAULT_STEP_OUT_FREQUENCY_HZ, "Step-out frequency of the ABF at 3 mT, Hz: above "
+          "it the swimmer slips and slows (swim_speed holds at the paper's 1 kHz, 3 mT)", (1.0, 1e7)),
     Param("dt", _SDE.dt, "Control step, simulation time units (1 unit = 1 ms by default)", (1e-6, 1000.0)),
     Param("substeps", _SDE.substeps, "Euler-Maruyama substeps per control step", (1, 10_000)),
     Param("target_radius", _SDE.target_radius, "delta: success distance to the target, simulation length units "
@@ -55,7 +58,9 @@ def build_loop(values: dict, flow: CapillaryFlow | None = None, units: UnitSyste
     else:
         from sim_node.worlds.sde_loop import SDELoopWorld
 
-        world = SDELoopWorld(flow, params, seed=int(values["seed"]), units=units)
+        model = StepOutModel(swim_speed=params.swim_speed, step_out_frequency_hz=values["step_out_frequency"])
+        world = SDELoopWorld(flow, params, seed=int(values["seed"]), units=units,
+                             speed_model=lambda command: swim_speed(command, model))
     starts = None
     if values["start"] == "sampled":
         from sim_node.worlds.starts import StartSampler

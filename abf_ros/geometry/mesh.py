@@ -83,35 +83,47 @@ def check_closed(mesh, name: str = "mesh") -> None:
 
 
 @wp.kernel
-def eval_edge_hits(mesh: wp.uint64, start: wp.array(dtype=wp.vec3), end: wp.array(dtype=wp.vec3),
-                   hits: wp.array(dtype=wp.int32)):
+def eval_edge_hits(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), faces: wp.array(dtype=wp.int32),
+                   edges: wp.array(dtype=wp.vec2i), hits: wp.array(dtype=wp.int32)):
     i = wp.tid()
-    a = start[i]
-    d = end[i] - a
+    ia = edges[i][0]
+    ib = edges[i][1]
+    a = points[ia]
+    d = points[ib] - a
     length = wp.length(d)
     if length <= 0.0:
         return
     u = d / length
     eps = 1.0e-4 * length
-    q = wp.mesh_query_ray(mesh, a + eps * u, u, length - 2.0 * eps)
-    if q.result:
-        hits[i] = 1
+    t0 = eps
+    for _attempt in range(16):
+        q = wp.mesh_query_ray(mesh, a + t0 * u, u, length - eps - t0)
+        if not q.result:
+            return
+        f0 = faces[3 * q.face]
+        f1 = faces[3 * q.face + 1]
+        f2 = faces[3 * q.face + 2]
+        if f0 == ia or f1 == ia or f2 == ia or f0 == ib or f1 == ib or f2 == ib:
+            t0 = t0 + q.t + eps  # a grazing hit on a face that shares this edge's vertex: look further on
+        else:
+            hits[i] = 1
+            return
 
 
 def self_intersections(vertices: np.ndarray, faces: np.ndarray, device: str | None = None) -> int:
-    """Number of mesh edges that cross a face they do not belong to.
+    """Number of mesh edges that cross a face they share no vertex with.
 
     Two triangles that intersect (and are not coplanar) always have an edge of one crossing the other, so
-    casting every edge as a ray, trimmed off its end vertices, against the BVH finds every intersection.
+    casting every edge as a ray against the BVH, ignoring faces that share its end vertices, finds every one.
     """
     edges = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1),
-                      axis=0)
-    mesh = wp.Mesh(points=wp.array(vertices, dtype=wp.vec3, device=device),
-                   indices=wp.array(faces.reshape(-1).astype(np.int32), dtype=wp.int32, device=device))
-    start = wp.array(vertices[edges[:, 0]], dtype=wp.vec3, device=device)
-    end = wp.array(vertices[edges[:, 1]], dtype=wp.vec3, device=device)
+                      axis=0).astype(np.int32)
+    flat = wp.array(faces.reshape(-1).astype(np.int32), dtype=wp.int32, device=device)
+    points = wp.array(vertices, dtype=wp.vec3, device=device)
+    mesh = wp.Mesh(points=points, indices=flat)
     hits = wp.zeros(len(edges), dtype=wp.int32, device=device)
-    wp.launch(eval_edge_hits, dim=len(edges), inputs=[mesh.id, start, end, hits], device=device)
+    wp.launch(eval_edge_hits, dim=len(edges), inputs=[mesh.id, points, flat, wp.array(edges, dtype=wp.vec2i,
+              device=device), hits], device=device)
     return int(hits.numpy().sum())
 
 

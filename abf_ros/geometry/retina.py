@@ -106,7 +106,7 @@ class Network:
     target: np.ndarray
     """Inside the least-perfused vessel of ``target_generation``, 40% along it."""
     target_path: np.ndarray
-    """Branch points from the inlet to the target, shape (K, 3): a route a steered swimmer can follow."""
+    """Centreline points from the inlet to the target, shape (K, 3): a route a steered swimmer can follow."""
 
 
 def _bezier(p0: np.ndarray, p3: np.ndarray, bulge: float, step: float) -> np.ndarray:
@@ -201,11 +201,14 @@ def generate(spec: RetinaSpec) -> Network:
     candidates = [e for e in art_edges if e[0] == spec.target_generation]
     g, parent, child, r, q, pts = min(candidates, key=lambda e: e[4])
     target = pts[int(0.4 * (len(pts) - 1))]
-    path = [child]
-    while path[-1] != 0:
-        path.append(next(p for _, p, c, *_ in art_edges if c == path[-1]))
+    route = [pts[: int(0.4 * (len(pts) - 1)) + 1]]
+    node = parent
+    while node != 0:
+        _, up, _, _, _, up_pts = next(e for e in art_edges if e[2] == node)
+        route.append(up_pts)
+        node = up
     inlet = np.array([0.5 * x_root, y0, z0])
-    target_path = np.stack([inlet] + [art_nodes[i] for i in reversed(path[1:])] + [target])
+    target_path = np.concatenate([np.stack([inlet, art_nodes[0]])] + route[::-1])
     return Network(all_tubes, inlet, np.array([Lx - 0.5 * x_root, y0, z0]), target, target_path)
 
 

@@ -171,14 +171,16 @@ def sdf_on_grid(tubes: Tubes, grid: Grid, band: float | None = None, progress: b
 
 
 def complete_far_field(sdf: np.ndarray, grid: Grid, band: float) -> np.ndarray:
-    """Replace the values beyond ``band`` (upper bounds only) by band + distance to the band, periodically."""
+    """Replace the values beyond ``band`` (upper bounds only) by sdf(q) + |p - q|, q the nearest sample within
+    the band (a distance transform over periodically padded samples): within a cell of the true distance."""
     far = sdf > band
     if not np.any(far):
         return sdf
     pad = [(min(n // 2, int(np.ceil(8 * band / grid.spacing))),) * 2 if p else (0, 0)
            for n, p in zip(grid.shape, grid.periodic, strict=True)]
-    padded = np.pad(far, pad, mode="wrap")
-    dist = ndimage.distance_transform_edt(padded, sampling=grid.spacing)
+    dist, nearest = ndimage.distance_transform_edt(np.pad(far, pad, mode="wrap"), sampling=grid.spacing,
+                                                   return_indices=True)
     inner = tuple(slice(p[0], p[0] + n) for p, n in zip(pad, grid.shape, strict=True))
-    sdf[far] = np.minimum(sdf[far], band + dist[inner][far])
+    q = [np.mod(nearest[a][inner][far] - pad[a][0], grid.shape[a]) for a in range(3)]
+    sdf[far] = np.minimum(sdf[far], sdf[tuple(q)] + dist[inner][far])
     return sdf

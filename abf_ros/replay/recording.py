@@ -112,8 +112,8 @@ class Recording:
             lines.append(f"episode {e['episode']}: {e['outcome']} after {e['elapsed'] * 1e3:.2f} ms "
                          f"({e['steps']} steps), {e['distance_to_target'] * 1e6:.2f} um from the target")
         if not self.complete:
-            last = self.pose_t[-1] if len(self.pose_t) else float("nan")
-            lines.append(f"recording cut short ({self.cut_reason}): no summary; data end at t = {last * 1e3:.2f} ms")
+            end = f"data end at t = {self.pose_t[-1] * 1e3:.2f} ms" if len(self.pose_t) else "no control step in it"
+            lines.append(f"recording cut short ({self.cut_reason}): no summary; {end}")
         return lines
 
 
@@ -167,7 +167,7 @@ def read_recording(path: str | Path) -> Recording:
                 break
             except (McapError, EOFError, ValueError, struct.error, ZstdError) as e:
                 # The cut: a partial record, or a chunk whose compressed body ends early; all before it is read.
-                cut_reason = f"{type(e).__name__} after {f.tell()} of {path.stat().st_size} bytes"
+                cut_reason = f"the file ({path.stat().st_size} bytes) ends inside a record: {type(e).__name__}"
                 break
             if isinstance(record, Footer):
                 complete = True

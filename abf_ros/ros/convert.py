@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from abf_interfaces.msg import EpisodeEvent
+from abf_interfaces.msg import CoilState, EpisodeEvent
 from abf_interfaces.msg import RotatingField as RotatingFieldMsg
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
@@ -98,10 +98,12 @@ def direction_from_msg(m: Vector3Stamped, frame: str = WORLD_FRAME) -> tuple[int
 
 def rotating_field_msg(cmd: RotatingField | None, t_ns: int, frame: str = WORLD_FRAME,
                        axis_if_off: np.ndarray | None = None) -> RotatingFieldMsg:
-    """A command message; ``cmd=None`` is the field held off (enabled false, magnitude 0)."""
+    """A command message; ``cmd=None`` (or a zero magnitude) is the field held off: enabled false, magnitude 0."""
     m = RotatingFieldMsg()
     m.header.stamp = time_msg(t_ns)
     m.header.frame_id = frame
+    if cmd is not None and cmd.magnitude_t == 0.0:
+        axis_if_off, cmd = np.asarray(cmd.axis), None
     if cmd is None:
         ax = np.array([1.0, 0.0, 0.0]) if axis_if_off is None else np.asarray(axis_if_off, dtype=float)
         m.axis.x, m.axis.y, m.axis.z = (float(v) for v in ax)
@@ -137,6 +139,21 @@ def magnetic_field_msg(b_t: np.ndarray, t_ns: int, frame: str = WORLD_FRAME) -> 
     m.header.stamp = time_msg(t_ns)
     m.header.frame_id = frame
     m.magnetic_field.x, m.magnetic_field.y, m.magnetic_field.z = (float(v) for v in b_t)
+    return m
+
+
+def coil_state_msg(coil_names: tuple[str, ...], currents_a: np.ndarray, limits_a: np.ndarray,
+                   b_commanded: np.ndarray, b_actual: np.ndarray, scale: float, state: str, t_ns: int,
+                   frame: str = WORLD_FRAME) -> CoilState:
+    m = CoilState()
+    m.header.stamp = time_msg(t_ns)
+    m.header.frame_id = frame
+    m.coil_names = list(coil_names)
+    m.currents = [float(v) for v in currents_a]
+    m.current_limits = [float(v) for v in limits_a]
+    m.field_commanded.x, m.field_commanded.y, m.field_commanded.z = (float(v) for v in b_commanded)
+    m.field_actual.x, m.field_actual.y, m.field_actual.z = (float(v) for v in b_actual)
+    m.scale, m.state = float(scale), str(state)
     return m
 
 

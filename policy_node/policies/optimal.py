@@ -33,7 +33,7 @@ from scipy import ndimage
 from abf_ros.errors import ConfigError, check_range
 from abf_ros.geometry.grid import Grid, trilinear
 from abf_ros.geometry.world import CapillaryFlow
-from sim_node.worlds.sde import offset_to, sample_scalar, stencil_axis, wrap_position
+from sim_node.worlds.sde import in_domain, offset_to, sample_scalar, stencil_axis, wrap_position
 
 #: Bump when the solver changes, so cached fields computed by an older one are not reused.
 SOLVER_VERSION = 1
@@ -160,11 +160,7 @@ def integrate_travel_time(
                     best_p = p
                 continue
         foot = wrap_position(x + tau * v, lower, length, periodic)
-        inside = wp.int32(1)
-        for a in range(3):
-            if periodic[a] == 0 and (foot[a] < lower[a] or foot[a] > lower[a] + length[a]):
-                inside = 0
-        if inside == 0:
+        if not in_domain(foot, lower, length, periodic):
             continue
         if sample_scalar(sdf, foot, lower, h, shape, periodic) >= 0.0:
             continue

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import signal
 import time
 from collections import deque
@@ -27,9 +28,10 @@ from tqdm import tqdm
 from abf_ros.errors import ConfigError
 from abf_ros.geometry.world import CapillaryFlow
 from policy_node.rl.config import VRacerConfig, field_docs
-from policy_node.rl.policy import save_policy, world_identity
+from policy_node.rl.policy import read_policy_file, save_policy, world_identity
 from policy_node.rl.vracer import CONTINUES, TERMINAL, TRUNCATED, VRacer
 from sim_node.worlds.sde import SDEParams, SDEWorld
+from sim_node.worlds.starts import StartSampler
 
 EVAL_ID_OFFSET = 1 << 40
 """Evaluation episodes draw SDE noise from walker ids at and above this; training episodes use ids below it."""
@@ -40,25 +42,10 @@ SUCCESS_WINDOW = 200
 
 
 def load_world(spec: str) -> CapillaryFlow:
-    """A world by catalog name or .npz path."""
-    try:
-        from abf_ros.geometry.catalog import get_world
-    except ModuleNotFoundError:  # until the geometry room's catalog lands: the toy world or a file
-        from abf_ros.geometry.toy import bifurcation
+    """A world by catalog name or .npz path (see abf_ros.geometry.catalog.get_world)."""
+    from abf_ros.geometry.catalog import get_world
 
-        return bifurcation() if spec == "toy-bifurcation" else CapillaryFlow.load(spec)
     return get_world(spec)
-
-
-class StartSampler:
-    """Where training episodes begin: the supplementary's sampler where the SDE room provides it, else the inlet."""
-
-    def __init__(self, flow: CapillaryFlow, params: SDEParams, seed: int) -> None:
-        self.flow = flow
-        self.rng = np.random.default_rng([seed, 2])
-
-    def __call__(self, n: int) -> np.ndarray:
-        return np.broadcast_to(self.flow.inlet, (n, 3)).copy()
 
 
 def evaluate(act, flow: CapillaryFlow, params: SDEParams, walkers: int, seed: int,
@@ -93,6 +80,7 @@ class Trainer:
         self.world = SDEWorld(self.flow, self.params, n, seed=config.seed, device=config.device)
         g = self.flow.grid
         self.agent = VRacer(config, g.lower + 0.5 * g.lengths, 0.5 * g.lengths)
+        # The supplementary's starts: around the inlet (20 %) or seeds along the vessels leading to the target.
         self.starts = StartSampler(self.flow, self.params, config.seed)
         # SDEWorld draws a walker's noise from (seed, walker id, step): one id per episode (its global number)
         # gives every episode fresh noise.
@@ -111,7 +99,8 @@ class Trainer:
         self.last_eval: dict = {}
 
     # -- one control step of every walker, then the updates it pays for ------------------------------------
-    def step(self) -> None:
+    def step(self, learn: bool = True) -> None:
+        """One control step of every walker; with ``learn``, then the gradient updates it pays for."""
         cfg, agent = self.config, self.agent
         a, mu, sigma, v = agent.act(self.x)
         res = self.world.step(a)
@@ -135,7 +124,7 @@ class Trainer:
         self.x = self.world.position
         self.experiences += cfg.num_walkers
 
-        if agent.memory.size < LEARNING_STARTS_BATCHES * cfg.batch_size:
+        if not learn or agent.memory.size < LEARNING_STARTS_BATCHES * cfg.batch_size:
             return
         if agent.updates == 0:
             agent.refresh_targets(self.x)
@@ -159,7 +148,7 @@ class Trainer:
         self.last_eval = evaluate(act, self.flow, self.params, self.config.eval_walkers, self.config.seed)
         key = (self.last_eval["success_rate"], self.last_eval["return"])
         if key > (self.best["success_rate"], self.best["return"]):
-            self.best = dict(self.last_eval, global_step=self.experiences)
+            self.best.update(self.last_eval, global_step=self.experiences)
             save_policy(self.out / "best.pt", net, self.config, self.flow, self.metrics_summary(self.best))
         return self.last_eval
 
@@ -215,6 +204,10 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
         log = open(self.out / "metrics.jsonl", "a")
+        if cfg.eval_interval and "passive" not in self.best:  # the baseline a learned policy must beat
+            self.best["passive"] = evaluate(np.zeros_like, self.flow, self.params, cfg.eval_walkers, cfg.seed)
+            _write_row(log, {"global_step": self.experiences,
+                             **{f"eval/passive_{k}": v for k, v in self.best["passive"].items()}})
         t0 = time.perf_counter()
         mark = {"t": t0, "exp": self.experiences, "upd": self.agent.updates}
         next_log = _next_multiple(self.experiences, cfg.log_interval)
@@ -238,8 +231,7 @@ class Trainer:
                     now = time.perf_counter()
                     row = self._log_row(now - mark["t"], self.experiences - mark["exp"],
                                         self.agent.updates - mark["upd"])
-                    log.write(json.dumps(row) + "\n")
-                    log.flush()
+                    _write_row(log, row)
                     bar.set_postfix(success=f"{row['charts/success_rate']:.2f}", beta=f"{self.agent.beta:.2f}")
                     mark = {"t": now, "exp": self.experiences, "upd": self.agent.updates}
                     next_log += cfg.log_interval
@@ -253,8 +245,8 @@ class Trainer:
             bar.close()
         self.save_checkpoint()
         final_eval = self.evaluate() if cfg.eval_interval else {}
-        log.write(json.dumps({"global_step": self.experiences, **{f"eval/{k}": v for k, v in final_eval.items()},
-                              "charts/wall_seconds": time.perf_counter() - t0}) + "\n")
+        _write_row(log, {"global_step": self.experiences, **{f"eval/{k}": v for k, v in final_eval.items()},
+                         "charts/wall_seconds": time.perf_counter() - t0})
         log.close()
         summary = self.metrics_summary(final_eval)
         summary.update(best=self.best, wall_seconds=time.perf_counter() - t0, interrupted=interrupted)
@@ -273,6 +265,12 @@ class Trainer:
         row.update({f"losses/{k}": v for k, v in a.losses().items()})
         row.update({f"eval/{k}": v for k, v in self.last_eval.items()})
         return row
+
+
+def _write_row(log, row: dict) -> None:
+    """One JSON line; NaN (no episode finished yet) becomes null so strict JSON readers accept the log."""
+    log.write(json.dumps({k: None if isinstance(v, float) and v != v else v for k, v in row.items()}) + "\n")
+    log.flush()
 
 
 def _mean(values) -> float:
@@ -294,17 +292,20 @@ def plot_training(log_path: str | Path, out_path: str | Path, title: str = "V-RA
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [json.loads(line) for line in Path(log_path).read_text().splitlines() if line.strip()]
-    rows = [r for r in rows if "charts/success_rate" in r]
+    all_rows = [json.loads(line) for line in Path(log_path).read_text().splitlines() if line.strip()]
+    rows = [r for r in all_rows if "charts/success_rate" in r]
 
     def series(key):
-        pts = [(r["global_step"], r[key]) for r in rows if key in r and r[key] == r[key]]
+        pts = [(r["global_step"], r[key]) for r in rows if r.get(key) is not None and r[key] == r[key]]
         return (np.array([p[0] for p in pts]), np.array([p[1] for p in pts])) if pts else (np.array([]),) * 2
 
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex=True)
     ax = axes[0, 0]
     ax.plot(*series("charts/success_rate"), label="training episodes (exploring)")
     ax.plot(*series("eval/success_rate"), "o-", label="evaluation, mu(s) from the inlet")
+    passive = [r["eval/passive_success_rate"] for r in all_rows if "eval/passive_success_rate" in r]
+    if passive:
+        ax.axhline(passive[-1], ls="--", color="grey", label="passive tracers from the inlet")
     ax.set_ylabel("success rate")
     ax.set_ylim(-0.02, 1.02)
     ax.legend(fontsize=8)
@@ -328,6 +329,25 @@ def plot_training(log_path: str | Path, out_path: str | Path, title: str = "V-RA
     return out_path
 
 
+def ship_policy(run_dir: str | Path, data_dir: str | Path) -> Path:
+    """Copy a run's best policy (final if it never evaluated) to ``data_dir/<world>-vracer.pt``, with a JSON
+    sidecar (world, configuration, metrics) and the training-curve figure beside it."""
+    run_dir, data_dir = Path(run_dir), Path(data_dir)
+    source = run_dir / "best.pt" if (run_dir / "best.pt").is_file() else run_dir / "final.pt"
+    d = read_policy_file(source)
+    stem = f"{Path(d['config']['world']).stem}-vracer"
+    data_dir.mkdir(parents=True, exist_ok=True)
+    dest = data_dir / f"{stem}.pt"
+    shutil.copyfile(source, dest)
+    run = json.loads((run_dir / "metrics.json").read_text()) if (run_dir / "metrics.json").is_file() else {}
+    sidecar = {"policy": dest.name, "source": str(source), "world": d["world"], "config": d["config"],
+               "metrics": d["metrics"], "run": run}
+    (data_dir / f"{stem}.json").write_text(json.dumps(sidecar, indent=2, default=float) + "\n")
+    if (run_dir / "training.png").is_file():
+        shutil.copyfile(run_dir / "training.png", data_dir / f"{stem}-training.png")
+    return dest
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="abf-train",
@@ -340,6 +360,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-minutes", type=float, default=None,
                    help="stop (checkpoint, evaluate, save) after this much wall time")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--ship", metavar="DIR", default=None,
+                   help="at the end, copy the best policy to DIR/<world>-vracer.pt with its config, metrics and "
+                        "figure (the shipped default is policy_node/data)")
     docs = field_docs()
     for f in fields(VRacerConfig):
         flag = "--" + f.name.replace("_", "-")
@@ -362,6 +385,8 @@ def main(argv: list[str] | None = None) -> int:
     best = summary["best"]
     print(json.dumps({"out": str(out), "world": world_identity(trainer.flow), "experiences": summary["global_step"],
                       "wall_seconds": round(summary["wall_seconds"], 1), "best_eval": best}, default=float))
+    if args.ship:
+        print(f"shipped {ship_policy(out, args.ship)}")
     return 0
 
 

@@ -5,8 +5,9 @@
 u is the Stokes velocity of the capillary network (trilinear on its grid), U the swimming speed, p the unit
 swimming direction held for one control step dt, and xi white noise. We read D as the diffusion coefficient the
 paper calibrates (the slope of <|dx|^2> against 6t), so each Euler-Maruyama substep adds sqrt(2 D h) N(0, 1) per
-axis. A substep that ends outside the vessel (SDF >= 0) is undone, the paper's bounce-back. An episode ends when
-a walker comes closer than target_radius to the target (terminal) or when its time reaches t_max (truncated).
+axis. A substep that ends outside the vessel (SDF >= 0, or beyond the grid along a bounded axis) is undone, the
+paper's bounce-back. An episode ends when a walker comes closer than target_radius to the target (terminal) or
+when its time reaches t_max (truncated).
 
 Every random number a walker draws is a function of (seed, walker id, step) only, so walker k of a batch and a
 single walker with id k follow the same trajectory: the ROS sim node is this engine with N = 1.
@@ -33,6 +34,7 @@ from abf_ros.errors import ConfigError, check_range
 from abf_ros.geometry.world import CapillaryFlow
 
 wp.config.quiet = True
+wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 #: Below this many walkers per thread, splitting a CPU launch costs more than it saves.
 MIN_WALKERS_PER_THREAD = 512
@@ -150,6 +152,15 @@ def wrap_position(x: wp.vec3, lower: wp.vec3, length: wp.vec3, periodic: wp.vec3
 
 
 @wp.func
+def in_domain(x: wp.vec3, lower: wp.vec3, length: wp.vec3, periodic: wp.vec3i) -> bool:
+    """Inside the grid's box along every bounded axis (beyond it the clamped SDF would read as fluid)."""
+    for a in range(3):
+        if periodic[a] == 0 and (x[a] < lower[a] or x[a] > lower[a] + length[a]):
+            return False
+    return True
+
+
+@wp.func
 def offset_to(x: wp.vec3, target: wp.vec3, length: wp.vec3, periodic: wp.vec3i) -> wp.vec3:
     """x - target, by the nearest periodic image."""
     d = x - target
@@ -217,8 +228,8 @@ def integrate_sde(
     hit = wp.int32(0)
     spare = wp.float32(0.0)
     for s in range(substeps):
-        # Three normals per substep from 1.5 Box-Muller pairs: the odd substep keeps the pair's second half.
-        # (The RNG state advances only in the kernel body: a wp.func would get a copy of it.)
+        # Three normals per substep from 1.5 Box-Muller pairs: odd substeps use the even one's leftover. The RNG
+        # state advances only here in the kernel body (a wp.func would get a copy of it).
         g = box_muller(wp.randf(state), wp.randf(state))
         noise = wp.vec3(g[0], g[1], spare)
         if s % 2 == 0:
@@ -229,7 +240,7 @@ def integrate_sde(
             u = wp.vec3(here[0], here[1], here[2])
             cand = wrap_position(xi + (u + drive) * dt_sub + noise_amp * noise, lower, length, periodic)
             there = sample_vec4(field, cand, lower, h, shape, periodic)
-            if there[3] < 0.0:  # still inside the vessel; otherwise bounce back (stay)
+            if there[3] < 0.0 and in_domain(cand, lower, length, periodic):  # else bounce back (stay)
                 xi = cand
                 here = there
             d = offset_to(xi, target, length, periodic)

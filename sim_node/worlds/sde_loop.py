@@ -35,6 +35,7 @@ class SDELoopWorld:
         self.units = units
         self.device = device
         self.speed_model = speed_model or constant_speed(params.swim_speed)
+        """Maps a command to U: the paper's constant speed, or the step-out model (``sim_node.config``)."""
         self._engine: SDEWorld | None = None
         self._axis = np.array([1.0, 0.0, 0.0])
         self._reached = False

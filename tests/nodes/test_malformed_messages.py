@@ -55,8 +55,8 @@ def test_field_node_rejects_bad_directions_and_survives(ros, capfd):
     assert [convert.time_ns(m.header.stamp) for m in got] == [5000]
     assert (got[0].axis.x, got[0].axis.y, got[0].axis.z) == pytest.approx((0, 0, 1))
     err = capfd.readouterr().err
-    assert err.count("rejected direction") == 5
-    assert "non-finite" in err and "zero length" in err and "frame 'map'" in err and "not after" in err
+    assert err.count("rejected direction") == 4 and err.count("rejected: direction stamped") == 1
+    assert "non-finite" in err and "zero length" in err and "frame 'map'" in err and "older than" in err
     pub.publish(_direction([1, 0, 0], 6000))  # still alive
     assert ros.spin_until(lambda: len(got) == 2, 5.0)
 

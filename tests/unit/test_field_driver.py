@@ -19,7 +19,7 @@ DT = 1e-4  # the simulated loop's control step in seconds (0.1 time units of 1 m
 def test_config_fields_are_simple_types_with_units_and_ranges_for_ros_parameters():
     for f in dataclasses.fields(FieldDriverConfig):
         assert f.type in ("float", "int", "str", "bool"), f.name
-        assert "unit" in f.metadata, f.name
+        assert "unit" in f.metadata and len(f.metadata["description"]) > 10, f.name
         if f.type == "float":
             lo, hi = f.metadata["range"]
             assert lo <= f.default <= hi, f.name

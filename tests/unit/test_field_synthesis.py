@@ -145,9 +145,10 @@ def test_bad_directions_and_times_are_refused(p):
         FieldSynthesizer().update(np.array(p), 0.0)
     synth = FieldSynthesizer()
     synth.update(np.array([1.0, 0.0, 0.0]), 1.0)
-    with pytest.raises(ConfigError) as e:
-        synth.update(np.array([0.0, 1.0, 0.0]), 0.5)
-    assert e.value.field == "t_s"
+    for t in (0.5, math.inf, math.nan):
+        with pytest.raises(ConfigError) as e:
+            synth.update(np.array([0.0, 1.0, 0.0]), t)
+        assert e.value.field == "t_s"
 
 
 def test_a_zero_magnitude_rotation_still_carries_its_phase():

@@ -42,25 +42,25 @@ def deterministic_return(trainer: Trainer) -> dict:
 
 
 def test_training_improves_the_return_on_a_straight_tube(tmp_path):
-    trainer = Trainer(tiny_config(total_experiences=24_000), tmp_path, flow=straight_tube())
+    trainer = Trainer(tiny_config(total_experiences=12_000, learning_rate=3e-3), tmp_path, flow=straight_tube())
     before = deterministic_return(trainer)
     summary = trainer.run(progress=False)
     after = deterministic_return(trainer)
     # 20 units at speed 1: the best return is about -C*18 + 18 = 0, a policy that does not swim gets -40.
     assert after["return"] > before["return"] + 10.0, (before, after)
     assert after["success_rate"] >= 0.9, after
-    assert summary["global_step"] >= 24_000
+    assert summary["global_step"] >= 12_000
     assert (tmp_path / "training.png").is_file() and (tmp_path / "final.pt").is_file()
 
 
 def test_resume_continues_exactly_as_an_uninterrupted_run(tmp_path):
     flow = straight_tube()
-    whole = Trainer(tiny_config(total_experiences=3072), tmp_path / "whole", flow=flow)
+    whole = Trainer(tiny_config(total_experiences=2048), tmp_path / "whole", flow=flow)
     whole.run(progress=False)
 
-    first = Trainer(tiny_config(total_experiences=1536), tmp_path / "split", flow=flow)
+    first = Trainer(tiny_config(total_experiences=1024), tmp_path / "split", flow=flow)
     first.run(progress=False)
-    second = Trainer(tiny_config(total_experiences=3072), tmp_path / "split", flow=flow)
+    second = Trainer(tiny_config(total_experiences=2048), tmp_path / "split", flow=flow)
     second.resume()
     second.run(progress=False)
 
@@ -70,7 +70,7 @@ def test_resume_continues_exactly_as_an_uninterrupted_run(tmp_path):
     assert whole.agent.beta == second.agent.beta
     np.testing.assert_array_equal(whole.x, second.x)
     with pytest.raises(ValueError, match="resume"):
-        Trainer(tiny_config(total_experiences=3072, seed=1), tmp_path / "split", flow=flow).resume()
+        Trainer(tiny_config(total_experiences=2048, seed=1), tmp_path / "split", flow=flow).resume()
 
 
 def test_policy_file_is_small_and_loads_through_the_policy_registry(tmp_path):

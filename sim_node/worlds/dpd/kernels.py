@@ -202,8 +202,8 @@ def wrap_box(x: wp.vec3, lower: wp.vec3, box: wp.vec3) -> wp.vec3:
 def crossing_fraction(sdf: wp.array3d(dtype=float), x0: wp.vec3, x1: wp.vec3, lower: wp.vec3, h: float,
                       shape: wp.vec3i, periodic: wp.vec3i, sign: float) -> float:
     """Fraction alpha in [0, 1] along x0 -> x1 where sign * sdf changes from < 0 to >= 0 (bisection)."""
-    lo = float(0.0)
-    hi = float(1.0)
+    lo = 0.0
+    hi = 1.0
     for _it in range(12):
         mid = 0.5 * (lo + hi)
         if sign * sample_scalar(sdf, x0 + mid * (x1 - x0), lower, h, shape, periodic) < 0.0:
@@ -373,7 +373,7 @@ def bounce_rigid(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.
             if sample_scalar(sdf, y1, sdf_lower, sdf_h, sdf_shape, nper) < 0.0:
                 vh = v[i]
                 y0 = wp.quat_rotate(qi, d1 - dt * vh)
-                alpha = float(1.0)
+                alpha = 1.0
                 yc = y1
                 if sample_scalar(sdf, y0, sdf_lower, sdf_h, sdf_shape, nper) < 0.0:
                     # inside already at the old position (the body moved onto it): leave along the gradient
@@ -417,7 +417,7 @@ def eval_profile(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), kind: w
     if kind[i] != kind_id:
         return
     xi = x[i]
-    s = float(0.0)
+    s = 0.0
     if mode == 0:
         s = xi[axis]
     else:

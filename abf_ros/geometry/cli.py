@@ -1,0 +1,217 @@
+"""`abf-geometry`: make capillary worlds (generate, import), describe them (info) and draw them (figures)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from abf_ros.errors import AbfError, GeometryError
+from abf_ros.geometry.world import CapillaryFlow
+
+DESCRIPTION = """\
+Capillary worlds for abf-ros: a signed distance function (negative inside the vessels) and the Stokes flow
+through it, on one periodic grid, in one .npz file that every command and the SDE world can load.
+
+  generate   a procedural retina-like network (seeded), e.g. the default 576 x 528 x 24 one
+  import     a vessel mesh (STL/OBJ/PLY) or a 2D vessel mask (PNG/TIFF/NPY) from a fundus segmentation
+  info       what a world holds: grid, ports, target, flow statistics, provenance
+  figures    the SDF slice with its zero isoline and the x, y velocity slices (PNG)
+
+By default generate and import also solve the Stokes flow (unit mean inlet velocity), so their output is a
+usable world in one step; --no-flow writes the geometry only (solve it later with `abf-flow solve`).
+"""
+
+
+def _point(text: str) -> np.ndarray:
+    try:
+        p = np.array([float(v) for v in text.replace(",", " ").split()])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not three numbers 'x,y,z'") from None
+    if p.shape != (3,):
+        raise argparse.ArgumentTypeError(f"{text!r} is not three numbers 'x,y,z'")
+    return p
+
+
+def _add_flow_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--no-flow", action="store_true", help="write the geometry only, without solving Stokes")
+    p.add_argument("--unit-max", action="store_true",
+                   help="normalise the inlet to unit maximum velocity instead of unit mean (the paper's U_in = 1)")
+    p.add_argument("--rtol", type=float, default=1e-8, help="MINRES relative tolerance (default 1e-8)")
+    p.add_argument("-o", "--out", type=Path, help="output .npz (default: <name>.npz in the current directory)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _add_port_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--inlet", type=_point, help="point on the inlet axis 'x,y,z' (default: the deepest fluid point "
+                   "at the low-x end); the flow runs from inlet (low x) to outlet (high x)")
+    p.add_argument("--outlet", type=_point, help="point on the outlet axis 'x,y,z' (default: deepest at high-x end)")
+    p.add_argument("--target", type=_point, help="default target 'x,y,z' (default: a deep point near the centre)")
+    p.add_argument("--port-radius", type=float,
+                   help="radius of the cylinder joining outlet to inlet through the periodic seam "
+                        "(default: the vessel depth at the ports)")
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="abf-geometry", description=DESCRIPTION,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    g = sub.add_parser("generate", help="a procedural retina-like network",
+                       description="Generate a seeded retina-like network: an inlet arteriole branching over "
+                                   "several generations (Murray's law) into capillaries that merge back into an "
+                                   "outlet venule, in a thin periodic slab.")
+    g.add_argument("--preset", choices=("retina", "retina-small"), default="retina",
+                   help="starting point: 'retina' (576 x 528 x 24, 32 capillaries) or 'retina-small' "
+                        "(192 x 176 x 24, 8 capillaries); the options below override it")
+    g.add_argument("--seed", type=int, help="random seed (same seed, same network)")
+    g.add_argument("--spacing", type=float, help="grid spacing, simulation units (default 1)")
+    g.add_argument("--domain", type=_point, help="box size 'x,y,z' (default 576,528,24)")
+    g.add_argument("--generations", type=int, help="bifurcations from inlet to capillaries (default 5)")
+    g.add_argument("--port-radius", type=float, help="inlet/outlet radius (default 10: 20 units across)")
+    g.add_argument("--capillary-radius", type=float, help="smallest vessel radius (default 3)")
+    g.add_argument("--target-generation", type=int, help="generation of the vessel holding the default target")
+    _add_flow_options(g)
+
+    im = sub.add_parser("import", help="a vessel mesh or a 2D vessel mask",
+                        description="Import a user's geometry. Meshes (.stl .obj .ply) must be watertight and not "
+                                    "self-intersecting; they are Laplacian-smoothed and decimated as in the paper. "
+                                    "Masks (.png .jpg .tif .bmp .npy) become tubes along their skeleton, with "
+                                    "radii from the distance transform, in a slab.")
+    im.add_argument("path", type=Path, help="mesh or mask file")
+    im.add_argument("--spacing", type=float, help="grid spacing (default: 1 for meshes, the pixel size for masks)")
+    im.add_argument("--smoothing-iterations", type=int, default=10, help="mesh: Laplacian passes (default 10)")
+    im.add_argument("--keep-fraction", type=float, default=0.1, help="mesh: fraction of faces kept (default 0.1)")
+    im.add_argument("--scale", type=float, default=1.0, help="mesh: mesh units -> simulation units (default 1)")
+    im.add_argument("--pixel-size", type=float, default=1.0, help="mask: simulation units per pixel (default 1)")
+    im.add_argument("--slab", type=float, default=24.0, help="mask: slab thickness along z (default 24)")
+    im.add_argument("--threshold", type=float, default=0.5, help="mask: vessel above this fraction of the maximum")
+    _add_port_options(im)
+    _add_flow_options(im)
+
+    info = sub.add_parser("info", help="describe a world", description="Print a world's grid, ports, target, "
+                          "flow statistics and provenance.")
+    info.add_argument("world", help="a saved .npz world or a catalogue name (retina, retina-small, "
+                                    "toy-bifurcation)")
+    info.add_argument("--json", action="store_true", help="print the full metadata as JSON")
+
+    fig = sub.add_parser("figures", help="SDF and velocity slices as PNG",
+                         description="Write the supplementary's figures: the SDF slice at height z with its zero "
+                                     "isoline, and the x and y velocity components on that slice.")
+    fig.add_argument("world", help="a saved .npz world or a catalogue name")
+    fig.add_argument("-o", "--out", type=Path, default=Path("figures"), help="output directory (default figures/)")
+    fig.add_argument("--z", type=float, default=12.0, help="height of the slice (default 12, the slab's middle)")
+    return ap
+
+
+def load_any(name: str, progress: bool = True) -> CapillaryFlow:
+    """A world from a catalogue name or a file, geometry-only files included."""
+    from abf_ros.geometry.catalog import WORLD_NAMES, get_world
+
+    if name in WORLD_NAMES:
+        return get_world(name, progress=progress)
+    return CapillaryFlow.load(name)
+
+
+def finish(world: CapillaryFlow, args: argparse.Namespace) -> int:
+    """Solve (unless --no-flow) and save; print where."""
+    if not args.no_flow:
+        from abf_ros.flow import StokesConfig, solve_world
+
+        cfg = StokesConfig(inlet_profile="max" if args.unit_max else "mean", rtol=args.rtol)
+        world = solve_world(world, cfg, progress=not args.quiet)
+    out = args.out if args.out is not None else Path(f"{world.name}.npz")
+    world.save(out)
+    print(f"wrote {out}")
+    print(summary(world))
+    return 0
+
+
+def summary(world: CapillaryFlow) -> str:
+    g = world.grid
+    fluid = float((world.sdf < 0).mean())
+    lines = [f"world      {world.name}",
+             f"grid       {g.shape[0]} x {g.shape[1]} x {g.shape[2]}, spacing {g.spacing:g}, origin "
+             f"{tuple(round(o, 4) for o in g.origin)}, periodic {g.periodic}",
+             f"fluid      {100 * fluid:.2f}% of samples",
+             f"inlet      {np.round(world.inlet, 3).tolist()}",
+             f"outlet     {None if world.outlet is None else np.round(world.outlet, 3).tolist()}",
+             f"target     {np.round(world.target, 3).tolist()}"]
+    flow = world.meta.get("flow")
+    if isinstance(flow, dict):
+        lines.append(f"flow       inlet mean {flow.get('inlet_mean', float('nan')):.4g}, max speed "
+                     f"{flow.get('max_speed', float('nan')):.4g}, MINRES {flow.get('minres_iterations')} it, "
+                     f"residual {flow.get('momentum_relative_residual', float('nan')):.2e}, flux spread "
+                     f"{flow.get('flux_spread_over_x_planes', float('nan')):.1e}")
+    elif flow is None:
+        lines.append("flow       none (geometry only: run `abf-flow solve`)")
+    else:
+        lines.append(f"flow       {flow}")
+    prov = world.meta.get("provenance", {})
+    lines.append(f"provenance {json.dumps({k: v for k, v in prov.items() if k != 'spec'})}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return _run(args)
+    except AbfError as e:
+        print(f"abf-geometry: error: {e}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.command == "generate":
+        from abf_ros.geometry.retina import RetinaSpec, retina_geometry
+
+        overrides = {k: v for k, v in {
+            "seed": args.seed, "spacing": args.spacing, "generations": args.generations,
+            "port_radius": args.port_radius, "capillary_radius": args.capillary_radius,
+            "target_generation": args.target_generation,
+            "domain": None if args.domain is None else tuple(args.domain)}.items() if v is not None}
+        spec = RetinaSpec.small(**overrides) if args.preset == "retina-small" else RetinaSpec(**overrides)
+        return finish(retina_geometry(spec, progress=not args.quiet), args)
+    if args.command == "import":
+        suffix = args.path.suffix.lower()
+        ports = dict(inlet=args.inlet, outlet=args.outlet, target=args.target, port_radius=args.port_radius)
+        from abf_ros.geometry.mask import MASK_SUFFIXES
+        from abf_ros.geometry.mesh import MESH_SUFFIXES
+
+        if suffix not in MESH_SUFFIXES + MASK_SUFFIXES:
+            raise GeometryError(f"{args.path}: cannot tell a mesh ({', '.join(MESH_SUFFIXES)}) from a mask "
+                                f"({', '.join(MASK_SUFFIXES)}) by its suffix {suffix!r}")
+        if suffix in MESH_SUFFIXES:
+            from abf_ros.geometry.mesh import MeshPreprocess, import_mesh
+
+            cfg = MeshPreprocess(args.smoothing_iterations, args.keep_fraction, args.scale)
+            world = import_mesh(args.path, cfg, spacing=1.0 if args.spacing is None else args.spacing, **ports)
+        else:
+            from abf_ros.geometry.mask import MaskImport, import_mask
+
+            cfg = MaskImport(args.pixel_size, args.slab, args.threshold)
+            world = import_mask(args.path, cfg, spacing=args.spacing, progress=not args.quiet, **ports)
+        return finish(world, args)
+    if args.command == "info":
+        world = load_any(args.world)
+        if args.json:
+            print(json.dumps({"grid": world.grid.to_dict(), "inlet": world.inlet.tolist(),
+                              "outlet": None if world.outlet is None else world.outlet.tolist(),
+                              "target": world.target.tolist(), **world.meta}, indent=2))
+        else:
+            print(summary(world))
+        return 0
+    if args.command == "figures":
+        from abf_ros.geometry.figures import world_figures
+
+        for p in world_figures(load_any(args.world), args.out, args.z):
+            print(f"wrote {p}")
+        return 0
+    raise AssertionError(args.command)  # argparse restricts the choices
+
+
+if __name__ == "__main__":
+    sys.exit(main())

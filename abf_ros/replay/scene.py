@@ -1,0 +1,266 @@
+"""A recording as a Rerun scene: Rerun's own MCAP import for the raw topics, plus what it cannot know.
+
+Rerun's importer (``rerun.chunk.McapReader``) decodes every topic, turns PoseStamped into poses and
+MagneticField into arrows, and keeps the raw messages browsable; we send its chunks unchanged under the topic
+names. What it lacks, and this module adds under ``/world``, ``/plots``, ``/outcome`` and ``/info``: the vessel
+surface from the world's SDF, the target sphere, the ABF with its orientation, the trajectory, the commanded
+direction and B(t) as arrows scaled to the network's size (tesla drawn as metres would be 30x the network),
+distance and speed plots, coil currents when recorded, and the episode outcome, with a blueprint that opens on
+the simulation-time timeline ``sim_time`` (the header stamps; Rerun's import calls them ``ros2_timestamp``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.replay.mesh import vessel_mesh
+from abf_ros.replay.recording import Recording
+from abf_ros.units import PAPER_UNITS, UnitSystem
+
+#: The timeline everything of ours is logged on: simulation time from the header stamps.
+TIMELINE = "sim_time"
+#: Rerun's MCAP import names the header-stamp timeline this; ours also carry it, so either works.
+IMPORT_TIMELINE = "ros2_timestamp"
+#: Arrow length as a fraction of the network's largest extent (direction: a unit vector; B: at its magnitude).
+ARROW_FRACTION = 0.08
+#: The 3D view draws /world (metres) scaled by this, i.e. in micrometres: Rerun's camera clips at a fixed near
+#: distance suited to scenes of metres, and a network a tenth of a millimetre across would not show at all.
+VIEW_SCALE = 1e6
+#: Drawn half-sizes of the ABF body (helix axis = body x), metres: a marker, not the paper's 15.75 um helix.
+ABF_HALF_SIZES = (3e-6, 1.2e-6, 1.2e-6)
+
+#: Entities this module writes (besides Rerun's import under the topic names).
+ENTITIES = {
+    "vessel": "/world/vessel",
+    "target": "/world/target",
+    "abf": "/world/abf",
+    "trajectory": "/world/trajectory",
+    "direction": "/world/direction",
+    "field": "/world/field_B",
+    "distance": "/plots/distance/to_target",
+    "target_radius": "/plots/distance/target_radius",
+    "speed": "/plots/speed/abf",
+    "field_plot": "/plots/field_B",
+    "currents": "/plots/coil_currents",
+    "outcome": "/outcome",
+    "info": "/info",
+}
+
+
+@dataclass(frozen=True)
+class SceneScales:
+    """How vectors are drawn in the 3D view (reported in /info so a reader can undo them)."""
+
+    lower_m: np.ndarray
+    upper_m: np.ndarray
+    """Corners of the box the view frames: the network's grid (or the trajectory's when there is no world), m."""
+    extent_m: float
+    """Largest extent of that box, metres."""
+    direction_m: float
+    """Drawn length of a unit direction, metres."""
+    field_m_per_t: float
+    """Drawn length per tesla of B, metres."""
+
+
+def recording_id(path: Path) -> str:
+    """Stable per file content size and name, so re-opening a replay replaces rather than duplicates it."""
+    st = path.stat()
+    return hashlib.sha256(f"{path.resolve()}:{st.st_size}:{st.st_mtime_ns}".encode()).hexdigest()[:32]
+
+
+def _times(t: np.ndarray) -> list[rr.TimeColumn]:
+    return [rr.TimeColumn(TIMELINE, duration=t), rr.TimeColumn(IMPORT_TIMELINE, duration=t)]
+
+
+def scales_for(rec: Recording, world: CapillaryFlow | None, units: UnitSystem = PAPER_UNITS) -> SceneScales:
+    if world is not None:
+        lower, upper = world.grid.lower * units.length_m, world.grid.upper * units.length_m
+    elif len(rec.position):
+        lower, upper = rec.position.min(axis=0), rec.position.max(axis=0)
+    else:
+        lower, upper = np.zeros(3), np.full(3, 1e-4)
+    extent = float(np.max(upper - lower))
+    extent = extent if extent > 0 else 1e-4
+    b_max = float(np.max(rec.command["magnitude"])) if len(rec.command["magnitude"]) else 0.0
+    if b_max <= 0 and len(rec.field_b):
+        b_max = float(np.max(np.linalg.norm(rec.field_b, axis=1)))
+    b_max = b_max if b_max > 0 else 1e-3
+    return SceneScales(lower_m=lower, upper_m=upper, extent_m=extent, direction_m=ARROW_FRACTION * extent,
+                       field_m_per_t=ARROW_FRACTION * extent / b_max)
+
+
+def blueprint(rec: Recording, scales: SceneScales) -> rrb.Blueprint:
+    """Layout: the capillary in 3D on the left; distance, speed, B (and currents) and the outcome on the right.
+
+    The 3D eye and grid are set from the network's box: Rerun's defaults suit scenes of metres, and a network
+    of a tenth of a millimetre would otherwise be a dot at the origin.
+    """
+    centre = VIEW_SCALE * 0.5 * (scales.lower_m + scales.upper_m)
+    extent = VIEW_SCALE * scales.extent_m
+    eye = centre + extent * np.array([0.0, -0.9, 0.8])
+    trail = rrb.VisibleTimeRanges([
+        rrb.VisibleTimeRange(tl, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
+        for tl in (TIMELINE, IMPORT_TIMELINE)])
+    plots: list = [
+        rrb.TimeSeriesView(origin="/plots/distance", name="distance to target (um)"),
+        rrb.TimeSeriesView(origin="/plots/speed", name="ABF speed (mm/s)"),
+        rrb.TimeSeriesView(origin=ENTITIES["field_plot"], name="B(t) (mT)"),
+    ]
+    if len(rec.currents_t):
+        plots.append(rrb.TimeSeriesView(origin=ENTITIES["currents"], name="coil currents (A)"))
+    plots.append(rrb.Tabs(rrb.TextLogView(origin=ENTITIES["outcome"], name="outcome"),
+                          rrb.TextDocumentView(origin=ENTITIES["info"], name="run")))
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="/", contents="/world/**", name="capillary (drawn in um; data in m)",
+                              overrides={ENTITIES["trajectory"]: trail},
+                              eye_controls=rrb.EyeControls3D(position=eye, look_target=centre, eye_up=(0, 0, 1),
+                                                             speed=0.5 * extent),
+                              line_grid=rrb.LineGrid3D(spacing=10 ** np.floor(np.log10(extent / 5)),
+                                                       plane=rr.components.Plane3D.XY.with_distance(
+                                                           float(VIEW_SCALE * scales.lower_m[2])))),
+            rrb.Vertical(*plots),
+            column_shares=[3, 2]),
+        rrb.TimePanel(timeline=TIMELINE),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )
+
+
+def _info_markdown(rec: Recording, world: CapillaryFlow | None, world_note: str, scales: SceneScales) -> str:
+    run = rec.metadata.get("run", {})
+    cfg = rec.config
+    lines = [f"# {rec.path.name}", ""]
+    if not rec.complete:
+        lines += [f"**Recording cut short** ({rec.cut_reason}): no summary section (the run was killed or the disk "
+                  f"filled); shown up to its last complete chunk.", ""]
+    lines += [f"- policy **{run.get('policy', cfg.get('policy', '?'))}**, world **{run.get('world', '?')}** in "
+              f"geometry **{cfg.get('geometry', '?')}**",
+              f"- {world_note}",
+              f"- swim_speed {cfg.get('swim_speed', '?')}, noise_D {cfg.get('noise_D', '?')}, "
+              f"target_radius {cfg.get('target_radius', '?')}, dt {cfg.get('dt', '?')} (simulation units)",
+              f"- field {cfg.get('magnitude', '?')} T at {cfg.get('frequency', '?')} Hz", ""]
+    lines += ["## Outcome", *[f"- {s}" for s in rec.outcome_lines() or ["no episode ended in this recording"]], ""]
+    lines += ["## Drawing scales",
+              f"- direction p: unit vector drawn {scales.direction_m * 1e6:.2f} um long",
+              f"- B(t): {scales.field_m_per_t * 1e-3 * 1e6:.2f} um per mT",
+              "- positions in metres in the `capillary` frame; plots in um, mm/s and mT", "",
+              "## Messages", "| topic | messages |", "|---|---|",
+              *[f"| `{k}` | {v} |" for k, v in sorted(rec.counts.items())], "",
+              "Raw messages (Rerun's MCAP import) are under their topic names; timeline `sim_time` equals "
+              "`ros2_timestamp` (header stamps)."]
+    return "\n".join(lines)
+
+
+def log_recording(rec: Recording, stream: rr.RecordingStream, world: CapillaryFlow | None, world_note: str = "",
+                  units: UnitSystem = PAPER_UNITS, native_import: bool = True) -> SceneScales:
+    """Send everything of ``rec`` to ``stream``: Rerun's MCAP import, then our derived entities."""
+    if native_import:
+        from rerun.chunk import McapReader
+
+        reader = McapReader(rec.path, timeline_type="duration_ns", recover=not rec.complete)
+        rr.send_chunks(reader.stream(), recording=stream)
+    scales = scales_for(rec, world, units)
+
+    rr.log("/world", rr.Transform3D(scale=VIEW_SCALE), static=True, recording=stream)
+    if world is not None:
+        mesh = vessel_mesh(world, units)
+        rr.log(ENTITIES["vessel"], rr.Mesh3D(vertex_positions=mesh.vertices, triangle_indices=mesh.triangles,
+                                             vertex_normals=mesh.normals, albedo_factor=[205, 90, 90, 70]),
+               static=True, recording=stream)
+    radius_m = float(rec.config.get("target_radius", 5.0)) * units.length_m
+    if len(rec.target_t):
+        rr.send_columns(ENTITIES["target"], indexes=_times(rec.target_t), columns=rr.Ellipsoids3D.columns(
+            centers=rec.target, half_sizes=np.full((len(rec.target), 3), radius_m),
+            colors=np.tile([40, 200, 60, 110], (len(rec.target), 1)),
+            fill_mode=[rr.components.FillMode.Solid] * len(rec.target)), recording=stream)
+
+    n = len(rec.pose_t)
+    if n:
+        t = rec.pose_t
+        rr.send_columns(ENTITIES["abf"], indexes=_times(t), columns=rr.Ellipsoids3D.columns(
+            centers=rec.position, quaternions=rec.orientation, half_sizes=np.tile(ABF_HALF_SIZES, (n, 1)),
+            colors=np.tile([250, 200, 40], (n, 1)), fill_mode=[rr.components.FillMode.Solid] * n), recording=stream)
+        # One segment per step (from the previous pose), shown from the start to the cursor by the blueprint.
+        same = np.concatenate([[False], rec.episode[1:] == rec.episode[:-1]])
+        seg = np.where(same[:, None, None], np.stack([np.roll(rec.position, 1, axis=0), rec.position], axis=1),
+                       np.stack([rec.position, rec.position], axis=1))
+        rr.send_columns(ENTITIES["trajectory"], indexes=_times(t),
+                        columns=rr.LineStrips3D.columns(strips=list(seg), colors=[[230, 60, 40]] * n,
+                                                        radii=[rr.Radius.ui_points(2.0)] * n),
+                        recording=stream)
+        dist = rec.distance_to_target()
+        ok = np.isfinite(dist)
+        if ok.any():
+            rr.send_columns(ENTITIES["distance"], indexes=_times(t[ok]),
+                            columns=rr.Scalars.columns(scalars=dist[ok] * 1e6), recording=stream)
+            rr.send_columns(ENTITIES["target_radius"], indexes=_times(t[ok]),
+                            columns=rr.Scalars.columns(scalars=np.full(ok.sum(), radius_m * 1e6)), recording=stream)
+            rr.log(ENTITIES["distance"], rr.SeriesLines(names="distance to target", colors=[230, 60, 40]),
+                   static=True, recording=stream)
+            rr.log(ENTITIES["target_radius"], rr.SeriesLines(names="target radius", colors=[40, 200, 60]),
+                   static=True, recording=stream)
+        ts, speed = rec.speed()
+        if len(ts):
+            rr.send_columns(ENTITIES["speed"], indexes=_times(ts),
+                            columns=rr.Scalars.columns(scalars=speed * 1e3), recording=stream)
+            rr.log(ENTITIES["speed"], rr.SeriesLines(names="|dx/dt| between poses"), static=True, recording=stream)
+        # Arrows start at the ABF: the pose of the same stamp (or the latest before it).
+        for key, ts_arr, vec, scale in (("direction", rec.direction_t, rec.direction, scales.direction_m),
+                                        ("field", rec.field_t, rec.field_b, scales.field_m_per_t)):
+            if not len(ts_arr):
+                continue
+            k = np.clip(np.searchsorted(t, ts_arr, side="right") - 1, 0, n - 1)
+            color = [40, 120, 250] if key == "direction" else [170, 60, 220]
+            rr.send_columns(ENTITIES[key], indexes=_times(ts_arr), columns=rr.Arrows3D.columns(
+                origins=rec.position[k], vectors=vec * scale, colors=[color] * len(ts_arr)), recording=stream)
+
+    if len(rec.field_t):
+        rr.log(ENTITIES["field_plot"], rr.SeriesLines(names=["Bx", "By", "Bz"],
+                                                      colors=[[220, 60, 60], [60, 180, 60], [60, 90, 230]]),
+               static=True, recording=stream)
+        rr.send_columns(ENTITIES["field_plot"], indexes=_times(rec.field_t),
+                        columns=rr.Scalars.columns(scalars=rec.field_b * 1e3), recording=stream)
+    if len(rec.currents_t):
+        rr.send_columns(ENTITIES["currents"], indexes=_times(rec.currents_t),
+                        columns=rr.Scalars.columns(scalars=rec.currents), recording=stream)
+
+    texts, levels, stamps = [], [], []
+    for e in rec.events:
+        if e["outcome"] == "started":
+            texts.append(f"episode {e['episode']} started, {e['distance_to_target'] * 1e6:.1f} um from the target")
+        else:
+            texts.append(f"episode {e['episode']}: {e['outcome']} after {e['elapsed'] * 1e3:.2f} ms "
+                         f"({e['steps']} steps), {e['distance_to_target'] * 1e6:.2f} um from the target")
+        levels.append("INFO" if e["outcome"] in ("started", "reached") else "WARN")
+        stamps.append(e["t"])
+    if not rec.complete:
+        texts.append(f"recording cut short ({rec.cut_reason}): no summary section; the data end here")
+        levels.append("ERROR")
+        stamps.append(float(rec.pose_t[-1]) if n else 0.0)
+    if texts:
+        rr.send_columns(ENTITIES["outcome"], indexes=_times(np.asarray(stamps)),
+                        columns=rr.TextLog.columns(text=texts, level=levels), recording=stream)
+    rr.log(ENTITIES["info"], rr.TextDocument(_info_markdown(rec, world, world_note, scales),
+                                             media_type=rr.MediaType.MARKDOWN), static=True, recording=stream)
+    return scales
+
+
+def write_rrd(rec: Recording, out: str | Path, world: CapillaryFlow | None, world_note: str = "",
+              native_import: bool = True) -> Path:
+    """The replay of ``rec`` as an .rrd file (with its blueprint), written headlessly."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stream = rr.RecordingStream("abf-replay", recording_id=recording_id(rec.path))
+    stream.save(out, default_blueprint=blueprint(rec, scales_for(rec, world)))
+    log_recording(rec, stream, world, world_note, native_import=native_import)
+    stream.flush()
+    stream.disconnect()
+    return out

@@ -1,0 +1,334 @@
+"""``abf-eval``: how good is a policy? The paper's robustness study, plus how far from time-optimal it is.
+
+For each noise level D in {1, 2, 5, 10, 15, 20} x D_sim, ``trials`` episodes of the reduced-order SDE (the
+paper: 1000) run from starts drawn as in the supplementary, with the evaluation swimming speed U (the paper
+trains and tests with U = 0.2). Per level we report the success rate (reached within T_max, with a 95 % Wilson
+interval), the time to target of the successful trials (mean and quantiles) and their optimality ratio
+time / T*(start), where T* is the least travel time of a swimmer of speed U without noise
+(``policy_node.policies.optimal``); 1 is the best any policy can do without noise. Figures: success against
+D / D_sim, and 100 trajectories of passive tracers (U = 0) against the policy's swimmers at D = D_sim.
+
+Seeds. Evaluation never shares noise or starts with training: its engine seed is EVAL_SEED_BASE + --seed
+(EVAL_SEED_BASE = 10**6; training seeds stay below it), level i's trial k uses walker id i * 10**7 + k, and the
+starts come from a StartSampler seeded with the same evaluation seed (the same starts at every level, so the
+levels are compared on equal terms). The start distribution is the training one (D = 0.1 for the release).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from abf_ros.errors import ConfigError, check_range
+from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.units import D_SIM
+from policy_node.policies.base import POLICY_NAMES, Policy, load_policy
+from sim_node.worlds.sde import SDEParams, SDEWorld
+from sim_node.worlds.starts import StartSampler
+
+EVAL_SEED_BASE = 10**6
+"""Evaluation engine and start seeds are EVAL_SEED_BASE + seed; training uses seeds below it."""
+LEVEL_ID_STRIDE = 10**7
+"""Noise level i's trial k draws its noise from walker id i * LEVEL_ID_STRIDE + k."""
+QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """One evaluation run; defaults are the paper's robustness study."""
+
+    noise_levels: tuple[float, ...] = (1.0, 2.0, 5.0, 10.0, 15.0, 20.0)
+    """D / D_sim of each level (paper: 1 to 20)."""
+    trials: int = 1000
+    """Episodes per level (paper: 1000)."""
+    swim_speed: float = 0.2
+    """U for the evaluated policy and for T* (the paper trains and tests with U = 0.2)."""
+    seed: int = 0
+    """Added to EVAL_SEED_BASE for the engine and the starts."""
+    start: str = "sampled"
+    """'sampled' (the supplementary's start distribution) or 'inlet' (every trial starts at the inlet)."""
+    trajectories: int = 100
+    """Trajectories drawn per kind (passive, policy) at D = D_sim in the figure."""
+    optimality: bool = True
+    """Compute T* (minutes on the retina the first time, then cached) and the optimality ratio."""
+    device: str = "cpu"
+    """Warp device of the SDE engine."""
+    sde: SDEParams = field(default_factory=SDEParams)
+    """dt, substeps, target_radius, t_max, C of the episodes (swim_speed and noise_D are set per run)."""
+
+    def __post_init__(self) -> None:
+        if not self.noise_levels:
+            raise ConfigError("noise_levels", self.noise_levels, "at least one level")
+        for d in self.noise_levels:
+            check_range("noise_levels", d, 0.0, 1e5)
+        if not isinstance(self.trials, (int, np.integer)) or self.trials < 1:
+            raise ConfigError("trials", self.trials, "an integer >= 1")
+        check_range("swim_speed", self.swim_speed, 0.0, 100.0)
+        if self.start not in ("sampled", "inlet"):
+            raise ConfigError("start", self.start, "'sampled' or 'inlet'")
+        if not isinstance(self.trajectories, (int, np.integer)) or self.trajectories < 0:
+            raise ConfigError("trajectories", self.trajectories, "an integer >= 0")
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate (sensible at 0 % and 100 %, unlike p +- z sqrt(p q / n))."""
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
+def _summary(values: np.ndarray) -> dict:
+    if values.size == 0:
+        return {"mean": None, "quantiles": {f"{q:g}": None for q in QUANTILES}}
+    return {"mean": float(values.mean()),
+            "quantiles": {f"{q:g}": float(v) for q, v in zip(QUANTILES, np.quantile(values, QUANTILES), strict=True)}}
+
+
+def run_episodes(flow: CapillaryFlow, policy: Policy, params: SDEParams, starts: np.ndarray, seed: int,
+                 walker_ids: np.ndarray, device: str = "cpu", record: int = 0,
+                 desc: str | None = None) -> dict:
+    """Episodes from ``starts`` (N, 3) until each ends; the policy is asked only about walkers still running.
+
+    Returns reached (N,), time (N,) (arrival or end time) and, if ``record`` > 0, the first ``record`` walkers'
+    positions at every step (steps + 1, record, 3), frozen once their episode ended.
+    """
+    n = len(starts)
+    world = SDEWorld(flow, params, num_walkers=n, seed=seed, device=device, walker_ids=walker_ids)
+    x = world.reset(starts)
+    reached = np.zeros(n, dtype=bool)
+    t_end = np.zeros(n)
+    active = np.ones(n, dtype=bool)
+    p = np.zeros((n, 3))
+    path = [x[:record].copy()] if record else None
+    bar = tqdm(total=params.max_steps, desc=desc, unit="step", leave=False, disable=desc is None)
+    while active.any():
+        p[active] = policy(x[active])
+        res = world.step(p)
+        reached |= res.reached
+        ended = res.reached | res.truncated
+        t_end[ended] = res.time[ended]
+        active &= ~ended
+        x = res.position
+        if path is not None:
+            path.append(x[:record].copy())
+        bar.update(1)
+    bar.close()
+    out = {"reached": reached, "time": t_end}
+    if path is not None:
+        out["trajectories"] = np.asarray(path)
+    return out
+
+
+def _policy_options(spec: str, swim_speed: float) -> dict:
+    return {"swim_speed": swim_speed} if spec == "optimal-control" else {}
+
+
+def evaluate(flow: CapillaryFlow, policy_spec: str, config: EvalConfig | None = None,
+             progress: bool = True) -> tuple[dict, dict]:
+    """The evaluation of one policy: (results for JSON, arrays for the figures)."""
+    cfg = config or EvalConfig()
+    seed = EVAL_SEED_BASE + int(cfg.seed)
+    t0 = time.perf_counter()
+    policy = load_policy(policy_spec, flow, **_policy_options(policy_spec, cfg.swim_speed))
+    t_policy = time.perf_counter() - t0
+    if cfg.start == "sampled":
+        starts = StartSampler(flow, cfg.sde, seed=seed).sample(cfg.trials)
+    else:
+        starts = np.broadcast_to(flow.inlet, (cfg.trials, 3)).copy()
+    t_star = None
+    if cfg.optimality and cfg.swim_speed > 0:
+        if policy_spec == "optimal-control":
+            oracle = policy
+        else:
+            from policy_node.policies.optimal import OptimalControlPolicy
+
+            oracle = OptimalControlPolicy(flow, swim_speed=cfg.swim_speed, progress=progress)
+        t_star = oracle.travel_time(starts)
+    t_setup = time.perf_counter() - t0
+    levels, arrays = [], {"starts": starts}
+    for i, level in enumerate(tqdm(cfg.noise_levels, desc=f"{policy_spec}: noise levels", disable=not progress)):
+        params = SDEParams(**{**asdict(cfg.sde), "swim_speed": cfg.swim_speed, "noise_D": level * D_SIM})
+        record = min(cfg.trajectories, cfg.trials) if level == 1.0 else 0
+        ts = time.perf_counter()
+        res = run_episodes(flow, policy, params, starts, seed, i * LEVEL_ID_STRIDE + np.arange(cfg.trials),
+                           cfg.device, record, desc=f"D = {level:g} D_sim" if progress else None)
+        k = int(res["reached"].sum())
+        times = res["time"][res["reached"]]
+        entry = {"noise_level": float(level), "noise_D": level * D_SIM, "trials": cfg.trials, "successes": k,
+                 "success_rate": k / cfg.trials, "success_rate_ci95": wilson_interval(k, cfg.trials),
+                 "time_to_target": _summary(times), "seconds": time.perf_counter() - ts}
+        if t_star is not None:
+            finite = res["reached"] & np.isfinite(t_star) & (t_star > 0)
+            entry["optimality_ratio"] = _summary(res["time"][finite] / t_star[finite])
+            entry["optimality_ratio"]["trials"] = int(finite.sum())
+        levels.append(entry)
+        if record:
+            arrays["policy_trajectories"] = res["trajectories"]
+    if cfg.trajectories and 1.0 in cfg.noise_levels:
+        n = min(cfg.trajectories, cfg.trials)
+        passive = load_policy("passive", flow)
+        prm = SDEParams(**{**asdict(cfg.sde), "swim_speed": 0.0, "noise_D": D_SIM})
+        arrays["passive_trajectories"] = run_episodes(flow, passive, prm, starts[:n], seed,
+                                                      LEVEL_ID_STRIDE * len(cfg.noise_levels) + np.arange(n),
+                                                      cfg.device, n)["trajectories"]
+    results = {
+        "policy": policy_spec, "policy_name": getattr(policy, "name", policy_spec), "world": flow.name,
+        "config": {**{k: v for k, v in asdict(cfg).items() if k != "sde"}, "sde": asdict(cfg.sde),
+                   "noise_levels": list(cfg.noise_levels)},
+        "seeds": {"engine_seed": seed, "start_seed": seed, "convention": "engine and start seed = "
+                  f"{EVAL_SEED_BASE} + seed (training < {EVAL_SEED_BASE}); walker id = level * {LEVEL_ID_STRIDE} "
+                  "+ trial"},
+        "d_sim": D_SIM, "levels": levels,
+        "t_star_of_starts": None if t_star is None else _summary(t_star[np.isfinite(t_star)]),
+        "unreachable_starts": None if t_star is None else int((~np.isfinite(t_star)).sum()),
+        "seconds": {"policy": t_policy, "setup": t_setup, "total": time.perf_counter() - t0},
+        "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count(), "device": cfg.device},
+    }
+    return results, arrays
+
+
+def plot_success(results: list[dict], path: Path) -> Path:
+    """Success rate against D / D_sim, one line per evaluated policy (the paper's robustness figure)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.0, 3.6), constrained_layout=True)
+    for r in results:
+        lv = r["levels"]
+        d = np.array([e["noise_level"] for e in lv])
+        s = np.array([e["success_rate"] for e in lv])
+        ci = np.array([e["success_rate_ci95"] for e in lv])
+        ax.errorbar(d, 100 * s, yerr=100 * np.abs(ci.T - s), marker="o", capsize=3, label=r["policy_name"])
+    ax.set_xlabel(r"$D / D_\mathrm{sim}$")
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(-3, 103)
+    ax.set_title(f"{results[0]['world']}: {results[0]['config']['trials']} trials per level, "
+                 f"U = {results[0]['config']['swim_speed']:g}", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return path
+
+
+def plot_trajectories(flow: CapillaryFlow, arrays: dict, results: dict, path: Path) -> Path:
+    """Passive tracers (blue) against the policy's swimmers (red) at D = D_sim, over the network (x-y view)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    g = flow.grid
+    lumen = (flow.sdf < 0).any(axis=2).T
+    fig, ax = plt.subplots(figsize=(6.0, 6.0 * g.lengths[1] / g.lengths[0] + 0.6), constrained_layout=True)
+    ax.imshow(lumen, origin="lower", cmap="Greys", alpha=0.25, extent=(g.lower[0], g.upper[0], g.lower[1],
+                                                                       g.upper[1]))
+    for key, colour, label in (("passive_trajectories", "tab:blue", "passive tracers (U = 0)"),
+                               ("policy_trajectories", "tab:red", results["policy_name"])):
+        traj = arrays.get(key)
+        if traj is None:
+            continue
+        for k in range(traj.shape[1]):
+            xy = traj[:, k, :2]
+            jumps = np.flatnonzero(np.any(np.abs(np.diff(xy, axis=0)) > 0.5 * g.lengths[:2], axis=1))
+            for seg in np.split(xy, jumps + 1):  # no lines across a periodic wrap
+                ax.plot(seg[:, 0], seg[:, 1], color=colour, lw=0.5, alpha=0.5, label=label if k == 0 else None)
+                label = None
+    ax.add_patch(plt.Circle(flow.target[:2], results["config"]["sde"]["target_radius"], fill=False, color="k",
+                            lw=1.5))
+    ax.plot(*flow.inlet[:2], "k^", ms=6, label="inlet")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (um)")
+    ax.set_ylabel("y (um)")
+    ax.legend(loc="upper right", fontsize=7)
+    ax.set_title(r"$D = D_\mathrm{sim}$, 100 starts each", fontsize=9)
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return path
+
+
+def load_world(spec: str) -> CapillaryFlow:
+    """A world spec: a catalogue name ('retina', 'retina-small', 'toy-bifurcation') or a saved .npz."""
+    try:
+        from abf_ros.geometry.catalog import get_world
+    except ModuleNotFoundError:  # an installation without the catalogue still evaluates on the toy or a file
+        if spec == "toy-bifurcation":
+            from abf_ros.geometry.toy import bifurcation
+
+            return bifurcation()
+        return CapillaryFlow.load(spec)
+    return get_world(spec)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="abf-eval", formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Evaluate navigation policies in the reduced-order SDE world: success rate, time to target "
+        "and optimality ratio (time / T*) over noise levels D / D_sim, as in the paper's robustness study.",
+        epilog=__doc__.split("\n\n", 2)[2])
+    ap.add_argument("policies", nargs="+", metavar="POLICY",
+                    help=f"policy names ({', '.join(POLICY_NAMES)}) or learned-policy files (*.pt)")
+    ap.add_argument("--world", default="retina",
+                    help="world spec: retina, retina-small, toy-bifurcation or a saved .npz (default: retina)")
+    d = EvalConfig()
+    ap.add_argument("--levels", type=float, nargs="+", default=list(d.noise_levels),
+                    help="noise levels D / D_sim (default: 1 2 5 10 15 20)")
+    ap.add_argument("--trials", type=int, default=d.trials, help="episodes per level (default: 1000)")
+    ap.add_argument("--swim-speed", type=float, default=d.swim_speed,
+                    help="evaluation swimming speed U (default: 0.2, the paper's)")
+    ap.add_argument("--seed", type=int, default=d.seed, help=f"evaluation seed, offset by {EVAL_SEED_BASE} "
+                    "so it never collides with training (default: 0)")
+    ap.add_argument("--start", choices=("sampled", "inlet"), default=d.start,
+                    help="starts from the supplementary's distribution or all at the inlet (default: sampled)")
+    ap.add_argument("--trajectories", type=int, default=d.trajectories,
+                    help="trajectories per kind in the figure (default: 100; 0: no trajectory figure)")
+    ap.add_argument("--no-optimality", action="store_true", help="skip T* and the optimality ratio")
+    ap.add_argument("--device", default=d.device, help="Warp device of the SDE engine (default: cpu)")
+    ap.add_argument("--out", type=Path, default=Path("eval"),
+                    help="output folder for results.json and the figures (default: ./eval)")
+    ap.add_argument("--no-figures", action="store_true", help="write only results.json")
+    args = ap.parse_args(argv)
+    try:
+        cfg = EvalConfig(noise_levels=tuple(args.levels), trials=args.trials, swim_speed=args.swim_speed,
+                         seed=args.seed, start=args.start, trajectories=args.trajectories,
+                         optimality=not args.no_optimality, device=args.device)
+        flow = load_world(args.world)
+        all_results = []
+        args.out.mkdir(parents=True, exist_ok=True)
+        for spec in args.policies:
+            results, arrays = evaluate(flow, spec, cfg)
+            all_results.append(results)
+            stem = Path(spec).stem if spec.endswith(".pt") else spec
+            if not args.no_figures and "policy_trajectories" in arrays:
+                results["figures"] = {"trajectories": str(plot_trajectories(
+                    flow, arrays, results, args.out / f"trajectories_{stem}.png"))}
+            for e in results["levels"]:
+                ratio = e.get("optimality_ratio", {}).get("mean")
+                print(f"{results['policy_name']:>16}  D = {e['noise_level']:>4g} D_sim: success "
+                      f"{100 * e['success_rate']:5.1f} %  time {e['time_to_target']['mean'] or float('nan'):7.1f}"
+                      f"  T/T* {ratio if ratio is not None else float('nan'):5.2f}")
+        out = {"format": "abf-ros/eval", "results": all_results}
+        if not args.no_figures:
+            out["success_figure"] = str(plot_success(all_results, args.out / "success_vs_noise.png"))
+        (args.out / "results.json").write_text(json.dumps(out, indent=2) + "\n")
+        print(f"wrote {args.out / 'results.json'}")
+    except ConfigError as e:
+        print(f"abf-eval: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,135 @@
+"""abf-replay: a real recording becomes an .rrd whose entities and rows match it, even when the file is cut."""
+
+from __future__ import annotations
+
+import shutil
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from abf_ros.geometry.toy import bifurcation
+from abf_ros.launch import ALL_PARAMS, run_in_process
+from abf_ros.params import resolve
+from abf_ros.replay.cli import BIND, main, viewer_command
+from abf_ros.replay.mesh import vessel_mesh
+from abf_ros.replay.recording import read_recording
+from abf_ros.replay.scene import ENTITIES, TIMELINE, write_rrd
+from msgs_schema import contract
+
+
+@pytest.fixture(scope="module")
+def world():
+    return bifurcation()
+
+
+@pytest.fixture(scope="module")
+def recording(world, tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("replay") / "run.mcap"
+    values = resolve(ALL_PARAMS, {"geometry": "toy-bifurcation", "policy": "greedy"})
+    summary = run_in_process(values, path, flow=world)
+    assert summary["error"] is None
+    return path
+
+
+def temporal_rows(rrd: Path) -> tuple[Counter, set[str], dict[str, set[str]]]:
+    """Rows per entity of the recording store (static rows left out), static entities, timelines per entity."""
+    reader = RrdReader(rrd)
+    rows: Counter = Counter()
+    static: set[str] = set()
+    timelines: dict[str, set[str]] = {}
+    for chunk in reader.stream():
+        if chunk.is_static:
+            static.add(chunk.entity_path)
+        else:
+            rows[chunk.entity_path] += chunk.num_rows
+            timelines.setdefault(chunk.entity_path, set()).update(chunk.timeline_names)
+    return rows, static, timelines
+
+
+def test_rrd_entities_and_rows_match_the_recording(recording, world, tmp_path):
+    rec = read_recording(recording)
+    assert rec.complete and rec.counts[contract.POSE.name] > 100
+    out = write_rrd(rec, tmp_path / "run.rrd", world)
+    rows, static, timelines = temporal_rows(out)
+    n_pose = rec.counts[contract.POSE.name]
+    # Rerun's own import keeps every message under its topic
+    for topic in contract.TOPICS:
+        assert rows[topic.name] == rec.counts[topic.name], topic.name
+    # ours: one row per message they come from
+    for key in ("abf", "trajectory", "distance"):
+        assert rows[ENTITIES[key]] == n_pose, key
+    assert rows[ENTITIES["speed"]] == n_pose - 1
+    assert rows[ENTITIES["direction"]] == rec.counts[contract.DIRECTION.name]
+    assert rows[ENTITIES["field"]] == rows[ENTITIES["field_plot"]] == rec.counts[contract.FIELD_SAMPLE.name]
+    assert rows[ENTITIES["target"]] == rec.counts[contract.TARGET.name]
+    assert rows[ENTITIES["outcome"]] == rec.counts[contract.EPISODE.name]
+    assert {ENTITIES["vessel"], ENTITIES["info"]} <= static
+    assert TIMELINE in timelines[ENTITIES["abf"]]
+    assert RrdReader(out).blueprints(), "the layout travels with the file"
+
+
+def test_rrd_timeline_is_simulation_time(recording, world, tmp_path):
+    rec = read_recording(recording)
+    out = write_rrd(rec, tmp_path / "run.rrd", world, native_import=False)
+    stamps = []
+    for chunk in RrdReader(out).stream():
+        if chunk.entity_path == ENTITIES["abf"] and not chunk.is_static:
+            stamps += chunk.to_record_batch().column(TIMELINE).cast("int64").to_pylist()
+    np.testing.assert_allclose(np.sort(stamps) * 1e-9, rec.pose_t, atol=1e-9)
+    rows, _, _ = temporal_rows(out)
+    assert contract.POSE.name not in rows, "--no-raw leaves Rerun's import out"
+
+
+@pytest.mark.parametrize("fraction", [0.02, 0.45, 0.8])
+def test_a_file_cut_short_still_replays_and_says_so(recording, world, tmp_path, fraction):
+    data = recording.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * fraction)])
+    rec = read_recording(cut)
+    full = read_recording(recording)
+    assert not rec.complete and rec.cut_reason
+    assert rec.counts.get(contract.POSE.name, 0) < full.counts[contract.POSE.name]
+    assert rec.config["geometry"] == "toy-bifurcation", "metadata at the head of the file survives the cut"
+    np.testing.assert_array_equal(rec.position, full.position[: len(rec.position)])
+    out = write_rrd(rec, tmp_path / "cut.rrd", world)
+    rows, _, _ = temporal_rows(out)
+    assert rows[ENTITIES["abf"]] == rec.counts.get(contract.POSE.name, 0)
+    assert rows[ENTITIES["outcome"]] == rec.counts.get(contract.EPISODE.name, 0) + 1  # + the cut-short line
+    texts = []
+    for chunk in RrdReader(out).stream():
+        if chunk.entity_path == ENTITIES["outcome"] and not chunk.is_static:
+            texts += [t[0] for t in chunk.to_record_batch().column("TextLog:text").to_pylist()]
+    assert any("cut short" in t for t in texts)
+
+
+def test_the_cli_writes_an_rrd_and_reports_bad_input(recording, tmp_path, capsys):
+    out = tmp_path / "cli.rrd"
+    assert main([str(recording), "--save", str(out)]) == 0
+    assert out.is_file() and RrdReader(out).recordings()
+    assert "reached" in capsys.readouterr().err
+    assert main([str(tmp_path / "missing.mcap"), "--save", str(out)]) == 2
+    assert "no recording at" in capsys.readouterr().err
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"not an mcap file at all")
+    assert main([str(garbage), "--save", str(out)]) == 2
+
+
+def test_the_viewer_listens_on_loopback_only(tmp_path):
+    cmd = viewer_command(tmp_path / "x.rrd")
+    assert cmd[cmd.index("--bind") + 1] == BIND == "127.0.0.1"
+    assert shutil.which(cmd[0]) or Path(cmd[0]).is_file()
+
+
+def test_vessel_mesh_is_the_wall_in_metres_with_outward_normals(world, tmp_path, monkeypatch):
+    monkeypatch.setenv("ABF_ROS_CACHE", str(tmp_path))
+    mesh = vessel_mesh(world)
+    x_sim = mesh.vertices / 1e-6
+    assert np.all(x_sim >= world.grid.lower - 1e-3) and np.all(x_sim <= world.grid.upper + 1e-3)
+    assert np.abs(world.sdf_at(x_sim)).max() < 0.5 * world.grid.spacing
+    assert np.mean(world.sdf_at(x_sim + 0.5 * mesh.normals) > 0) > 0.95
+    assert list(tmp_path.rglob("*.npz")), "the mesh is cached"
+    again = vessel_mesh(world)
+    np.testing.assert_array_equal(again.triangles, mesh.triangles)
