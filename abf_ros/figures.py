@@ -15,19 +15,22 @@ import shutil
 import subprocess
 import sys
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from abf_ros.errors import AbfError
-from abf_ros.replay.figures import FigureResult, recording_figures
-from abf_ros.replay.recording import Recording, load_world, read_recording, world_of
+from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.replay.figures import FigureResult, comparison_figure, recording_figures
+from abf_ros.replay.recording import Recording, load_world, newest_recording, read_recording, world_of
 
 #: Where the parts that own a figure leave their results.
 BENCH_RESULTS = Path("bench/results")
 RUNS = Path("runs")
 RECORDINGS = Path("recordings")
+SHIPPED_POLICIES = Path("policy_node/data")
+EVAL_RESULTS = Path("eval/results.json")
 
 
 class Missing(Exception):
@@ -38,11 +41,17 @@ class Missing(Exception):
 class Context:
     out: Path
     recording: Recording | None
-    world: object | None
-    """The CapillaryFlow of the recording (or of --world), None if unavailable."""
+    world: CapillaryFlow | None
+    """The world of the recording (or of --world), None if unavailable."""
     world_note: str
     root: Path
     """The repository (or working) folder that bench/results, runs/ and recordings/ are relative to."""
+    compare: list[Recording]
+    """Further recordings to overlay on the first's distance to the target (e.g. a DPD run and an SDE run)."""
+    evaluate: list[str]
+    """Policies to evaluate here (empty: read abf-eval's results instead)."""
+    eval_trials: int
+    eval_results: Path | None
 
 
 @dataclass(frozen=True)
@@ -58,6 +67,13 @@ def _from_recording(ctx: Context) -> list[FigureResult]:
     if ctx.recording is None:
         raise Missing("no recording: pass --recording FILE.mcap, or let abf-figures make one (drop --no-run)")
     return recording_figures(ctx.recording, ctx.world, ctx.out)
+
+
+def _comparison(ctx: Context) -> list[FigureResult]:
+    if ctx.recording is None or not ctx.compare:
+        raise Missing("needs two recordings to compare, e.g. a DPD run and a reduced-order run from the same start: "
+                      "--recording A.mcap --compare B.mcap")
+    return [comparison_figure([ctx.recording, *ctx.compare], ctx.out)]
 
 
 def _world_slices(ctx: Context) -> list[FigureResult]:
@@ -82,18 +98,44 @@ def _world_slices(ctx: Context) -> list[FigureResult]:
     shape = "x".join(str(n) for n in world.grid.shape)
     sdf_cmp = (f"SDF slice z = {z:g} of {world.name} ({shape}, {100 * numbers['fraction_inside']:.1f}% inside); "
                f"paper: retinal network of Ghassemi et al. 2015, 576x528x24, slice z = 12")
-    vel_cmp = (f"Stokes velocity at z = {z:g}: max |u| = {numbers['max_speed_U_in'] or 0:.2f} U_in; paper: unit inlet "
+    kind = "Stokes" if world.pressure is not None else "analytic"
+    vel_cmp = (f"{kind} velocity at z = {z:g}: max |u| = {numbers['max_speed_U_in'] or 0:.2f} U_in; paper: unit inlet "
                f"velocity, no-slip walls (Aphros)")
     json_path = ctx.out / f"world_slice_z{z:g}.json"
     json_path.write_text(json.dumps({**numbers, "comparison_sdf": sdf_cmp, "comparison_velocity": vel_cmp},
                                     indent=2))
     by_kind = {p.name.split("_z")[0]: p for p in paths}
-    out = [FigureResult("sdf_slice", "supplementary Fig. 'sdf': SDF slice z = 12 with its zero isoline", sdf_cmp,
-                        str(by_kind.get("sdf", "")), [str(data), str(json_path)])]
-    for comp in ("x", "y"):
-        out.append(FigureResult(f"velocity_{comp}", f"supplementary Fig. 'vel': Stokes velocity u_{comp} slice",
-                                vel_cmp, str(by_kind.get(f"velocity_{comp}", "")), [str(data), str(json_path)]))
+    out = []
+    for kind, paper, cmp in (("sdf", "supplementary Fig. 'sdf': SDF slice z = 12 with its zero isoline", sdf_cmp),
+                             ("velocity_x", "supplementary Fig. 'vel': velocity u_x slice", vel_cmp),
+                             ("velocity_y", "supplementary Fig. 'vel': velocity u_y slice", vel_cmp)):
+        if kind in by_kind:
+            out.append(FigureResult("sdf_slice" if kind == "sdf" else kind, paper, cmp,
+                                    _titled(by_kind[kind], by_kind[kind], cmp), [str(data), str(json_path)]))
     return out
+
+
+def _titled(src: Path, dst: Path, comparison: str) -> str:
+    """``src`` (a figure another part drew, with its own title) re-saved as ``dst`` under a band that states the
+    comparison with the paper, so every figure of the set carries it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    img = plt.imread(src)
+    h, w = img.shape[:2]
+    dpi = 100
+    lines = comparison.replace("; paper:", "\npaper:").split("\n")
+    band = 22 * len(lines) + 12
+    fig = plt.figure(figsize=(w / dpi, (h + band) / dpi), dpi=dpi)
+    ax = fig.add_axes((0, 0, 1, h / (h + band)))
+    ax.imshow(img)
+    ax.axis("off")
+    fig.text(0.5, 1 - 6 / (h + band), "\n".join(lines), ha="center", va="top", fontsize=10, wrap=True)
+    fig.savefig(dst, dpi=dpi)
+    plt.close(fig)
+    return str(dst)
 
 
 def _copy(src: Path, dst_dir: Path) -> str:
@@ -115,29 +157,53 @@ def _dpd_fig2(ctx: Context) -> list[FigureResult]:
            f"{'n/a' if err is None else f'{100 * err:.0f}%'}; paper: DPD matches Mhanna et al. 2014, step-out "
            f"{exp_hz:.1f} Hz (fit to the experiments)")
     return [FigureResult("dpd_speed_vs_frequency", "main text Fig. 2: ABF swimming speed against field frequency",
-                         cmp, _copy(png, ctx.out), [_copy(numbers, ctx.out)])]
+                         cmp, _titled(png, ctx.out / png.name, cmp), [_copy(numbers, ctx.out)])]
 
 
 def _training(ctx: Context) -> list[FigureResult]:
+    """Training curves: the newest abf-train run under runs/ (re-plotted), else the shipped policies' own."""
+    paper = "paper: V-RACER over 10,000 episodes of about 500 experiences; 100% success at D = D_sim"
     logs = sorted((ctx.root / RUNS).glob("*/metrics.jsonl"), key=lambda p: p.stat().st_mtime)
-    if not logs:
+    if logs:
+        try:
+            from policy_node.rl.train import plot_training
+        except ImportError as e:
+            raise Missing(f"policy_node.rl.train.plot_training is not available ({e})") from e
+        log = logs[-1]
+        summary_path = log.with_name("metrics.json")
+        summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+        cmp = f"V-RACER training ({log.parent.name}): {_training_numbers(summary)}; {paper}"
+        png = plot_training(log, ctx.out / "training_curves.png", title=cmp.replace("; paper:", "\npaper:"))
+        data = [_copy(log, ctx.out)] + ([_copy(summary_path, ctx.out)] if summary_path.is_file() else [])
+        return [FigureResult("training_curves", "training of the policy (V-RACER; Korali in the paper)", cmp,
+                             str(png), data)]
+    shipped = sorted((ctx.root / SHIPPED_POLICIES).glob("*-vracer.json"))
+    out = []
+    for sidecar in shipped:
+        png = sidecar.with_name(sidecar.stem + "-training.png")
+        if not png.is_file():
+            continue
+        d = json.loads(sidecar.read_text())
+        cmp = f"V-RACER training, shipped {d.get('policy', sidecar.stem)}: {_training_numbers(d)}; {paper}"
+        out.append(FigureResult(f"training_{sidecar.stem}", "training of the policy (V-RACER; Korali in the paper)",
+                                cmp, _titled(png, ctx.out / png.name, cmp), [_copy(sidecar, ctx.out)]))
+    if not out:
         raise Missing(f"no training run under {ctx.root / RUNS} (abf-train writes runs/<world>-vracer-seed<seed>/"
-                      f"metrics.jsonl)")
-    try:
-        from policy_node.rl.train import plot_training
-    except ImportError as e:
-        raise Missing(f"policy_node.rl.train.plot_training is not available ({e})") from e
-    log = logs[-1]
-    summary_path = log.with_name("metrics.json")
-    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
-    rate = _find(summary, "success_rate")
-    cmp = (f"V-RACER training ({log.parent.name}): final evaluation success "
-           f"{'n/a' if rate is None else f'{100 * rate:.0f}%'}; paper: 10,000 episodes of about 500 experiences, "
-           f"then 100% success at D = D_sim")
-    png = plot_training(log, ctx.out / "training_curves.png", title=cmp.replace("; paper:", "\npaper:"))
-    data = [_copy(log, ctx.out)] + ([_copy(summary_path, ctx.out)] if summary_path.is_file() else [])
-    return [FigureResult("training_curves", "training of the policy (V-RACER, Korali in the paper)", cmp, str(png),
-                         data)]
+                      f"metrics.jsonl) and no shipped policy with curves under {ctx.root / SHIPPED_POLICIES}")
+    return out
+
+
+def _training_numbers(d: dict) -> str:
+    """Episodes and evaluation success of a training summary or a shipped policy's sidecar."""
+    run = d.get("run", d)
+    episodes = run.get("episodes") if isinstance(run, dict) else None
+    best = (run.get("best") if isinstance(run, dict) else None) or d.get("metrics", {}).get("eval") or {}
+    rate = best.get("success_rate") if isinstance(best, dict) else None
+    if rate is None:
+        rate = _find(d, "success_rate")
+    world = d.get("world", {}).get("name") if isinstance(d.get("world"), dict) else d.get("world")
+    return (f"{episodes if episodes is not None else '?'} episodes" + (f" in {world}" if world else "")
+            + f", best evaluation success {'n/a' if rate is None else f'{100 * rate:.0f}%'}")
 
 
 def _find(d: object, key: str) -> float | None:
@@ -154,31 +220,145 @@ def _find(d: object, key: str) -> float | None:
 
 
 def _evaluation(ctx: Context) -> list[FigureResult]:
-    raise Missing("policy_node/evaluation.py (success rate vs noise D/D_sim, Fig. 8; 100 tracer and swimmer "
-                  "trajectories, Fig. 7) does not exist yet")
+    """Success rate vs noise (Fig. 8) and 100 trajectories (Fig. 7): from abf-eval's results, or run here."""
+    try:
+        from policy_node.evaluation import EvalConfig, evaluate, plot_success, plot_trajectories
+    except ImportError as e:
+        raise Missing(f"policy_node.evaluation is not available ({e})") from e
+    trajectory_pngs: list[Path] = []
+    if ctx.evaluate:
+        if ctx.world is None:
+            raise Missing(f"--evaluate needs a world ({ctx.world_note})")
+        cfg = EvalConfig(trials=ctx.eval_trials, optimality=False)
+        results = []
+        for spec in ctx.evaluate:
+            res, arrays = evaluate(ctx.world, spec, cfg)
+            results.append(res)
+            if "policy_trajectories" in arrays:
+                stem = Path(spec).stem if spec.endswith(".pt") else spec
+                trajectory_pngs.append(plot_trajectories(ctx.world, arrays, res, ctx.out / f"trajectories_{stem}.png"))
+        source = f"evaluated here, {ctx.eval_trials} trials per level"
+    else:
+        path = ctx.eval_results or ctx.root / EVAL_RESULTS
+        if not path.is_file():
+            raise Missing(f"no evaluation results at {path}: run `abf-eval POLICY --out {path.parent}` (the paper: "
+                          f"1000 trials per level), or pass --evaluate POLICY here")
+        results = json.loads(path.read_text()).get("results", [])
+        if not results:
+            raise Missing(f"{path} holds no evaluation results")
+        for r in results:
+            png = Path(r.get("figures", {}).get("trajectories", ""))
+            png = png if png.is_absolute() else path.parent / png.name
+            if png.is_file():
+                trajectory_pngs.append(Path(_copy(png, ctx.out)))  # titled below, with the rates
+        source = f"from {path}"
+    success_png = plot_success(results, ctx.out / "success_vs_noise.png")  # titled below
+    rows, parts = [], []
+    for r in results:
+        rate = {e["noise_level"]: e["success_rate"] for e in r["levels"]}
+        rows += [{"policy": r["policy_name"], "noise_level": e["noise_level"], "trials": e["trials"],
+                  "success_rate": e["success_rate"], "ci95_low": e["success_rate_ci95"][0],
+                  "ci95_high": e["success_rate_ci95"][1]} for e in r["levels"]]
+        parts.append(f"{r['policy_name']} " + ", ".join(f"{100 * rate[k]:.0f}% at {k:g}" for k in (1.0, 10.0, 20.0)
+                                                         if k in rate))
+    cmp = (f"Success vs D/D_sim ({source}): {'; '.join(parts)}; paper: RL policy 100% at 1, >98% below 10, "
+           f">85% at 20 D_sim, passive tracers never")
+    csv_path = ctx.out / "success_vs_noise.csv"
+    with open(csv_path, "w") as f:
+        f.write("policy,noise_level,trials,success_rate,ci95_low,ci95_high\n")
+        f.writelines(f"{r['policy']},{r['noise_level']:g},{r['trials']},{r['success_rate']:.6g},{r['ci95_low']:.6g},"
+                     f"{r['ci95_high']:.6g}\n" for r in rows)
+    json_path = ctx.out / "evaluation.json"
+    json_path.write_text(json.dumps({"comparison": cmp, "results": results}, indent=2, default=float))
+    out = [FigureResult("success_vs_noise", "main text Fig. 8: success rate against the noise level D / D_sim", cmp,
+                        _titled(success_png, success_png, cmp), [str(csv_path), str(json_path)])]
+    for png in trajectory_pngs:
+        traj_cmp = (f"Trajectories at D = D_sim ({', '.join(parts)}); paper: passive tracers end anywhere, the RL "
+                    f"swimmers all reach the target")
+        out.append(FigureResult(png.stem, "main text Fig. 7: 100 passive tracers against 100 swimmers at D_sim",
+                                traj_cmp, _titled(png, png, traj_cmp), [str(json_path)]))
+    return out
+
+
+def _seeds(ctx: Context) -> list[FigureResult]:
+    """The supplementary's start seeds, drawn from sim_node.worlds.starts.StartSampler over the network."""
+    if ctx.world is None:
+        raise Missing(f"no world ({ctx.world_note})")
+    try:
+        from sim_node.worlds.starts import StartSampler
+    except ImportError as e:
+        raise Missing(f"sim_node.worlds.starts is not available ({e})") from e
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    world = ctx.world
+    sampler = StartSampler(world, seed=0)
+    starts = sampler.sample(500)
+    cfg = sampler.config
+    g = world.grid
+    top = world.sdf.min(axis=2).T
+    fig, ax = plt.subplots(figsize=(7, 7 * g.lengths[1] / g.lengths[0] + 1.0))
+    xs, ys = g.axis(0), g.axis(1)
+    ax.contourf(xs, ys, (top < 0).astype(float), levels=[0.5, 1.5], colors=["#f3dcdc"])
+    ax.contour(xs, ys, top, levels=[0.0], colors="k", linewidths=0.6)
+    ax.plot(starts[:, 0], starts[:, 1], ".", color="0.5", ms=2, label="500 sampled starts")
+    ax.plot(sampler.seeds[:, 0], sampler.seeds[:, 1], "o", color="tab:blue", ms=6, label=f"{len(sampler.seeds)} seeds")
+    ax.plot(*world.inlet[:2], "^", color="tab:green", ms=9, label="inlet")
+    ax.plot(*world.target[:2], "*", color="tab:red", ms=12, label="target")
+    ax.set_aspect("equal")
+    ax.set(xlabel="x (um)", ylabel="y (um)")
+    ax.legend(fontsize=8, loc="best")
+    cmp = (f"Start seeds in {world.name}: {len(sampler.seeds)} seeds from {cfg.num_particles} reversed-flow "
+           f"Brownian particles, sigma {cfg.sigma:g}, inlet {100 * cfg.inlet_probability:.0f}%; paper: 20 seeds by "
+           f"farthest-point sampling of 400 particles, sigma 8.7, inlet 20%")
+    ax.set_title(cmp.replace("; paper:", "\npaper:"), fontsize=9)
+    fig.tight_layout()
+    png = ctx.out / "seeds.png"
+    fig.savefig(png, dpi=130)
+    plt.close(fig)
+    data = ctx.out / "seeds.json"
+    data.write_text(json.dumps({"seeds": sampler.seeds.tolist(), "inlet": world.inlet.tolist(),
+                                "target": world.target.tolist(), "config": asdict(cfg), "starts": starts.tolist(),
+                                "comparison": cmp}, indent=1, default=float))
+    return [FigureResult("seeds", "supplementary Fig. 'seeds': initial positions of the swimmer", cmp, str(png),
+                         [str(data)])]
+
+
+def _not_yet(reason: str) -> Callable[[Context], list[FigureResult]]:
+    def make(ctx: Context) -> list[FigureResult]:
+        raise Missing(reason)
+
+    return make
 
 
 SOURCES: tuple[Source, ...] = (
     Source("run", "main Fig. 7/9, supplementary comparison and DPD-trajectory figures (one recorded run)",
            _from_recording),
+    Source("comparison", "supplementary comparison of DPD and reduced-order runs", _comparison),
     Source("world", "supplementary SDF and velocity slices", _world_slices),
     Source("evaluation", "main Fig. 7 (100 trajectories) and Fig. 8 (success rate vs noise)", _evaluation),
     Source("training", "training curves", _training),
+    Source("seeds", "supplementary Fig. 'seeds' (episode starts)", _seeds),
     Source("dpd", "main Fig. 2 (ABF speed vs frequency, DPD)", _dpd_fig2),
+    Source("policy_streamlines", "main Fig. 'rl:policy' and 'rl:policy:value' (policy streamlines, state value)",
+           _not_yet("no part draws the policy's streamlines and state value yet (a learned policy gives mu(s) and "
+                    "V(s) through policy_node.policies.load_policy)")),
+    Source("blood", "main Fig. 1 (blood in a tube), Fig. 9 (ABF in blood), supplementary diffusion in a tube",
+           _not_yet("the DPD world has no red blood cells yet (sim_node/worlds/dpd: fluid, walls and the ABF); a "
+                    "DPD recording, once made, gets the run figures above")),
 )
 
 
-def _newest_recording(root: Path) -> Path | None:
-    found = sorted((root / RECORDINGS).glob("*.mcap"), key=lambda p: p.stat().st_mtime)
-    return found[-1] if found else None
-
-
-def _make_recording(out: Path, geometry: str, policy: str) -> Path:
+def _make_recording(out: Path, geometry: str, policy: str | None) -> Path:
     """One episode with abf-run, in a child process (this library never imports rclpy)."""
-    path = out / f"run_{geometry}_{Path(policy).stem}.mcap"
-    cmd = [sys.executable, "-m", "abf_ros.launch", "--geometry", geometry, "--policy", policy, "--output", str(path),
-           "--quiet"]
-    print(f"abf-figures: no recording given: running {' '.join(cmd[2:])}", file=sys.stderr)
+    path = out / f"run_{geometry}.mcap"
+    cmd = [sys.executable, "-m", "abf_ros.launch", "--geometry", geometry, "--output", str(path), "--quiet"]
+    if policy:
+        cmd += ["--policy", policy]
+    print(f"abf-figures: no recording given: running `abf-run {' '.join(cmd[3:])}` (up to minutes in the retina)",
+          file=sys.stderr)
     done = subprocess.run(cmd, capture_output=True, text=True)
     if not path.is_file():
         raise AbfError(f"abf-run made no recording (exit {done.returncode}): {done.stderr.strip()[-500:]}")
@@ -194,31 +374,47 @@ def build_parser() -> argparse.ArgumentParser:
                     "their results exist, the evaluation, the training curves and the DPD speed-vs-frequency "
                     "figure. Every figure is a PNG plus its numbers (CSV/JSON), titled with the comparison to the "
                     "paper; index.md lists them and says why any is missing.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--out", type=Path, default=Path("figures"), help="Folder to write the figures into")
+    )
+    p.add_argument("--out", type=Path, default=Path("figures"), help="Folder to write the figures into (default: "
+                   "figures/)")
     p.add_argument("--recording", type=Path, default=None,
                    help="Recording (.mcap) for the figures of one run (default: the newest under recordings/, "
                         "else a fresh run)")
+    p.add_argument("--compare", type=Path, nargs="+", default=[], metavar="OTHER.mcap",
+                   help="Recordings to overlay on --recording's distance to the target (the supplementary's DPD vs "
+                        "reduced-order comparison)")
     p.add_argument("--no-run", dest="run", action="store_false",
                    help="Never start abf-run when there is no recording (skip the run's figures instead)")
-    p.add_argument("--geometry", default="retina", help="World of the fresh run made when there is no recording")
-    p.add_argument("--policy", default="greedy", help="Policy of the fresh run made when there is no recording")
+    p.add_argument("--geometry", default="retina",
+                   help="World of the fresh run made when there is no recording (default: retina)")
+    p.add_argument("--policy", default=None,
+                   help="Policy of the fresh run made when there is no recording (default: abf-run's)")
     p.add_argument("--world", default=None, help="World for the slices and the run's background (default: the "
                    "recording's geometry, else --geometry)")
     p.add_argument("--root", type=Path, default=Path("."),
-                   help="Folder holding bench/results, runs/ and recordings/ (the repository)")
+                   help="Folder holding bench/results, runs/ and recordings/ (default: the current folder)")
+    p.add_argument("--eval-results", type=Path, default=None,
+                   help="abf-eval's results.json for the success-vs-noise and trajectory figures (default: "
+                        "eval/results.json)")
+    p.add_argument("--evaluate", nargs="+", default=[], metavar="POLICY",
+                   help="Evaluate these policies here instead (names or .pt files; levels 1-20 D_sim, no T*)")
+    p.add_argument("--eval-trials", type=int, default=100,
+                   help="Trials per noise level with --evaluate (default: 100; the paper: 1000)")
     p.add_argument("--only", nargs="*", choices=[s.name for s in SOURCES], default=None,
-                   help="Make only these groups")
+                   help="Make only these groups (default: all)")
     return p
 
 
 def _write_index(out: Path, results: list[FigureResult]) -> None:
     (out / "index.json").write_text(json.dumps([r.to_dict() for r in results], indent=2))
     lines = ["# Figures", "", "| figure | paper | comparison | files |", "|---|---|---|---|"]
+    def cell(text: str) -> str:
+        return text.replace("|", "\\|")
+
     for r in results:
         files = ", ".join(Path(f).name for f in ([r.png] if r.png else []) + r.data)
         what = r.comparison if r.status == "written" else f"**missing**: {r.reason}"
-        lines.append(f"| {r.name} | {r.paper} | {what} | {files} |")
+        lines.append(f"| {cell(r.name)} | {cell(r.paper)} | {cell(what)} | {files} |")
     (out / "index.md").write_text("\n".join(lines) + "\n")
 
 
@@ -227,13 +423,28 @@ def main(argv: list[str] | None = None) -> int:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     wanted = [s for s in SOURCES if args.only is None or s.name in args.only]
-    rec, world, note = None, None, ""
+    rec, world, note, compare = None, None, "", []
+
+    def warn(e: AbfError) -> None:
+        print(f"abf-figures: warning: {e}", file=sys.stderr)
+
     try:
-        path = args.recording or _newest_recording(args.root)
+        path = args.recording or newest_recording(args.root / RECORDINGS)
         if path is None and args.run and any(s.name == "run" for s in wanted):
             path = _make_recording(out, args.geometry, args.policy)
         rec = read_recording(path) if path is not None else None
-        if args.world:
+    except AbfError as e:
+        warn(e)
+    for other in args.compare:
+        try:
+            compare.append(read_recording(other))
+        except AbfError as e:
+            warn(e)
+    needs_world = bool(args.evaluate) or any(s.name in ("run", "world", "seeds") for s in wanted)
+    try:
+        if not needs_world:
+            note = "no figure asked for needs a world"
+        elif args.world:
             world, note = load_world(args.world), f"world {args.world!r}"
         elif rec is not None:
             world, note = world_of(rec), f"world of {rec.path.name}"
@@ -241,10 +452,13 @@ def main(argv: list[str] | None = None) -> int:
             world, note = load_world(args.geometry), f"world {args.geometry!r}"
     except AbfError as e:
         note = str(e)
-        print(f"abf-figures: warning: {e}", file=sys.stderr)
-    ctx = Context(out=out, recording=rec, world=world, world_note=note, root=args.root)
+        warn(e)
+    ctx = Context(out=out, recording=rec, world=world, world_note=note, root=args.root, compare=compare,
+                  evaluate=args.evaluate,
+                  eval_trials=args.eval_trials, eval_results=args.eval_results)
     results: list[FigureResult] = []
     for source in wanted:
+        print(f"abf-figures: {source.name}: {source.paper}", file=sys.stderr)
         try:
             results += source.make(ctx)
         except Missing as e:

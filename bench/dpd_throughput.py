@@ -75,22 +75,26 @@ def tube(params: DPDParams, radius: float, length: float, device) -> Simulation:
 
 
 def blood_run_estimate(rate: float, params: DPDParams) -> dict:
-    """GPU-hours for the paper's network run at ``rate`` particle-steps/s, under stated assumptions."""
+    """GPU-hours for the paper's network run at ``rate`` particle-steps/s, under stated assumptions, for the
+    inlet Reynolds number of the real flow (plasma, 1 mm/s, 20 um) and for a 6x larger one (faster DPD time)."""
     domain_um = (576.0, 528.0, 24.0)  # the paper's network domain, 1 unit = 1 um (abf_ros.units)
     vessel_fraction = 0.3  # share of the box inside vessels plus wall layers (assumed)
-    units = DPDUnitSystem.for_reynolds(params, reynolds=0.1, diameter_m=20e-6, velocity_m_s=1e-3,
-                                       viscosity_pa_s=PLASMA_VISCOSITY_PA_S)
     particles = params.number_density * float(np.prod(domain_um)) * vessel_fraction
     t_phys = 0.5  # s: T_max = 500 time units of 1 ms
-    steps = t_phys / (units.time_s * params.dt)
-    hours = particles * steps / rate / 3600.0
-    return {"assumptions": {"domain_um": domain_um, "r_c_um": 1.0, "vessel_and_wall_fraction": vessel_fraction,
-                            "number_density": params.number_density, "inlet_reynolds": 0.1,
-                            "inlet_velocity_m_s": 1e-3, "inlet_diameter_um": 20.0,
-                            "physical_time_s": t_phys, "dt": params.dt,
-                            "rbc_cost": "not included (membranes add bonded forces; Ht 25% adds no particles)"},
-            "particles": particles, "steps": steps, "gpu_hours": hours,
-            "paper_gpu_hours": 64 * 24, "ratio_to_paper": hours / (64 * 24)}
+    physical_re = 1000.0 * 1e-3 * 20e-6 / PLASMA_VISCOSITY_PA_S
+    out = {"assumptions": {"domain_um": domain_um, "r_c_um": 1.0, "vessel_and_wall_fraction": vessel_fraction,
+                           "number_density": params.number_density, "inlet_velocity_m_s": 1e-3,
+                           "inlet_diameter_um": 20.0, "physical_time_s": t_phys, "dt": params.dt,
+                           "rbc_cost": "not included (membranes add bonded forces; Ht 25% adds no particles)"},
+           "particles": particles, "paper_gpu_hours": 64 * 24, "by_reynolds": []}
+    for re in (physical_re, 0.1):
+        units = DPDUnitSystem.for_reynolds(params, reynolds=re, diameter_m=20e-6, velocity_m_s=1e-3,
+                                           viscosity_pa_s=PLASMA_VISCOSITY_PA_S)
+        steps = t_phys / (units.time_s * params.dt)
+        hours = particles * steps / rate / 3600.0
+        out["by_reynolds"].append({"inlet_reynolds": re, "steps": steps, "gpu_hours": hours,
+                                   "ratio_to_paper": hours / (64 * 24)})
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -99,6 +103,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", default="bench/results/dpd_throughput.json", help="JSON file to merge results into")
     ap.add_argument("--small", action="store_true", help="small boxes and few steps (CPU)")
     ap.add_argument("--steps", type=int, default=None, help="timed steps per case")
+    ap.add_argument("--boxes", type=int, nargs="*", default=[32, 64, 96], help="edges of the cubic solvent boxes")
     args = ap.parse_args(argv)
     wp.init()
     dev = wp.get_device(args.device)
@@ -106,7 +111,7 @@ def main(argv: list[str] | None = None) -> None:
     steps = args.steps or (20 if args.small else 500)
     warm = 5 if args.small else 100
     cases = {}
-    boxes = [(8, 8, 8)] if args.small else [(32, 32, 32), (64, 64, 64), (96, 96, 64)]
+    boxes = [(8, 8, 8)] if args.small else [tuple([b] * 3) for b in args.boxes]
     for box in boxes:
         sim = solvent(params, box, dev)
         rate = timed(sim, steps, warm)
@@ -134,8 +139,8 @@ def main(argv: list[str] | None = None) -> None:
     data[dev.name if dev.is_cuda else "cpu"] = entry
     out.write_text(json.dumps(data, indent=1, default=float))
     est = entry["blood_run_estimate"]
-    print(f"best solvent {best:.3e} particle-steps/s; network blood run ~{est['gpu_hours']:.0f} GPU-h "
-          f"(paper: {64 * 24} P100 GPU-h)")
+    hours = ", ".join(f"{r['gpu_hours']:.0f} GPU-h at Re = {r['inlet_reynolds']:.3g}" for r in est["by_reynolds"])
+    print(f"best solvent {best:.3e} particle-steps/s; network blood run: {hours} (paper: {64 * 24} P100 GPU-h)")
 
 
 if __name__ == "__main__":

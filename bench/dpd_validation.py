@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import sys
 import time
@@ -23,6 +24,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim_node.worlds.dpd.experiments import (  # noqa: E402
+    FIG2_MOMENT_N_M_PER_T as FIG2_MOMENT,
+)
+from sim_node.worlds.dpd.experiments import (  # noqa: E402
     abf_swimming,
     fit_step_out,
     reverse_poiseuille,
@@ -31,14 +35,14 @@ from sim_node.worlds.dpd.experiments import (  # noqa: E402
 )
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem  # noqa: E402
 
-DATA = Path(__file__).resolve().parents[1] / "sim_node" / "worlds" / "dpd" / "data" / "mhanna2014_speed_vs_frequency.csv"
+DATA = Path(__file__).resolve().parents[1] / "sim_node/worlds/dpd/data/mhanna2014_speed_vs_frequency.csv"
 
 
 def machine() -> dict:
     import warp as wp
 
     wp.init()
-    d = {"platform": platform.platform(), "cpu_count": __import__("os").cpu_count(), "python": platform.python_version(),
+    d = {"platform": platform.platform(), "cpu_count": os.cpu_count(), "python": platform.python_version(),
          "warp": wp.__version__}
     if wp.is_cuda_available():
         d["gpu"] = wp.get_device("cuda:0").name
@@ -110,8 +114,9 @@ def part_abf(args: argparse.Namespace, params: DPDParams, units: DPDUnitSystem) 
     rows = []
     for f in args.frequencies:
         t = time.time()
-        measure = max(2.0 / f, 0.2 if f < 9.5 else 0.4)
-        r = abf_swimming(f, params, units, device=args.device, measure_s=measure, seed=int(f * 100))
+        measure = max(args.periods / f, args.min_window_s if f < 9.5 else 1.5 * args.min_window_s)
+        r = abf_swimming(f, params, units, device=args.device, measure_s=measure, warmup_s=args.warmup_s,
+                         seed=int(f * 100))
         rows.append({"frequency_hz": f, "speed_um_s": r.speed_um_s, "rotation_hz": r.rotation_hz,
                      "seconds": time.time() - t, "t_s": r.time_s.tolist(), "com_x_um": r.com_um[:, 0].tolist()})
         print(f"abf {f:5.2f} Hz: speed {r.speed_um_s:7.3f} um/s, rotation {r.rotation_hz:6.3f} Hz, "
@@ -125,7 +130,19 @@ def _units(u: DPDUnitSystem) -> dict:
             "torque_n_m": u.torque_n_m, "dpd_viscosity": u.params.viscosity}
 
 
+def fit_rotation(frequency_hz: np.ndarray, rotation_hz: np.ndarray) -> float:
+    """Step-out frequency f_c (Hz) from mean rotation rates: Omega = w below w_c, w - sqrt(w^2 - w_c^2) above."""
+    from scipy.optimize import least_squares
+
+    f = np.asarray(frequency_hz, dtype=float)
+    rot = np.asarray(rotation_hz, dtype=float)
+    res = least_squares(lambda p: step_out_speed(f, 1.0, p[0]) - rot, [float(np.max(rot))], bounds=([0], [np.inf]))
+    return float(res.x[0])
+
+
 def part_figure(args: argparse.Namespace) -> dict:
+    """Merge the runs; the DPD model is V = a Omega with a from a regression of the speed on the body's own
+    rotation rate (geometry only) and f_c from the rotation rates (drag and magnetic torque)."""
     flow = Path(args.out, "dpd_flow_validation.json")
     if flow.is_file():
         _plot_flow(json.loads(flow.read_text()), Path(args.out) / "dpd_flow_validation.png", DPDParams())
@@ -140,30 +157,42 @@ def part_figure(args: argparse.Namespace) -> dict:
     rows.sort(key=lambda r: r["frequency_hz"])
     f_dpd = np.array([r["frequency_hz"] for r in rows])
     v_dpd = np.array([r["speed_um_s"] for r in rows])
+    rot = np.array([r["rotation_hz"] for r in rows])
     exp = np.loadtxt(DATA, delimiter=",", skiprows=1)
     a_exp, wc_exp = fit_step_out(exp[:, 0], exp[:, 1])
-    a_dpd, wc_dpd = fit_step_out(f_dpd, v_dpd)
+    w_rot = 2 * math.pi * rot
+    a_dpd = float(np.sum(v_dpd * w_rot) / np.sum(w_rot**2))
+    fc_dpd = fit_rotation(f_dpd, rot)
+    m_match = FIG2_MOMENT * wc_exp / (2 * math.pi * fc_dpd)
     v_exp_at = np.interp(f_dpd, exp[:, 0], exp[:, 1])
-    below = f_dpd <= min(9.0, wc_dpd / (2 * math.pi))
+    below = f_dpd <= fc_dpd
     rel = np.abs(v_dpd[below] - v_exp_at[below]) / v_exp_at[below]
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     ff = np.linspace(0.1, 14, 300)
-    ax.plot(ff, step_out_speed(2 * math.pi * ff, a_exp, wc_exp), "k-", label="ODE model fit to experiments")
-    ax.plot(ff, step_out_speed(2 * math.pi * ff, a_dpd, wc_dpd), "C0--", lw=1, label="ODE model fit to DPD")
-    ax.plot(exp[:, 0], exp[:, 1], "kx", label="experiments (Mhanna et al. 2014)")
-    ax.plot(f_dpd, v_dpd, "C0^", label="DPD (this engine)")
-    ax.set(xlabel="field frequency (Hz)", ylabel="swimming speed (um/s)", title="ABF of Fig. 2, B = 3 mT")
-    ax.legend(fontsize=8)
+    ax[0].plot(ff, step_out_speed(2 * math.pi * ff, a_exp, wc_exp), "k-", label="ODE model fit to experiments")
+    ax[0].plot(exp[:, 0], exp[:, 1], "kx", label="experiments (Mhanna et al. 2014)")
+    ax[0].plot(f_dpd, v_dpd, "C0^", label="DPD, m = 1e-14 N m/T")
+    ax[0].plot(ff, a_dpd * step_out_speed(ff, 2 * math.pi, fc_dpd), "C0--", lw=1,
+               label=f"DPD model: a = {a_dpd:.3f} um/rad, f_c = {fc_dpd:.2f} Hz")
+    ax[0].plot(ff, a_dpd * step_out_speed(ff, 2 * math.pi, wc_exp / (2 * math.pi)), "C1:",
+               label=f"DPD a and drag, m = {m_match:.2g} N m/T")
+    ax[0].set(xlabel="field frequency (Hz)", ylabel="swimming speed (um/s)", title="ABF of Fig. 2, B = 3 mT")
+    ax[0].legend(fontsize=7)
+    ax[1].plot(rot, v_dpd, "C0^", label="DPD runs")
+    rr = np.linspace(0, max(rot.max(), 9.5), 50)
+    ax[1].plot(rr, 2 * math.pi * a_dpd * rr, "C0--", label=f"DPD: a = {a_dpd:.3f} um/rad")
+    ax[1].plot(rr, 2 * math.pi * a_exp * rr, "k-", label=f"experiments: a = {a_exp:.3f} um/rad")
+    ax[1].set(xlabel="body rotation rate (Hz)", ylabel="swimming speed (um/s)", title="propulsion per turn")
+    ax[1].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(Path(args.out) / "dpd_abf_speed_vs_frequency.png", dpi=130)
-    out = {"frequency_hz": f_dpd.tolist(), "speed_um_s": v_dpd.tolist(),
-           "rotation_hz": [r["rotation_hz"] for r in rows],
-           "fit_dpd": {"a_um": a_dpd, "omega_c": wc_dpd, "step_out_hz": wc_dpd / (2 * math.pi)},
-           "fit_experiment": {"a_um": a_exp, "omega_c": wc_exp, "step_out_hz": wc_exp / (2 * math.pi)},
+    out = {"frequency_hz": f_dpd.tolist(), "speed_um_s": v_dpd.tolist(), "rotation_hz": rot.tolist(),
+           "dpd": {"a_um_per_rad": a_dpd, "step_out_hz": fc_dpd, "moment_n_m_per_t": FIG2_MOMENT,
+                   "moment_matching_experimental_step_out": m_match},
+           "fit_experiment": {"a_um_per_rad": a_exp, "omega_c": wc_exp, "step_out_hz": wc_exp / (2 * math.pi)},
            "max_relative_error_below_step_out": float(rel.max()) if rel.size else None,
-           "relative_errors_below_step_out": dict(zip(f_dpd[below].tolist(), rel.tolist(), strict=True)),
            "runs": rows}
-    print(json.dumps({k: v for k, v in out.items() if k != "rotation_hz"}, indent=1))
+    print(json.dumps({k: v for k, v in out.items() if k != "runs"}, indent=1))
     return out
 
 
@@ -175,6 +204,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", default="bench/results", help="folder for JSON and figures")
     ap.add_argument("--frequencies", type=float, nargs="*", default=[3, 5, 7, 8, 9, 10, 11, 13],
                     help="field frequencies (Hz) for --part abf")
+    ap.add_argument("--periods", type=float, default=2.0, help="field periods in the measurement window")
+    ap.add_argument("--min-window-s", type=float, default=0.2,
+                    help="shortest measurement window, s (x1.5 above 9.5 Hz, where the speed oscillates)")
+    ap.add_argument("--warmup-s", type=float, default=0.05, help="time before measuring, s")
     ap.add_argument("--tag", default="0", help="suffix of the abf JSON file (one per process)")
     ap.add_argument("--flow-steps", type=int, default=6000, help="sampling steps of the flow validations")
     ap.add_argument("--time-s", type=float, default=5e-3, help="seconds per DPD time unit for the ABF runs")

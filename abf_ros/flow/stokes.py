@@ -30,13 +30,14 @@ import pyamg
 import scipy.sparse as sp
 from scipy import ndimage
 from scipy.sparse.linalg import LinearOperator, minres
+from threadpoolctl import threadpool_limits
 
 from abf_ros.errors import ConfigError, FlowError, check_range
 from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.ports import nearest_index
 
 #: Bumped whenever the solver's output for given inputs changes (it is part of the cache key).
-SOLVER_VERSION = 1
+SOLVER_VERSION = 2
 #: Peak bytes per fluid cell of the solve (matrices, AMG hierarchies, Krylov vectors), measured at full size.
 BYTES_PER_FLUID_CELL = 3000.0
 #: Peak bytes per grid cell (masks, index maps, face fields on the whole grid).
@@ -165,7 +166,15 @@ def solve_stokes(grid: Grid, sdf: np.ndarray, inlet: np.ndarray, config: StokesC
     """Stokes flow in the fluid of ``sdf`` connected to ``inlet``, driven along +x and normalised at the inlet.
 
     With ``normalise=False`` the raw solution for body force (1, 0, 0) is returned (used by the analytic tests).
+    BLAS runs single-threaded here: the solve's dense work is tiny (coarse-grid solves, Krylov dot products) and
+    threaded OpenBLAS made it four times slower on a loaded two-core machine.
     """
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _solve_stokes(grid, sdf, inlet, config, progress, memory_limit_bytes, normalise)
+
+
+def _solve_stokes(grid: Grid, sdf: np.ndarray, inlet: np.ndarray, config: StokesConfig | None, progress: bool,
+                  memory_limit_bytes: float | None, normalise: bool) -> StokesSolution:
     cfg = StokesConfig() if config is None else config
     if sdf.shape != grid.shape:
         raise FlowError(f"sdf has shape {sdf.shape}, the grid {grid.shape}")
@@ -189,13 +198,20 @@ def solve_stokes(grid: Grid, sdf: np.ndarray, inlet: np.ndarray, config: StokesC
 
     bar.stage("multigrid setup")
     t0 = time.perf_counter()
-    amg_a = pyamg.ruge_stuben_solver(A, max_coarse=500).aspreconditioner(cycle="V")
     q_inv = 1.0 / A.diagonal()
     Ls = (D @ sp.diags(q_inv) @ D.T).tocsr()  # pressure Laplacian weighted by diag(A)^-1
     # Ls is singular (constant pressure); a shift far below its smallest useful eigenvalue keeps the AMG
     # hierarchy positive definite, which MINRES and the projection's CG both require.
     Ls = (Ls + sp.identity(n_p, format="csr") * (1e-10 * Ls.diagonal().mean())).tocsr()
-    amg_l = pyamg.smoothed_aggregation_solver(Ls, symmetry="symmetric", max_coarse=500)
+    # pyamg estimates spectral radii from numpy's global random stream: seed it for this setup only, so the
+    # same geometry gives the same flow bit for bit, and leave the caller's stream as it was.
+    rng_state = np.random.get_state()
+    np.random.seed(0)
+    try:
+        amg_a = pyamg.ruge_stuben_solver(A, max_coarse=500).aspreconditioner(cycle="V")
+        amg_l = pyamg.smoothed_aggregation_solver(Ls, symmetry="symmetric", max_coarse=500)
+    finally:
+        np.random.set_state(rng_state)
     amg_ls = amg_l.aspreconditioner(cycle="V")
 
     def schur_inv(r: np.ndarray) -> np.ndarray:
@@ -226,7 +242,7 @@ def solve_stokes(grid: Grid, sdf: np.ndarray, inlet: np.ndarray, config: StokesC
     bar.stage("projection")
     t0 = time.perf_counter()
     # Weighted projection u <- u - Q^-1 D^T Ls^-1 D u makes D u = 0 to solver precision (reuses Ls's AMG).
-    corr = amg_l.solve(D @ vel, tol=1e-12, accel="cg", maxiter=500)
+    corr = amg_l.solve(D @ vel, tol=1e-8, accel="cg", maxiter=500)
     vel = vel - q_inv * (D.T @ corr)
     t_project = time.perf_counter() - t0
     momentum_residual = float(np.linalg.norm(A @ vel + D.T @ p - rhs[:n_u]) / np.linalg.norm(rhs[:n_u]))

@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from abf_ros.errors import ConfigError, FlowError
+from abf_ros.errors import ConfigError, FlowError, GeometryError
 from abf_ros.geometry.retina import RetinaSpec, retina_geometry
 from abf_ros.geometry.world import FORMAT_VERSION, CapillaryFlow
 
@@ -69,7 +69,10 @@ def cached(inputs: dict, name: str, build: Callable[[], CapillaryFlow], progress
     key = content_hash(inputs)
     path = cache_dir() / f"{name}-{key[:16]}.npz"
     if path.is_file():
-        return CapillaryFlow.load(path)
+        try:
+            return CapillaryFlow.load(path)
+        except GeometryError as e:  # a truncated or foreign file: rebuild it rather than fail forever
+            print(f"rebuilding {path}: {e}", file=sys.stderr)
     if progress:
         print(f"building world {name!r} (first use; cached at {path})", file=sys.stderr)
     world = build()

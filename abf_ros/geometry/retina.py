@@ -24,7 +24,7 @@ from abf_ros.geometry.tubes import Tubes, periodic_grid, sdf_on_grid
 from abf_ros.geometry.world import CapillaryFlow
 
 #: Bumped whenever the generator's output for a given spec changes (it is part of the cache key).
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -151,7 +151,7 @@ def _tree(spec: RetinaSpec, rng: np.random.Generator, x_root: float, x_leaves: f
                 flux.append(flux[parent] * frac)
                 level.append(g)
                 bulge = rng.uniform(-0.1, 0.1) * dy[g - 1]
-                pts = _bezier(nodes[parent], nodes[-1], bulge, step=min(2.0, r))
+                pts = _bezier(nodes[parent], nodes[-1], bulge, step=min(4.0, 1.5 * r))
                 edges.append((g, parent, len(nodes) - 1, r, flux[-1], pts))
     leaves = sorted((i for i, lv in enumerate(level) if lv == G), key=lambda i: nodes[i][1])
     return nodes, edges, leaves, radius
@@ -178,7 +178,7 @@ def generate(spec: RetinaSpec) -> Network:
     for a_leaf, v_leaf in zip(art_leaves, ven_leaves, strict=True):
         p, q = art_nodes[a_leaf], ven_nodes[v_leaf]
         r = max(spec.capillary_radius, min(art_r[a_leaf], ven_r[v_leaf]))
-        s = np.linspace(0.0, 1.0, max(2, int(np.ceil(np.linalg.norm(q - p) / min(2.0, r))) + 1))
+        s = np.linspace(0.0, 1.0, max(2, int(np.ceil(np.linalg.norm(q - p) / min(3.0, r))) + 1))
         periods = rng.integers(1, 4)
         phase = rng.uniform(0, 2 * np.pi)
         pts = p + s[:, None] * (q - p)
@@ -199,7 +199,7 @@ def generate(spec: RetinaSpec) -> Network:
 
     # The default target: in the least-perfused vessel of the chosen generation (ties: the first drawn).
     candidates = [e for e in art_edges if e[0] == spec.target_generation]
-    g, parent, child, r, q, pts = min(candidates, key=lambda e: e[4])
+    _, parent, _, _, _, pts = min(candidates, key=lambda e: e[4])
     target = pts[int(0.4 * (len(pts) - 1))]
     route = [pts[: int(0.4 * (len(pts) - 1)) + 1]]
     node = parent

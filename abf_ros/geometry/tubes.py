@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
+from threadpoolctl import threadpool_limits
 
 from abf_ros.errors import ConfigError, GeometryError
 from abf_ros.geometry.grid import Grid
@@ -138,6 +139,11 @@ def sdf_on_grid(tubes: Tubes, grid: Grid, band: float | None = None, progress: b
     transform of the band completes it (to within about one cell).
     """
     check_grid_memory(grid, SDF_BYTES_PER_CELL, "signed distance")
+    with threadpool_limits(limits=1, user_api="blas"):  # thousands of tiny mat-vecs: threads only cost
+        return _sdf_on_grid(tubes, grid, band, progress)
+
+
+def _sdf_on_grid(tubes: Tubes, grid: Grid, band: float | None, progress: bool) -> np.ndarray:
     h = grid.spacing
     band = max(6.0, 3.0 * h) if band is None else float(band)
     n = np.asarray(grid.shape)
@@ -176,8 +182,11 @@ def complete_far_field(sdf: np.ndarray, grid: Grid, band: float) -> np.ndarray:
     far = sdf > band
     if not np.any(far):
         return sdf
-    pad = [(min(n // 2, int(np.ceil(8 * band / grid.spacing))),) * 2 if p else (0, 0)
-           for n, p in zip(grid.shape, grid.periodic, strict=True)]
+    # Periodic padding: far enough to see the band across a seam for distances up to 4 band (in-plane) and
+    # one band (across the thin z of a slab), without tripling the work on a 576 x 528 x 24 grid.
+    reach = [4 * band, 4 * band, band]
+    pad = [(min(n // 2, int(np.ceil(r / grid.spacing))),) * 2 if p else (0, 0)
+           for n, p, r in zip(grid.shape, grid.periodic, reach, strict=True)]
     dist, nearest = ndimage.distance_transform_edt(np.pad(far, pad, mode="wrap"), sampling=grid.spacing,
                                                    return_indices=True)
     inner = tuple(slice(p[0], p[0] + n) for p, n in zip(pad, grid.shape, strict=True))

@@ -9,6 +9,7 @@ JSON ``meta`` entry (units, provenance, solver residuals), so it is self-describ
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -103,7 +104,7 @@ class CapillaryFlow:
                 if meta.get("format") != FORMAT:
                     raise GeometryError(f"{path} is not a {FORMAT} file (format={meta.get('format')!r})")
                 arrays = {k: z[k] for k in z.files if k != "meta"}
-        except (OSError, ValueError, KeyError) as e:
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
             raise GeometryError(f"cannot read {path}: {e}") from e
         grid = Grid.from_dict(meta.pop("grid"))
         inlet, target, outlet = meta.pop("inlet"), meta.pop("target"), meta.pop("outlet", None)

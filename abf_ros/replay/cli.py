@@ -7,13 +7,14 @@ passes no bind address and the viewer's gRPC server would listen on 0.0.0.0, whi
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 from abf_ros.errors import AbfError
-from abf_ros.replay.recording import load_world, read_recording, world_of
+from abf_ros.replay.recording import load_world, newest_recording, read_recording, world_of
 from abf_ros.replay.scene import recording_id, write_rrd
 
 #: The only address a viewer of ours listens on.
@@ -29,11 +30,13 @@ def build_parser() -> argparse.ArgumentParser:
                     "in a ready-made layout. Raw messages are imported too (Rerun's own MCAP importer). Works on "
                     "recordings cut short by a crash (shown up to their last complete chunk, and flagged). The "
                     "viewer listens on 127.0.0.1 only. With --save, writes the .rrd file and opens nothing.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("recording", type=Path, help="The .mcap file written by abf-run or abf-record")
+    )
+    parser.add_argument("recording", type=Path, nargs="?", default=None,
+                        help="The .mcap file written by abf-run or abf-record (default: the newest under "
+                             "recordings/)")
     parser.add_argument("--save", type=Path, default=None, metavar="OUT.rrd",
                         help="Write the replay to this .rrd file (headless) instead of opening the viewer; open it "
-                             "later with `rerun OUT.rrd`")
+                             "later with `rerun --bind 127.0.0.1 OUT.rrd`")
     parser.add_argument("--world", default=None, metavar="NAME_OR_NPZ",
                         help="World to draw the vessels from (default: the 'geometry' in the recording's config "
                              "metadata), a catalog name or a saved world .npz")
@@ -41,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-raw", dest="raw", action="store_false",
                         help="Leave out Rerun's import of the raw topics (smaller file; derived entities only)")
     parser.add_argument("--port", default="auto",
-                        help="Port of the viewer's gRPC server on 127.0.0.1 ('auto': a free one)")
+                        help="Port of the viewer's gRPC server on 127.0.0.1 (default 'auto': a free one)")
     return parser
 
 
@@ -75,14 +78,20 @@ def viewer_command(rrd: Path, port: str = "auto") -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.recording is None:
+        args.recording = newest_recording()
+        if args.recording is None:
+            parser.error("no recording given and none under recordings/ (run abf-run first)")
+        print(f"abf-replay: replaying the newest recording, {args.recording}", file=sys.stderr)
     try:
         rec = read_recording(args.recording)
         if not rec.complete:
             print(f"abf-replay: {args.recording} was cut short ({rec.cut_reason}); replaying its "
                   f"{sum(rec.counts.values())} readable messages", file=sys.stderr)
         world, note = _world(args, rec)
-        out = args.save if args.save is not None else _viewer_cache(args.recording)
+        out = args.save if args.save is not None else _viewer_cache(rec.path)
         write_rrd(rec, out, world, note, native_import=args.raw)
     except AbfError as e:
         print(f"abf-replay: error: {e}", file=sys.stderr)
@@ -92,6 +101,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.save is not None:
         print(f"abf-replay: wrote {out} (open with: rerun --bind {BIND} {out})", file=sys.stderr)
         return 0
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        print(f"abf-replay: no display here (DISPLAY and WAYLAND_DISPLAY unset): the replay is at {out}; copy it to "
+              f"a machine with a screen and open it with `rerun --bind {BIND} {out.name}`, or use --save",
+              file=sys.stderr)
+        return 2
     try:
         cmd = viewer_command(out, args.port)
     except AbfError as e:

@@ -1,6 +1,6 @@
 """The paper's figures that one recorded run can regenerate, each as a PNG plus the numbers behind it.
 
-From any recording (any world, any policy): the trajectory over a slice of the network with the target circle
+From any recording (any world, any policy): the trajectory over the network (seen from above) with the target circle
 (main text, Fig. 7 and 9), the distance to the target against time (supplementary, comparison of DPD and the
 reduced-order model), the ABF's z with the commanded direction's z and the vessel's vertical extent, and the
 speed against time (supplementary, DPD trajectory figure). Lengths are shown in um and speeds in mm/s through
@@ -22,12 +22,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from abf_ros.geometry.world import CapillaryFlow  # noqa: E402
-from abf_ros.replay.recording import Recording  # noqa: E402
+from abf_ros.replay.recording import SPEED_WINDOW_STEPS, Recording  # noqa: E402
 from abf_ros.units import PAPER_UNITS, UnitSystem  # noqa: E402
 
-#: The window over which the "smoothed" speed is taken, in control steps: the per-step displacement is
-#: dominated by the noise term sqrt(2 D dt) per axis, a longer window shows the drift.
-SPEED_WINDOW_STEPS = 10
+#: Trajectory colour per episode (the first red, as in the paper).
+EPISODE_COLORS = ("tab:red", "tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown")
 #: Metres to micrometres and m/s to mm/s, the units lengths and speeds are plotted in.
 UM = 1e6
 MM_S = 1e3
@@ -94,7 +93,7 @@ def _outcome_phrase(rec: Recording) -> str:
 
 def trajectory_figure(rec: Recording, world: CapillaryFlow | None, out_dir: Path,
                       units: UnitSystem = PAPER_UNITS) -> FigureResult:
-    """The ABF's path over the network slice through the target, with the target circle (Fig. 7 / Fig. 9)."""
+    """The ABF's path over the network seen from above, with the target circle (Fig. 7 / Fig. 9)."""
     res = FigureResult("trajectory", "main text Fig. 7 (reduced order) and Fig. 9 (blood): trajectory to the target",
                        "")
     if not len(rec.pose_t):
@@ -106,19 +105,19 @@ def trajectory_figure(rec: Recording, world: CapillaryFlow | None, out_dir: Path
     paper = "paper: the RL swimmer reaches the target (100% at D = D_sim)"
     res.comparison = f"Trajectory ({rec.config.get('policy', '?')}): {_outcome_phrase(rec)}; {paper}"
     fig, ax = plt.subplots(figsize=(7, 5.5))
-    z_slice = float(tgt[2] if tgt is not None else np.median(x[:, 2]))
     if world is not None:
+        # The network seen from above: a point (x, y) is shaded if the vessels pass over it at any height, so the
+        # 3D path, projected, stays on the drawn network even where a vessel dips in z.
         g = world.grid
-        k = int(np.clip(round((z_slice / UM / units.length_m - g.origin[2]) / g.spacing), 0, g.shape[2] - 1))
         xs, ys = (g.axis(i) * units.length_m * UM for i in (0, 1))
-        sdf = world.sdf[:, :, k].T
-        ax.contourf(xs, ys, (sdf < 0).astype(float), levels=[0.5, 1.5], colors=["#f3dcdc"])
-        ax.contour(xs, ys, sdf, levels=[0.0], colors="k", linewidths=0.8)
-        z_slice = float(g.axis(2)[k] * units.length_m * UM)
+        top = world.sdf.min(axis=2).T * units.length_m * UM
+        ax.contourf(xs, ys, (top < 0).astype(float), levels=[0.5, 1.5], colors=["#f3dcdc"])
+        ax.contour(xs, ys, top, levels=[0.0], colors="k", linewidths=0.8)
     starts = np.flatnonzero(np.concatenate([[True], np.diff(rec.episode) != 0]))
     for i, s in enumerate(starts):
         e = starts[i + 1] if i + 1 < len(starts) else len(x)
-        ax.plot(x[s:e, 0], x[s:e, 1], "-", color="tab:red", lw=1.2, label="ABF trajectory" if i == 0 else None)
+        ax.plot(x[s:e, 0], x[s:e, 1], "-", color=EPISODE_COLORS[i % len(EPISODE_COLORS)], lw=1.2,
+                label="ABF trajectory" + (" (one colour per episode)" if len(starts) > 1 else "") if i == 0 else None)
         ax.plot(x[s, 0], x[s, 1], "o", color="tab:blue", ms=5, label="start" if i == 0 else None)
     if tgt is not None:
         ax.add_patch(plt.Circle((tgt[0], tgt[1]), radius, fill=False, color="tab:red", lw=1.5))
@@ -127,14 +126,14 @@ def trajectory_figure(rec: Recording, world: CapillaryFlow | None, out_dir: Path
     ax.set_xlabel("x (um)")
     ax.set_ylabel("y (um)")
     ax.legend(loc="best", fontsize=8)
-    _title(ax, res.comparison, f"network slice z = {z_slice:.1f} um (vessels shaded, wall = black line)")
+    _title(ax, res.comparison, "network seen from above (vessels shaded, walls black)" if world is not None else "")
     res.png = _save(fig, out_dir / "trajectory.png")
     res.data = [str(_write_csv(out_dir / "trajectory.csv", ["t_ms", "episode", "x_um", "y_um", "z_um"],
                                [rec.pose_t * 1e3, rec.episode, x[:, 0], x[:, 1], x[:, 2]])),
                 str(_write_json(out_dir / "trajectory.json", {
                     "recording": str(rec.path), "complete": rec.complete, "outcome": _ended(rec),
                     "target_um": None if tgt is None else tgt.tolist(), "target_radius_um": radius,
-                    "slice_z_um": z_slice, "comparison": res.comparison}))]
+                    "comparison": res.comparison}))]
     return res
 
 
@@ -168,9 +167,43 @@ def distance_figure(rec: Recording, out_dir: Path, units: UnitSystem = PAPER_UNI
     return res
 
 
+def comparison_figure(recs: list[Recording], out_dir: Path, units: UnitSystem = PAPER_UNITS) -> FigureResult:
+    """Distance to the target against time for several runs (supplementary: DPD, solid, vs reduced order, dashed)."""
+    res = FigureResult("comparison", "supplementary Fig. 'comparison': DPD (solid) and reduced order (dashed) "
+                       "distance to the target against time", "")
+    fig, ax = plt.subplots(figsize=(7, 4))
+    parts, table = [], {}
+    for i, rec in enumerate(recs):
+        d = rec.distance_to_target() * UM
+        ok = np.isfinite(d)
+        if not ok.any():
+            continue
+        world = str(rec.metadata.get("run", {}).get("world", rec.config.get("world", "?")))
+        label = f"{world} / {rec.config.get('policy', '?')} ({rec.path.stem})"
+        ax.plot(rec.pose_t[ok] * 1e3, d[ok], "--" if world == "sde" else "-", color=EPISODE_COLORS[i % 6],
+                label=label)
+        parts.append(f"{world} {_outcome_phrase(rec)}")
+        table[label] = {"t_ms": (rec.pose_t[ok] * 1e3).tolist(), "distance_um": d[ok].tolist(),
+                        "outcome": _ended(rec)}
+    if not table:
+        plt.close(fig)
+        res.status, res.reason = "skipped", "none of the recordings has a pose after a target"
+        return res
+    ax.set_xlabel("time (ms)")
+    ax.set_ylabel("distance to target (um)")
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=8)
+    res.comparison = f"Distance to target: {', '.join(parts)}; paper: similar trajectories and times in both models"
+    _title(ax, res.comparison)
+    res.png = _save(fig, out_dir / "comparison.png")
+    res.data = [str(_write_json(out_dir / "comparison.json", {"runs": table, "comparison": res.comparison}))]
+    return res
+
+
 def _vessel_z_extent(world: CapillaryFlow, xy_m: np.ndarray, units: UnitSystem) -> tuple[np.ndarray, np.ndarray]:
     """Lowest and highest z (um) inside the vessels on the vertical line through each (x, y) (given in m)."""
-    zs = world.grid.axis(2)
+    g = world.grid
+    zs = np.linspace(g.lower[2], g.upper[2], 8 * g.shape[2])  # finer than the grid: the wall is interpolated
     xy = xy_m / units.length_m
     pts = np.concatenate([np.repeat(xy[:, None, :], len(zs), axis=1),
                           np.broadcast_to(zs[None, :, None], (len(xy), len(zs), 1))], axis=2)
@@ -239,16 +272,12 @@ def speed_figure(rec: Recording, world: CapillaryFlow | None, out_dir: Path,
     swim = float(rec.config.get("swim_speed", 0.2))
     u_in = units.velocity_m_s * MM_S  # the mean inlet velocity, mm/s
     t_ms = rec.pose_t * 1e3
-    # Displacement over a window, within an episode: the noise averages out as 1/sqrt(window).
     w = SPEED_WINDOW_STEPS
-    same = rec.episode[w:] == rec.episode[:-w] if len(t_ms) > w else np.zeros(0, dtype=bool)
-    dt_w = rec.pose_t[w:] - rec.pose_t[:-w]
-    v_w = np.linalg.norm(rec.position[w:] - rec.position[:-w], axis=1) / np.where(dt_w > 0, dt_w, np.nan)
-    tw = 0.5 * (t_ms[w:] + t_ms[:-w])
+    tw, v_w = rec.speed(w)
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.plot(ts * 1e3, v * MM_S, color="0.75", lw=0.6, label="per control step (noise dominated)")
-    if same.any():
-        ax.plot(tw[same], v_w[same] * MM_S, color="tab:red", label=f"over {w} steps")
+    if len(tw):
+        ax.plot(tw * 1e3, v_w * MM_S, color="tab:red", label=f"over {w} steps")
     drift = None
     if world is not None and len(rec.direction_t):
         x_sim = rec.position / units.length_m
@@ -260,7 +289,7 @@ def speed_figure(rec: Recording, world: CapillaryFlow | None, out_dir: Path,
     ax.set_ylabel(f"speed (mm/s; U_in = {u_in:g} mm/s)")
     ax.set_ylim(bottom=0)
     ax.legend(fontsize=8)
-    mean_w = float(np.nanmean(v_w[same]) * MM_S) if same.any() else float("nan")
+    mean_w = float(np.mean(v_w) * MM_S) if len(tw) else float("nan")
     res.comparison = (f"ABF speed: mean {mean_w:.2f} mm/s over {w} steps (U = {swim:g} U_in swim + flow); paper: "
                       f"U = 0.2 U_in reduced order, about 1 mm/s in blood (DPD)")
     _title(ax, res.comparison)

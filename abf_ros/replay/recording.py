@@ -19,13 +19,15 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
+from tqdm import tqdm
 from zstandard import ZstdError
 
 from abf_ros.errors import RecordingError
+from abf_ros.geometry.world import CapillaryFlow
 from msgs_schema import contract
 
-#: A topic for coil currents that a hardware field driver may publish later; plotted when present.
-CURRENTS_TOPIC = "/field/currents"
+#: The window of the smoothed speed (plots and figures), in control steps; see Recording.speed.
+SPEED_WINDOW_STEPS = 10
 
 
 @dataclass
@@ -67,26 +69,24 @@ class Recording:
     """Sampled B(t), shape (S, 3), T."""
     events: list[dict] = field(default_factory=list)
     """/abf/episode events in order: episode, outcome, t (stamp, s), elapsed (s), distance_to_target (m), steps."""
-    currents_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    """Stamps of /field/currents (empty when the topic is absent), s."""
+    coils_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """Stamps of /field/coils (empty in recordings made before the coil driver existed), s."""
+    coil_names: list[str] = field(default_factory=list)
+    """Coil names, in the order of the columns of currents."""
     currents: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
-    """Coil currents, shape (C, n_coils), A, from the message's numeric array field."""
+    """Coil current set points, shape (C, n_coils), A."""
+    current_limits: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """Per-coil current limits of the first CoilState, shape (n_coils,), A."""
+    coil_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """Share of the commanded field delivered (1 unless a current or slew limit bound), shape (C,)."""
+    coil_states: list[tuple[float, str]] = field(default_factory=list)
+    """(stamp s, state) at each change of the driver's state (ACTIVE, RAMPING_DOWN, IDLE, DISABLED, ESTOP)."""
     target_index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     """Per pose, the index into target of the target in force (-1 if none yet)."""
 
     @property
     def config(self) -> dict[str, object]:
         return self.metadata.get("config", {})
-
-    @property
-    def duration_s(self) -> float:
-        """Simulation time covered by the poses."""
-        return float(self.pose_t[-1] - self.pose_t[0]) if len(self.pose_t) > 1 else 0.0
-
-    def target_at(self, i: int) -> np.ndarray | None:
-        """The target in force at pose i (the latest one published before it in file order), m."""
-        k = int(self.target_index[i])
-        return None if k < 0 else self.target[k]
 
     def distance_to_target(self) -> np.ndarray:
         """|x - x_target| per pose, m (NaN before any target was heard)."""
@@ -95,12 +95,19 @@ class Recording:
         out[ok] = np.linalg.norm(self.position[ok] - self.target[self.target_index[ok]], axis=1)
         return out
 
-    def speed(self) -> tuple[np.ndarray, np.ndarray]:
-        """(midpoint times s, |dx/dt| m/s) between consecutive poses of the same episode."""
-        dt = np.diff(self.pose_t)
-        same = (np.diff(self.episode) == 0) & (dt > 0)
-        v = np.linalg.norm(np.diff(self.position, axis=0), axis=1)
-        t_mid = 0.5 * (self.pose_t[1:] + self.pose_t[:-1])
+    def speed(self, window: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """(midpoint times s, |x(t + w) - x(t)| / w dt m/s) over ``window`` poses within one episode.
+
+        One step's displacement is dominated by the noise (sqrt(2 D dt) per axis); a longer window shows the
+        drift, the noise shrinking as 1/sqrt(window).
+        """
+        w = int(window)
+        if w < 1 or len(self.pose_t) <= w:
+            return np.zeros(0), np.zeros(0)
+        dt = self.pose_t[w:] - self.pose_t[:-w]
+        same = (self.episode[w:] == self.episode[:-w]) & (dt > 0)
+        v = np.linalg.norm(self.position[w:] - self.position[:-w], axis=1)
+        t_mid = 0.5 * (self.pose_t[w:] + self.pose_t[:-w])
         return t_mid[same], v[same] / dt[same]
 
     def outcome_lines(self) -> list[str]:
@@ -128,19 +135,19 @@ def _parse(value: str) -> object:
         return value
 
 
-def _numeric_array(msg) -> list[float]:
-    """The first list/array field of numbers in a message (for currents of an as-yet-unspecified type)."""
-    for name in getattr(msg, "__slots__", ()) or vars(msg):
-        value = getattr(msg, name)
-        if isinstance(value, list | tuple | np.ndarray) and len(value) and all(
-                isinstance(v, int | float) for v in value):
-            return [float(v) for v in value]
-    return []
+#: Files larger than this get a progress bar while they are read (decoding runs at about 1 MB/s).
+PROGRESS_ABOVE_BYTES = 5 * 2**20
 
 
-def read_recording(path: str | Path) -> Recording:
-    """Read every contract topic of an abf-ros recording, complete or cut short."""
+def read_recording(path: str | Path, progress: bool | None = None) -> Recording:
+    """Read every contract topic of an abf-ros recording (a .mcap, or a rosbag2 folder holding one), complete or
+    cut short. ``progress``: show a bar (default: for files above PROGRESS_ABOVE_BYTES)."""
     path = Path(path)
+    if path.is_dir():  # a rosbag2 folder (ros2 bag record -s mcap): metadata.yaml beside one .mcap
+        files = sorted(path.glob("*.mcap"))
+        if len(files) != 1:
+            raise RecordingError(f"{path} is a folder with {len(files)} .mcap files; pass one of them")
+        path = files[0]
     if not path.is_file():
         raise RecordingError(f"no recording at {path}")
     schemas: dict[int, Schema] = {}
@@ -154,20 +161,25 @@ def read_recording(path: str | Path) -> Recording:
     dir_t, direction = [], []
     cmd_t, cmd = [], {"axis": [], "frequency": [], "magnitude": [], "phase": [], "enabled": []}
     field_t, field_b = [], []
-    cur_t, cur = [], []
+    coils: dict[str, list] = {"t": [], "currents": [], "scale": [], "names": [], "limits": [], "states": []}
     events: list[dict] = []
     current_episode = -1
     complete, cut_reason = False, ""
-    with open(path, "rb") as f:
+    size = path.stat().st_size
+    show = size > PROGRESS_ABOVE_BYTES if progress is None else progress
+    with open(path, "rb") as f, tqdm(total=size, unit="B", unit_scale=True, desc=f"reading {path.name}",
+                                     disable=not show) as bar:
         records = StreamReader(f, skip_magic=False, emit_chunks=False).records
         while True:
+            if show and bar.n != f.tell():
+                bar.update(f.tell() - bar.n)
             try:
                 record = next(records)
             except StopIteration:
                 break
             except (McapError, EOFError, ValueError, struct.error, ZstdError) as e:
                 # The cut: a partial record, or a chunk whose compressed body ends early; all before it is read.
-                cut_reason = f"the file ({path.stat().st_size} bytes) ends inside a record: {type(e).__name__}"
+                cut_reason = f"the file ({size} bytes) ends inside a record: {type(e).__name__}"
                 break
             if isinstance(record, Footer):
                 complete = True
@@ -221,11 +233,16 @@ def read_recording(path: str | Path) -> Recording:
                     events.append({"episode": int(msg.episode), "outcome": str(msg.outcome),
                                    "t": _stamp_s(msg.header), "elapsed": float(msg.elapsed),
                                    "distance_to_target": float(msg.distance_to_target), "steps": int(msg.steps)})
-                elif topic == CURRENTS_TOPIC:
-                    values = _numeric_array(msg)
-                    if values:
-                        cur_t.append(_stamp_s(msg.header) if hasattr(msg, "header") else record.log_time * 1e-9)
-                        cur.append(values)
+                elif topic == contract.COILS.name:
+                    t = _stamp_s(msg.header)
+                    if not coils["names"]:
+                        coils["names"], coils["limits"] = list(msg.coil_names), list(msg.current_limits)
+                    if len(msg.currents) == len(coils["names"]):
+                        coils["t"].append(t)
+                        coils["currents"].append(list(msg.currents))
+                        coils["scale"].append(msg.scale)
+                    if not coils["states"] or coils["states"][-1][1] != msg.state:
+                        coils["states"].append((t, str(msg.state)))
     if not channels and not metadata:
         raise RecordingError(f"{path} holds no MCAP channels or metadata: not an abf-ros recording "
                              f"({cut_reason or 'empty'})")
@@ -233,7 +250,7 @@ def read_recording(path: str | Path) -> Recording:
     def arr(x: list, width: int) -> np.ndarray:
         return np.asarray(x, dtype=float).reshape(-1, width)
 
-    n_coils = min((len(c) for c in cur), default=0)
+    n_coils = len(coils["names"])
     return Recording(
         path=path, complete=complete, cut_reason=cut_reason, metadata=metadata, counts=counts,
         pose_t=np.asarray(pose_t, dtype=float), position=arr(pos, 3), orientation=arr(quat, 4),
@@ -243,11 +260,20 @@ def read_recording(path: str | Path) -> Recording:
         command={"axis": arr(cmd["axis"], 3), **{k: np.asarray(cmd[k], dtype=float)
                                                   for k in ("frequency", "magnitude", "phase", "enabled")}},
         field_t=np.asarray(field_t, dtype=float), field_b=arr(field_b, 3), events=events,
-        currents_t=np.asarray(cur_t, dtype=float), currents=np.asarray([c[:n_coils] for c in cur], dtype=float),
+        coils_t=np.asarray(coils["t"], dtype=float), coil_names=coils["names"],
+        currents=np.asarray(coils["currents"], dtype=float).reshape(len(coils["t"]), n_coils),
+        current_limits=np.asarray(coils["limits"], dtype=float), coil_scale=np.asarray(coils["scale"], dtype=float),
+        coil_states=coils["states"],
         target_index=np.asarray(target_index, dtype=int))
 
 
-def world_of(rec: Recording):
+def newest_recording(folder: str | Path = "recordings") -> Path | None:
+    """The most recently written .mcap in ``folder`` (where abf-run puts them), or None."""
+    found = sorted(Path(folder).glob("*.mcap"), key=lambda p: p.stat().st_mtime)
+    return found[-1] if found else None
+
+
+def world_of(rec: Recording) -> CapillaryFlow:
     """The CapillaryFlow the run used, from its 'config' metadata ('geometry'), via the geometry catalog."""
     spec = rec.config.get("geometry")
     if not spec:
@@ -256,7 +282,7 @@ def world_of(rec: Recording):
     return load_world(str(spec))
 
 
-def load_world(spec: str):
+def load_world(spec: str) -> CapillaryFlow:
     """get_world(spec) with an error that says what to do when the catalog or the world is unavailable."""
     try:
         from abf_ros.geometry.catalog import get_world

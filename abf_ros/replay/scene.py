@@ -21,7 +21,7 @@ import rerun.blueprint as rrb
 
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.replay.mesh import vessel_mesh
-from abf_ros.replay.recording import Recording
+from abf_ros.replay.recording import SPEED_WINDOW_STEPS, Recording
 from abf_ros.units import PAPER_UNITS, UnitSystem
 
 #: The timeline everything of ours is logged on: simulation time from the header stamps.
@@ -33,6 +33,9 @@ ARROW_FRACTION = 0.08
 #: The 3D view draws /world (metres) scaled by this, i.e. in micrometres: Rerun's camera clips at a fixed near
 #: distance suited to scenes of metres, and a network a tenth of a millimetre across would not show at all.
 VIEW_SCALE = 1e6
+#: Trajectory colour of episode k: EPISODE_COLORS[k % 6] (red first, then colours distinct from the vessels).
+EPISODE_COLORS = np.array([[230, 60, 40], [40, 140, 250], [250, 200, 40], [60, 200, 120], [200, 90, 230],
+                           [240, 240, 240]], dtype=np.uint8)
 #: Drawn half-sizes of the ABF body (helix axis = body x), metres: a marker, not the paper's 15.75 um helix.
 ABF_HALF_SIZES = (3e-6, 1.2e-6, 1.2e-6)
 
@@ -46,7 +49,8 @@ ENTITIES = {
     "field": "/world/field_B",
     "distance": "/plots/distance/to_target",
     "target_radius": "/plots/distance/target_radius",
-    "speed": "/plots/speed/abf",
+    "speed": "/plots/speed/per_step",
+    "speed_window": "/plots/speed/window",
     "field_plot": "/plots/field_B",
     "currents": "/plots/coil_currents",
     "outcome": "/outcome",
@@ -99,12 +103,12 @@ def scales_for(rec: Recording, world: CapillaryFlow | None, units: UnitSystem = 
 def blueprint(rec: Recording, scales: SceneScales) -> rrb.Blueprint:
     """Layout: the capillary in 3D on the left; distance, speed, B (and currents) and the outcome on the right.
 
-    The 3D eye and grid are set from the network's box: Rerun's defaults suit scenes of metres, and a network
-    of a tenth of a millimetre would otherwise be a dot at the origin.
+    The 3D view draws /world at VIEW_SCALE (micrometres), and its eye and grid are set from the network's box,
+    so it opens framed on the network rather than on Rerun's default metre-sized scene.
     """
     centre = VIEW_SCALE * 0.5 * (scales.lower_m + scales.upper_m)
     extent = VIEW_SCALE * scales.extent_m
-    eye = centre + extent * np.array([0.0, -0.9, 0.8])
+    eye = centre + extent * np.array([0.0, -0.75, 0.65])
     trail = rrb.VisibleTimeRanges([
         rrb.VisibleTimeRange(tl, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
         for tl in (TIMELINE, IMPORT_TIMELINE)])
@@ -113,13 +117,15 @@ def blueprint(rec: Recording, scales: SceneScales) -> rrb.Blueprint:
         rrb.TimeSeriesView(origin="/plots/speed", name="ABF speed (mm/s)"),
         rrb.TimeSeriesView(origin=ENTITIES["field_plot"], name="B(t) (mT)"),
     ]
-    if len(rec.currents_t):
+    if len(rec.coils_t):
         plots.append(rrb.TimeSeriesView(origin=ENTITIES["currents"], name="coil currents (A)"))
     plots.append(rrb.Tabs(rrb.TextLogView(origin=ENTITIES["outcome"], name="outcome"),
                           rrb.TextDocumentView(origin=ENTITIES["info"], name="run")))
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(origin="/", contents="/world/**", name="capillary (drawn in um; data in m)",
+            rrb.Spatial3DView(origin="/", contents="/world/**",
+                              name="capillary (drawn in um; data in m)" + ("" if rec.complete else
+                                                                           ": RECORDING CUT SHORT"),
                               overrides={ENTITIES["trajectory"]: trail},
                               eye_controls=rrb.EyeControls3D(position=eye, look_target=centre, eye_up=(0, 0, 1),
                                                              speed=0.5 * extent),
@@ -134,7 +140,17 @@ def blueprint(rec: Recording, scales: SceneScales) -> rrb.Blueprint:
     )
 
 
-def _info_markdown(rec: Recording, world: CapillaryFlow | None, world_note: str, scales: SceneScales) -> str:
+def _field_summary(rec: Recording) -> str:
+    """What the field driver commanded, from the commands themselves (config names change, the wire does not)."""
+    mag, freq = rec.command["magnitude"], rec.command["frequency"]
+    if not len(mag):
+        return "no /field/command in the recording"
+    on = rec.command["enabled"] > 0
+    return (f"{np.median(mag) * 1e3:.3g} mT rotating at {np.median(freq):.4g} Hz, enabled in {100 * on.mean():.0f}% "
+            f"of {len(mag)} commands")
+
+
+def _info_markdown(rec: Recording, world_note: str, scales: SceneScales) -> str:
     run = rec.metadata.get("run", {})
     cfg = rec.config
     lines = [f"# {rec.path.name}", ""]
@@ -146,7 +162,7 @@ def _info_markdown(rec: Recording, world: CapillaryFlow | None, world_note: str,
               f"- {world_note}",
               f"- swim_speed {cfg.get('swim_speed', '?')}, noise_D {cfg.get('noise_D', '?')}, "
               f"target_radius {cfg.get('target_radius', '?')}, dt {cfg.get('dt', '?')} (simulation units)",
-              f"- field {cfg.get('magnitude', '?')} T at {cfg.get('frequency', '?')} Hz", ""]
+              f"- field: {_field_summary(rec)}", ""]
     lines += ["## Outcome", *[f"- {s}" for s in rec.outcome_lines() or ["no episode ended in this recording"]], ""]
     lines += ["## Drawing scales",
               f"- direction p: unit vector drawn {scales.direction_m * 1e6:.2f} um long",
@@ -168,70 +184,83 @@ def log_recording(rec: Recording, stream: rr.RecordingStream, world: CapillaryFl
         reader = McapReader(rec.path, timeline_type="duration_ns", recover=not rec.complete)
         rr.send_chunks(reader.stream(), recording=stream)
     scales = scales_for(rec, world, units)
+    _log_scene(rec, stream, world, scales, units)
+    _log_plots(rec, stream, units)
+    _log_events(rec, stream)
+    rr.log(ENTITIES["info"], rr.TextDocument(_info_markdown(rec, world_note, scales),
+                                             media_type=rr.MediaType.MARKDOWN), static=True, recording=stream)
+    return scales
 
+
+def _log_scene(rec: Recording, stream: rr.RecordingStream, world: CapillaryFlow | None, scales: SceneScales,
+               units: UnitSystem) -> None:
+    """The 3D entities under /world: vessel, target, ABF, trajectory, direction and field arrows."""
     rr.log("/world", rr.Transform3D(scale=VIEW_SCALE), static=True, recording=stream)
     if world is not None:
         mesh = vessel_mesh(world, units)
         rr.log(ENTITIES["vessel"], rr.Mesh3D(vertex_positions=mesh.vertices, triangle_indices=mesh.triangles,
                                              vertex_normals=mesh.normals, albedo_factor=[205, 90, 90, 70]),
                static=True, recording=stream)
-    radius_m = float(rec.config.get("target_radius", 5.0)) * units.length_m
+    radius_m = units.to_si_length(float(rec.config.get("target_radius", 5.0)))
     if len(rec.target_t):
         rr.send_columns(ENTITIES["target"], indexes=_times(rec.target_t), columns=rr.Ellipsoids3D.columns(
             centers=rec.target, half_sizes=np.full((len(rec.target), 3), radius_m),
             colors=np.tile([40, 200, 60, 110], (len(rec.target), 1)),
             fill_mode=[rr.components.FillMode.Solid] * len(rec.target)), recording=stream)
-
     n = len(rec.pose_t)
-    if n:
-        t = rec.pose_t
-        rr.send_columns(ENTITIES["abf"], indexes=_times(t), columns=rr.Ellipsoids3D.columns(
-            centers=rec.position, quaternions=rec.orientation, half_sizes=np.tile(ABF_HALF_SIZES, (n, 1)),
-            colors=np.tile([250, 200, 40], (n, 1)), fill_mode=[rr.components.FillMode.Solid] * n), recording=stream)
-        # One segment per step (from the previous pose), shown from the start to the cursor by the blueprint.
-        same = np.concatenate([[False], rec.episode[1:] == rec.episode[:-1]])
-        seg = np.where(same[:, None, None], np.stack([np.roll(rec.position, 1, axis=0), rec.position], axis=1),
-                       np.stack([rec.position, rec.position], axis=1))
-        rr.send_columns(ENTITIES["trajectory"], indexes=_times(t),
-                        columns=rr.LineStrips3D.columns(strips=list(seg), colors=[[230, 60, 40]] * n,
-                                                        radii=[rr.Radius.ui_points(2.0)] * n),
-                        recording=stream)
-        dist = rec.distance_to_target()
-        ok = np.isfinite(dist)
-        if ok.any():
-            rr.send_columns(ENTITIES["distance"], indexes=_times(t[ok]),
-                            columns=rr.Scalars.columns(scalars=dist[ok] * 1e6), recording=stream)
-            rr.send_columns(ENTITIES["target_radius"], indexes=_times(t[ok]),
-                            columns=rr.Scalars.columns(scalars=np.full(ok.sum(), radius_m * 1e6)), recording=stream)
-            rr.log(ENTITIES["distance"], rr.SeriesLines(names="distance to target", colors=[230, 60, 40]),
-                   static=True, recording=stream)
-            rr.log(ENTITIES["target_radius"], rr.SeriesLines(names="target radius", colors=[40, 200, 60]),
-                   static=True, recording=stream)
-        ts, speed = rec.speed()
+    if not n:
+        return
+    t = rec.pose_t
+    rr.send_columns(ENTITIES["abf"], indexes=_times(t), columns=rr.Ellipsoids3D.columns(
+        centers=rec.position, quaternions=rec.orientation, half_sizes=np.tile(ABF_HALF_SIZES, (n, 1)),
+        colors=np.tile([250, 200, 40], (n, 1)), fill_mode=[rr.components.FillMode.Solid] * n), recording=stream)
+    # One segment per step (from the previous pose), shown from the start to the cursor by the blueprint.
+    same = np.concatenate([[False], rec.episode[1:] == rec.episode[:-1]])
+    seg = np.where(same[:, None, None], np.stack([np.roll(rec.position, 1, axis=0), rec.position], axis=1),
+                   np.stack([rec.position, rec.position], axis=1))
+    rr.send_columns(ENTITIES["trajectory"], indexes=_times(t), columns=rr.LineStrips3D.columns(
+        strips=list(seg), colors=EPISODE_COLORS[rec.episode % len(EPISODE_COLORS)],
+        radii=[rr.Radius.ui_points(2.0)] * n), recording=stream)
+    # Arrows start at the ABF: the pose of the same stamp (or the latest before it).
+    for key, ts, vec, scale, color in (
+            ("direction", rec.direction_t, rec.direction, scales.direction_m, [40, 120, 250]),
+            ("field", rec.field_t, rec.field_b, scales.field_m_per_t, [170, 60, 220])):
         if len(ts):
-            rr.send_columns(ENTITIES["speed"], indexes=_times(ts),
-                            columns=rr.Scalars.columns(scalars=speed * 1e3), recording=stream)
-            rr.log(ENTITIES["speed"], rr.SeriesLines(names="|dx/dt| between poses"), static=True, recording=stream)
-        # Arrows start at the ABF: the pose of the same stamp (or the latest before it).
-        for key, ts_arr, vec, scale in (("direction", rec.direction_t, rec.direction, scales.direction_m),
-                                        ("field", rec.field_t, rec.field_b, scales.field_m_per_t)):
-            if not len(ts_arr):
-                continue
-            k = np.clip(np.searchsorted(t, ts_arr, side="right") - 1, 0, n - 1)
-            color = [40, 120, 250] if key == "direction" else [170, 60, 220]
-            rr.send_columns(ENTITIES[key], indexes=_times(ts_arr), columns=rr.Arrows3D.columns(
-                origins=rec.position[k], vectors=vec * scale, colors=[color] * len(ts_arr)), recording=stream)
+            k = np.clip(np.searchsorted(t, ts, side="right") - 1, 0, n - 1)
+            rr.send_columns(ENTITIES[key], indexes=_times(ts), columns=rr.Arrows3D.columns(
+                origins=rec.position[k], vectors=vec * scale, colors=[color] * len(ts)), recording=stream)
 
+
+def _log_plots(rec: Recording, stream: rr.RecordingStream, units: UnitSystem) -> None:
+    """Time series under /plots: distance to target (um), speed (mm/s), B (mT), coil currents (A)."""
+    def series(key: str, t: np.ndarray, values: np.ndarray, **style) -> None:
+        rr.log(ENTITIES[key], rr.SeriesLines(**style), static=True, recording=stream)
+        rr.send_columns(ENTITIES[key], indexes=_times(t), columns=rr.Scalars.columns(scalars=values),
+                        recording=stream)
+
+    dist = rec.distance_to_target()
+    ok = np.isfinite(dist)
+    if ok.any():
+        radius_um = units.to_si_length(float(rec.config.get("target_radius", 5.0))) * 1e6
+        series("distance", rec.pose_t[ok], dist[ok] * 1e6, names="distance to target", colors=[230, 60, 40])
+        series("target_radius", rec.pose_t[ok], np.full(ok.sum(), radius_um), names="target radius",
+               colors=[40, 200, 60])
+    for key, window, label, color in (
+            ("speed", 1, "per control step (noise dominated)", [150, 150, 150]),
+            ("speed_window", SPEED_WINDOW_STEPS, f"over {SPEED_WINDOW_STEPS} steps", [230, 60, 40])):
+        ts, speed = rec.speed(window)
+        if len(ts):
+            series(key, ts, speed * 1e3, names=label, colors=color)
+    # MinMax: zoomed out, an average of a 1 kHz rotation would draw a flat zero instead of its envelope.
     if len(rec.field_t):
-        rr.log(ENTITIES["field_plot"], rr.SeriesLines(names=["Bx", "By", "Bz"],
-                                                      colors=[[220, 60, 60], [60, 180, 60], [60, 90, 230]]),
-               static=True, recording=stream)
-        rr.send_columns(ENTITIES["field_plot"], indexes=_times(rec.field_t),
-                        columns=rr.Scalars.columns(scalars=rec.field_b * 1e3), recording=stream)
-    if len(rec.currents_t):
-        rr.send_columns(ENTITIES["currents"], indexes=_times(rec.currents_t),
-                        columns=rr.Scalars.columns(scalars=rec.currents), recording=stream)
+        series("field_plot", rec.field_t, rec.field_b * 1e3, names=["Bx", "By", "Bz"],
+               colors=[[220, 60, 60], [60, 180, 60], [60, 90, 230]], aggregation_policy="MinMax")
+    if len(rec.coils_t):
+        series("currents", rec.coils_t, rec.currents, names=rec.coil_names, aggregation_policy="MinMax")
 
+
+def _log_events(rec: Recording, stream: rr.RecordingStream) -> None:
+    """The text log /outcome: episode starts and ends, coil-driver state changes, and a cut-short warning."""
     texts, levels, stamps = [], [], []
     for e in rec.events:
         if e["outcome"] == "started":
@@ -241,16 +270,19 @@ def log_recording(rec: Recording, stream: rr.RecordingStream, world: CapillaryFl
                          f"({e['steps']} steps), {e['distance_to_target'] * 1e6:.2f} um from the target")
         levels.append("INFO" if e["outcome"] in ("started", "reached") else "WARN")
         stamps.append(e["t"])
+    for t_state, state in rec.coil_states:
+        texts.append(f"coil driver {state}")
+        levels.append("INFO" if state == "ACTIVE" else "WARN")
+        stamps.append(t_state)
     if not rec.complete:
         texts.append(f"recording cut short ({rec.cut_reason}): no summary section; the data end here")
         levels.append("ERROR")
-        stamps.append(float(rec.pose_t[-1]) if n else 0.0)
+        stamps.append(float(rec.pose_t[-1]) if len(rec.pose_t) else 0.0)
     if texts:
-        rr.send_columns(ENTITIES["outcome"], indexes=_times(np.asarray(stamps)),
-                        columns=rr.TextLog.columns(text=texts, level=levels), recording=stream)
-    rr.log(ENTITIES["info"], rr.TextDocument(_info_markdown(rec, world, world_note, scales),
-                                             media_type=rr.MediaType.MARKDOWN), static=True, recording=stream)
-    return scales
+        order = np.argsort(stamps, kind="stable")
+        rr.send_columns(ENTITIES["outcome"], indexes=_times(np.asarray(stamps)[order]),
+                        columns=rr.TextLog.columns(text=[texts[i] for i in order], level=[levels[i] for i in order]),
+                        recording=stream)
 
 
 def write_rrd(rec: Recording, out: str | Path, world: CapillaryFlow | None, world_note: str = "",

@@ -31,12 +31,14 @@ import warp as wp
 from scipy import ndimage
 
 from abf_ros.errors import ConfigError, check_range
-from abf_ros.geometry.grid import Grid, trilinear
+from abf_ros.geometry.grid import trilinear
 from abf_ros.geometry.world import CapillaryFlow
-from sim_node.worlds.sde import in_domain, offset_to, sample_scalar, stencil_axis, wrap_position
+from sim_node.worlds.sde import in_domain, offset_to, sample_scalar, sample_vec3, stencil_axis, wrap_position
 
 #: Bump when the solver changes, so cached fields computed by an older one are not reused.
-SOLVER_VERSION = 1
+SOLVER_VERSION = 5
+#: Edge of the blocks of samples whose changes the sweeps track (see integrate_travel_time).
+BLOCK = wp.constant(4)
 #: Stands for "not reached (yet)"; finite so that trilinear weights of zero stay zero.
 UNREACHED = 1e30
 
@@ -73,11 +75,91 @@ def sample_reached(time: wp.array3d(dtype=float), x: wp.vec3, lower: wp.vec3, h:
     return acc / wsum
 
 
+@wp.func
+def descent_direction(time: wp.array3d(dtype=float), x: wp.vec3, lower: wp.vec3, length: wp.vec3, h: float,
+                      shape: wp.vec3i, periodic: wp.vec3i) -> wp.vec3:
+    """-grad T / |grad T| at x by central (next to unreached samples, one-sided) differences; zero if unknown."""
+    t0 = sample_reached(time, x, lower, h, shape, periodic)
+    g = wp.vec3(0.0, 0.0, 0.0)
+    for a in range(3):
+        e = wp.vec3(0.0, 0.0, 0.0)
+        e[a] = h
+        xl = wrap_position(x - e, lower, length, periodic)
+        xh = wrap_position(x + e, lower, length, periodic)
+        t_lo = wp.where(in_domain(xl, lower, length, periodic), sample_reached(time, xl, lower, h, shape, periodic),
+                        1e30)
+        t_hi = wp.where(in_domain(xh, lower, length, periodic), sample_reached(time, xh, lower, h, shape, periodic),
+                        1e30)
+        if t_lo < 1e29 and t_hi < 1e29:
+            g[a] = (t_hi - t_lo) / (2.0 * h)
+        elif t_hi < 1e29 and t0 < 1e29:
+            g[a] = (t_hi - t0) / h
+        elif t_lo < 1e29 and t0 < 1e29:
+            g[a] = (t0 - t_lo) / h
+    gl = wp.length(g)
+    if gl == 0.0:
+        return g
+    return -g / gl
+
+
+@wp.func
+def best_control(x: wp.vec3, u: wp.vec3, time: wp.array3d(dtype=float), velocity: wp.array3d(dtype=wp.vec3),
+                 flow_scale: float, sdf: wp.array3d(dtype=float), candidates: wp.array(dtype=wp.vec3),
+                 lower: wp.vec3, length: wp.vec3, h: float, shape: wp.vec3i, periodic: wp.vec3i, swim_speed: float,
+                 reach: float, target: wp.vec3, target_radius: float) -> wp.vec4:
+    """min over p of tau + T(x + tau (u + U p)), and its p, as (T, p_x, p_y, p_z); T = 1e30 if none is admissible.
+
+    p runs over the candidates and -grad T. tau moves ``reach`` cells with the velocity at the move's midpoint
+    (second order along the characteristic: a swimmer drifting into faster flow speeds up on the way); a move
+    whose foot leaves the vessel is not admissible. (Shorter moves next to walls were tried: with the reached-
+    corner renormalisation they leak information and underestimate T by up to 20 %.) Entering the target ball on
+    the way ends the move there.
+    """
+    best = wp.vec4(1e30, 0.0, 0.0, 0.0)
+    n = candidates.shape[0]
+    d0 = offset_to(x, target, length, periodic)
+    for m in range(n + 1):
+        p = wp.vec3(0.0, 0.0, 0.0)
+        if m < n:
+            p = candidates[m]
+        else:
+            p = descent_direction(time, x, lower, length, h, shape, periodic)
+            if wp.length(p) == 0.0:
+                continue
+        v = u + swim_speed * p
+        speed = wp.length(v)
+        if speed < 1e-9:
+            continue
+        tau = reach * h / speed
+        bq = wp.dot(d0, v)
+        disc = bq * bq - speed * speed * (wp.dot(d0, d0) - target_radius * target_radius)
+        if disc >= 0.0:
+            s_hit = (-bq - wp.sqrt(disc)) / (speed * speed)
+            if s_hit >= 0.0 and s_hit <= tau:
+                if s_hit < best[0]:
+                    best = wp.vec4(s_hit, p[0], p[1], p[2])
+                continue
+        mid = wrap_position(x + 0.5 * tau * v, lower, length, periodic)
+        vm = flow_scale * sample_vec3(velocity, mid, lower, h, shape, periodic) + swim_speed * p
+        foot = wrap_position(x + tau * vm, lower, length, periodic)
+        if not in_domain(foot, lower, length, periodic):
+            continue
+        if sample_scalar(sdf, foot, lower, h, shape, periodic) >= 0.0:
+            continue
+        val = tau + sample_reached(time, foot, lower, h, shape, periodic)
+        if val < best[0]:
+            best = wp.vec4(val, p[0], p[1], p[2])
+    return best
+
+
 @wp.kernel
 def integrate_travel_time(
     order: wp.array(dtype=wp.int32),
+    sweep: int,
     time: wp.array3d(dtype=float),
     control: wp.array3d(dtype=wp.vec3),
+    last_update: wp.array(dtype=wp.int32),
+    block_changed: wp.array3d(dtype=wp.int32),
     change: wp.array(dtype=float),
     velocity: wp.array3d(dtype=wp.vec3),
     sdf: wp.array3d(dtype=float),
@@ -92,86 +174,73 @@ def integrate_travel_time(
     reach: float,
     target: wp.vec3,
     target_radius: float,
+    tolerance: float,
 ):
-    """One in-place semi-Lagrangian update of T at each fluid cell listed in ``order`` (a sweep)."""
-    c = order[wp.tid()]
-    k = c % shape[2]
-    j = (c / shape[2]) % shape[1]
-    i = c / (shape[2] * shape[1])
+    """One in-place semi-Lagrangian update of T at each fluid sample listed in ``order`` (sweep number ``sweep``).
+
+    A sample is skipped when no block of BLOCK^3 samples around it (the blocks its update reads) changed by more
+    than ``tolerance`` since its own last update: most of a network converges long before the last sweep.
+    """
+    m = order[wp.tid()]
+    k = m % shape[2]
+    j = (m / shape[2]) % shape[1]
+    i = m / (shape[2] * shape[1])
+    nb = wp.vec3i(block_changed.shape[0], block_changed.shape[1], block_changed.shape[2])
+    bi = wp.vec3i(i / BLOCK, j / BLOCK, k / BLOCK)
+    fresh = wp.int32(0)
+    for c in range(27):
+        o = wp.vec3i(c % 3 - 1, (c / 3) % 3 - 1, c / 9 - 1)
+        q = wp.vec3i(0, 0, 0)
+        inside = wp.int32(1)
+        for a in range(3):
+            q[a] = bi[a] + o[a]
+            if periodic[a] != 0:
+                q[a] = (q[a] + nb[a]) % nb[a]
+            elif q[a] < 0 or q[a] >= nb[a]:
+                inside = 0
+        if inside != 0:
+            fresh = wp.max(fresh, block_changed[q[0], q[1], q[2]])
+    if fresh < last_update[m] and sweep > 8:
+        return
+    last_update[m] = sweep
     t0 = time[i, j, k]
     x = lower + h * wp.vec3(float(i), float(j), float(k))
-    u = flow_scale * velocity[i, j, k]
-    # -grad T by central (or, next to unreached cells, one-sided) differences: the HJB's own optimal control.
-    g = wp.vec3(0.0, 0.0, 0.0)
-    idx = wp.vec3i(i, j, k)
-    for a in range(3):
-        lo_i = idx
-        hi_i = idx
-        lo_i[a] = idx[a] - 1
-        hi_i[a] = idx[a] + 1
-        ok_lo = wp.int32(1)
-        ok_hi = wp.int32(1)
-        if periodic[a] != 0:
-            lo_i[a] = (lo_i[a] + shape[a]) % shape[a]
-            hi_i[a] = hi_i[a] % shape[a]
-        else:
-            if lo_i[a] < 0:
-                ok_lo = 0
-                lo_i[a] = idx[a]
-            if hi_i[a] >= shape[a]:
-                ok_hi = 0
-                hi_i[a] = idx[a]
-        t_lo = time[lo_i[0], lo_i[1], lo_i[2]]
-        t_hi = time[hi_i[0], hi_i[1], hi_i[2]]
-        ok_lo = wp.where(t_lo < 1e29, ok_lo, 0)
-        ok_hi = wp.where(t_hi < 1e29, ok_hi, 0)
-        if ok_lo != 0 and ok_hi != 0:
-            g[a] = (t_hi - t_lo) / (2.0 * h)
-        elif ok_hi != 0 and t0 < 1e29:
-            g[a] = (t_hi - t0) / h
-        elif ok_lo != 0 and t0 < 1e29:
-            g[a] = (t0 - t_lo) / h
-    best = t0
-    best_p = control[i, j, k]
-    n = candidates.shape[0]
-    for m in range(n + 1):
-        p = wp.vec3(0.0, 0.0, 0.0)
-        if m < n:
-            p = candidates[m]
-        else:
-            gl = wp.length(g)
-            if gl == 0.0:
-                continue
-            p = -g / gl
-        v = u + swim_speed * p
-        speed = wp.length(v)
-        if speed < 1e-9:
-            continue
-        tau = reach * h / speed
-        # Entering the target ball on the way is the end: the exact sub-step time, not the grid's nearest sample.
-        d0 = offset_to(x, target, length, periodic)
-        bq = wp.dot(d0, v)
-        disc = bq * bq - speed * speed * (wp.dot(d0, d0) - target_radius * target_radius)
-        if disc >= 0.0:
-            s_hit = (-bq - wp.sqrt(disc)) / (speed * speed)
-            if s_hit >= 0.0 and s_hit <= tau:
-                if s_hit < best:
-                    best = s_hit
-                    best_p = p
-                continue
-        foot = wrap_position(x + tau * v, lower, length, periodic)
-        if not in_domain(foot, lower, length, periodic):
-            continue
-        if sample_scalar(sdf, foot, lower, h, shape, periodic) >= 0.0:
-            continue
-        val = tau + sample_reached(time, foot, lower, h, shape, periodic)
-        if val < best:
-            best = val
-            best_p = p
-    if best < t0:
-        time[i, j, k] = best
-        control[i, j, k] = best_p
-        wp.atomic_max(change, 0, wp.min(t0 - best, 1e29))
+    b = best_control(x, flow_scale * velocity[i, j, k], time, velocity, flow_scale, sdf, candidates, lower, length,
+                     h, shape, periodic, swim_speed, reach, target, target_radius)
+    if b[0] < t0:
+        time[i, j, k] = b[0]
+        control[i, j, k] = wp.vec3(b[1], b[2], b[3])
+        if t0 - b[0] > tolerance:
+            block_changed[bi[0], bi[1], bi[2]] = sweep
+            wp.atomic_max(change, 0, wp.min(t0 - b[0], 1e29))
+
+
+@wp.kernel
+def eval_optimal_control(
+    x: wp.array(dtype=wp.vec3),
+    direction: wp.array(dtype=wp.vec3),
+    time: wp.array3d(dtype=float),
+    velocity: wp.array3d(dtype=wp.vec3),
+    sdf: wp.array3d(dtype=float),
+    candidates: wp.array(dtype=wp.vec3),
+    lower: wp.vec3,
+    length: wp.vec3,
+    h: float,
+    shape: wp.vec3i,
+    periodic: wp.vec3i,
+    swim_speed: float,
+    flow_scale: float,
+    reach: float,
+    target: wp.vec3,
+    target_radius: float,
+):
+    """The policy at arbitrary positions: the same one-step minimisation as the solver, on the converged T."""
+    i = wp.tid()
+    xi = x[i]
+    u = flow_scale * sample_vec3(velocity, xi, lower, h, shape, periodic)
+    b = best_control(xi, u, time, velocity, flow_scale, sdf, candidates, lower, length, h, shape, periodic,
+                     swim_speed, reach, target, target_radius)
+    direction[i] = wp.where(b[0] < 1e29, wp.vec3(b[1], b[2], b[3]), wp.vec3(0.0, 0.0, 0.0))
 
 
 def _lattice_directions() -> np.ndarray:
@@ -182,41 +251,66 @@ def _lattice_directions() -> np.ndarray:
 
 @dataclass
 class TravelTime:
-    """T*(x) and the control that achieves it, on the flow's grid."""
+    """T*(x) on the flow's grid, and the policy that achieves it."""
 
-    grid: Grid
-    fluid: np.ndarray
-    """Which samples lie inside the vessels (sdf < 0), shape grid.shape."""
+    flow: CapillaryFlow
+    """The world it was solved in."""
     time: np.ndarray
     """T* at the grid samples, shape grid.shape; inf where the target cannot be reached (or outside)."""
     control: np.ndarray
-    """Unit optimal direction p at the samples, shape grid.shape + (3,); zero where T* is inf."""
+    """The minimising unit direction at the samples, shape grid.shape + (3,); zero where T* is inf."""
     swim_speed: float
     """U the field was solved for."""
+    with_flow: bool
+    """False: the flow was ignored (then T* is the geodesic distance divided by U)."""
+    target: np.ndarray
+    """Centre of the target ball, (3,)."""
+    target_radius: float
+    """Radius of the target ball."""
+    reach: float
+    """Cells a semi-Lagrangian step moves."""
     sweeps: int
     """Sweeps the solver needed."""
 
     def __post_init__(self) -> None:
         # Wall samples take their nearest fluid sample's values, so trilinear sampling next to a wall blends only
-        # fluid values; unreached fluid samples keep UNREACHED, so blending with them reads as unreachable.
+        # fluid values; unreached fluid samples stay unreached.
+        fluid = self.flow.sdf < 0
         self._time_filled = np.where(np.isfinite(self.time), self.time, UNREACHED)
-        self._control_filled = self.control
-        solid = ~self.fluid
-        if solid.any() and not solid.all():
-            _, near = ndimage.distance_transform_edt(solid, return_indices=True)
+        if (~fluid).any() and fluid.any():
+            _, near = ndimage.distance_transform_edt(~fluid, return_indices=True)
             self._time_filled = self._time_filled[tuple(near)]
-            self._control_filled = self.control[tuple(near)]
+        self._kernel_args = None
 
     def at(self, x: np.ndarray) -> np.ndarray:
-        """T*(x) at positions (..., 3), trilinear; inf where the target cannot be reached."""
-        t = trilinear(self.grid, self._time_filled, x)
-        return np.where(t < 1e29, t, np.inf)
+        """T*(x) at positions (..., 3): trilinear over the reachable samples around x (weights renormalised, as
+        in the solver), inf where they weigh less than half."""
+        g = self.flow.grid
+        reached = (self._time_filled < 1e29).astype(np.float64)
+        w = trilinear(g, reached, x)
+        t = trilinear(g, np.where(reached > 0, self._time_filled, 0.0), x)
+        return np.where(w >= 0.5, t / np.maximum(w, 1e-12), np.inf)
 
     def direction(self, x: np.ndarray) -> np.ndarray:
-        """The optimal unit direction at positions (N, 3) (zero where the target is unreachable)."""
-        p = trilinear(self.grid, self._control_filled, np.asarray(x, dtype=float).reshape(-1, 3))
-        n = np.linalg.norm(p, axis=1, keepdims=True)
-        return np.where(n > 0, p / np.where(n > 0, n, 1.0), 0.0)
+        """The optimal unit direction at positions (N, 3): the solver's one-step minimisation at x itself (not an
+        interpolation of the grid's controls, which blurs the sharp turns at bifurcations); zero if unreachable."""
+        x = np.ascontiguousarray(np.asarray(x, dtype=np.float32).reshape(-1, 3))
+        if self._kernel_args is None:
+            g = self.flow.grid
+            t = np.where(np.isfinite(self.time), self.time, UNREACHED).astype(np.float32)
+            self._kernel_args = [
+                wp.array(t, dtype=float, device="cpu"), wp.array(self.flow.velocity, dtype=wp.vec3, device="cpu"),
+                wp.array(self.flow.sdf, dtype=float, device="cpu"),
+                wp.array(_lattice_directions(), dtype=wp.vec3, device="cpu"), wp.vec3(*g.lower),
+                wp.vec3(*g.lengths), float(g.spacing), wp.vec3i(*g.shape), wp.vec3i(*(int(p) for p in g.periodic)),
+                float(self.swim_speed), 1.0 if self.with_flow else 0.0, float(self.reach), wp.vec3(*self.target),
+                float(self.target_radius)]
+        if len(x) == 0:
+            return np.zeros((0, 3))
+        xs = wp.array(x, dtype=wp.vec3, device="cpu")
+        out = wp.zeros(len(x), dtype=wp.vec3, device="cpu")
+        wp.launch(eval_optimal_control, dim=len(x), inputs=[xs, out, *self._kernel_args], device="cpu")
+        return out.numpy().astype(float)
 
 
 def solve_travel_time(flow: CapillaryFlow, swim_speed: float, target: np.ndarray | None = None,
@@ -245,7 +339,8 @@ def solve_travel_time(flow: CapillaryFlow, swim_speed: float, target: np.ndarray
     path = cache_dir() / f"travel-time-{key.hexdigest()[:24]}.npz"
     if cache and path.is_file():
         with np.load(path) as z:
-            return TravelTime(g, flow.sdf < 0, z["time"], z["control"], float(swim_speed), int(z["sweeps"]))
+            return TravelTime(flow, z["time"], z["control"], float(swim_speed), with_flow, target,
+                              float(target_radius), float(reach), int(z["sweeps"]))
 
     fluid = flow.sdf < 0
     pts = g.points()
@@ -276,9 +371,12 @@ def solve_travel_time(flow: CapillaryFlow, swim_speed: float, target: np.ndarray
     sdf_wp = wp.array(flow.sdf, dtype=float, device=dev)
     cand_wp = wp.array(_lattice_directions(), dtype=wp.vec3, device=dev)
     change = wp.zeros(1, dtype=float, device=dev)
-    args = [time_wp, ctrl_wp, change, vel_wp, sdf_wp, cand_wp, wp.vec3(*g.lower), wp.vec3(*g.lengths),
-            float(g.spacing), wp.vec3i(*g.shape), wp.vec3i(*(int(p) for p in g.periodic)), float(swim_speed),
-            1.0 if with_flow else 0.0, float(reach), wp.vec3(*target), float(target_radius)]
+    last_update = wp.zeros(int(np.prod(g.shape)), dtype=wp.int32, device=dev)
+    block_changed = wp.zeros(tuple(-(-n // BLOCK) for n in g.shape), dtype=wp.int32, device=dev)
+    args = [time_wp, ctrl_wp, last_update, block_changed, change, vel_wp, sdf_wp, cand_wp, wp.vec3(*g.lower),
+            wp.vec3(*g.lengths), float(g.spacing), wp.vec3i(*g.shape), wp.vec3i(*(int(p) for p in g.periodic)),
+            float(swim_speed), 1.0 if with_flow else 0.0, float(reach), wp.vec3(*target), float(target_radius),
+            float(tolerance)]
     bar = None
     if progress:
         from tqdm import tqdm
@@ -287,8 +385,8 @@ def solve_travel_time(flow: CapillaryFlow, swim_speed: float, target: np.ndarray
     quiet = 0
     while sweeps < max_sweeps:
         change.zero_()
-        wp.launch(integrate_travel_time, dim=len(cells), inputs=[orders[sweeps % 8], *args], device=dev)
         sweeps += 1
+        wp.launch(integrate_travel_time, dim=len(cells), inputs=[orders[sweeps % 8], sweeps, *args], device=dev)
         delta = float(change.numpy()[0])
         if bar is not None:
             bar.update(1)
@@ -303,7 +401,8 @@ def solve_travel_time(flow: CapillaryFlow, swim_speed: float, target: np.ndarray
     unreached = ~fluid | (time >= 1e29)
     time[unreached] = np.inf
     control[unreached] = 0.0
-    result = TravelTime(g, fluid, time, control, float(swim_speed), sweeps)
+    result = TravelTime(flow, time, control, float(swim_speed), with_flow, target, float(target_radius),
+                        float(reach), sweeps)
     if cache:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".part.npz")

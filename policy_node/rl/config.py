@@ -21,7 +21,7 @@ class VRacerConfig:
     """Everything that determines a training run (with the seed, the run is reproducible from this alone)."""
 
     # -- the environment (eq. sde:rl and eq. rl:reward) ----------------------------------------------------
-    world: str = "toy-bifurcation"
+    world: str = "retina"
     """The capillary network: a catalog name ("retina", "toy-bifurcation") or a capillary-flow .npz path."""
     swim_speed: float = 0.2
     """U: self-propulsion speed, units of the mean inlet velocity (paper: 0.2)."""

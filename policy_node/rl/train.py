@@ -251,7 +251,7 @@ class Trainer:
         summary = self.metrics_summary(final_eval)
         summary.update(best=self.best, wall_seconds=time.perf_counter() - t0, interrupted=interrupted)
         save_policy(self.out / "final.pt", self.agent.net, cfg, self.flow, summary)
-        (self.out / "metrics.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
+        (self.out / "metrics.json").write_text(json.dumps(_strict(summary), indent=2) + "\n")
         plot_training(self.out / "metrics.jsonl", self.out / "training.png", title=f"V-RACER on {cfg.world}")
         return summary
 
@@ -267,9 +267,21 @@ class Trainer:
         return row
 
 
+def _strict(obj):
+    """obj with NaN and infinities (no episode finished yet, nothing evaluated yet) as None: strict JSON."""
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_strict(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
 def _write_row(log, row: dict) -> None:
-    """One JSON line; NaN (no episode finished yet) becomes null so strict JSON readers accept the log."""
-    log.write(json.dumps({k: None if isinstance(v, float) and v != v else v for k, v in row.items()}) + "\n")
+    log.write(json.dumps(_strict(row)) + "\n")
     log.flush()
 
 
@@ -342,7 +354,7 @@ def ship_policy(run_dir: str | Path, data_dir: str | Path) -> Path:
     run = json.loads((run_dir / "metrics.json").read_text()) if (run_dir / "metrics.json").is_file() else {}
     sidecar = {"policy": dest.name, "source": str(source), "world": d["world"], "config": d["config"],
                "metrics": d["metrics"], "run": run}
-    (data_dir / f"{stem}.json").write_text(json.dumps(sidecar, indent=2, default=float) + "\n")
+    (data_dir / f"{stem}.json").write_text(json.dumps(_strict(sidecar), indent=2) + "\n")
     if (run_dir / "training.png").is_file():
         shutil.copyfile(run_dir / "training.png", data_dir / f"{stem}-training.png")
     return dest
@@ -384,7 +396,7 @@ def main(argv: list[str] | None = None) -> int:
                           progress=not args.no_progress)
     best = summary["best"]
     print(json.dumps({"out": str(out), "world": world_identity(trainer.flow), "experiences": summary["global_step"],
-                      "wall_seconds": round(summary["wall_seconds"], 1), "best_eval": best}, default=float))
+                      "wall_seconds": round(summary["wall_seconds"], 1), "best_eval": _strict(best)}))
     if args.ship:
         print(f"shipped {ship_policy(out, args.ship)}")
     return 0

@@ -10,11 +10,14 @@ Read beside the paper (symbols as there; mu_t, sigma_t are the behaviour policy 
   g_V        = (V_tbc(t) - V(s_t)) grad V(s_t)                         value gradient, all samples
   g_pi       = rho_t (Q_ret(t) - V(s_t)) grad log pi^w(a_t | s_t)       off-policy gradient, near-policy samples
   g_ReF-ER   = beta g_pi - (1 - beta) grad KL(mu_t || pi^w)              KL penalty, all samples
-  beta      <- (1 - eta) beta + eta [far-policy fraction < D]          after every update
+  beta      <- (1 - eta) beta + eta [far-policy fraction <= D]         after every update
   c_max(t)   = 1 + (c_max - 1) / (1 + A t),  eta(t) = eta / (1 + A t)  optional annealing (A = 0 in the paper)
 
 The replay memory is a FIFO laid out as (rows, walkers): column k is walker k's stream of consecutive
 experiences, episode after episode, so the backward Retrace sweep is one loop over rows, vectorised over walkers.
+As in Korali, each experience keeps the V(s_t) and rho_t it had when last drawn into a mini-batch; the sweep
+turns these into V_tbc and Q_ret every ``retrace_interval`` updates, and the far-policy fraction counts them.
+Rewards enter the memory divided by ``reward_scale``, so V is in those learning units.
 """
 
 from __future__ import annotations

@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import os
+import queue
+import re
 import shutil
+import signal
+import subprocess
+import threading
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -15,7 +22,7 @@ from abf_ros.launch import ALL_PARAMS, run_in_process
 from abf_ros.params import resolve
 from abf_ros.replay.cli import BIND, main, viewer_command
 from abf_ros.replay.mesh import vessel_mesh
-from abf_ros.replay.recording import read_recording
+from abf_ros.replay.recording import SPEED_WINDOW_STEPS, read_recording
 from abf_ros.replay.scene import ENTITIES, TIMELINE, write_rrd
 from msgs_schema import contract
 
@@ -62,10 +69,12 @@ def test_rrd_entities_and_rows_match_the_recording(recording, world, tmp_path):
     for key in ("abf", "trajectory", "distance"):
         assert rows[ENTITIES[key]] == n_pose, key
     assert rows[ENTITIES["speed"]] == n_pose - 1
+    assert rows[ENTITIES["speed_window"]] == n_pose - SPEED_WINDOW_STEPS
     assert rows[ENTITIES["direction"]] == rec.counts[contract.DIRECTION.name]
     assert rows[ENTITIES["field"]] == rows[ENTITIES["field_plot"]] == rec.counts[contract.FIELD_SAMPLE.name]
     assert rows[ENTITIES["target"]] == rec.counts[contract.TARGET.name]
-    assert rows[ENTITIES["outcome"]] == rec.counts[contract.EPISODE.name]
+    assert rows[ENTITIES["outcome"]] == rec.counts[contract.EPISODE.name] + len(rec.coil_states)
+    assert rows[ENTITIES["currents"]] == rec.counts[contract.COILS.name] and rec.coil_names
     assert {ENTITIES["vessel"], ENTITIES["info"]} <= static
     assert TIMELINE in timelines[ENTITIES["abf"]]
     assert RrdReader(out).blueprints(), "the layout travels with the file"
@@ -97,7 +106,8 @@ def test_a_file_cut_short_still_replays_and_says_so(recording, world, tmp_path, 
     out = write_rrd(rec, tmp_path / "cut.rrd", world)
     rows, _, _ = temporal_rows(out)
     assert rows[ENTITIES["abf"]] == rec.counts.get(contract.POSE.name, 0)
-    assert rows[ENTITIES["outcome"]] == rec.counts.get(contract.EPISODE.name, 0) + 1  # + the cut-short line
+    # the episode events and coil-state changes read, and the cut-short line
+    assert rows[ENTITIES["outcome"]] == rec.counts.get(contract.EPISODE.name, 0) + len(rec.coil_states) + 1
     texts = []
     for chunk in RrdReader(out).stream():
         if chunk.entity_path == ENTITIES["outcome"] and not chunk.is_static:
@@ -133,3 +143,42 @@ def test_vessel_mesh_is_the_wall_in_metres_with_outward_normals(world, tmp_path,
     assert list(tmp_path.rglob("*.npz")), "the mesh is cached"
     again = vessel_mesh(world)
     np.testing.assert_array_equal(again.triangles, mesh.triangles)
+
+
+def test_without_a_display_the_viewer_is_not_started_and_the_replay_is_kept(recording, monkeypatch, capsys):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr("sys.platform", "linux")
+    assert main([str(recording)]) == 2
+    err = capsys.readouterr().err
+    kept = Path(err.split("the replay is at ")[1].split(";")[0])
+    assert kept.is_file() and RrdReader(kept).recordings()
+    assert "--bind 127.0.0.1" in err
+
+
+def test_the_real_viewer_listens_on_loopback(recording, world, tmp_path):
+    """Start the viewer abf-replay would start (headless) and read where its gRPC server listens."""
+    rrd = write_rrd(read_recording(recording), tmp_path / "v.rrd", world, native_import=False)
+    proc = subprocess.Popen([*viewer_command(rrd), "--headless"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, env={**os.environ, "RUST_LOG": "info", "NO_COLOR": "1"},
+                            start_new_session=True)  # .venv/bin/rerun is a wrapper: end its whole group
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()
+    address = None
+    deadline = time.monotonic() + 30
+    try:
+        while address is None and time.monotonic() < deadline:
+            try:
+                line = lines.get(timeout=1.0)
+            except queue.Empty:
+                if proc.poll() is not None:
+                    break
+                continue
+            m = re.search(r"Listening for gRPC connections on (\S+?)[.]?\s", line)
+            address = m.group(1) if m else None
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    if address is None:
+        pytest.skip("the Rerun viewer could not start its server on this machine")
+    assert address.startswith("127.0.0.1:"), address

@@ -9,7 +9,7 @@ from abf_ros.geometry.world import CapillaryFlow
 from policy_node.policies import load_policy as load_any_policy
 from policy_node.rl.config import VRacerConfig
 from policy_node.rl.policy import load_policy, save_policy
-from policy_node.rl.train import Trainer, build_parser, evaluate
+from policy_node.rl.train import Trainer, build_parser, evaluate, ship_policy
 
 
 def straight_tube() -> CapillaryFlow:
@@ -51,6 +51,10 @@ def test_training_improves_the_return_on_a_straight_tube(tmp_path):
     assert after["success_rate"] >= 0.9, after
     assert summary["global_step"] >= 12_000
     assert (tmp_path / "training.png").is_file() and (tmp_path / "final.pt").is_file()
+    shipped = ship_policy(tmp_path, tmp_path / "data")
+    assert shipped.name == "test-tube-vracer.pt"
+    assert (tmp_path / "data" / "test-tube-vracer.json").is_file()
+    assert load_policy(shipped, trainer.flow)(trainer.flow.inlet[None]).shape == (1, 3)
 
 
 def test_resume_continues_exactly_as_an_uninterrupted_run(tmp_path):

@@ -227,8 +227,9 @@ class PressureGradientForce:
     """Acceleration -grad p / rho from a Stokes pressure (``CapillaryFlow.pressure``), scaled so that the DPD flow
     reaches ``mean_inlet_velocity`` (DPD units) where the Stokes flow has its unit inlet velocity.
 
-    The Stokes pressure is in units of eta U_in / L (L = one grid length unit) per the capillary-flow product, so
-    in DPD units the force per unit mass is -grad p * eta U / (L^2 rho_m) with U the DPD inlet speed."""
+    The Stokes pressure is taken in units of eta U_in / L (L: the flow grid's length unit), so in DPD units the
+    force per unit mass is -grad p * eta U / (s^2 rho_m), with U the DPD inlet speed and s = ``grid_unit_length``
+    DPD lengths per flow length unit; the field is sampled on the flow grid scaled by s."""
 
     mode = 3
 
@@ -237,12 +238,13 @@ class PressureGradientForce:
         if flow.pressure is None:
             raise FlowError("flow has no pressure; use ConstantForce for analytic flows")
         g = flow.grid
+        s = check_range("grid_unit_length", grid_unit_length, 0.0, None, lo_open=True)
         grads = np.gradient(flow.pressure.astype(float), g.spacing)
         acc = -np.stack(grads, axis=-1)
         acc[flow.sdf >= 0] = 0.0
-        self.grid = g
+        self.grid = Grid(g.shape, g.spacing * s, tuple((g.lower * s).tolist()), g.periodic)
         self.field = acc.astype(np.float32)
-        self.scale = params.viscosity * mean_inlet_velocity / (grid_unit_length**2 * params.mass_density)
+        self.scale = params.viscosity * mean_inlet_velocity / (s**2 * params.mass_density)
         self.g = np.zeros(3)
 
 

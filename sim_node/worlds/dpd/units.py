@@ -15,8 +15,9 @@ What comes from physics, and how:
 - The viscosity eta follows from (rho, gamma, k_B T, s) by kinetic theory (Marsh; Groot & Warren 1997, eq. 38,
   generalised to any s): eta = 3 m k_B T / (2 gamma Int w_D) + gamma rho^2 Int r^2 w_D / 30, the integrals over
   the ball of radius r_c. ``bench/dpd_validation.py`` measures eta by reverse Poiseuille flow and reports the
-  ratio to this value; ``DPDParams.viscosity_correction`` carries that measured ratio, so the viscosity every
-  conversion below uses is ``DPDParams.viscosity`` = kinetic theory x correction (1 until measured).
+  ratio to this value; ``DPDParams.viscosity_correction`` carries that measured ratio (1.086 at the defaults:
+  kinetic theory underestimates eta by 8.6% at rho = 10), so the viscosity every conversion below uses is
+  ``DPDParams.viscosity`` = kinetic theory x correction.
 - Scales: one r_c is ``length_m`` metres; the mass scale is set by matching the fluid's physical viscosity, and
   the time scale either directly (``time_s``, for the swimmer: it only has to keep the rotation Reynolds number
   small) or from a target inlet Reynolds number (``DPDUnitSystem.for_reynolds``, for flows: the blood runs of the
@@ -82,8 +83,11 @@ class DPDParams:
     """Particle mass, the mass unit."""
     dt: float = 0.005
     """Time step in DPD time units."""
-    viscosity_correction: float = 1.0
-    """Measured eta / kinetic-theory eta (from reverse Poiseuille runs); 1 until a measurement is plugged in."""
+    viscosity_correction: float = 1.086
+    """Measured eta / kinetic-theory eta at these defaults: reverse Poiseuille gave eta = 53.61 on an H100 (box
+    16 x 16 x 32, 82k particles) and 53.56 on a CPU (6 x 6 x 16), against 49.35 from kinetic theory
+    (``bench/results/dpd_flow_validation.json``). Re-measure with ``bench/dpd_validation.py --part flow`` when
+    changing number_density, gamma, power or kBT, and pass the new ratio here."""
 
     def __post_init__(self) -> None:
         check_range("number_density", self.number_density, 0.0, 100.0, lo_open=True)

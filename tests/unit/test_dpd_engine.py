@@ -1,0 +1,173 @@
+"""DPD world: short CPU runs of the engine, walls, rigid ABF, units and the loop world (full runs: bench/)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import warp as wp
+
+from abf_ros.errors import ConfigError
+from field_node.field import RotatingField
+from sim_node.worlds.dpd import kernels as K
+from sim_node.worlds.dpd.abf import HelixShape
+from sim_node.worlds.dpd.experiments import fit_step_out, reverse_poiseuille, step_out_speed, tube_poiseuille
+from sim_node.worlds.dpd.loop import DPDLoopWorld, quat_from_x_to
+from sim_node.worlds.dpd.simulation import (
+    DPD,
+    Domain,
+    MagneticTorque,
+    RigidBodies,
+    Simulation,
+    Solvent,
+    Stats,
+    VelocityVerlet,
+    quat_to_matrix,
+    uniform_positions,
+)
+from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem, conservative_from_compressibility, kinetic_viscosity
+
+SMALL = DPDParams(number_density=5.0)
+TINY_ABF = HelixShape(helix_diameter=2.0, length=4.0, turns=1.0, cross_section=(0.8, 1.2))
+
+
+@wp.kernel
+def _pairs(a: wp.array(dtype=int), b: wp.array(dtype=int), step: int, out_ab: wp.array(dtype=float),
+           out_ba: wp.array(dtype=float)):
+    i = wp.tid()
+    out_ab[i] = K.pair_random(a[i], b[i], step, 7)
+    out_ba[i] = K.pair_random(b[i], a[i], step, 7)
+
+
+def test_pair_random_is_symmetric_with_unit_variance():
+    rng = np.random.default_rng(1)
+    n = 20000
+    a = wp.array(rng.integers(0, 10**6, n), dtype=int, device="cpu")
+    b = wp.array(rng.integers(0, 10**6, n), dtype=int, device="cpu")
+    ab, ba = wp.zeros(n, dtype=float, device="cpu"), wp.zeros(n, dtype=float, device="cpu")
+    wp.launch(_pairs, dim=n, inputs=[a, b, 3, ab, ba], device="cpu")
+    x = ab.numpy()
+    assert np.array_equal(x, ba.numpy())
+    assert abs(x.mean()) < 0.03 and abs(x.var() - 1.0) < 0.03
+    ab2 = wp.zeros(n, dtype=float, device="cpu")
+    wp.launch(_pairs, dim=n, inputs=[a, b, 4, ab2, ba], device="cpu")
+    assert abs(np.corrcoef(x, ab2.numpy())[0, 1]) < 0.05  # a new step draws new numbers
+
+
+def test_solvent_conserves_momentum_and_holds_temperature():
+    rng = np.random.default_rng(0)
+    sim = Simulation(Domain((6.0, 6.0, 6.0)), dt=SMALL.dt, device="cpu", seed=3)
+    s = sim.register(Solvent("solvent", uniform_positions(sim.domain, SMALL.number_density, rng)))
+    sim.set_interaction(DPD("dpd", SMALL), s, s)
+    sim.set_integrator(VelocityVerlet("vv"), s)
+    stats = sim.register_plugin(Stats("stats", s, every=25))
+    sim.run(300)
+    kbt = np.mean([r["kBT"] for r in stats.rows[4:]])
+    assert abs(kbt - SMALL.kBT) < 0.05
+    p = np.array([r["momentum"] for r in stats.rows])
+    assert np.max(np.abs(p)) < 1e-2  # float32 sums of ~1000 unit momenta: zero to rounding
+
+
+def test_units_reproduce_groot_warren_and_round_trip():
+    # Groot & Warren 1997: rho = 3, gamma = 4.5, kT = 1, w_R = 1 - r: eta = 45/(4 pi gamma) + 2 pi gamma rho^2/1575
+    eta = kinetic_viscosity(3.0, 4.5, 1.0, 1.0)
+    assert eta == pytest.approx(45 / (4 * math.pi * 4.5) + 2 * math.pi * 4.5 * 9 / 1575, rel=1e-12)
+    assert conservative_from_compressibility(16.0, 3.0, 1.0) == pytest.approx(24.75, rel=1e-3)
+    p = DPDParams()
+    u = DPDUnitSystem.for_reynolds(p, reynolds=0.5, diameter_m=20e-6, velocity_m_s=1e-3)
+    assert u.reynolds(u.to_sim_velocity(1e-3), u.to_sim_length(20e-6)) == pytest.approx(0.5)
+    assert u.viscosity_pa_s == pytest.approx(p.viscosity * u.mass_kg / (u.length_m * u.time_s))
+    with pytest.raises(ConfigError, match="gamma"):
+        DPDParams(gamma=-1.0)
+
+
+def test_tube_walls_keep_every_particle_in_the_fluid():
+    r = tube_poiseuille(SMALL, radius=2.5, length=4.0, g=0.05, steps=250, equilibrate=50, device="cpu")
+    assert r.inside_wall == 0
+    assert r.solvent_count[0] == r.solvent_count[1]
+    assert r.bounces > 0
+    assert np.all(r.u[np.isfinite(r.u)] < 1.0)
+
+
+def test_magnetic_torque_is_m_cross_field_command_on_device():
+    units = DPDUnitSystem(params=SMALL)
+    rng = np.random.default_rng(0)
+    q0 = quat_from_x_to(np.array([0.3, 0.9, -0.2]))
+    sim = Simulation(Domain((10.0, 10.0, 10.0)), dt=SMALL.dt, device="cpu", seed=1)
+    abf = sim.register(RigidBodies("abf", TINY_ABF, [[5.0, 5.0, 5.0]], [q0], SMALL.number_density, rng))
+    m_body = np.array([0.0, 1e-14, 0.0])
+    sim.register_actuator(MagneticTorque("magnet", abf, m_body, units))
+    cmd = RotatingField(axis=(0.2, -0.5, 0.8), frequency_hz=7.0, magnitude_t=3e-3, reference_time_s=-0.01,
+                        phase_rad=0.4)
+    sim.set_field(cmd)
+    sim.run(1)
+    expected = np.cross(quat_to_matrix(q0) @ m_body, cmd.sample(0.0)) / units.torque_n_m
+    np.testing.assert_allclose(sim.body_magnetic_torque.numpy()[0], expected, rtol=1e-6)
+    np.testing.assert_allclose(sim.body_angmom.numpy()[0], expected * SMALL.dt, rtol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(sim.body_quat.numpy()[0]), 1.0, atol=1e-12)
+
+
+def test_helix_sdf_and_volume():
+    shape = HelixShape(helix_diameter=4.0, length=8.0, turns=2.0, cross_section=(1.0, 1.6), sdf_spacing=0.08)
+    assert shape.sdf(np.array([0.0, 2.0, 0.0])) < 0  # on the centreline at theta = 0
+    assert shape.sdf(np.array([0.0, 0.0, 0.0])) > 0  # the axis is outside a helix wider than its cross-section
+    contour = 2.0 * math.hypot(2 * math.pi * 2.0, 4.0)
+    tube = math.pi * 0.5 * 0.8 * contour
+    assert shape.volume == pytest.approx(tube, rel=0.08)
+
+
+def test_step_out_fit_recovers_parameters():
+    f = np.array([2, 4, 6, 8, 9, 10, 11, 13.0])
+    v = step_out_speed(2 * math.pi * f, 0.15, 2 * math.pi * 9.3)
+    a, wc = fit_step_out(f, v)
+    assert a == pytest.approx(0.15, rel=1e-3) and wc / (2 * math.pi) == pytest.approx(9.3, rel=1e-3)
+
+
+def test_loop_world_advances_and_resumes_from_checkpoint(tmp_path):
+    world = DPDLoopWorld(params=SMALL, shape=TINY_ABF, box=(10.0, 8.0, 8.0), device="cpu", seed=2)
+    pos, quat = world.reset(axis=(1.0, 0.0, 0.0))
+    assert pos.shape == (3,) and quat.shape == (4,)
+    cmd = RotatingField(axis=(1.0, 0.0, 0.0), frequency_hz=50.0)
+    dt_s = world.units.to_si_time(SMALL.dt)
+    world.advance(cmd, 40 * dt_s)
+    assert world.time_s == pytest.approx(40 * dt_s)
+    path = world.save(tmp_path / "ckpt.npz")
+    a = world.advance(cmd, 30 * dt_s)
+    b = world.load(path)
+    assert not np.allclose(a[1], b[1])
+    c = world.advance(cmd, 30 * dt_s)
+    np.testing.assert_array_equal(a[0], c[0])
+    np.testing.assert_array_equal(a[1], c[1])
+    other = DPDLoopWorld(params=SMALL, shape=TINY_ABF, box=(10.0, 9.0, 8.0), device="cpu", seed=2)
+    with pytest.raises(ConfigError, match="checkpoint"):
+        other.load(path)
+
+
+@pytest.mark.slow
+def test_reverse_poiseuille_viscosity_matches_unit_conversion():
+    # about 2.5 min on one CPU core; bench/dpd_validation.py --part flow runs the larger box on a GPU
+    res = reverse_poiseuille(DPDParams(), box=(6.0, 6.0, 16.0), g=0.08, steps=2500, equilibrate=500, device="cpu",
+                             nbins=16)
+    assert res.ratio == pytest.approx(1.0, abs=0.05)
+
+
+def test_loop_world_in_vessel_walls_reports_sde_positions():
+    from abf_ros.geometry.world import CapillaryFlow
+    from sim_node.worlds.dpd.experiments import tube_grid
+
+    grid, sdf = tube_grid(radius=3.0, length=8.0, thickness=1.5, spacing=0.5)
+    centre = np.array([4.0, 5.0, 5.0])
+    flow = CapillaryFlow(grid=grid, sdf=sdf, velocity=np.zeros((*grid.shape, 3)), inlet=centre,
+                         target=centre + [2.0, 0.0, 0.0], meta={"name": "test-tube"})
+    world = DPDLoopWorld(flow=flow, params=SMALL, shape=TINY_ABF, device="cpu", seed=1)
+    pos, _ = world.reset()
+    np.testing.assert_allclose(pos, centre, atol=0.2)  # the com of random frozen particles, near the inlet
+    pos, quat = world.advance(RotatingField(axis=(1.0, 0.0, 0.0), frequency_hz=20.0),
+                              60 * world.units.to_si_time(SMALL.dt))
+    assert flow.sdf_at(pos) < 0 and np.linalg.norm(quat) == pytest.approx(1.0)
+    sim = world.sim
+    solvent = next(p for p in sim.sets if p.name == "solvent")
+    assert np.all(flow.sdf_at(sim.positions(solvent)) < 0)
+    with pytest.raises(ConfigError, match="position"):
+        world.reset(position=np.array([4.0, 0.5, 0.5]))

@@ -1,0 +1,78 @@
+"""abf-eval end to end, on worlds small enough for CI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from abf_ros.geometry.grid import Grid
+from abf_ros.geometry.toy import bifurcation
+from abf_ros.geometry.world import CapillaryFlow
+from policy_node.evaluation import EvalConfig, evaluate, main, wilson_interval
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("ABF_ROS_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+@pytest.fixture(scope="module")
+def upstream_tube(tmp_path_factory):
+    """Weak flow (0.1) along +x; episodes start downstream of the target: a passive tracer can never arrive."""
+    g = Grid((101, 21, 21), 1.0)
+    x = g.points()
+    r = np.hypot(x[..., 1] - 10.0, x[..., 2] - 10.0)
+    vel = np.zeros(x.shape)
+    vel[..., 0] = 0.1
+    vel[r >= 7.0] = 0.0
+    flow = CapillaryFlow(g, r - 7.0, vel, inlet=[60.0, 10.0, 10.0], target=[20.0, 10.0, 10.0],
+                         meta={"name": "upstream-tube"})
+    return flow.save(tmp_path_factory.mktemp("world") / "tube.npz")
+
+
+def test_passive_never_arrives_and_optimal_control_does(upstream_tube, tmp_path, capsys):
+    out = tmp_path / "eval"
+    rc = main(["passive", "optimal-control", "greedy", "--world", str(upstream_tube), "--trials", "40",
+               "--levels", "1", "20", "--start", "inlet", "--trajectories", "10", "--out", str(out)])
+    assert rc == 0
+    res = json.loads((out / "results.json").read_text())["results"]
+    by = {r["policy"]: r for r in res}
+    assert [e["success_rate"] for e in by["passive"]["levels"]] == [0.0, 0.0]
+    optimal = [e["success_rate"] for e in by["optimal-control"]["levels"]]
+    assert optimal[0] == 1.0 and optimal[1] > 0.5  # at 20 D_sim noise makes some of the 350-unit trips late
+    # Straight upstream at U - u = 0.1: T* = 35 / 0.1; the optimal swimmer needs just that (within the grid's error).
+    ratio = by["optimal-control"]["levels"][0]["optimality_ratio"]
+    assert ratio["trials"] == 40 and ratio["mean"] == pytest.approx(1.0, abs=0.03)
+    assert by["optimal-control"]["t_star_of_starts"]["mean"] == pytest.approx(35.0 / 0.1, rel=0.02)
+    assert (out / "success_vs_noise.png").stat().st_size > 0
+    assert (out / "trajectories_optimal-control.png").stat().st_size > 0
+    assert "success" in capsys.readouterr().out
+
+
+def test_evaluation_is_reproducible_and_seeded_apart_from_training():
+    flow = bifurcation()
+    cfg = EvalConfig(noise_levels=(5.0,), trials=30, trajectories=0, optimality=False)
+    a, _ = evaluate(flow, "greedy", cfg, progress=False)
+    b, _ = evaluate(flow, "greedy", cfg, progress=False)
+    assert a["levels"][0]["successes"] == b["levels"][0]["successes"]
+    assert a["levels"][0]["time_to_target"] == b["levels"][0]["time_to_target"]
+    assert a["seeds"]["engine_seed"] >= 10**6
+    c, _ = evaluate(flow, "greedy", EvalConfig(noise_levels=(5.0,), trials=30, trajectories=0, optimality=False,
+                                               seed=1), progress=False)
+    assert c["levels"][0]["time_to_target"] != a["levels"][0]["time_to_target"]
+
+
+def test_wilson_interval():
+    lo, hi = wilson_interval(0, 1000)
+    assert lo == 0.0 and 0.003 < hi < 0.005
+    lo, hi = wilson_interval(500, 1000)
+    assert lo < 0.5 < hi and hi - lo == pytest.approx(2 * 1.96 * np.sqrt(0.25 / 1000), rel=0.01)
+
+
+def test_bad_arguments_are_reported(upstream_tube, capsys):
+    assert main(["passive", "--world", str(upstream_tube), "--trials", "0"]) == 2
+    assert "trials=0" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--help"])

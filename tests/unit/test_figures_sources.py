@@ -1,0 +1,79 @@
+"""abf-figures gathers the figures other parts produce: abf-eval's results, shipped training curves."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from abf_ros.figures import main
+from abf_ros.geometry.toy import bifurcation
+from policy_node.evaluation import EvalConfig, evaluate, plot_trajectories
+from sim_node.worlds.sde import SDEParams
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def eval_dir(tmp_path_factory) -> Path:
+    """A small abf-eval run on the toy world, written the way abf-eval writes it."""
+    out = tmp_path_factory.mktemp("eval")
+    flow = bifurcation()
+    cfg = EvalConfig(noise_levels=(1.0, 20.0), trials=6, trajectories=3, optimality=False,
+                     sde=SDEParams(t_max=150.0))
+    results, arrays = evaluate(flow, "greedy", cfg, progress=False)
+    png = plot_trajectories(flow, arrays, results, out / "trajectories_greedy.png")
+    results["figures"] = {"trajectories": str(png)}
+    (out / "results.json").write_text(json.dumps({"format": "abf-ros/eval", "results": [results]}))
+    return out
+
+
+def test_evaluation_results_become_titled_figures_with_their_numbers(eval_dir, tmp_path):
+    out = tmp_path / "figures"
+    assert main(["--out", str(out), "--root", str(tmp_path), "--no-run", "--world", "toy-bifurcation",
+                 "--only", "evaluation", "--eval-results", str(eval_dir / "results.json")]) == 0
+    names = {r["name"]: r for r in json.loads((out / "index.json").read_text())}
+    success = names["success_vs_noise"]
+    assert success["status"] == "written" and "paper: RL policy 100% at 1" in success["comparison"]
+    rows = (out / "success_vs_noise.csv").read_text().splitlines()
+    assert rows[0].startswith("policy,noise_level") and len(rows) == 1 + 2
+    assert names["trajectories_greedy"]["status"] == "written"
+    assert Path(names["trajectories_greedy"]["png"]).is_file()
+
+
+def test_missing_evaluation_says_how_to_make_it(tmp_path):
+    out = tmp_path / "figures"
+    assert main(["--out", str(out), "--root", str(tmp_path), "--no-run", "--only", "evaluation", "--world",
+                 "toy-bifurcation"]) == 0
+    (entry,) = json.loads((out / "index.json").read_text())
+    assert entry["status"] == "skipped" and "abf-eval" in entry["reason"]
+
+
+def test_shipped_training_curves_are_gathered(tmp_path):
+    shipped = sorted((REPO / "policy_node" / "data").glob("*-vracer.json"))
+    if not shipped:
+        pytest.skip("no shipped learned policy in policy_node/data")
+    root = tmp_path / "repo"
+    (root / "policy_node" / "data").mkdir(parents=True)
+    for f in shipped:
+        shutil.copy(f, root / "policy_node" / "data" / f.name)
+        png = f.with_name(f.stem + "-training.png")
+        if png.is_file():
+            shutil.copy(png, root / "policy_node" / "data" / png.name)
+    out = tmp_path / "figures"
+    assert main(["--out", str(out), "--root", str(root), "--no-run", "--only", "training", "--world",
+                 "toy-bifurcation"]) == 0
+    entries = json.loads((out / "index.json").read_text())
+    assert entries and all(e["status"] == "written" and "episodes" in e["comparison"] for e in entries)
+
+
+def test_start_seeds_figure(tmp_path):
+    out = tmp_path / "figures"
+    assert main(["--out", str(out), "--root", str(tmp_path), "--no-run", "--only", "seeds", "--world",
+                 "toy-bifurcation"]) == 0
+    (entry,) = json.loads((out / "index.json").read_text())
+    assert entry["status"] == "written", entry["reason"]
+    data = json.loads((out / "seeds.json").read_text())
+    assert len(data["seeds"]) == data["config"]["num_seeds"] and len(data["starts"]) == 500

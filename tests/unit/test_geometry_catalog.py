@@ -1,0 +1,97 @@
+"""get_world: names, files, the content-hashed cache and its location."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from abf_ros.errors import ConfigError, FlowError
+from abf_ros.flow import solve_world
+from abf_ros.geometry.catalog import CACHE_ENV, WORLD_NAMES, cache_dir, cached, content_hash, get_world
+from abf_ros.geometry.retina import RetinaSpec, retina_geometry
+from abf_ros.geometry.world import CapillaryFlow
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    with pytest.MonkeyPatch.context() as mp:
+        path = tmp_path_factory.mktemp("abf-cache")
+        mp.setenv(CACHE_ENV, str(path))
+        yield path
+
+
+@pytest.fixture(scope="module")
+def small_world(cache):
+    return get_world("retina-small", progress=False)
+
+
+def test_retina_small_is_built_once_then_loaded_from_the_cache(cache, small_world):
+    files = list(cache.glob("retina-small-*.npz"))
+    assert len(files) == 1
+    again = get_world("retina-small", progress=False)
+    assert np.array_equal(again.sdf, small_world.sdf) and np.array_equal(again.velocity, small_world.velocity)
+    assert list(cache.glob("retina-small-*.npz")) == files
+    assert files[0].name.split("-")[-1][:-4] == small_world.meta["provenance"]["content_hash"][:16]
+
+
+def test_world_is_self_describing(small_world):
+    meta = small_world.meta
+    assert small_world.grid.shape == (192, 176, 24) and small_world.grid.periodic == (True, True, True)
+    assert "U_in" in meta["units"]
+    assert meta["provenance"]["spec"]["seed"] == 0
+    flow = meta["flow"]
+    for key in ("minres_iterations", "momentum_relative_residual", "divergence_max_over_speed_max",
+                "flux_spread_over_x_planes", "config"):
+        assert key in flow
+    assert flow["inlet_mean"] == pytest.approx(1.0)
+    assert small_world.pressure is not None and meta["body_force"][0] > 0
+    assert np.all(small_world.velocity[small_world.sdf >= 0] == 0)
+
+
+def test_passive_tracer_flows_from_inlet_towards_outlet(small_world):
+    u = small_world.velocity_at(small_world.inlet)
+    assert u[0] > 1.0 and abs(u[1]) < 0.1 * u[0]  # on the inlet axis: about twice the mean, along +x
+
+
+def test_cache_key_follows_every_input():
+    a = {"spec": RetinaSpec.small().to_dict(), "stokes": {"rtol": 1e-8}}
+    b = {"spec": RetinaSpec.small(seed=1).to_dict(), "stokes": {"rtol": 1e-8}}
+    assert content_hash(a) == content_hash(dict(reversed(list(a.items()))))
+    assert content_hash(a) != content_hash(b)
+
+
+def test_cache_dir_default_and_override(monkeypatch, tmp_path):
+    monkeypatch.delenv(CACHE_ENV, raising=False)
+    assert cache_dir().parts[-2:] == (".cache", "abf-ros")
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+    assert cache_dir() == tmp_path
+
+
+def test_other_specs(tmp_path, small_world):
+    assert set(WORLD_NAMES) >= {"retina", "retina-small", "toy-bifurcation"}
+    assert get_world("toy-bifurcation").name == "toy-bifurcation"
+    path = small_world.save(tmp_path / "mine.npz")
+    assert get_world(str(path)).name == "retina-small"
+    geometry = retina_geometry(RetinaSpec.small(spacing=4.0))
+    geometry.save(tmp_path / "bare.npz")
+    with pytest.raises(FlowError, match="abf-flow solve"):
+        get_world(str(tmp_path / "bare.npz"))
+    with pytest.raises(ConfigError, match="spec"):
+        get_world("atlantis")
+    assert isinstance(CapillaryFlow.load(path), CapillaryFlow)
+
+
+def test_a_corrupt_cache_file_is_rebuilt_and_builds_are_reproducible(tmp_path, monkeypatch):
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+    inputs = {"test": "corrupt-cache"}
+
+    def build():
+        return solve_world(retina_geometry(RetinaSpec.small(spacing=4.0)))
+
+    first = cached(inputs, "tiny", build)
+    (path,) = tmp_path.glob("tiny-*.npz")
+    good = path.read_bytes()
+    path.write_bytes(good[: len(good) // 3])
+    again = cached(inputs, "tiny", build)
+    assert np.array_equal(again.velocity, first.velocity)  # same inputs, same flow, bit for bit
+    assert path.read_bytes() != good[: len(good) // 3]
