@@ -30,6 +30,10 @@ SIM_PARAMS: tuple[Param, ...] = (
     Param("target_radius", _SDE.target_radius, "delta: success distance to the target, simulation length units "
           "(1 unit = 1 um)", (1e-6, 1e6)),
     Param("t_max", _SDE.t_max, "T_max: episode time limit, simulation time units", (1e-6, 1e9)),
+    Param("dpd_device", "cpu", "DPD world only: Warp device, cpu or cuda:0", None, ("cpu", "cuda:0")),
+    Param("dpd_box", "24,16,16", "DPD world only: a periodic plasma box 'Lx,Ly,Lz' in um (CPU-sized), or empty for "
+          "the capillary network itself with walls and flow (GPU-sized)"),
+    Param("dpd_density", 10.0, "DPD world only: number density of DPD particles per um^3 (paper: 10)", (1.0, 30.0)),
     Param("mode", "lockstep", "lockstep: advance only once the answer to the latest pose arrived "
           "(deterministic); free: advance on a wall-clock timer at real_time_factor, hardware-like", None,
           ("lockstep", "free")),
@@ -52,7 +56,7 @@ def build_loop(values: dict, flow: CapillaryFlow | None = None, units: UnitSyste
                        substeps=int(values["substeps"]), target_radius=values["target_radius"],
                        t_max=values["t_max"])
     if values["world"] == "dpd":
-        from sim_node.worlds.dpd.loop import make_loop_world  # heavy; only when asked for
+        from sim_node.worlds.dpd_loop import make_loop_world  # heavy; only when asked for
 
         world = make_loop_world(flow, values, units)
     else:

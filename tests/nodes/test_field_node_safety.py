@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import rclpy
+from abf_interfaces.msg import CoilState
+from abf_interfaces.msg import RotatingField as RotatingFieldMsg
 from geometry_msgs.msg import Vector3Stamped
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from abf_interfaces.msg import CoilState
-from abf_interfaces.msg import RotatingField as RotatingFieldMsg
 from abf_ros.ros import convert
 from abf_ros.ros.qos import profile
 from abf_ros.ros.runtime import parameter_overrides
