@@ -17,7 +17,8 @@ import platform
 import time
 from pathlib import Path
 
-from policy_node.evaluation import EvalConfig, evaluate, load_world
+from abf_ros.geometry.catalog import get_world
+from policy_node.evaluation import EvalConfig, evaluate
 from policy_node.policies.optimal import OptimalControlPolicy
 
 RESULTS = Path(__file__).resolve().parent / "results" / "sde_eval_full.json"
@@ -31,7 +32,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--trials", type=int, default=1000, help="trials per level (default: 1000)")
     ap.add_argument("--out", type=Path, default=RESULTS, help=f"JSON output (default: {RESULTS})")
     args = ap.parse_args(argv)
-    flow = load_world(args.world)
+    flow = get_world(args.world)
     cfg = EvalConfig(trials=args.trials)
     t0 = time.perf_counter()
     OptimalControlPolicy(flow, swim_speed=cfg.swim_speed, progress=True)  # T*: computed once, then cached

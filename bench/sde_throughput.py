@@ -1,10 +1,11 @@
 """Env-steps per second of the batch SDE engine (one env-step = one walker advanced by one control step dt).
 
-Goals (issue 4): >= 2e6 env-steps/s at batch >= 4096 on 2 CPU cores, >= 1e8 on one H100. Measured for the
-on-device path (``SDEWorld.step_device``: what a trainer that keeps tensors on the device sees), the host path
-(``SDEWorld.step``: numpy in, numpy out, as the evaluation and the ROS node use it) and, on the CPU, the same
-batch on one thread as the in-process baseline. Walkers never finish (target_radius = 0, huge T_max), so every
-step does the full work of 10 substeps. Also the per-step latency at N = 1 (the ROS sim node's case).
+Goals (issue 4): >= 2e6 env-steps/s at batch >= 4096 on 2 CPU cores, >= 1e8 on one H100. On a machine shared
+with other work the wall-clock rate undercounts, so the JSON also has env-steps per CPU-second of this process.
+Measured for the on-device path (``SDEWorld.step_device``: what a trainer that keeps tensors on the device
+sees), the host path (``SDEWorld.step``: numpy in, numpy out, as the evaluation and the ROS node use it) and, on
+the CPU, the same batch on one thread as the in-process baseline. Walkers never finish (target_radius = 0, huge
+T_max), so every step does the full work of 10 substeps. Also the per-step latency at N = 1 (the ROS node's case).
 
     python bench/sde_throughput.py                     # CPU
     python bench/sde_throughput.py --device cuda:0     # GPU: larger batches by default
@@ -38,11 +39,11 @@ def machine(device: str) -> dict:
     return info
 
 
-def time_steps(step, seconds: float, synchronize) -> tuple[int, float]:
-    """Steps run in about ``seconds`` and the elapsed time, after one warm-up step."""
+def time_steps(step, seconds: float, synchronize) -> tuple[int, float, float]:
+    """Steps run in about ``seconds``, the wall time and this process's CPU time, after one warm-up step."""
     step()
     synchronize()
-    n, t0 = 0, time.perf_counter()
+    n, t0, c0 = 0, time.perf_counter(), time.process_time()
     while True:
         for _ in range(10):
             step()
@@ -50,7 +51,7 @@ def time_steps(step, seconds: float, synchronize) -> tuple[int, float]:
         synchronize()
         elapsed = time.perf_counter() - t0
         if elapsed >= seconds:
-            return n, elapsed
+            return n, elapsed, time.process_time() - c0
 
 
 def measure(flow, device: str, batch: int, seconds: float, threads: int | None, host_path: bool) -> dict:
@@ -66,11 +67,13 @@ def measure(flow, device: str, batch: int, seconds: float, threads: int | None, 
         wp.synchronize_device(device)
 
     out = {"batch": batch, "threads": world.threads}
-    n, dt = time_steps(lambda: world.step_device(), seconds, sync)
+    n, dt, cpu = time_steps(lambda: world.step_device(), seconds, sync)
     out["device_path_env_steps_per_s"] = batch * n / dt
     out["device_path_us_per_step"] = 1e6 * dt / n
+    # On a shared machine wall time undercounts; env-steps per CPU-second of this process does not.
+    out["device_path_env_steps_per_cpu_s"] = batch * n / cpu
     if host_path:
-        n, dt = time_steps(lambda: world.step(p), seconds, sync)
+        n, dt, _ = time_steps(lambda: world.step(p), seconds, sync)
         out["host_path_env_steps_per_s"] = batch * n / dt
         out["host_path_us_per_step"] = 1e6 * dt / n
     return out
@@ -78,6 +81,8 @@ def measure(flow, device: str, batch: int, seconds: float, threads: int | None, 
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--world", default="toy-bifurcation",
+                        help="world spec: toy-bifurcation (fits in cache), retina, or a saved .npz world")
     ap.add_argument("--device", default="cpu", help="Warp device: cpu or cuda:0 (default: cpu)")
     ap.add_argument("--batch", type=int, nargs="+", default=None,
                     help="walker counts (default: 4096 16384 on cpu, 65536 1048576 4194304 on cuda)")
@@ -87,7 +92,16 @@ def main(argv: list[str] | None = None) -> dict:
     wp.init()
     dev = wp.get_device(args.device)
     batches = args.batch or ([4096, 16384] if dev.is_cpu else [65536, 1 << 20, 1 << 22])
-    flow = bifurcation()
+    if args.world.endswith(".npz"):
+        from abf_ros.geometry.world import CapillaryFlow
+
+        flow = CapillaryFlow.load(args.world)
+    elif args.world == "toy-bifurcation":
+        flow = bifurcation()
+    else:
+        from abf_ros.geometry.catalog import get_world
+
+        flow = get_world(args.world)
     result = {"benchmark": "sde_throughput", "world": flow.name, "substeps": SDEParams().substeps,
               "machine": machine(args.device), "runs": []}
     if dev.is_cpu:
@@ -107,6 +121,9 @@ def main(argv: list[str] | None = None) -> dict:
     result["goal_env_steps_per_s"] = goal
     result["best_env_steps_per_s"] = best
     result["goal_met"] = bool(best >= goal)
+    if dev.is_cpu:  # what the usable cores would give unshared: CPU-time rate times threads
+        result["load_free_projection_env_steps_per_s"] = max(
+            r["device_path_env_steps_per_cpu_s"] * r["threads"] for r in result["runs"])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     path = args.out
     if args.out == RESULTS and not dev.is_cpu:  # keep the CPU record next to the GPU one

@@ -1,17 +1,18 @@
 """``abf-eval``: how good is a policy? The paper's robustness study, plus how far from time-optimal it is.
 
 For each noise level D in {1, 2, 5, 10, 15, 20} x D_sim, ``trials`` episodes of the reduced-order SDE (the
-paper: 1000) run from starts drawn as in the supplementary, with the evaluation swimming speed U (the paper
-trains and tests with U = 0.2). Per level we report the success rate (reached within T_max, with a 95 % Wilson
-interval), the time to target of the successful trials (mean and quantiles) and their optimality ratio
-time / T*(start), where T* is the least travel time of a swimmer of speed U without noise
-(``policy_node.policies.optimal``); 1 is the best any policy can do without noise. Figures: success against
-D / D_sim, and 100 trajectories of passive tracers (U = 0) against the policy's swimmers at D = D_sim.
+paper: 1000) run from the network inlet (or, with --start sampled, from the training start distribution of the
+supplementary), with the evaluation swimming speed U (the paper trains and tests with U = 0.2). Per level we
+report the success rate (reached within T_max, with a 95 % Wilson interval), the time to target of the
+successful trials (mean and quantiles) and their optimality ratio time / T*(start), where T* is the least travel
+time of a swimmer of speed U without noise (``policy_node.policies.optimal``; 1 is the best any policy can do
+without noise, up to T*'s grid error of a few %). Figures: success against D / D_sim, and 100 trajectories of
+passive tracers (U = 0) against the policy's swimmers at D = D_sim.
 
 Seeds. Evaluation never shares noise or starts with training: its engine seed is EVAL_SEED_BASE + --seed
 (EVAL_SEED_BASE = 10**6; training seeds stay below it), level i's trial k uses walker id i * 10**7 + k, and the
-starts come from a StartSampler seeded with the same evaluation seed (the same starts at every level, so the
-levels are compared on equal terms). The start distribution is the training one (D = 0.1 for the release).
+sampled starts come from a StartSampler seeded with the same evaluation seed (the same starts at every level,
+so the levels are compared on equal terms; its release uses the training D = 0.1).
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from abf_ros.errors import ConfigError, check_range
+from abf_ros.errors import AbfError, ConfigError, check_range
+from abf_ros.geometry.catalog import get_world
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.units import D_SIM
 from policy_node.policies.base import POLICY_NAMES, Policy, load_policy
@@ -54,8 +56,9 @@ class EvalConfig:
     """U for the evaluated policy and for T* (the paper trains and tests with U = 0.2)."""
     seed: int = 0
     """Added to EVAL_SEED_BASE for the engine and the starts."""
-    start: str = "sampled"
-    """'sampled' (the supplementary's start distribution) or 'inlet' (every trial starts at the inlet)."""
+    start: str = "inlet"
+    """'inlet': every trial starts at the network inlet, as in the paper's tests (its "100 random seeds" are noise
+    seeds); 'sampled': starts from the training distribution of the supplementary."""
     trajectories: int = 100
     """Trajectories drawn per kind (passive, policy) at D = D_sim in the figure."""
     optimality: bool = True
@@ -253,23 +256,12 @@ def plot_trajectories(flow: CapillaryFlow, arrays: dict, results: dict, path: Pa
     ax.set_xlabel("x (um)")
     ax.set_ylabel("y (um)")
     ax.legend(loc="upper right", fontsize=7)
-    ax.set_title(r"$D = D_\mathrm{sim}$, 100 starts each", fontsize=9)
+    n = max(arrays[k].shape[1] for k in ("passive_trajectories", "policy_trajectories") if k in arrays)
+    ax.set_title(rf"{flow.name}, $D = D_\mathrm{{sim}}$, {n} trials each ({results['config']['start']} starts)",
+                 fontsize=9)
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return path
-
-
-def load_world(spec: str) -> CapillaryFlow:
-    """A world spec: a catalogue name ('retina', 'retina-small', 'toy-bifurcation') or a saved .npz."""
-    try:
-        from abf_ros.geometry.catalog import get_world
-    except ModuleNotFoundError:  # an installation without the catalogue still evaluates on the toy or a file
-        if spec == "toy-bifurcation":
-            from abf_ros.geometry.toy import bifurcation
-
-            return bifurcation()
-        return CapillaryFlow.load(spec)
-    return get_world(spec)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -290,8 +282,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="evaluation swimming speed U (default: 0.2, the paper's)")
     ap.add_argument("--seed", type=int, default=d.seed, help=f"evaluation seed, offset by {EVAL_SEED_BASE} "
                     "so it never collides with training (default: 0)")
-    ap.add_argument("--start", choices=("sampled", "inlet"), default=d.start,
-                    help="starts from the supplementary's distribution or all at the inlet (default: sampled)")
+    ap.add_argument("--start", choices=("inlet", "sampled"), default=d.start,
+                    help="all trials at the network inlet, as the paper tests (default), or from the training "
+                    "start distribution of the supplementary")
     ap.add_argument("--trajectories", type=int, default=d.trajectories,
                     help="trajectories per kind in the figure (default: 100; 0: no trajectory figure)")
     ap.add_argument("--no-optimality", action="store_true", help="skip T* and the optimality ratio")
@@ -304,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = EvalConfig(noise_levels=tuple(args.levels), trials=args.trials, swim_speed=args.swim_speed,
                          seed=args.seed, start=args.start, trajectories=args.trajectories,
                          optimality=not args.no_optimality, device=args.device)
-        flow = load_world(args.world)
+        flow = get_world(args.world)
         all_results = []
         args.out.mkdir(parents=True, exist_ok=True)
         for spec in args.policies:
@@ -324,7 +317,7 @@ def main(argv: list[str] | None = None) -> int:
             out["success_figure"] = str(plot_success(all_results, args.out / "success_vs_noise.png"))
         (args.out / "results.json").write_text(json.dumps(out, indent=2) + "\n")
         print(f"wrote {args.out / 'results.json'}")
-    except ConfigError as e:
+    except AbfError as e:  # a bad value or an unreadable world: say which, no traceback
         print(f"abf-eval: {e}", file=sys.stderr)
         return 2
     return 0

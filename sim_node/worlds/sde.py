@@ -33,11 +33,11 @@ import warp as wp
 from abf_ros.errors import ConfigError, check_range
 from abf_ros.geometry.world import CapillaryFlow
 
-wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING  # no banner or module-load lines on stdout (Warp >= 1.19 ignores .quiet)
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 #: Below this many walkers per thread, splitting a CPU launch costs more than it saves.
-MIN_WALKERS_PER_THREAD = 512
+MIN_WALKERS_PER_THREAD = 256
 
 
 @dataclass(frozen=True)

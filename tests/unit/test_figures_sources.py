@@ -77,3 +77,20 @@ def test_start_seeds_figure(tmp_path):
     assert entry["status"] == "written", entry["reason"]
     data = json.loads((out / "seeds.json").read_text())
     assert len(data["seeds"]) == data["config"]["num_seeds"] and len(data["starts"]) == 500
+
+
+def test_the_evaluation_benchmark_stands_in_for_missing_abf_eval_results(tmp_path):
+    bench = REPO / "bench" / "results" / "sde_eval_full.json"
+    if not bench.is_file():
+        pytest.skip("bench/eval_full.py has not been run here")
+    root = tmp_path / "repo"
+    (root / "bench" / "results").mkdir(parents=True)
+    shutil.copy(bench, root / "bench" / "results" / bench.name)
+    out = tmp_path / "figures"
+    assert main(["--out", str(out), "--root", str(root), "--no-run", "--only", "evaluation", "--world",
+                 "toy-bifurcation"]) == 0
+    (entry,) = json.loads((out / "index.json").read_text())
+    assert entry["status"] == "written" and "sde_eval_full.json" in entry["comparison"]
+    b = json.loads(bench.read_text())
+    n_rows = sum(len(p["success_rate"]) for p in b["policies"].values())
+    assert len((out / "success_vs_noise.csv").read_text().splitlines()) == 1 + n_rows

@@ -8,7 +8,7 @@ import pytest
 from abf_ros.errors import ConfigError, FlowError
 from abf_ros.flow import solve_world
 from abf_ros.geometry.catalog import CACHE_ENV, WORLD_NAMES, cache_dir, cached, content_hash, get_world
-from abf_ros.geometry.retina import RetinaSpec, retina_geometry
+from abf_ros.geometry.retina import RetinaSpec, generate, retina_geometry, vessel_flux
 from abf_ros.geometry.world import CapillaryFlow
 
 
@@ -51,6 +51,47 @@ def test_world_is_self_describing(small_world):
 def test_passive_tracer_flows_from_inlet_towards_outlet(small_world):
     u = small_world.velocity_at(small_world.inlet)
     assert u[0] > 1.0 and abs(u[1]) < 0.1 * u[0]  # on the inlet axis: about twice the mean, along +x
+
+
+def test_vessel_fluxes_conserve_mass(small_world):
+    net, q_in = generate(RetinaSpec.small()), small_world.meta["target_rule"]["inlet_flux"]
+    assert q_in == pytest.approx(np.pi * 6.0**2, rel=0.03)  # inlet mean velocity 1 over the port's disk
+    q = {v.name: vessel_flux(small_world, v) / q_in for v in net.vessels}
+    assert q["arteriole g1.0"] + q["arteriole g1.1"] == pytest.approx(1.0, abs=0.03)
+    # Thinner vessels lose a few percent to trilinear sampling of the cell velocities next to the wall (8% in
+    # the capillaries, radius 3 grid cells); the cross-links' fluxes, which choose the target, are 1-2% at most.
+    assert sum(f for n, f in q.items() if n.startswith("capillary")) == pytest.approx(1.0, abs=0.1)
+    assert max(abs(f) for n, f in q.items() if n.startswith("anastomosis")) < 0.05
+
+
+def test_target_is_in_the_vessel_of_least_flux_that_keeps_clear_of_perfused_ones(small_world):
+    spec, rule = RetinaSpec.small(), small_world.meta["target_rule"]
+    net = generate(spec)
+    fluxes = [abs(c["flux_over_inlet"]) for c in rule["candidates"]]
+    assert fluxes == sorted(fluxes)
+    first_clear = next(c for c in rule["candidates"] if (c["clearance"] or np.inf) >= spec.target_clearance)
+    assert first_clear["vessel"] == rule["vessel"] and rule["vessel"].startswith("anastomosis")
+    assert abs(first_clear["flux_over_inlet"]) < spec.target_max_flux
+    vessel = next(v for v in net.vessels if v.name == rule["vessel"])
+    assert np.allclose(small_world.target, vessel.middle()[0])
+    assert np.linalg.norm(small_world.velocity_at(small_world.target)) < 0.2  # a swimmer at U = 0.2 gets in
+    path = np.asarray(small_world.meta["target_path"])
+    assert np.allclose(path[0], small_world.inlet) and np.allclose(path[-1], small_world.target)
+    assert np.all(small_world.sdf_at(path) < 0)
+
+
+def test_passive_tracers_from_the_inlet_miss_the_target(small_world):
+    from sim_node.worlds.sde import SDEParams, SDEWorld
+
+    n = 256
+    world = SDEWorld(small_world, SDEParams(swim_speed=0.0, noise_D=0.0123, t_max=150.0), n, seed=7)
+    world.reset(np.broadcast_to(small_world.inlet, (n, 3)))
+    reached = np.zeros(n, dtype=bool)
+    for _ in range(SDEParams(t_max=150.0).max_steps):
+        step = world.step(np.zeros((n, 3), dtype=np.float32))
+        reached |= step.reached
+    assert not reached.any()
+    assert np.median(step.position[:, 0]) > small_world.target[0]  # they did flow past it, downstream
 
 
 def test_cache_key_follows_every_input():

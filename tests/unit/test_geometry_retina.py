@@ -47,11 +47,17 @@ def test_small_network_is_connected_and_its_points_are_inside(small):
     assert small.meta["flow"] is None
 
 
-def test_target_lies_in_the_least_perfused_vessel_of_its_generation(small):
+def test_provisional_target_is_the_middle_of_a_cross_link_reached_along_the_path(small):
+    net = generate(RetinaSpec.small(spacing=2.0))
     path = np.asarray(small.meta["target_path"])
     assert np.allclose(path[0], small.inlet) and np.allclose(path[-1], small.target)
-    # Far from the inlet axis: a tracer released on the axis has to leave it at every split to get there.
-    assert abs(small.target[1] - small.inlet[1]) > 0.3 * small.grid.lengths[1]
+    assert np.max(np.linalg.norm(np.diff(path, axis=0), axis=1)) < 20.0  # a centreline, not a jump
+    links = [v for v in net.vessels if v.name.startswith("anastomosis")]
+    assert links and np.allclose(small.target, links[0].middle()[0])
+    names = [v.name for v in net.vessels]
+    assert len(names) == len(set(names))
+    assert sum(n.startswith("capillary") for n in names) == 2 ** 3
+    assert sum(n.startswith("arteriole") for n in names) == 2 + 4 + 8
 
 
 def test_spec_validation_names_the_field():
@@ -59,6 +65,10 @@ def test_spec_validation_names_the_field():
         RetinaSpec(generations=8)
     with pytest.raises(ConfigError, match="target_generation"):
         RetinaSpec(target_generation=6)
+    with pytest.raises(ConfigError, match="target_clearance"):
+        RetinaSpec(target_clearance=-1.0)
+    with pytest.raises(ConfigError, match="target_max_flux"):
+        RetinaSpec(target_max_flux=0.0)
     with pytest.raises(ConfigError, match="domain.z"):
         RetinaSpec(domain=(576.0, 528.0, 12.0))
     with pytest.raises(ConfigError, match="domain.x"):
