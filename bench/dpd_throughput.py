@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import warp as wp  # noqa: E402
 
-from bench.dpd_validation import machine  # noqa: E402
+from abf_ros.benchmarking import describe_machine  # noqa: E402
 from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape  # noqa: E402
 from sim_node.worlds.dpd.experiments import build_abf_simulation, tube_grid  # noqa: E402
 from sim_node.worlds.dpd.simulation import (  # noqa: E402
@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> None:
     cases[f"abf_box_{box[0]:g}x{box[1]:g}x{box[2]:g}"] = {"particles": sim.n, "particle_steps_per_s": rate}
     print(f"abf: {sim.n} particles, {rate:.3e} particle-steps/s", flush=True)
     best = max(v["particle_steps_per_s"] for k, v in cases.items() if k.startswith("solvent"))
-    entry = {"machine": machine(), "device": dev.name, "steps": steps, "cases": cases,
+    entry = {"machine": describe_machine(args.device), "device": dev.name, "steps": steps, "cases": cases,
              "best_solvent_particle_steps_per_s": best, "goal_h100": 5e8,
              "blood_run_estimate": blood_run_estimate(best, params)}
     out = Path(args.out)

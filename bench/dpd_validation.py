@@ -13,8 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -23,6 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from abf_ros.benchmarking import describe_machine  # noqa: E402
 from sim_node.worlds.dpd.experiments import (  # noqa: E402
     FIG2_MOMENT_N_M_PER_T as FIG2_MOMENT,
 )
@@ -36,17 +35,6 @@ from sim_node.worlds.dpd.experiments import (  # noqa: E402
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "sim_node/worlds/dpd/data/mhanna2014_speed_vs_frequency.csv"
-
-
-def machine() -> dict:
-    import warp as wp
-
-    wp.init()
-    d = {"platform": platform.platform(), "cpu_count": os.cpu_count(), "python": platform.python_version(),
-         "warp": wp.__version__}
-    if wp.is_cuda_available():
-        d["gpu"] = wp.get_device("cuda:0").name
-    return d
 
 
 def part_flow(args: argparse.Namespace, params: DPDParams) -> dict:
@@ -72,7 +60,7 @@ def part_flow(args: argparse.Namespace, params: DPDParams) -> dict:
     print(f"tube: slip radius {tube.slip_radius:.3f} (wall 6), max rel. error {tube.max_relative_error:.3%} "
           f"(measured eta), {res['unit_conversion_viscosity']['max_relative_error']:.3%} (unit conversion eta), "
           f"inside wall {tube.inside_wall}, solvent {tube.solvent_count}, {time.time() - t:.0f} s", flush=True)
-    out = {"machine": machine(), "params": params.__dict__,
+    out = {"machine": describe_machine(args.device), "params": params.__dict__,
            "viscosity": {"measured": vis.viscosity, "kinetic_theory": params.kinetic_viscosity,
                          "unit_conversion": params.viscosity, "ratio_measured_to_unit_conversion": vis.ratio,
                          "z": vis.z.tolist(), "u": vis.u.tolist(), "fit": vis.fit.tolist(), "seconds": t_vis},

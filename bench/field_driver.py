@@ -9,10 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
-import shutil
-import subprocess
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -20,23 +16,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from abf_ros.benchmarking import describe_machine
 from field_node.driver import FieldDriver, FieldDriverConfig
 from field_node.field import RotatingField
 from field_node.safety import FieldState
 
 DT = 1e-4  # the simulated loop's control step, seconds
-
-
-def machine() -> dict[str, object]:
-    gpu = None
-    if shutil.which("nvidia-smi"):
-        try:
-            gpu = subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"], capture_output=True,
-                                 text=True, timeout=10).stdout.strip() or None
-        except (OSError, subprocess.SubprocessError):
-            gpu = None
-    return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-            "python": platform.python_version(), "cpu_count": os.cpu_count(), "numpy": np.__version__, "gpu": gpu}
 
 
 def cpu_time_per_call(fn: Callable[[int], object], n: int, repeats: int, bar: tqdm) -> dict[str, float]:
@@ -137,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     for m in models.values():
         for what in ("control_step", "sample"):
             m[what]["ratio_to_baseline"] = m[what]["median_us"] / base[what]["median_us"]
-    result = {"benchmark": "field_driver", "machine": machine(), "calls": args.calls, "repeats": args.repeats,
+    result = {"benchmark": "field_driver", "machine": describe_machine(), "calls": args.calls, "repeats": args.repeats,
               "unit": "microseconds of process CPU time per call", "baseline": base, "models": models}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")

@@ -13,29 +13,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import resource
-import shutil
-import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 
+from abf_ros.benchmarking import describe_machine
+
 RESULTS = Path(__file__).parent / "results" / "flow_solve.json"
-
-
-def machine() -> dict:
-    gpu = None
-    if shutil.which("nvidia-smi"):
-        q = subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"], capture_output=True,
-                           text=True, check=False)
-        gpu = q.stdout.strip() or None
-    return {"platform": platform.platform(), "python": platform.python_version(), "processor": platform.processor(),
-            "cpu_count": os.cpu_count(), "gpu": gpu,
-            "load_average_at_start": list(os.getloadavg()),
-            "note": "shared machine: cpu_s (time on a core) is the fairer measure when load exceeds the cores"}
 
 
 def peak_rss_gib() -> float:
@@ -154,7 +140,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=RESULTS, help="JSON output")
     ap.add_argument("--save", type=Path, help="also save the built world here (.npz), e.g. to draw its figures")
     args = ap.parse_args()
-    result = {"machine": machine()}
+    result = {"machine": describe_machine()}
     result["build"], world = full_build(args.world)  # first, so peak_rss_gib is the build's own
     print(json.dumps(result["build"], indent=1), flush=True)
     if args.save is not None:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.machine import write_result
+from abf_ros.benchmarking import write_result
 
 
 def loop_rate(executor: str, record: bool, episodes: int, tmp: str) -> dict:

@@ -15,28 +15,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
 import warp as wp
 
+from abf_ros.benchmarking import describe_machine
 from abf_ros.geometry.toy import bifurcation
 from sim_node.worlds.sde import SDEParams, SDEWorld
 
 RESULTS = Path(__file__).resolve().parent / "results" / "sde_throughput.json"
-
-
-def machine(device: str) -> dict:
-    dev = wp.get_device(device)
-    info = {"platform": platform.platform(), "python": platform.python_version(), "cpu": platform.processor(),
-            "cpu_count": os.cpu_count(), "usable_cpus": len(os.sched_getaffinity(0)), "warp": wp.__version__,
-            "device": str(dev), "device_name": dev.name, "load_average": os.getloadavg()}
-    if dev.is_cuda:
-        info["gpu"] = dev.name
-    return info
 
 
 def time_steps(step, seconds: float, synchronize) -> tuple[int, float, float]:
@@ -103,7 +92,7 @@ def main(argv: list[str] | None = None) -> dict:
 
         flow = get_world(args.world)
     result = {"benchmark": "sde_throughput", "world": flow.name, "substeps": SDEParams().substeps,
-              "machine": machine(args.device), "runs": []}
+              "machine": describe_machine(args.device), "runs": []}
     if dev.is_cpu:
         single = measure(flow, args.device, 1, args.seconds, 1, host_path=True)
         result["ros_node_n1_us_per_step"] = single["host_path_us_per_step"]

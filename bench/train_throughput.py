@@ -21,7 +21,7 @@ import time
 
 import torch
 
-from bench.machine import write_result
+from abf_ros.benchmarking import write_result
 from policy_node.rl.config import VRacerConfig
 from policy_node.rl.train import Trainer
 
