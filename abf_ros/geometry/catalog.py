@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from abf_ros.errors import ConfigError, FlowError, GeometryError
-from abf_ros.geometry.retina import RetinaSpec, retina_geometry
+from abf_ros.geometry.retina import RetinaSpec, place_target, retina_geometry
 from abf_ros.geometry.world import FORMAT_VERSION, CapillaryFlow
 
 #: The names get_world understands (besides a path to a saved .npz world).
@@ -47,14 +47,14 @@ def retina_spec(name: str) -> RetinaSpec:
 
 
 def build_retina(spec: RetinaSpec, config=None, progress: bool = False) -> CapillaryFlow:
-    """Generate the network of ``spec`` and solve its Stokes flow (no cache)."""
+    """Generate the network of ``spec``, solve its Stokes flow and place its target from that flow (no cache)."""
     from abf_ros.flow import StokesConfig, solve_world
 
     cfg = StokesConfig() if config is None else config
     t0 = time.perf_counter()
     world = retina_geometry(spec, progress=progress)
     t_geometry = time.perf_counter() - t0
-    world = solve_world(world, cfg, progress=progress)
+    world = place_target(solve_world(world, cfg, progress=progress), spec)
     world.meta["provenance"]["content_hash"] = content_hash(_retina_inputs(spec, cfg))
     world.meta["provenance"]["seconds"] = {"geometry": t_geometry, "total": time.perf_counter() - t0}
     return world
@@ -87,7 +87,8 @@ def get_world(spec: str = "retina", *, progress: bool = True) -> CapillaryFlow:
 
     "retina" is the default procedural network at the paper's size (576 x 528 x 24) with its Stokes flow,
     "retina-small" a 192 x 176 x 24 one for quick runs, "toy-bifurcation" the analytic Y of
-    ``abf_ros.geometry.toy``. Networks are built on first use (about a minute for "retina") and cached.
+    ``abf_ros.geometry.toy``. Networks are built on first use (about a minute for "retina") and cached; their
+    default target sits in the cross-link of least net flow (``abf_ros.geometry.retina.place_target``).
     """
     if spec == "toy-bifurcation":
         from abf_ros.geometry.toy import bifurcation

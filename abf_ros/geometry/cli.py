@@ -116,13 +116,18 @@ def load_any(name: str, progress: bool = True) -> CapillaryFlow:
     return CapillaryFlow.load(name)
 
 
-def finish(world: CapillaryFlow, args: argparse.Namespace) -> int:
-    """Solve (unless --no-flow) and save; print where."""
+def finish(world: CapillaryFlow, args: argparse.Namespace, spec=None) -> int:
+    """Solve (unless --no-flow) and save; print where. A generated network (``spec``) then gets its target
+    placed from the solved flow, as the catalogue does."""
     if not args.no_flow:
         from abf_ros.flow import StokesConfig, solve_world
 
         cfg = StokesConfig(inlet_profile="max" if args.unit_max else "mean", rtol=args.rtol)
         world = solve_world(world, cfg, progress=not args.quiet)
+        if spec is not None:
+            from abf_ros.geometry.retina import place_target
+
+            world = place_target(world, spec)
     out = args.out if args.out is not None else Path(f"{world.name}.npz")
     world.save(out)
     print(f"wrote {out}")
@@ -174,7 +179,7 @@ def _run(args: argparse.Namespace) -> int:
             "target_generation": args.target_generation,
             "domain": None if args.domain is None else tuple(args.domain)}.items() if v is not None}
         spec = RetinaSpec.small(**overrides) if args.preset == "retina-small" else RetinaSpec(**overrides)
-        return finish(retina_geometry(spec, progress=not args.quiet), args)
+        return finish(retina_geometry(spec, progress=not args.quiet), args, spec)
     if args.command == "import":
         suffix = args.path.suffix.lower()
         ports = dict(inlet=args.inlet, outlet=args.outlet, target=args.target, port_radius=args.port_radius)

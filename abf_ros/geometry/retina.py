@@ -8,23 +8,38 @@ capillary radius. Everything lies in a thin slab around z = domain_z / 2; capill
 network is three-dimensional. Inlet and outlet sit on one straight line along x and are joined by a cylinder
 through the periodic boundary (supplementary, "Generation of the geometry"), so the domain is fully periodic.
 
+The default target is chosen from the solved flow (``place_target``, called by ``catalog.build_retina`` after the
+Stokes solve): the middle of the vessel with the least net flux |Q| / Q_inlet, among the vessels at or beyond
+``target_generation`` whose middle keeps ``target_clearance`` (the SDE's target radius) from the wall of every
+vessel carrying more than ``target_max_flux`` of the inlet flux. In practice that is a cross-link (anastomosis)
+joining two neighbouring capillaries near their middles, where the two sit at nearly the same pressure: almost no
+net flow enters it (about 0.1% of the inlet flux in the default network, speeds ~0.02 U_in), so a passive tracer,
+carried by the flow, practically never gets in (only diffusion could take it there, and the clearance keeps the
+target sphere out of the perfused capillaries), while a swimmer at U = 0.2 swims in against next to no flow. The
+paper's premise (tracers never reach the target, a steered swimmer nearly always does) then holds for physical
+reasons instead of by the luck of a rarely chosen branch. ``meta["target_path"]`` is the centreline route from
+the inlet, down the arterial tree and the capillary upstream of the cross-link, to the target; ``meta
+["target_rule"]`` records the rule and every candidate's flux and clearance. ``retina_geometry`` alone (no flow)
+places a provisional target in the first cross-link.
+
 The same seed gives the same network on every machine: all randomness comes from one numpy Generator, drawn in
 a fixed order.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from abf_ros.errors import ConfigError, check_range
+from abf_ros.errors import ConfigError, GeometryError, check_range
 from abf_ros.geometry.ports import join_ports
 from abf_ros.geometry.tubes import Tubes, periodic_grid, sdf_on_grid
 from abf_ros.geometry.world import CapillaryFlow
 
 #: Bumped whenever the generator's output for a given spec changes (it is part of the cache key).
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -48,7 +63,13 @@ class RetinaSpec:
     anastomosis_fraction: float = 0.3
     """Probability that two neighbouring capillaries are cross-linked."""
     target_generation: int = 4
-    """The default target lies in a vessel of this generation: the least-perfused one (rarest for a tracer)."""
+    """The default target lies no shallower than this generation (capillaries and cross-links lie beyond the
+    tree): among those vessels, in the one of least solved flux."""
+    target_clearance: float = 5.0
+    """Least distance from the target to the wall of any vessel above ``target_max_flux``: the SDE's
+    target_radius (paper: 5), so the target sphere never reaches into a vessel tracers fill."""
+    target_max_flux: float = 0.01
+    """Vessels carrying more than this fraction of the inlet flux count as perfused for the clearance."""
     seed: int = 0
     """Seed of the one random generator that places everything."""
 
@@ -64,6 +85,8 @@ class RetinaSpec:
         if not isinstance(self.target_generation, (int, np.integer)) or \
                 not 1 <= self.target_generation <= self.generations:
             raise ConfigError("target_generation", self.target_generation, f"an integer in [1, {self.generations}]")
+        check_range("target_clearance", self.target_clearance, 0.0, None)
+        check_range("target_max_flux", self.target_max_flux, 0.0, 1.0, lo_open=True)
         check_range("split_asymmetry", self.split_asymmetry, 0.0, 0.45)
         check_range("anastomosis_fraction", self.anastomosis_fraction, 0.0, 1.0)
         if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
@@ -104,9 +127,42 @@ class Network:
     outlet: np.ndarray
     """On the outlet axis, mirror image of the inlet."""
     target: np.ndarray
-    """Inside the least-perfused vessel of ``target_generation``, 40% along it."""
+    """Provisional (geometry only): the middle of the first cross-link, else of the last capillary.
+    ``place_target`` moves it to the vessel of least solved flux."""
     target_path: np.ndarray
     """Centreline points from the inlet to the target, shape (K, 3): a route a steered swimmer can follow."""
+    vessels: tuple[Vessel, ...]
+    """The arterioles, capillaries and cross-links a target may lie in (not the venous tree, which a swimmer
+    reaches only through the capillaries it drains, nor the ports)."""
+
+
+@dataclass(frozen=True)
+class Vessel:
+    """One vessel of the network with its route from the inlet: where a target may be placed."""
+
+    name: str
+    """"arteriole g<generation>.<k>", "capillary <k>" or "anastomosis <k>-<k+1>" (k counts along +y)."""
+    points: np.ndarray
+    """Centreline, shape (K, 3), in the direction the route enters it."""
+    radius: float
+    """Tube radius, simulation length units."""
+    route: np.ndarray
+    """Centreline points from the inlet to points[0], shape (M, 3)."""
+
+    def middle(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """The centreline point half-way along (by arc length), the unit tangent there, and the index of the last
+        centreline point before it."""
+        seg = np.diff(self.points, axis=0)
+        length = np.linalg.norm(seg, axis=1)
+        s = np.concatenate([[0.0], np.cumsum(length)])
+        k = int(np.clip(np.searchsorted(s, 0.5 * s[-1]) - 1, 0, len(seg) - 1))
+        f = (0.5 * s[-1] - s[k]) / length[k]
+        return self.points[k] + f * seg[k], seg[k] / length[k], k
+
+    def path_to_middle(self) -> np.ndarray:
+        """Centreline route from the inlet to the middle of this vessel, shape (M, 3)."""
+        mid, _, k = self.middle()
+        return np.concatenate([self.route, self.points[: k + 1], mid[None]])
 
 
 def _bezier(p0: np.ndarray, p3: np.ndarray, bulge: float, step: float) -> np.ndarray:
@@ -187,35 +243,128 @@ def generate(spec: RetinaSpec) -> Network:
         pts[:, 2] += z_amp * envelope * np.sin(2 * np.pi * periods * s + phase + np.pi / 2)
         capillaries.append(pts)
         tubes.append(Tubes.polyline(pts, r))
+    links = []
     for k in range(len(capillaries) - 1):
         if rng.uniform() < spec.anastomosis_fraction:
             i = rng.integers(len(capillaries[k]) // 3, 2 * len(capillaries[k]) // 3)
             j = min(len(capillaries[k + 1]) - 1, i + rng.integers(-3, 4))
+            links.append((k, i, j))
             tubes.append(Tubes.polyline(np.stack([capillaries[k][i], capillaries[k + 1][j]]),
                                         spec.capillary_radius))
     # The join: one cylinder from the outlet's tree root to the inlet's root, through the periodic seam in x.
     all_tubes = Tubes.concatenate([join_ports(np.array([x_root, y0, z0]), np.array([Lx - x_root, y0, z0]),
                                               spec.port_radius, Lx), *tubes])
 
-    # The default target: in the least-perfused vessel of the chosen generation (ties: the first drawn).
-    candidates = [e for e in art_edges if e[0] == spec.target_generation]
-    _, parent, _, _, _, pts = min(candidates, key=lambda e: e[4])
-    target = pts[int(0.4 * (len(pts) - 1))]
-    route = [pts[: int(0.4 * (len(pts) - 1)) + 1]]
-    node = parent
-    while node != 0:
-        _, up, _, _, _, up_pts = next(e for e in art_edges if e[2] == node)
-        route.append(up_pts)
-        node = up
+    # Every vessel a target may lie in, with its centreline route from the inlet.
     inlet = np.array([0.5 * x_root, y0, z0])
-    target_path = np.concatenate([np.stack([inlet, art_nodes[0]])] + route[::-1])
-    return Network(all_tubes, inlet, np.array([Lx - 0.5 * x_root, y0, z0]), target, target_path)
+    edge_into = {c: (g, p, r, pts) for g, p, c, r, _, pts in art_edges}
+
+    def route_to(node: int) -> np.ndarray:
+        chain = []
+        while node != 0:
+            _, node, _, pts = edge_into[node]
+            chain.append(pts)
+        return np.concatenate([np.stack([inlet, art_nodes[0]]), *chain[::-1]])
+
+    vessels = []
+    count = {}
+    for g, parent, _, r, _, pts in art_edges:
+        count[g] = count.get(g, 0) + 1
+        vessels.append(Vessel(f"arteriole g{g}.{count[g] - 1}", pts, float(r), route_to(parent)))
+    cap_r = [float(max(spec.capillary_radius, min(art_r[a], ven_r[v]))) for a, v in zip(art_leaves, ven_leaves,
+                                                                                        strict=True)]
+    for k, (leaf, pts) in enumerate(zip(art_leaves, capillaries, strict=True)):
+        vessels.append(Vessel(f"capillary {k}", pts, cap_r[k], route_to(leaf)))
+    for k, i, j in links:
+        start = np.concatenate([route_to(art_leaves[k]), capillaries[k][: i + 1]])
+        vessels.append(Vessel(f"anastomosis {k}-{k + 1}", np.stack([capillaries[k][i], capillaries[k + 1][j]]),
+                              float(spec.capillary_radius), start))
+    # Provisional target, from geometry alone (place_target chooses from the solved flow): a cross-link if any.
+    provisional = next((v for v in vessels if v.name.startswith("anastomosis")), vessels[-1])
+    return Network(all_tubes, inlet, np.array([Lx - 0.5 * x_root, y0, z0]), provisional.middle()[0],
+                   provisional.path_to_middle(), tuple(vessels))
+
+
+def _generation(vessel: Vessel, spec: RetinaSpec) -> int:
+    """Bifurcations between the inlet and the vessel: g for an arteriole, generations + 1 beyond the tree."""
+    if vessel.name.startswith("arteriole g"):
+        return int(vessel.name[len("arteriole g"):].split(".")[0])
+    return spec.generations + 1
+
+
+def vessel_flux(flow: CapillaryFlow, vessel: Vessel, samples: int = 12) -> float:
+    """Volume flux through the cross-section at the vessel's middle, along its route direction (U_in x length^2).
+
+    The disk normal to the centreline is sampled on a polar grid of ``samples`` rings. It is 25% wider than the
+    vessel so that the grid's rounding of the wall loses no fluid; the velocity is zero outside the fluid, so
+    the margin adds nothing else.
+    """
+    mid, t, _ = vessel.middle()
+    return _disk_flux(flow, mid, t, 1.25 * vessel.radius, samples)
+
+
+def _disk_flux(flow: CapillaryFlow, centre: np.ndarray, normal: np.ndarray, radius: float, samples: int) -> float:
+    """Midpoint rule for the integral of u . normal over the fluid part of a disk (``samples`` rings x 4 samples
+    sectors)."""
+    e1 = np.cross(normal, [0.0, 0.0, 1.0] if abs(normal[2]) < 0.9 else [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    rho = (np.arange(samples) + 0.5) / samples * radius
+    phi = np.arange(4 * samples) * (2 * np.pi / (4 * samples))
+    R, P = np.meshgrid(rho, phi, indexing="ij")
+    x = centre + (R * np.cos(P))[..., None] * e1 + (R * np.sin(P))[..., None] * e2
+    u = flow.velocity_at(x) @ normal
+    u = np.where(flow.sdf_at(x) < 0, u, 0.0)
+    return float(np.sum(u * R) * (radius / samples) * (2 * np.pi / (4 * samples)))
+
+
+def place_target(flow: CapillaryFlow, spec: RetinaSpec) -> CapillaryFlow:
+    """``flow`` (solved) with its default target at the middle of the vessel of least |flux| / inlet flux.
+
+    A candidate must keep ``spec.target_clearance`` between the target and the wall of every other vessel that
+    carries more than ``spec.target_max_flux`` of the inlet flux, so the target sphere never reaches into a
+    vessel that tracers fill. ``meta["target_path"]`` becomes the centreline route from the inlet to it and
+    ``meta["target_rule"]`` records the rule and the candidates' fluxes.
+    """
+    net = generate(spec)
+    q_in = abs(_disk_flux(flow, flow.inlet, np.array([1.0, 0.0, 0.0]), 1.25 * spec.port_radius, 16))
+    q = np.array([vessel_flux(flow, v) / q_in for v in net.vessels])
+
+    def clearance(v: Vessel) -> float:
+        """Distance from v's middle to the wall of the nearest vessel (not v) carrying more flux than allowed."""
+        mid = v.middle()[0]
+        d = np.inf
+        for w, q_w in zip(net.vessels, q, strict=True):
+            if w is not v and abs(q_w) > spec.target_max_flux:
+                d = min(d, float(Tubes.polyline(w.points, w.radius).signed_distance(mid)))
+        return d
+
+    eligible = [k for k, v in enumerate(net.vessels) if _generation(v, spec) >= spec.target_generation]
+    ranked = sorted(eligible, key=lambda k: abs(q[k]))
+    table = []
+    chosen = None
+    for k in ranked:
+        v = net.vessels[k]
+        c = clearance(v)
+        table.append({"vessel": v.name, "flux_over_inlet": float(q[k]), "clearance": c if np.isfinite(c) else None})
+        if chosen is None and c >= spec.target_clearance and flow.sdf_at(v.middle()[0]) < 0:
+            chosen = v
+    if chosen is None:
+        raise GeometryError(f"no vessel of {spec.name!r} keeps the target clearance {spec.target_clearance:g} from "
+                            f"the vessels carrying more than {spec.target_max_flux:g} of the inlet flux")
+    meta = dict(flow.meta)
+    meta["target_path"] = chosen.path_to_middle().tolist()
+    meta["target_rule"] = {"rule": "middle of the vessel of least |flux| / inlet flux whose middle keeps "
+                                   "target_clearance from every vessel above target_max_flux",
+                           "vessel": chosen.name, "inlet_flux": q_in, "candidates": table}
+    return dataclasses.replace(flow, target=chosen.middle()[0], meta=meta)
 
 
 def retina_geometry(spec: RetinaSpec | None = None, progress: bool = False) -> CapillaryFlow:
     """The network of ``spec`` sampled on its periodic grid, as a world without flow (velocity zero).
 
-    ``abf_ros.flow.solve_world`` adds the Stokes flow.
+    ``abf_ros.flow.solve_world`` adds the Stokes flow, ``place_target`` then the default target (the one here is
+    provisional: no flux is known yet).
     """
     spec = RetinaSpec() if spec is None else spec
     grid = periodic_grid(spec.domain, spec.spacing)

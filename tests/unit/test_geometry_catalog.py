@@ -80,18 +80,21 @@ def test_target_is_in_the_vessel_of_least_flux_that_keeps_clear_of_perfused_ones
     assert np.all(small_world.sdf_at(path) < 0)
 
 
-def test_passive_tracers_from_the_inlet_miss_the_target(small_world):
+def test_passive_tracers_from_the_inlet_flow_past_the_target_and_rarely_reach_it(small_world):
     from sim_node.worlds.sde import SDEParams, SDEWorld
 
-    n = 256
-    world = SDEWorld(small_world, SDEParams(swim_speed=0.0, noise_D=0.0123, t_max=150.0), n, seed=7)
+    n, params = 256, SDEParams(swim_speed=0.0, noise_D=0.0123, t_max=250.0)
+    world = SDEWorld(small_world, params, n, seed=7)
     world.reset(np.broadcast_to(small_world.inlet, (n, 3)))
-    reached = np.zeros(n, dtype=bool)
-    for _ in range(SDEParams(t_max=150.0).max_steps):
+    reached, passed = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    for _ in range(params.max_steps):
         step = world.step(np.zeros((n, 3), dtype=np.float32))
         reached |= step.reached
-    assert not reached.any()
-    assert np.median(step.position[:, 0]) > small_world.target[0]  # they did flow past it, downstream
+        passed |= step.position[:, 0] > small_world.target[0] + 10.0
+    # A tracer gets in about as often as the cross-link's share of the flux (0.3% here, 0.1% in "retina"); any
+    # perfused capillary would take 8-17% of them.
+    assert reached.mean() < 0.02
+    assert passed.mean() > 0.5  # they did flow on downstream, past the cross-link
 
 
 def test_cache_key_follows_every_input():
