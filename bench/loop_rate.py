@@ -87,10 +87,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=10, help="episodes per loop-rate run (about 600 steps each)")
     parser.add_argument("--round-trips", type=int, default=2000, help="poses sent for the latency measurement")
     parser.add_argument("--tmp", default="/tmp", help="where the benchmark's recordings go")
+    parser.add_argument("--only-latency", action="store_true", help="measure the cross-process round trip only")
     args = parser.parse_args(argv)
     from abf_ros.ros.network import configure_network
 
     configure_network(int(os.environ.get("ROS_DOMAIN_ID", "91")))
+    if args.only_latency:
+        print(round_trip(args.round_trips))
+        return 0
     runs = [loop_rate(ex, rec, args.episodes, args.tmp) for ex in ("events", "single") for rec in (False, True)]
     by = {(r["executor"], r["record"]): r for r in runs}
     overhead = {ex: by[(ex, False)]["steps_per_s"] / by[(ex, True)]["steps_per_s"] - 1.0 for ex in ("events", "single")}

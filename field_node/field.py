@@ -61,11 +61,13 @@ class RotatingField:
     """Rotation phase at t0, radians; lets a new axis continue the old phase."""
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "axis", tuple(unit_direction(self.axis, "axis").tolist()))
+        axis = unit_direction(self.axis, "axis")
+        object.__setattr__(self, "axis", tuple(axis.tolist()))
         check_range("frequency_hz", self.frequency_hz, 0.0, 1e6)
         check_range("magnitude_t", self.magnitude_t, 0.0, 1.0)
-        check_range("reference_time_s", self.reference_time_s, None, None)
-        check_range("phase_rad", self.phase_rad, None, None)
+        check_range("reference_time_s", self.reference_time_s, -1e9, 1e9)
+        check_range("phase_rad", self.phase_rad, -1e9, 1e9)
+        object.__setattr__(self, "_rotation", rotation_from_x(axis))  # sampled at kHz: rotate once, not per sample
 
     @property
     def omega(self) -> float:
@@ -78,4 +80,4 @@ class RotatingField:
         """B(t) in tesla, shape (3,) for a scalar time or (n, 3) for n times."""
         ph = np.asarray(self.phase_at(t_s), dtype=float)
         local = np.stack([np.zeros_like(ph), np.cos(ph), np.sin(ph)], axis=-1)
-        return self.magnitude_t * local @ rotation_from_x(np.asarray(self.axis)).T
+        return self.magnitude_t * local @ self._rotation.T

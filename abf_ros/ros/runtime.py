@@ -51,7 +51,8 @@ def run_node(prog: str, description: str, params: Sequence[Param], make_node: Ca
         parser.error(str(e))
     configure_network(args.domain_id)
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
 
     rclpy.init(args=["prog", *ros_args])
     signal.signal(signal.SIGTERM, _terminate)
@@ -59,7 +60,7 @@ def run_node(prog: str, description: str, params: Sequence[Param], make_node: Ca
     code = 0
     try:
         node = make_node(parameter_overrides(overrides))
-        executor = SingleThreadedExecutor()
+        executor = EventsExecutor()  # single-threaded use only, which this loop is; ~2x lower latency
         executor.add_node(node)
         while rclpy.ok() and not (until is not None and until(node)):
             executor.spin_once(timeout_sec=0.1)
