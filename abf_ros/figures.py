@@ -89,7 +89,7 @@ def _world_slices(ctx: Context) -> list[FigureResult]:
     x, y, sdf, vel = slice_z(world, z)
     inside = sdf < 0
     data = ctx.out / f"world_slice_z{z:g}.npz"
-    np.savez_compressed(data, x=x, y=y, sdf=sdf, velocity=vel)
+    np.savez_compressed(data, x=x, y=y, sdf=sdf.astype(np.float32), velocity=vel.astype(np.float32))
     speed = np.linalg.norm(vel, axis=-1)[inside]
     numbers = {"world": world.name, "z": z, "grid_shape": list(world.grid.shape), "spacing": world.grid.spacing,
                "fraction_inside": float(inside.mean()), "sdf_min": float(sdf.min()), "sdf_max": float(sdf.max()),
@@ -152,7 +152,8 @@ def _dpd_fig2(ctx: Context) -> list[FigureResult]:
                       f"--part figure (GPU, sim_node/worlds/dpd)")
     d = json.loads(numbers.read_text())
     err = d.get("max_relative_error_below_step_out")
-    dpd_hz, exp_hz = d["fit_dpd"]["step_out_hz"], d["fit_experiment"]["step_out_hz"]
+    dpd_hz = (d.get("fit_dpd") or d.get("dpd") or {}).get("step_out_hz", float("nan"))
+    exp_hz = (d.get("fit_experiment") or {}).get("step_out_hz", float("nan"))
     cmp = (f"ABF speed vs frequency (DPD): step-out {dpd_hz:.1f} Hz, max error below step-out "
            f"{'n/a' if err is None else f'{100 * err:.0f}%'}; paper: DPD matches Mhanna et al. 2014, step-out "
            f"{exp_hz:.1f} Hz (fit to the experiments)")
@@ -219,6 +220,24 @@ def _find(d: object, key: str) -> float | None:
     return None
 
 
+def _from_eval_benchmark(bench: dict) -> list[dict]:
+    """bench/eval_full.py's summary (success rates of 1000 trials per level) in abf-eval's results layout, with
+    Wilson intervals from policy_node.evaluation, so plot_success draws it."""
+    from policy_node.evaluation import EvalConfig, wilson_interval
+
+    n = int(bench["trials_per_level"])
+    out = []
+    for name, p in bench.get("policies", {}).items():
+        levels = []
+        for level, rate in sorted(p.get("success_rate", {}).items(), key=lambda kv: float(kv[0])):
+            k = round(float(rate) * n)
+            levels.append({"noise_level": float(level), "trials": n, "successes": k, "success_rate": k / n,
+                           "success_rate_ci95": list(wilson_interval(k, n))})
+        out.append({"policy": name, "policy_name": name, "world": bench.get("world", "?"), "levels": levels,
+                    "config": {"trials": n, "swim_speed": EvalConfig().swim_speed}})
+    return out
+
+
 def _evaluation(ctx: Context) -> list[FigureResult]:
     """Success rate vs noise (Fig. 8) and 100 trajectories (Fig. 7): from abf-eval's results, or run here."""
     try:
@@ -240,18 +259,23 @@ def _evaluation(ctx: Context) -> list[FigureResult]:
         source = f"evaluated here, {ctx.eval_trials} trials per level"
     else:
         path = ctx.eval_results or ctx.root / EVAL_RESULTS
-        if not path.is_file():
-            raise Missing(f"no evaluation results at {path}: run `abf-eval POLICY --out {path.parent}` (the paper: "
-                          f"1000 trials per level), or pass --evaluate POLICY here")
-        results = json.loads(path.read_text()).get("results", [])
+        bench = ctx.root / BENCH_RESULTS / "sde_eval_full.json"
+        if path.is_file():
+            results = json.loads(path.read_text()).get("results", [])
+            source = f"from {path}"
+        elif ctx.eval_results is None and bench.is_file():
+            results = _from_eval_benchmark(json.loads(bench.read_text()))
+            source = f"from {bench}"
+        else:
+            raise Missing(f"no evaluation results at {path} (nor {bench}): run `abf-eval POLICY --out {path.parent}` "
+                          f"(the paper: 1000 trials per level), or pass --evaluate POLICY here")
         if not results:
             raise Missing(f"{path} holds no evaluation results")
         for r in results:
             png = Path(r.get("figures", {}).get("trajectories", ""))
             png = png if png.is_absolute() else path.parent / png.name
-            if png.is_file():
+            if png.name and png.is_file():
                 trajectory_pngs.append(Path(_copy(png, ctx.out)))  # titled below, with the rates
-        source = f"from {path}"
     success_png = plot_success(results, ctx.out / "success_vs_noise.png")  # titled below
     rows, parts = [], []
     for r in results:

@@ -174,27 +174,47 @@ def recording_path(directory: str | Path, world: str, policy: str, when: float |
     return path
 
 
-def iter_recovered(path: str | Path):
-    """(schema, channel, message) records of a possibly cut file, up to its last complete chunk.
+class RecordStream:
+    """The records of a possibly cut file, front to back; after iterating, ``complete`` and ``cut_reason`` tell
+    whether the file was closed properly or where it was cut.
 
     A run killed with SIGKILL has no summary section and may end inside a chunk; mcap's indexed reader refuses
-    such files, so this streams through the records and stops quietly at the cut.
+    such files, so this streams through the records and stops quietly at the cut, having yielded all before it.
     """
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
 
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    with open(path, "rb") as f:
-        records = StreamReader(f, skip_magic=False, emit_chunks=False).records
+    def __init__(self, file) -> None:
+        self._file = file
+        self.complete = False
+        self.cut_reason = ""
+
+    def __iter__(self):
+        from mcap.exceptions import McapError
+        from mcap.records import Footer
+        from mcap.stream_reader import StreamReader
+        from zstandard import ZstdError
+
+        records = StreamReader(self._file, skip_magic=False, emit_chunks=False).records
         while True:
             try:
                 record = next(records)
             except StopIteration:
                 return
-            except (McapError, EOFError, ValueError, struct.error):
-                return  # the cut: everything before it has been yielded
+            except (McapError, EOFError, ValueError, struct.error, ZstdError) as e:
+                self.cut_reason = f"the file ends inside a record ({type(e).__name__})"
+                return
+            if isinstance(record, Footer):
+                self.complete = True
+            yield record
+
+
+def iter_recovered(path: str | Path):
+    """(schema, channel, message) of every message of a possibly cut file, up to its last complete chunk."""
+    from mcap.records import Channel, Message, Schema
+
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    with open(path, "rb") as f:
+        for record in RecordStream(f):
             if isinstance(record, Schema):
                 schemas[record.id] = record
             elif isinstance(record, Channel):

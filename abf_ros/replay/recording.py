@@ -10,20 +10,18 @@ order; ``episode`` indexes which episode each control step belongs to (by the or
 from __future__ import annotations
 
 import json
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from mcap.exceptions import McapError
-from mcap.records import Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Message, Metadata, Schema
 from mcap_ros2.decoder import DecoderFactory
 from tqdm import tqdm
-from zstandard import ZstdError
 
 from abf_ros.errors import RecordingError
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.recording.mcap_ros2 import RecordStream
 from msgs_schema import contract
 
 #: The window of the smoothed speed (plots and figures), in control steps; see Recording.speed.
@@ -164,26 +162,15 @@ def read_recording(path: str | Path, progress: bool | None = None) -> Recording:
     coils: dict[str, list] = {"t": [], "currents": [], "scale": [], "names": [], "limits": [], "states": []}
     events: list[dict] = []
     current_episode = -1
-    complete, cut_reason = False, ""
     size = path.stat().st_size
     show = size > PROGRESS_ABOVE_BYTES if progress is None else progress
     with open(path, "rb") as f, tqdm(total=size, unit="B", unit_scale=True, desc=f"reading {path.name}",
                                      disable=not show) as bar:
-        records = StreamReader(f, skip_magic=False, emit_chunks=False).records
-        while True:
+        stream = RecordStream(f)
+        for record in stream:
             if show and bar.n != f.tell():
                 bar.update(f.tell() - bar.n)
-            try:
-                record = next(records)
-            except StopIteration:
-                break
-            except (McapError, EOFError, ValueError, struct.error, ZstdError) as e:
-                # The cut: a partial record, or a chunk whose compressed body ends early; all before it is read.
-                cut_reason = f"the file ({size} bytes) ends inside a record: {type(e).__name__}"
-                break
-            if isinstance(record, Footer):
-                complete = True
-            elif isinstance(record, Schema):
+            if isinstance(record, Schema):
                 schemas[record.id] = record
             elif isinstance(record, Channel):
                 channels[record.id] = record
@@ -243,6 +230,8 @@ def read_recording(path: str | Path, progress: bool | None = None) -> Recording:
                         coils["scale"].append(msg.scale)
                     if not coils["states"] or coils["states"][-1][1] != msg.state:
                         coils["states"].append((t, str(msg.state)))
+    complete = stream.complete
+    cut_reason = stream.cut_reason and f"{stream.cut_reason}, {size} bytes"
     if not channels and not metadata:
         raise RecordingError(f"{path} holds no MCAP channels or metadata: not an abf-ros recording "
                              f"({cut_reason or 'empty'})")

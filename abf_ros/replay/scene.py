@@ -36,8 +36,12 @@ VIEW_SCALE = 1e6
 #: Trajectory colour of episode k: EPISODE_COLORS[k % 6] (red first, then colours distinct from the vessels).
 EPISODE_COLORS = np.array([[230, 60, 40], [40, 140, 250], [250, 200, 40], [60, 200, 120], [200, 90, 230],
                            [240, 240, 240]], dtype=np.uint8)
-#: Drawn half-sizes of the ABF body (helix axis = body x), metres: a marker, not the paper's 15.75 um helix.
-ABF_HALF_SIZES = (3e-6, 1.2e-6, 1.2e-6)
+#: Drawn half-sizes of the ABF body (helix axis = body x) as fractions of its half-length, and that half-length:
+#: at least 3 um, else 1% of the network's extent so it stays visible in a large network. A marker, not the
+#: paper's 15.75 um helix.
+ABF_SHAPE = (1.0, 0.4, 0.4)
+ABF_MIN_HALF_LENGTH_M = 3e-6
+ABF_EXTENT_FRACTION = 0.01
 
 #: Entities this module writes (besides Rerun's import under the topic names).
 ENTITIES = {
@@ -71,6 +75,8 @@ class SceneScales:
     """Drawn length of a unit direction, metres."""
     field_m_per_t: float
     """Drawn length per tesla of B, metres."""
+    abf_half_length_m: float
+    """Drawn half-length of the ABF marker, metres."""
 
 
 def recording_id(path: Path) -> str:
@@ -97,7 +103,8 @@ def scales_for(rec: Recording, world: CapillaryFlow | None, units: UnitSystem = 
         b_max = float(np.max(np.linalg.norm(rec.field_b, axis=1)))
     b_max = b_max if b_max > 0 else 1e-3
     return SceneScales(lower_m=lower, upper_m=upper, extent_m=extent, direction_m=ARROW_FRACTION * extent,
-                       field_m_per_t=ARROW_FRACTION * extent / b_max)
+                       field_m_per_t=ARROW_FRACTION * extent / b_max,
+                       abf_half_length_m=max(ABF_MIN_HALF_LENGTH_M, ABF_EXTENT_FRACTION * extent))
 
 
 def blueprint(rec: Recording, scales: SceneScales) -> rrb.Blueprint:
@@ -167,6 +174,7 @@ def _info_markdown(rec: Recording, world_note: str, scales: SceneScales) -> str:
     lines += ["## Drawing scales",
               f"- direction p: unit vector drawn {scales.direction_m * 1e6:.2f} um long",
               f"- B(t): {scales.field_m_per_t * 1e-3 * 1e6:.2f} um per mT",
+              f"- ABF marker: {2 * scales.abf_half_length_m * 1e6:.1f} um long (a marker, not to scale)",
               "- positions in metres in the `capillary` frame; plots in um, mm/s and mT", "",
               "## Messages", "| topic | messages |", "|---|---|",
               *[f"| `{k}` | {v} |" for k, v in sorted(rec.counts.items())], "",
@@ -211,8 +219,9 @@ def _log_scene(rec: Recording, stream: rr.RecordingStream, world: CapillaryFlow 
     if not n:
         return
     t = rec.pose_t
+    half_sizes = np.tile(np.multiply(ABF_SHAPE, scales.abf_half_length_m), (n, 1))
     rr.send_columns(ENTITIES["abf"], indexes=_times(t), columns=rr.Ellipsoids3D.columns(
-        centers=rec.position, quaternions=rec.orientation, half_sizes=np.tile(ABF_HALF_SIZES, (n, 1)),
+        centers=rec.position, quaternions=rec.orientation, half_sizes=half_sizes,
         colors=np.tile([250, 200, 40], (n, 1)), fill_mode=[rr.components.FillMode.Solid] * n), recording=stream)
     # One segment per step (from the previous pose), shown from the start to the cursor by the blueprint.
     same = np.concatenate([[False], rec.episode[1:] == rec.episode[:-1]])

@@ -27,13 +27,16 @@ def _env() -> dict:
     return env
 
 
-def _topic_counts(path: Path) -> dict[str, int]:
+def _distinct_stamps(path: Path) -> dict[str, int]:
+    """Messages per topic, counting a re-sent pose (and its repeated answer) once."""
     from mcap_ros2.reader import read_ros2_messages
 
-    counts: dict[str, int] = {}
+    stamps: dict[str, set] = {}
     for m in read_ros2_messages(str(path)):
-        counts[m.channel.topic] = counts.get(m.channel.topic, 0) + 1
-    return counts
+        h = getattr(m.ros_msg, "header", None)
+        key = (h.stamp.sec, h.stamp.nanosec, getattr(m.ros_msg, "outcome", "")) if h is not None else m.log_time_ns
+        stamps.setdefault(m.channel.topic, set()).add(key)
+    return {k: len(v) for k, v in stamps.items()}
 
 
 @pytest.mark.parametrize("name", ["abf-run", "abf-sim", "abf-policy", "abf-field", "abf-record"])
@@ -56,7 +59,7 @@ def test_three_node_processes_reach_the_target(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     summary = json.loads(out.stdout.strip().splitlines()[-1])
     assert summary["reached"] == 1 and summary["error"] is None
-    counts = _topic_counts(path)
+    counts = _distinct_stamps(path)
     steps = summary["outcomes"][0]["steps"]
     assert counts["/abf/pose"] == counts["/field/command"] == steps
     assert counts["/abf/episode"] == 2
