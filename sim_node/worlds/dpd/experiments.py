@@ -33,6 +33,8 @@ from sim_node.worlds.dpd.simulation import (
     uniform_positions,
 )
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem
+from sim_node.worlds.stepout import fit_step_out as stepout_fit
+from sim_node.worlds.stepout import rotation_rate
 
 #: Magnetic moment and field of the paper's Fig. 2 validation.
 FIG2_MOMENT_N_M_PER_T = 1e-14
@@ -220,18 +222,11 @@ def abf_swimming(frequency_hz: float, params: DPDParams, units: DPDUnitSystem,
 
 
 def step_out_speed(omega: np.ndarray, a: float, omega_c: float) -> np.ndarray:
-    """V(w) = a w for w <= w_c, a (w - sqrt(w^2 - w_c^2)) above (the supplementary's corrected formula)."""
-    w = np.asarray(omega, dtype=float)
-    return np.where(w <= omega_c, a * w, a * (w - np.sqrt(np.maximum(w**2 - omega_c**2, 0.0))))
+    """V(w) = a w for w <= w_c, a (w - sqrt(w^2 - w_c^2)) above: ``sim_node.worlds.stepout``'s model in rad/s."""
+    return a * rotation_rate(omega, omega_c)
 
 
 def fit_step_out(frequency_hz: np.ndarray, speed: np.ndarray) -> tuple[float, float]:
     """Least-squares (a, w_c) of the step-out model to speeds at frequencies (Hz): a in speed units per rad/s."""
-    from scipy.optimize import least_squares
-
-    w = 2 * math.pi * np.asarray(frequency_hz, dtype=float)
-    v = np.asarray(speed, dtype=float)
-    i = int(np.argmax(v))
-    x0 = [v[i] / w[i], w[i]]
-    res = least_squares(lambda p: step_out_speed(w, p[0], p[1]) - v, x0, bounds=([0, 0], [np.inf, np.inf]))
-    return float(res.x[0]), float(res.x[1])
+    a_per_hz, f_c = stepout_fit(frequency_hz, speed)
+    return a_per_hz / (2 * math.pi), 2 * math.pi * f_c
