@@ -14,7 +14,6 @@ Acting is deterministic: the direction is the policy mean mu(s); the environment
 from __future__ import annotations
 
 import hashlib
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -105,8 +104,9 @@ def read_policy_file(path: str | Path) -> dict:
 
 def load_policy(path: str | Path, flow: CapillaryFlow | None = None, check_world: bool = True,
                 name: str | None = None) -> LearnedPolicy:
-    """Load a learned policy. With ``flow`` and check_world, refuse one trained on a differently named world
-    (a position-to-direction map means nothing elsewhere) and warn when only the content hash differs."""
+    """Load a learned policy. With ``flow`` and check_world, refuse one trained on another world: a different
+    name, or the same name with other content (a rebuilt network, a moved target). A position-to-direction map
+    means nothing elsewhere; check_world=False loads it anyway."""
     d = read_policy_file(path)
     config = VRacerConfig.from_dict(d["config"])
     obs = d["observation"]
@@ -119,6 +119,7 @@ def load_policy(path: str | Path, flow: CapillaryFlow | None = None, check_world
             raise ConfigError("policy", str(path), f"a policy trained on world {ident['name']!r}; this one was "
                               f"trained on {d['world']['name']!r} (pass check_world=False to use it anyway)")
         if ident["hash"] != d["world"]["hash"]:
-            warnings.warn(f"{path}: trained on {d['world']['name']!r} with content hash {d['world']['hash']}, "
-                          f"this world's is {ident['hash']}", stacklevel=2)
+            raise ConfigError("policy", str(path), f"a policy trained on this {ident['name']!r} (content hash "
+                              f"{ident['hash']}); this one was trained on a {d['world']['name']!r} with content hash "
+                              f"{d['world']['hash']}: retrain it with abf-train, or pass check_world=False")
     return LearnedPolicy(net, config, d["world"], d.get("metrics", {}), name=name or Path(path).stem)

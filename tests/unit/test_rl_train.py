@@ -94,6 +94,10 @@ def test_policy_file_is_small_and_loads_through_the_policy_registry(tmp_path):
     with pytest.raises(ValueError, match="another-network"):
         load_policy(path, other)
     assert load_policy(path, other, check_world=False)(x).shape == (2, 3)
+    moved = CapillaryFlow(grid=flow.grid, sdf=flow.sdf, velocity=flow.velocity, inlet=flow.inlet,
+                          target=flow.target + [2.0, 0.0, 0.0], meta=flow.meta)
+    with pytest.raises(ValueError, match="content hash"):
+        load_policy(path, moved)
 
 
 def test_every_hyper_parameter_has_a_command_line_flag_with_help():
