@@ -24,25 +24,33 @@ PAPER_FREQUENCY_HZ = 1e3
 def unit_direction(p: np.ndarray, field: str = "direction") -> np.ndarray:
     """p / |p|, or ConfigError naming ``field`` when p is not a finite, non-zero 3-vector."""
     p = np.asarray(p, dtype=float)
-    if p.shape != (3,) or not np.all(np.isfinite(p)):
+    if p.shape != (3,):
         raise ConfigError(field, p.tolist() if p.size < 10 else p.shape, "a finite 3-vector")
-    n = float(np.linalg.norm(p))
+    x, y, z = float(p[0]), float(p[1]), float(p[2])
+    n = math.sqrt(x * x + y * y + z * z)
+    if not math.isfinite(n):
+        raise ConfigError(field, p.tolist(), "a finite 3-vector")
     if n < 1e-12:
         raise ConfigError(field, p.tolist(), "a non-zero 3-vector")
-    return p / n
+    return np.array([x / n, y / n, z / n])
 
 
 def rotation_from_x(p: np.ndarray) -> np.ndarray:
-    """R_x(p): the 3x3 rotation taking e_x to unit p about e_x x p (about e_z by pi when p = -e_x)."""
-    p = unit_direction(p)
-    c = p[0]  # cos of the angle between e_x and p
-    axis = np.array([0.0, -p[2], p[1]])  # e_x x p
-    s = np.linalg.norm(axis)
-    if s < 1e-12:
-        return np.eye(3) if c > 0 else np.diag([-1.0, -1.0, 1.0])
-    k = axis / s
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + s * kx + (1.0 - c) * (kx @ kx)
+    """R_x(p): the 3x3 rotation taking e_x to unit p about e_x x p (about e_z by pi when p = -e_x).
+
+    Rodrigues' formula written out in scalars: it runs for every command of a kHz loop.
+    """
+    px, py, pz = unit_direction(p).tolist()
+    s2 = py * py + pz * pz  # |e_x x p|^2 = sin^2 of the angle
+    if s2 < 1e-24:
+        return np.eye(3) if px > 0 else np.diag([-1.0, -1.0, 1.0])
+    # axis k = (0, -pz, py) / s; R = I + sin K + (1 - cos) K^2 with sin = s, cos = px
+    f = (1.0 - px) / s2  # (1 - cos) / s^2, so K^2 terms use the unnormalised axis
+    return np.array([
+        [px, -py, -pz],
+        [py, 1.0 - f * py * py, -f * py * pz],
+        [pz, -f * py * pz, 1.0 - f * pz * pz],
+    ])
 
 
 @dataclass(frozen=True)
