@@ -10,25 +10,19 @@ import numpy as np
 import pytest
 
 from abf_ros.figures import main
-from abf_ros.geometry.toy import bifurcation
-from abf_ros.launch import ALL_PARAMS, run_in_process
-from abf_ros.params import resolve
 from abf_ros.replay.figures import recording_figures
 from abf_ros.replay.recording import read_recording
 from msgs_schema import contract
 
 
 @pytest.fixture(scope="module")
-def world():
-    return bifurcation()
+def world(toy_world):
+    return toy_world
 
 
 @pytest.fixture(scope="module")
-def recording(world, tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("figures") / "run.mcap"
-    values = resolve(ALL_PARAMS, {"geometry": "toy-bifurcation", "policy": "greedy"})
-    assert run_in_process(values, path, flow=world)["error"] is None
-    return path
+def recording(toy_recording) -> Path:
+    return toy_recording
 
 
 def rows(path: str) -> list[dict]:

@@ -17,9 +17,6 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from abf_ros.geometry.toy import bifurcation
-from abf_ros.launch import ALL_PARAMS, run_in_process
-from abf_ros.params import resolve
 from abf_ros.replay.cli import BIND, main, viewer_command
 from abf_ros.replay.mesh import vessel_mesh
 from abf_ros.replay.recording import SPEED_WINDOW_STEPS, read_recording
@@ -28,17 +25,13 @@ from msgs_schema import contract
 
 
 @pytest.fixture(scope="module")
-def world():
-    return bifurcation()
+def world(toy_world):
+    return toy_world
 
 
 @pytest.fixture(scope="module")
-def recording(world, tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("replay") / "run.mcap"
-    values = resolve(ALL_PARAMS, {"geometry": "toy-bifurcation", "policy": "greedy"})
-    summary = run_in_process(values, path, flow=world)
-    assert summary["error"] is None
-    return path
+def recording(toy_recording) -> Path:
+    return toy_recording
 
 
 def temporal_rows(rrd: Path) -> tuple[Counter, set[str], dict[str, set[str]]]:
