@@ -26,6 +26,7 @@ import os
 import weakref
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import warp as wp
@@ -95,8 +96,9 @@ def stencil_axis(x: float, lower: float, h: float, n: int, periodic: int):
 
 
 @wp.func
-def sample_scalar(field: wp.array3d(dtype=float), x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i,
-                  periodic: wp.vec3i) -> float:
+def sample_grid(field: wp.array3d(dtype=Any), x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i,
+                periodic: wp.vec3i):
+    """Trilinear value of a scalar or vector field at x (one generic body; Warp specialises it per dtype)."""
     x0, x1, fx = stencil_axis(x[0], lower[0], h, shape[0], periodic[0])
     y0, y1, fy = stencil_axis(x[1], lower[1], h, shape[1], periodic[1])
     z0, z1, fz = stencil_axis(x[2], lower[2], h, shape[2], periodic[2])
@@ -109,34 +111,8 @@ def sample_scalar(field: wp.array3d(dtype=float), x: wp.vec3, lower: wp.vec3, h:
                     + fy * (gz * field[x1, y1, z0] + fz * field[x1, y1, z1])))
 
 
-@wp.func
-def sample_vec3(field: wp.array3d(dtype=wp.vec3), x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i,
-                periodic: wp.vec3i) -> wp.vec3:
-    x0, x1, fx = stencil_axis(x[0], lower[0], h, shape[0], periodic[0])
-    y0, y1, fy = stencil_axis(x[1], lower[1], h, shape[1], periodic[1])
-    z0, z1, fz = stencil_axis(x[2], lower[2], h, shape[2], periodic[2])
-    gx = 1.0 - fx
-    gy = 1.0 - fy
-    gz = 1.0 - fz
-    return (gx * (gy * (gz * field[x0, y0, z0] + fz * field[x0, y0, z1])
-                  + fy * (gz * field[x0, y1, z0] + fz * field[x0, y1, z1]))
-            + fx * (gy * (gz * field[x1, y0, z0] + fz * field[x1, y0, z1])
-                    + fy * (gz * field[x1, y1, z0] + fz * field[x1, y1, z1])))
-
-
-@wp.func
-def sample_vec4(field: wp.array3d(dtype=wp.vec4), x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i,
-                periodic: wp.vec3i) -> wp.vec4:
-    x0, x1, fx = stencil_axis(x[0], lower[0], h, shape[0], periodic[0])
-    y0, y1, fy = stencil_axis(x[1], lower[1], h, shape[1], periodic[1])
-    z0, z1, fz = stencil_axis(x[2], lower[2], h, shape[2], periodic[2])
-    gx = 1.0 - fx
-    gy = 1.0 - fy
-    gz = 1.0 - fz
-    return (gx * (gy * (gz * field[x0, y0, z0] + fz * field[x0, y0, z1])
-                  + fy * (gz * field[x0, y1, z0] + fz * field[x0, y1, z1]))
-            + fx * (gy * (gz * field[x1, y0, z0] + fz * field[x1, y0, z1])
-                    + fy * (gz * field[x1, y1, z0] + fz * field[x1, y1, z1])))
+#: The names the kernels use, for the SDF (float), the velocity (vec3) and packed fields (vec4).
+sample_scalar = sample_vec3 = sample_vec4 = sample_grid
 
 
 @wp.func
