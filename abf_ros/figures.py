@@ -52,6 +52,8 @@ class Context:
     """Policies to evaluate here (empty: read abf-eval's results instead)."""
     eval_trials: int
     eval_results: Path | None
+    policy: str | None = None
+    """--policy: the policy of a fresh run and of the policy figures (None: policy_node's default)."""
 
 
 @dataclass(frozen=True)
@@ -350,6 +352,44 @@ def _seeds(ctx: Context) -> list[FigureResult]:
                          [str(data)])]
 
 
+def _policy_streamlines(ctx: Context) -> list[FigureResult]:
+    """Fig. 'rl:policy' and 'rl:policy:value' for --policy, drawn by policy_node.streamlines."""
+    if ctx.world is None:
+        raise Missing(f"no world ({ctx.world_note})")
+    try:
+        from policy_node.config import POLICY_PARAMS
+        from policy_node.policies import load_policy
+        from policy_node.streamlines import policy_figures
+    except ImportError as e:
+        raise Missing(f"policy_node.streamlines is not available ({e})") from e
+    spec = ctx.policy or next(p.default for p in POLICY_PARAMS if p.name == "policy")
+    try:
+        policy = load_policy(spec, ctx.world)
+    except AbfError as e:
+        raise Missing(f"cannot load policy {spec!r} in {ctx.world.name}: {e}") from e
+    made = policy_figures(ctx.world, policy, ctx.out, name=Path(spec).stem)
+    n = made.numbers
+    at = "; ".join(f"({b['centre'][0]:.0f}, {b['centre'][1]:.0f})" for b in
+                   (n["bifurcations"][k] for k in n["bifurcations_drawn"]))
+    out = []
+    if made.bifurcations_png is not None:
+        cmp = (f"{n['policy']} streamlines at {len(n['bifurcations_drawn'])} of {len(n['bifurcations'])} bifurcations "
+               f"along the route to the target, {at}; paper: the streamlines converge to a line from the start to "
+               f"the target that favours fast flow aligned with the swimming direction")
+        out.append(FigureResult("policy_streamlines_bifurcations", "main text Fig. 'rl:policy': policy streamlines "
+                                "at two bifurcations along the optimal path, |u| behind", cmp,
+                                _titled(made.bifurcations_png, made.bifurcations_png, cmp), [str(made.json_path)]))
+    value = n["value"]
+    shade = (f"{value['label'].split(',')[0]} in grey from {value['min']:.3g} to {value['max']:.3g}" if value else
+             "no value (the policy has none), |u| behind")
+    cmp = (f"{n['policy']} streamlines over {n['world']}, {shade}; paper: low value where strong flow prevents "
+           f"recovery, streamlines converge near the vessels' centrelines")
+    out.append(FigureResult("policy_streamlines_value", "main text Fig. 'rl:policy:value': policy streamlines in "
+                            "the capillaries, state value in grey, target disk", cmp,
+                            _titled(made.value_png, made.value_png, cmp), [str(made.json_path)]))
+    return out
+
+
 def _not_yet(reason: str) -> Callable[[Context], list[FigureResult]]:
     def make(ctx: Context) -> list[FigureResult]:
         raise Missing(reason)
@@ -367,8 +407,7 @@ SOURCES: tuple[Source, ...] = (
     Source("seeds", "supplementary Fig. 'seeds' (episode starts)", _seeds),
     Source("dpd", "main Fig. 2 (ABF speed vs frequency, DPD)", _dpd_fig2),
     Source("policy_streamlines", "main Fig. 'rl:policy' and 'rl:policy:value' (policy streamlines, state value)",
-           _not_yet("no part draws the policy's streamlines and state value yet (a learned policy gives mu(s) and "
-                    "V(s) through policy_node.policies.load_policy)")),
+           _policy_streamlines),
     Source("blood", "main Fig. 1 (blood in a tube), Fig. 9 (ABF in blood), supplementary diffusion in a tube",
            _not_yet("the DPD world has no red blood cells yet (sim_node/worlds/dpd: fluid, walls and the ABF); a "
                     "DPD recording, once made, gets the run figures above")),
@@ -394,7 +433,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="abf-figures",
         description="Regenerate the paper's figures that this project can make, into one folder: from a recorded "
                     "run, the trajectory over the network with the target circle, the distance to the target, the "
-                    "ABF's z with the policy's p_z, and its speed; the world's SDF and velocity slices; and, where "
+                    "ABF's z with the policy's p_z, and its speed; the world's SDF and velocity slices; the policy's "
+                    "streamlines at two bifurcations and over the network with its value (--policy); and, where "
                     "their results exist, the evaluation, the training curves and the DPD speed-vs-frequency "
                     "figure. Every figure is a PNG plus its numbers (CSV/JSON), titled with the comparison to the "
                     "paper; index.md lists them and says why any is missing.",
@@ -412,7 +452,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--geometry", default="retina",
                    help="World of the fresh run made when there is no recording (default: retina)")
     p.add_argument("--policy", default=None,
-                   help="Policy of the fresh run made when there is no recording (default: abf-run's)")
+                   help="Policy of the fresh run made when there is no recording and of the policy streamline "
+                        "figures: a registered name or a learned-policy file (*.pt) (default: abf-run's)")
     p.add_argument("--world", default=None, help="World for the slices and the run's background (default: the "
                    "recording's geometry, else --geometry)")
     p.add_argument("--root", type=Path, default=Path("."),
@@ -464,7 +505,8 @@ def main(argv: list[str] | None = None) -> int:
             compare.append(read_recording(other))
         except AbfError as e:
             warn(e)
-    needs_world = bool(args.evaluate) or any(s.name in ("run", "world", "seeds") for s in wanted)
+    needs_world = bool(args.evaluate) or any(s.name in ("run", "world", "seeds", "policy_streamlines")
+                                             for s in wanted)
     try:
         if not needs_world:
             note = "no figure asked for needs a world"
@@ -479,7 +521,7 @@ def main(argv: list[str] | None = None) -> int:
         warn(e)
     ctx = Context(out=out, recording=rec, world=world, world_note=note, root=args.root, compare=compare,
                   evaluate=args.evaluate,
-                  eval_trials=args.eval_trials, eval_results=args.eval_results)
+                  eval_trials=args.eval_trials, eval_results=args.eval_results, policy=args.policy)
     results: list[FigureResult] = []
     for source in wanted:
         print(f"abf-figures: {source.name}: {source.paper}", file=sys.stderr)

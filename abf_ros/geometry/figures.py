@@ -10,14 +10,19 @@ from abf_ros.errors import ConfigError
 from abf_ros.geometry.world import CapillaryFlow
 
 
-def slice_z(world: CapillaryFlow, z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """x, y sample coordinates and the SDF (nx, ny) and velocity (nx, ny, 3) on the plane z (trilinear)."""
+def slice_z(world: CapillaryFlow, z: float, x: np.ndarray | None = None,
+            y: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """x, y sample coordinates and the SDF (nx, ny) and velocity (nx, ny, 3) on the plane z (trilinear).
+
+    ``x`` and ``y`` default to the grid's own sample coordinates; finer or windowed axes zoom into a region (a
+    bifurcation) without resampling the whole plane."""
     g = world.grid
     half = 0.5 * g.spacing if g.periodic[2] else 0.0  # a periodic cell-centred grid's box starts half a cell lower
     lo, hi = g.lower[2] - half, g.upper[2] - half
     if not lo <= z <= hi:
         raise ConfigError("z", z, f"a height inside the domain [{lo:g}, {hi:g}]")
-    x, y = g.axis(0), g.axis(1)
+    x = g.axis(0) if x is None else np.asarray(x, dtype=float)
+    y = g.axis(1) if y is None else np.asarray(y, dtype=float)
     pts = np.stack(np.meshgrid(x, y, [z], indexing="ij"), axis=-1)[:, :, 0]
     return x, y, world.sdf_at(pts), world.velocity_at(pts)
 

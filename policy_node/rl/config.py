@@ -61,6 +61,11 @@ class VRacerConfig:
     """Initial exploration noise: the policy's standard deviation per action component (paper: 0.1)."""
     hidden: tuple[int, ...] = (64, 64)
     """Hidden layer widths of the one network that outputs V, mu and sigma, tanh between (paper: 64, 64)."""
+    position_octaves: int = 0
+    """Octaves of periodic position features sin/cos(2 pi x / P), P = L / 2^j per axis, fed to the network beside the
+    normalised position (not in the paper, which feeds the position alone: 0). See policy_node.rl.network."""
+    shortest_period: float = 16.0
+    """The shortest feature period P kept, simulation length units (used with position_octaves > 0)."""
     reward_scale: float = 10.0
     """Rewards are divided by this before learning so values stay O(1..10) for a tanh network (not in the paper;
     Korali rescales rewards internally). A policy's V(s) is reported back in reward units."""
@@ -78,7 +83,8 @@ class VRacerConfig:
     device: str = "cpu"
     """Where the SDE engine runs ('cpu' or 'cuda:0'); the small network always trains on the CPU."""
     torch_threads: int = 1
-    """Threads torch may use; the machines this runs on are shared, and a 64-wide network gains little."""
+    """Threads torch and numpy's BLAS may use; the machines this runs on are shared, and a 64-wide network gains
+    little."""
     eval_interval: int = 250_000
     """Experiences between two evaluations of the deterministic policy mu(s) (0: never)."""
     eval_walkers: int = 128
@@ -99,10 +105,12 @@ class VRacerConfig:
         check_range("annealing", self.annealing, 0.0, 1.0)
         check_range("initial_sigma", self.initial_sigma, 0.0, 100.0, lo_open=True)
         check_range("reward_scale", self.reward_scale, 0.0, 1e9, lo_open=True)
+        check_range("shortest_period", self.shortest_period, 0.0, None, lo_open=True)
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ConfigError("hidden", self.hidden, "one or more positive layer widths")
-        for name, lo in (("batch_size", 1), ("replay_size", 1), ("retrace_interval", 1), ("num_walkers", 1),
+        for name, lo in (("batch_size", 1), ("position_octaves", 0), ("replay_size", 1), ("retrace_interval", 1),
+                         ("num_walkers", 1),
                          ("total_experiences", 1), ("torch_threads", 1), ("eval_interval", 0),
                          ("eval_walkers", 1), ("checkpoint_interval", 1), ("log_interval", 1), ("seed", 0)):
             v = getattr(self, name)

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from abf_ros.errors import ConfigError
@@ -75,6 +76,7 @@ class Trainer:
         self.out = Path(out_dir)
         self.flow = flow if flow is not None else load_world(config.world)
         torch.set_num_threads(config.torch_threads)
+        threadpool_limits(config.torch_threads, user_api="blas")  # the hand-written update's numpy matmuls
         self.params = config.sde_params()
         n = config.num_walkers
         self.world = SDEWorld(self.flow, self.params, n, seed=config.seed, device=config.device)
@@ -102,10 +104,10 @@ class Trainer:
     def step(self, learn: bool = True) -> None:
         """One control step of every walker; with ``learn``, then the gradient updates it pays for."""
         cfg, agent = self.config, self.agent
-        a, mu, sigma, v = agent.act(self.x)
+        a, mu, sigma, v, s = agent.act(self.x)
         res = self.world.step(a)
         ending = np.where(res.reached, TERMINAL, np.where(res.truncated, TRUNCATED, CONTINUES)).astype(np.int8)
-        agent.memory.append(self.x, a, res.reward / cfg.reward_scale, mu, sigma, ending, res.position, v)
+        agent.memory.append(s, a, res.reward / cfg.reward_scale, mu, sigma, ending, res.position, v)
         self.ep_return += res.reward
         done = ending != CONTINUES
         if done.any():

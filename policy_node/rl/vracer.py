@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from policy_node.rl.config import VRacerConfig
-from policy_node.rl.network import ACTION_DIM, PolicyValueNet
+from policy_node.rl.network import ACTION_DIM, SIGMA_FLOOR, PolicyValueNet
 
 CONTINUES, TERMINAL, TRUNCATED = 0, 1, 2
 """How an experience's episode goes on: to the next row of its column, to a terminal state, or to a time limit."""
@@ -36,28 +36,27 @@ CONTINUES, TERMINAL, TRUNCATED = 0, 1, 2
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
-# -- the formulas ----------------------------------------------------------------------------------------------
-def gaussian_log_prob(a: torch.Tensor, mean: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+# -- the formulas (numpy, float32: the update below is written out by hand, see VRacer.update) -------------------
+def gaussian_log_prob(a: np.ndarray, mean: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     """log N(a; mean, diag(sigma^2)), summed over the action components: (B, 3) -> (B,)."""
     z = (a - mean) / sigma
-    return (-0.5 * z * z - torch.log(sigma) - _LOG_SQRT_2PI).sum(-1)
+    return (-0.5 * z * z - np.log(sigma)).sum(-1) - ACTION_DIM * _LOG_SQRT_2PI
 
 
-def importance_weight(a: torch.Tensor, mean: torch.Tensor, sigma: torch.Tensor, behaviour_mean: torch.Tensor,
-                      behaviour_sigma: torch.Tensor) -> torch.Tensor:
+def importance_weight(a: np.ndarray, mean: np.ndarray, sigma: np.ndarray, behaviour_mean: np.ndarray,
+                      behaviour_sigma: np.ndarray) -> np.ndarray:
     """rho = pi(a|s) / mu(a|s), with pi = N(mean, sigma) the current policy and mu the behaviour policy."""
-    return torch.exp(gaussian_log_prob(a, mean, sigma) - gaussian_log_prob(a, behaviour_mean, behaviour_sigma))
+    return np.exp(gaussian_log_prob(a, mean, sigma) - gaussian_log_prob(a, behaviour_mean, behaviour_sigma))
 
 
-def near_policy(rho: torch.Tensor | np.ndarray, c_max: float):
+def near_policy(rho: np.ndarray, c_max: float) -> np.ndarray:
     """ReF-ER's near-policy mask: 1/c_max < rho < c_max."""
     return (rho > 1.0 / c_max) & (rho < c_max)
 
 
-def gaussian_kl(mean_p: torch.Tensor, sigma_p: torch.Tensor, mean_q: torch.Tensor,
-                sigma_q: torch.Tensor) -> torch.Tensor:
+def gaussian_kl(mean_p: np.ndarray, sigma_p: np.ndarray, mean_q: np.ndarray, sigma_q: np.ndarray) -> np.ndarray:
     """KL(p || q) between diagonal Gaussians, summed over components: (B, 3) -> (B,)."""
-    return (torch.log(sigma_q / sigma_p) + (sigma_p**2 + (mean_p - mean_q) ** 2) / (2.0 * sigma_q**2) - 0.5).sum(-1)
+    return (np.log(sigma_q / sigma_p) + (sigma_p**2 + (mean_p - mean_q) ** 2) / (2.0 * sigma_q**2) - 0.5).sum(-1)
 
 
 def updated_beta(beta: float, far_fraction: float, tolerance: float, eta: float) -> float:
@@ -97,26 +96,27 @@ class ReplayMemory:
     """FIFO of experiences, (rows, walkers); also caches V, rho and the Retrace targets each experience last had.
 
     Arrays (R = replay_size // walkers rows, W walkers), float32:
-      state (R, W, 3), action (R, W, 3), reward (R, W) in learning units, behaviour_mean/sigma (R, W, 3),
-      ending (R, W) int8 (CONTINUES / TERMINAL / TRUNCATED), final_state (R, W, 3) (s_T where TRUNCATED),
+      state (R, W, S): the network's input s_t (see PolicyValueNet.observe), action (R, W, 3), reward (R, W) in
+      learning units, behaviour_mean/sigma (R, W, 3), ending (R, W) int8 (CONTINUES / TERMINAL / TRUNCATED),
+      final_position (R, W, 3): the position x_T after a TRUNCATED experience,
       value, rho, v_tbc, q_ret (R, W): the latest V(s_t), rho_t and their Retrace targets,
       far (R, W) bool: whether rho_t was outside ReF-ER's trust region, with far_count its sum.
     """
 
-    ARRAYS = ("state", "action", "reward", "behaviour_mean", "behaviour_sigma", "ending", "final_state",
+    ARRAYS = ("state", "action", "reward", "behaviour_mean", "behaviour_sigma", "ending", "final_position",
               "value", "rho", "v_tbc", "q_ret", "far")
 
-    def __init__(self, capacity: int, walkers: int) -> None:
+    def __init__(self, capacity: int, walkers: int, state_dim: int = 3) -> None:
         self.walkers = int(walkers)
         self.rows = max(2, int(capacity) // self.walkers)
         r, w = self.rows, self.walkers
-        self.state = np.zeros((r, w, 3), np.float32)
+        self.state = np.zeros((r, w, state_dim), np.float32)
         self.action = np.zeros((r, w, ACTION_DIM), np.float32)
         self.reward = np.zeros((r, w), np.float32)
         self.behaviour_mean = np.zeros((r, w, ACTION_DIM), np.float32)
         self.behaviour_sigma = np.ones((r, w, ACTION_DIM), np.float32)
         self.ending = np.zeros((r, w), np.int8)
-        self.final_state = np.zeros((r, w, 3), np.float32)
+        self.final_position = np.zeros((r, w, 3), np.float32)
         self.value = np.zeros((r, w), np.float32)
         self.rho = np.ones((r, w), np.float32)
         self.v_tbc = np.zeros((r, w), np.float32)
@@ -133,12 +133,12 @@ class ReplayMemory:
         """Experiences stored."""
         return self.filled * self.walkers
 
-    def append(self, state, action, reward, behaviour_mean, behaviour_sigma, ending, final_state, value) -> None:
+    def append(self, state, action, reward, behaviour_mean, behaviour_sigma, ending, final_position, value) -> None:
         """Store one experience per walker (arrays with a leading walker axis), overwriting the oldest row."""
         h = self.head
         self.state[h], self.action[h], self.reward[h] = state, action, reward
         self.behaviour_mean[h], self.behaviour_sigma[h] = behaviour_mean, behaviour_sigma
-        self.ending[h], self.final_state[h], self.value[h] = ending, final_state, value
+        self.ending[h], self.final_position[h], self.value[h] = ending, final_position, value
         self.rho[h] = 1.0  # the behaviour policy is the current one when it acts
         self.far_count -= int(self.far[h].sum())
         self.far[h] = False
@@ -181,20 +181,54 @@ class ReplayMemory:
 
 # -- the learner -----------------------------------------------------------------------------------------------
 class VRacer:
-    """The network, its optimiser, ReF-ER's beta and the replay memory; ``update`` is one gradient step."""
+    """The network, its optimiser, ReF-ER's beta and the replay memory; ``update`` is one gradient step.
+
+    The network is a torch module (acting, evaluation and policy files use its forward), but the update is
+    written out by hand in numpy on views of the same parameter memory: a 64-unit network and a mini-batch of 128
+    are far too small for a framework's per-operation overhead (autograd made an update ~1.4 ms on one CPU core,
+    this ~0.2 ms). The gradient below is the one of
+
+        L = mean 1/2 (V_tbc - V)^2 - beta mean[near rho (Q_ret - V) log pi] + (1 - beta) mean KL(mu || pi)
+
+    with rho, near and V in the advantage held constant (a test checks it against torch autograd), and Adam is
+    torch's (betas 0.9, 0.999, eps 1e-8).
+    """
+
+    ADAM_BETAS = (0.9, 0.999)
+    ADAM_EPS = 1e-8
 
     def __init__(self, config: VRacerConfig, centre: np.ndarray, half_length: np.ndarray) -> None:
         self.config = config
         torch.manual_seed(config.seed)
-        self.net = PolicyValueNet(centre, half_length, config.hidden, config.initial_sigma)
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate, fused=True)
-        self.memory = ReplayMemory(config.replay_size, config.num_walkers)
+        self.net = PolicyValueNet(centre, half_length, config.hidden, config.initial_sigma, config.position_octaves,
+                                  config.shortest_period)
+        self.memory = ReplayMemory(config.replay_size, config.num_walkers, self.net.state_dim)
         self.rng = np.random.default_rng([config.seed, 1])
         self.beta = float(config.beta)
         self.updates = 0
-        self._last: dict[str, torch.Tensor] = {}
-        # Torch views of the replay arrays: mini-batches gather and scatter without copies of the whole memory.
-        self._t = {k: torch.from_numpy(self.memory.flat(k)) for k in ReplayMemory.ARRAYS}
+        self._last: dict[str, float] = {}
+        self._flat = {k: self.memory.flat(k) for k in ReplayMemory.ARRAYS}
+        # One flat parameter vector theta (the torch parameters become views of it), its gradient and Adam's moments.
+        linears = [m for m in self.net.trunk if isinstance(m, torch.nn.Linear)] + [self.net.head]
+        params = [p for lin in linears for p in (lin.weight, lin.bias)]
+        self.theta = np.empty(sum(p.numel() for p in params), np.float32)
+        self.grad = np.zeros_like(self.theta)
+        self.adam_m = np.zeros_like(self.theta)
+        self.adam_v = np.zeros_like(self.theta)
+        self._layers: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []  # (W, b, dW, db) views
+        offset = 0
+        views = []
+        for p in params:
+            n = p.numel()
+            self.theta[offset:offset + n] = p.detach().numpy().ravel()
+            p.requires_grad_(False)
+            p.data = torch.from_numpy(self.theta[offset:offset + n]).view(p.shape)
+            views.append((self.theta[offset:offset + n].reshape(p.shape),
+                          self.grad[offset:offset + n].reshape(p.shape)))
+            offset += n
+        for k in range(0, len(views), 2):
+            (w, dw), (b, db) = views[k], views[k + 1]
+            self._layers.append((w, b, dw, db))
 
     @property
     def far_fraction(self) -> float:
@@ -210,19 +244,20 @@ class VRacer:
         return annealed(self.config.learning_rate, self.config.annealing, self.updates)
 
     @torch.no_grad()
-    def act(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Sample a ~ N(mu(s), sigma(s)) for positions x (N, 3); returns (a, mu, sigma, V) as float32 arrays."""
-        v, mu, sigma = self.net(torch.as_tensor(x, dtype=torch.float32))
+    def act(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Sample a ~ N(mu(s), sigma(s)) for positions x (N, 3); returns (a, mu, sigma, V, s) as float32 arrays."""
+        s = self.net.observe(torch.as_tensor(x, dtype=torch.float32))
+        v, mu, sigma = self.net.outputs(s)
         mu, sigma = mu.numpy(), sigma.numpy()
         a = mu + sigma * self.rng.standard_normal(mu.shape, dtype=np.float32)
-        return a, mu, sigma, v.numpy()
+        return a, mu, sigma, v.numpy(), s.numpy()
 
     @torch.no_grad()
     def values(self, x: np.ndarray) -> np.ndarray:
         """V(s) for positions (N, 3), learning units."""
         return self.net(torch.as_tensor(x, dtype=torch.float32))[0].numpy()
 
-    def refresh_targets(self, current_state: np.ndarray) -> None:
+    def refresh_targets(self, current_position: np.ndarray) -> None:
         """One backward Retrace sweep over the whole memory with the cached V and rho (see ``retrace``)."""
         m = self.memory
         rows = m.chronological_rows()
@@ -230,63 +265,95 @@ class VRacer:
         ending = m.ending[rows]
         where = np.nonzero(ending == TRUNCATED)
         if where[0].size:
-            truncated_value[where] = self.values(m.final_state[rows][where])
+            truncated_value[where] = self.values(m.final_position[rows][where])
         v_tbc, q_ret = retrace(m.reward[rows], m.value[rows], m.rho[rows], ending, truncated_value,
-                               self.values(current_state), self.config.gamma)
+                               self.values(current_position), self.config.gamma)
         m.v_tbc[rows], m.q_ret[rows] = v_tbc, q_ret
         m.count_far(self.c_max)
 
     def update(self) -> None:
         """One mini-batch gradient step of V-RACER with ReF-ER, then the beta update."""
-        cfg, t = self.config, self._t
-        idx = torch.from_numpy(self.rng.integers(0, self.memory.size, cfg.batch_size))
-        s, a = t["state"][idx], t["action"][idx]
-        mu_b, sigma_b = t["behaviour_mean"][idx], t["behaviour_sigma"][idx]
+        cfg, t = self.config, self._flat
+        n = cfg.batch_size
+        idx = self.rng.integers(0, self.memory.size, n)
+        a, mu_b, sigma_b = t["action"][idx], t["behaviour_mean"][idx], t["behaviour_sigma"][idx]
         v_tbc, q_ret = t["v_tbc"][idx], t["q_ret"][idx]
 
-        value, mean, sigma = self.net(s)
+        # forward: h_0 = s, h_l = tanh(W_l h_{l-1} + b_l), [V, mu, sigma'] = W h_L + b, sigma = softplus(sigma') + floor
+        hidden = [t["state"][idx]]
+        for w, b, _, _ in self._layers[:-1]:
+            hidden.append(np.tanh(hidden[-1] @ w.T + b))
+        w_head, b_head, dw_head, db_head = self._layers[-1]
+        out = hidden[-1] @ w_head.T + b_head
+        value, mean, pre = out[:, 0], out[:, 1:1 + ACTION_DIM], out[:, 1 + ACTION_DIM:]
+        sigma = np.logaddexp(0.0, pre) + SIGMA_FLOOR
+
         log_pi = gaussian_log_prob(a, mean, sigma)
-        rho = importance_weight(a, mean.detach(), sigma.detach(), mu_b, sigma_b)
-        near = near_policy(rho, self.c_max).float()
-        advantage = q_ret - value.detach()
+        rho = np.exp(log_pi - gaussian_log_prob(a, mu_b, sigma_b))
+        near = near_policy(rho, self.c_max)
+        advantage = q_ret - value
+        kl = gaussian_kl(mu_b, sigma_b, mean, sigma)
 
-        value_loss = 0.5 * ((v_tbc - value) ** 2).mean()
-        policy_loss = -(near * rho * advantage * log_pi).mean()  # its gradient is -g_pi
-        kl = gaussian_kl(mu_b, sigma_b, mean, sigma).mean()
-        loss = value_loss + self.beta * policy_loss + (1.0 - self.beta) * kl
-
-        for group in self.optimizer.param_groups:
-            group["lr"] = self.eta
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
+        # backward: dL/d[V, mu, sigma'] per sample, then through the layers
+        inv_var = 1.0 / sigma**2
+        diff, drift = a - mean, mean - mu_b
+        w_pi = (-self.beta / n) * np.where(near, rho * advantage, 0.0)[:, None]  # dL/dlog pi
+        w_kl = (1.0 - self.beta) / n
+        d_out = np.empty_like(out)
+        d_out[:, 0] = (value - v_tbc) / n
+        d_out[:, 1:1 + ACTION_DIM] = (w_pi * diff + w_kl * drift) * inv_var
+        d_sigma = w_pi * (diff**2 * inv_var - 1.0) / sigma + w_kl * (1.0 - (sigma_b**2 + drift**2) * inv_var) / sigma
+        d_out[:, 1 + ACTION_DIM:] = d_sigma * 0.5 * (1.0 + np.tanh(0.5 * pre))  # softplus' = logistic sigmoid
+        np.matmul(d_out.T, hidden[-1], out=dw_head)
+        d_out.sum(0, out=db_head)
+        d_h = d_out @ w_head
+        for k in range(len(self._layers) - 2, -1, -1):
+            w, _, dw, db = self._layers[k]
+            d_z = d_h * (1.0 - hidden[k + 1] ** 2)
+            np.matmul(d_z.T, hidden[k], out=dw)
+            d_z.sum(0, out=db)
+            if k:
+                d_h = d_z @ w
+        self._adam_step(self.eta)
 
         # What this mini-batch learnt about its samples feeds the next Retrace sweep and the far-policy count
         # (counted over distinct samples: a mini-batch may draw one experience twice).
-        t["value"][idx] = value.detach()
+        t["value"][idx] = value
         t["rho"][idx] = rho
-        distinct = torch.unique(idx)
+        distinct = np.unique(idx)
         far = t["far"]
         self.memory.far_count -= int(far[distinct].sum())
-        far[idx] = near == 0
+        far[idx] = ~near
         self.memory.far_count += int(far[distinct].sum())
         self.beta = updated_beta(self.beta, self.far_fraction, cfg.far_policy_tolerance, self.eta)
         self.updates += 1
-        self._last = {"value_loss": value_loss.detach(), "policy_loss": policy_loss.detach(), "kl": kl.detach(),
-                      "batch_near_fraction": near.mean(), "sigma": sigma.detach().mean()}
+        self._last = {"value_loss": 0.5 * float(np.mean((v_tbc - value) ** 2)),
+                      "policy_loss": float(-np.mean(np.where(near, rho * advantage * log_pi, 0.0))),
+                      "kl": float(kl.mean()), "batch_near_fraction": float(near.mean()), "sigma": float(sigma.mean())}
+
+    def _adam_step(self, lr: float) -> None:
+        """theta -= lr m_hat / (sqrt(v_hat) + eps), Adam's moments updated in place from self.grad."""
+        b1, b2 = self.ADAM_BETAS
+        g, m, v = self.grad, self.adam_m, self.adam_v
+        step = self.updates + 1
+        m *= b1
+        m += (1.0 - b1) * g
+        v *= b2
+        v += (1.0 - b2) * g * g
+        denom = np.sqrt(v) / math.sqrt(1.0 - b2**step) + self.ADAM_EPS
+        self.theta -= (lr / (1.0 - b1**step)) * m / denom
 
     def losses(self) -> dict[str, float]:
-        """The latest update's losses and batch statistics (converted only when someone asks)."""
-        return {k: float(v) for k, v in self._last.items()}
+        """The latest update's losses and batch statistics."""
+        return dict(self._last)
 
     def state_dict(self) -> dict:
-        return {"net": self.net.state_dict(), "optimizer": self.optimizer.state_dict(), "beta": self.beta,
-                "updates": self.updates, "rng": self.rng.bit_generator.state,
+        return {"theta": self.theta.copy(), "adam_m": self.adam_m.copy(), "adam_v": self.adam_v.copy(),
+                "beta": self.beta, "updates": self.updates, "rng": self.rng.bit_generator.state,
                 "memory": self.memory.state_dict()}
 
     def load_state_dict(self, d: dict) -> None:
-        self.net.load_state_dict(d["net"])
-        self.optimizer.load_state_dict(d["optimizer"])
+        self.theta[...], self.adam_m[...], self.adam_v[...] = d["theta"], d["adam_m"], d["adam_v"]
         self.beta, self.updates = float(d["beta"]), int(d["updates"])
         self.rng.bit_generator.state = d["rng"]
         self.memory.load_state_dict(d["memory"])

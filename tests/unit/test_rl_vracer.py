@@ -1,4 +1,5 @@
-"""V-RACER's formulas against hand-computed values: Retrace, rho and the trust region, beta, the KL penalty."""
+"""V-RACER's formulas against hand-computed values: Retrace, rho and the trust region, beta, the KL penalty, and
+the hand-written update against torch autograd."""
 
 import math
 
@@ -12,6 +13,7 @@ from policy_node.rl.vracer import (
     TERMINAL,
     TRUNCATED,
     ReplayMemory,
+    VRacer,
     annealed,
     gaussian_kl,
     gaussian_log_prob,
@@ -66,22 +68,21 @@ def test_replay_is_fifo_per_walker():
 
 
 def test_importance_weight_is_the_density_ratio():
-    a = torch.tensor([[0.3, -0.2, 1.0]])
-    mean, sigma = torch.tensor([[0.1, 0.0, 0.8]]), torch.tensor([[0.2, 0.3, 0.5]])
-    mean_b, sigma_b = torch.tensor([[0.0, 0.1, 1.0]]), torch.tensor([[0.1, 0.1, 0.1]])
+    a = np.array([[0.3, -0.2, 1.0]])
+    mean, sigma = np.array([[0.1, 0.0, 0.8]]), np.array([[0.2, 0.3, 0.5]])
+    mean_b, sigma_b = np.array([[0.0, 0.1, 1.0]]), np.array([[0.1, 0.1, 0.1]])
 
     def pdf(x, m, s):
         return np.prod(np.exp(-0.5 * ((x - m) / s) ** 2) / (s * math.sqrt(2 * math.pi)))
 
-    expected = pdf(a.numpy(), mean.numpy(), sigma.numpy()) / pdf(a.numpy(), mean_b.numpy(), sigma_b.numpy())
+    expected = pdf(a, mean, sigma) / pdf(a, mean_b, sigma_b)
     rho = importance_weight(a, mean, sigma, mean_b, sigma_b)
     assert rho.item() == pytest.approx(expected, rel=1e-5)
-    assert gaussian_log_prob(a, mean, sigma).item() == pytest.approx(math.log(pdf(a.numpy(), mean.numpy(),
-                                                                                 sigma.numpy())), abs=1e-5)
+    assert gaussian_log_prob(a, mean, sigma).item() == pytest.approx(math.log(pdf(a, mean, sigma)), abs=1e-5)
 
 
 def test_near_policy_is_the_open_interval_between_one_over_c_and_c():
-    rho = torch.tensor([0.2, 0.25, 0.26, 1.0, 3.99, 4.0, 7.0])
+    rho = np.array([0.2, 0.25, 0.26, 1.0, 3.99, 4.0, 7.0])
     assert near_policy(rho, 4.0).tolist() == [False, False, True, True, True, False, False]
 
 
@@ -97,19 +98,73 @@ def test_beta_shrinks_when_too_far_and_relaxes_otherwise():
     assert annealed(1e-4, 1e-3, 1000) == pytest.approx(5e-5)
 
 
-def test_kl_penalty_pulls_the_policy_towards_the_behaviour():
-    mean_b, sigma_b = torch.tensor([[0.0, 0.0, 0.0]]), torch.tensor([[0.1, 0.2, 0.3]])
-    mean = torch.tensor([[0.5, -0.3, 0.0]], requires_grad=True)
-    sigma = torch.tensor([[0.1, 0.4, 0.1]], requires_grad=True)
-    kl = gaussian_kl(mean_b, sigma_b, mean, sigma)
-    reference = torch.distributions.kl_divergence(torch.distributions.Normal(mean_b, sigma_b),
-                                                  torch.distributions.Normal(mean, sigma)).sum(-1)
-    assert kl.item() == pytest.approx(reference.item(), rel=1e-6)
-    kl.sum().backward()
-    # gradient descent on KL(mu || pi) moves pi's mean towards mu's and its sigma towards mu's sigma
-    assert mean.grad[0, 0] > 0 and mean.grad[0, 1] < 0 and mean.grad[0, 2] == 0
-    assert sigma.grad[0, 1] > 0 and sigma.grad[0, 2] < 0
+def test_kl_penalty_is_the_gaussian_kl():
+    mean_b, sigma_b = np.array([[0.0, 0.0, 0.0]]), np.array([[0.1, 0.2, 0.3]])
+    mean, sigma = np.array([[0.5, -0.3, 0.0]]), np.array([[0.1, 0.4, 0.1]])
+    normal = torch.distributions.Normal
+    reference = torch.distributions.kl_divergence(normal(torch.tensor(mean_b), torch.tensor(sigma_b)),
+                                                  normal(torch.tensor(mean), torch.tensor(sigma)))
+    assert gaussian_kl(mean_b, sigma_b, mean, sigma).item() == pytest.approx(reference.sum().item(), rel=1e-6)
     assert gaussian_kl(mean_b, sigma_b, mean_b, sigma_b).item() == pytest.approx(0.0, abs=1e-7)
+
+
+def filled_learner(seed: int = 0, **overrides) -> VRacer:
+    """A learner on a 2-walker memory filled with random experiences, half of them far from the current policy."""
+    cfg = VRacerConfig(num_walkers=2, replay_size=64, batch_size=16, hidden=(8, 8), beta=0.4, seed=seed, **overrides)
+    agent = VRacer(cfg, np.zeros(3), np.full(3, 10.0))
+    rng = np.random.default_rng(seed)
+    for _ in range(agent.memory.rows):
+        x = rng.normal(0.0, 5.0, (2, 3)).astype(np.float32)
+        a, mu, sigma, v, s = agent.act(x)
+        mu = mu + rng.normal(0.0, 0.1, mu.shape).astype(np.float32)  # a behaviour policy other than the current one
+        agent.memory.append(s, a, rng.normal(size=2), mu, sigma * 1.5, np.zeros(2, np.int8), x, v)
+    agent.memory.v_tbc[...] = rng.normal(size=agent.memory.v_tbc.shape)
+    agent.memory.q_ret[...] = rng.normal(size=agent.memory.q_ret.shape)
+    return agent
+
+
+def autograd_loss(agent: VRacer, idx: np.ndarray) -> torch.Tensor:
+    """The V-RACER loss of the module docstring, written with torch autograd, for the same mini-batch."""
+    t = {k: torch.from_numpy(agent.memory.flat(k)[idx]) for k in ("state", "action", "behaviour_mean",
+                                                                   "behaviour_sigma", "v_tbc", "q_ret")}
+    for p in agent.net.parameters():
+        p.requires_grad_(True)
+        p.grad = None
+    value, mean, sigma = agent.net.outputs(t["state"])
+    dist = torch.distributions.Normal(mean, sigma)
+    log_pi = dist.log_prob(t["action"]).sum(-1)
+    behaviour = torch.distributions.Normal(t["behaviour_mean"], t["behaviour_sigma"])
+    rho = torch.exp(log_pi - behaviour.log_prob(t["action"]).sum(-1)).detach()
+    near = ((rho > 1 / agent.c_max) & (rho < agent.c_max)).float()
+    advantage = (t["q_ret"] - value).detach()
+    kl = torch.distributions.kl_divergence(behaviour, dist).sum(-1)
+    return (0.5 * (t["v_tbc"] - value) ** 2).mean() - agent.beta * (near * rho * advantage * log_pi).mean() \
+        + (1 - agent.beta) * kl.mean()
+
+
+@pytest.mark.parametrize("octaves", [0, 2])
+def test_hand_written_update_is_autograd_and_adam(octaves):
+    agent = filled_learner(position_octaves=octaves, shortest_period=4.0)
+    params = [p for p in agent.net.parameters()]
+    before = [p.detach().clone() for p in params]
+    adam = torch.optim.Adam([p.detach().clone().requires_grad_(True) for p in params], lr=agent.eta)
+    for step in range(3):
+        state = agent.rng.bit_generator.state
+        idx = agent.rng.integers(0, agent.memory.size, agent.config.batch_size)
+        agent.rng.bit_generator.state = state  # update() draws the same mini-batch
+        loss = autograd_loss(agent, idx)
+        loss.backward()
+        for p, q in zip(params, adam.param_groups[0]["params"], strict=True):
+            q.grad = p.grad.clone()
+            p.requires_grad_(False)
+        agent.update()
+        adam.step()
+        assert agent.losses()["batch_near_fraction"] > 0.0
+        for p, q in zip(params, adam.param_groups[0]["params"], strict=True):
+            np.testing.assert_allclose(p.numpy(), q.detach().numpy(), rtol=2e-4, atol=2e-6, err_msg=f"step {step}")
+            with torch.no_grad():
+                q.copy_(p)  # keep both on one trajectory: float32 round-off must not accumulate
+    assert any(not torch.equal(p, b) for p, b in zip(params, before, strict=True))
 
 
 def test_config_validates_and_round_trips():
