@@ -428,8 +428,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "policy_<name>_bifurcations.png, policy_<name>_value.png and policy_<name>.json (the "
                     "bifurcations found, the value range). Also part of abf-figures (--only policy_streamlines).")
     p.add_argument("--policy", default="optimal-control",
-                   help="A registered policy (passive, greedy, geodesic, optimal-control) or a learned-policy file "
-                        "(*.pt); default: optimal-control, whose -T* stands for the value")
+                   help="A registered policy (passive, greedy, geodesic, optimal-control, vracer) or a learned-policy "
+                        "file (*.pt); default: optimal-control, whose -T* stands for the value")
     p.add_argument("--world", default="retina", help="A world name (retina, retina-small, toy-bifurcation) or a "
                    "saved .npz world (default: retina)")
     p.add_argument("--out", type=Path, default=Path("figures"), help="Folder to write into (default: figures/)")

@@ -25,6 +25,8 @@ from policy_node.rl.config import VRacerConfig
 from policy_node.rl.network import PolicyValueNet
 
 FORMAT = "abf-ros/vracer-policy"
+SHIPPED_DIR = Path(__file__).resolve().parents[1] / "data"
+"""Where the learned policies that ship with abf-ros live, one ``<world name>-vracer.pt`` per world."""
 FORMAT_VERSION = 1
 
 
@@ -123,3 +125,14 @@ def load_policy(path: str | Path, flow: CapillaryFlow | None = None, check_world
                               f"{ident['hash']}); this one was trained on a {d['world']['name']!r} with content hash "
                               f"{d['world']['hash']}: retrain it with abf-train, or pass check_world=False")
     return LearnedPolicy(net, config, d["world"], d.get("metrics", {}), name=name or Path(path).stem)
+
+
+def shipped_policy(flow: CapillaryFlow, **options) -> LearnedPolicy:
+    """The V-RACER policy shipped for ``flow``'s world (the registered policy name "vracer")."""
+    path = SHIPPED_DIR / f"{flow.name}-vracer.pt"
+    if not path.is_file():
+        shipped = sorted(p.name for p in SHIPPED_DIR.glob("*-vracer.pt"))
+        raise ConfigError("policy", "vracer", f"a world with a shipped policy ({', '.join(shipped) or 'none'}); "
+                          f"for {flow.name!r} train one: abf-train --world {flow.name} --ship policy_node/data, "
+                          "or pass the .pt file of your own run")
+    return load_policy(path, flow, name="vracer", **options)

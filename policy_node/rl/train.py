@@ -18,7 +18,7 @@ import shutil
 import signal
 import time
 from collections import deque
-from dataclasses import fields, replace
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +39,10 @@ EVAL_ID_OFFSET = 1 << 40
 LEARNING_STARTS_BATCHES = 8
 """Updates begin once the replay holds this many mini-batches (and a Retrace sweep has run)."""
 SUCCESS_WINDOW = 200
+RESUMABLE_CHANGES = frozenset({"total_experiences", "device", "torch_threads", "eval_interval", "checkpoint_interval",
+                               "log_interval"})
+"""Config fields a resumed run may change: how long and where it runs, not what it learns (a run may move from a
+laptop's CPU to a GPU machine and back; its walkers' state is kept on the host in checkpoints)."""
 """Training success rate and return are averaged over this many most recent episodes."""
 
 
@@ -194,10 +198,11 @@ class Trainer:
             raise ConfigError("resume", str(path), "an existing checkpoint in the output folder")
         d = torch.load(path, map_location="cpu", weights_only=False)
         saved = VRacerConfig.from_dict(d["config"])
-        if replace(saved, total_experiences=self.config.total_experiences) != self.config:
-            diff = {f.name for f in fields(saved) if getattr(saved, f.name) != getattr(self.config, f.name)}
-            raise ConfigError("resume", sorted(diff - {"total_experiences"}),
-                              "the checkpoint's configuration (only total_experiences may change)")
+        diff = {f.name for f in fields(saved) if getattr(saved, f.name) != getattr(self.config, f.name)}
+        if diff - RESUMABLE_CHANGES:
+            allowed = ", ".join(sorted(RESUMABLE_CHANGES))
+            raise ConfigError("resume", sorted(diff - RESUMABLE_CHANGES),
+                              f"the checkpoint's configuration (only {allowed} may change)")
         self.load_state_dict(d)
 
     def run(self, max_seconds: float | None = None, progress: bool = True) -> dict:

@@ -106,3 +106,10 @@ def test_every_hyper_parameter_has_a_command_line_flag_with_help():
     assert "--c-max" in text and "ReF-ER cut-off" in text and "--updates-per-experience" in text
     args = parser.parse_args(["--hidden", "32", "32", "--c-max", "2"])
     assert args.hidden == [32, 32] and args.c_max == 2.0
+
+
+def test_vracer_name_loads_the_policy_shipped_for_the_world(toy_world):
+    policy = load_any_policy("vracer", toy_world)
+    assert policy.name == "vracer" and policy(toy_world.inlet[None]).shape == (1, 3)
+    with pytest.raises(ValueError, match="abf-train --world test-tube"):
+        load_any_policy("vracer", straight_tube())
