@@ -282,6 +282,14 @@ class TravelTime:
             self._time_filled = self._time_filled[tuple(near)]
         self._kernel_args = None
 
+    def filled(self) -> np.ndarray:
+        """T* on every grid sample, float32: wall samples hold their nearest fluid sample's value and unreachable
+        ones the largest reached value, so that any trilinear sampler may blend it (the SDE engine's shaping
+        potential, see ``sim_node.worlds.sde.SDEWorld``)."""
+        reached = self._time_filled < 1e29
+        worst = float(self._time_filled[reached].max()) if reached.any() else 0.0
+        return np.where(reached, self._time_filled, worst).astype(np.float32)
+
     def at(self, x: np.ndarray) -> np.ndarray:
         """T*(x) at positions (..., 3): trilinear over the reachable samples around x (weights renormalised, as
         in the solver), inf where they weigh less than half."""

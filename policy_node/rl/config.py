@@ -15,6 +15,8 @@ from functools import cache
 from abf_ros.errors import ConfigError, check_range
 from sim_node.worlds.sde import SDEParams
 
+SHAPINGS = ("euclidean", "lumen")
+
 
 @dataclass(frozen=True)
 class VRacerConfig:
@@ -29,6 +31,11 @@ class VRacerConfig:
     """D: diffusion coefficient of the reduced-order model during training (paper: 0.1, about 8 D_sim)."""
     time_penalty: float = 1.0
     """C in r_t = -C dt + |x_{t-1} - x_T| - |x_t - x_T| (paper: C = U_in = 1)."""
+    shaping: str = "euclidean"
+    """The distance d in the reward's shaping term d(x_{t-1}) - d(x_t): "euclidean", |x - x_T| (paper), or "lumen",
+    the shortest distance to the target ball through the vessels (not in the paper). Both are potential-based
+    shaping (Ng et al. 1999: the optimal policy is the same), but where the route first turns away from the target
+    the Euclidean one pays a swimmer to hover against the flow instead."""
     target_radius: float = 5.0
     """delta: success once the swimmer is this close to the target (paper: 5)."""
     t_max: float = 500.0
@@ -96,6 +103,8 @@ class VRacerConfig:
 
     def __post_init__(self) -> None:
         self.sde_params()  # validates the environment fields
+        if self.shaping not in SHAPINGS:
+            raise ConfigError("shaping", self.shaping, f"one of {', '.join(SHAPINGS)}")
         check_range("gamma", self.gamma, 0.0, 1.0)
         check_range("learning_rate", self.learning_rate, 0.0, 1.0, lo_open=True)
         check_range("updates_per_experience", self.updates_per_experience, 0.0, 64.0, lo_open=True)

@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from abf_ros.errors import ConfigError
 from abf_ros.geometry.world import CapillaryFlow
-from policy_node.rl.config import VRacerConfig, field_docs
+from policy_node.rl.config import SHAPINGS, VRacerConfig, field_docs
 from policy_node.rl.policy import read_policy_file, save_policy, world_identity
 from policy_node.rl.vracer import CONTINUES, TERMINAL, TRUNCATED, VRacer
 from sim_node.worlds.sde import SDEParams, SDEWorld
@@ -53,11 +53,23 @@ def load_world(spec: str) -> CapillaryFlow:
     return get_world(spec)
 
 
+def shaping_potential(config: VRacerConfig, flow: CapillaryFlow) -> np.ndarray | None:
+    """The SDE engine's shaping distance field for ``config.shaping`` (None: Euclidean, computed in the kernel)."""
+    if config.shaping == "euclidean":
+        return None
+    from policy_node.policies.optimal import solve_travel_time
+
+    # U = 1 without flow: the travel time is the distance through the lumen (cached like every T*).
+    return solve_travel_time(flow, 1.0, target_radius=config.target_radius, with_flow=False).filled()
+
+
 def evaluate(act, flow: CapillaryFlow, params: SDEParams, walkers: int, seed: int,
-             start: np.ndarray | None = None) -> dict:
+             start: np.ndarray | None = None, potential: np.ndarray | None = None) -> dict:
     """Run ``walkers`` episodes of a deterministic policy ``act(x) -> p_hat`` from ``start`` (default: inlet) on
-    evaluation noise ids; success rate, mean return and mean time to target of the successful ones."""
-    world = SDEWorld(flow, params, walkers, seed=seed, walker_ids=EVAL_ID_OFFSET + np.arange(walkers))
+    evaluation noise ids; success rate, mean return (with the shaping ``potential``, see SDEWorld) and mean time
+    to target of the successful ones."""
+    world = SDEWorld(flow, params, walkers, seed=seed, walker_ids=EVAL_ID_OFFSET + np.arange(walkers),
+                     potential=potential)
     x = world.reset(start)
     ret = np.zeros(walkers)
     reached = np.zeros(walkers, bool)
@@ -83,7 +95,9 @@ class Trainer:
         threadpool_limits(config.torch_threads, user_api="blas")  # the hand-written update's numpy matmuls
         self.params = config.sde_params()
         n = config.num_walkers
-        self.world = SDEWorld(self.flow, self.params, n, seed=config.seed, device=config.device)
+        self.potential = shaping_potential(config, self.flow)
+        self.world = SDEWorld(self.flow, self.params, n, seed=config.seed, device=config.device,
+                              potential=self.potential)
         g = self.flow.grid
         self.agent = VRacer(config, g.lower + 0.5 * g.lengths, 0.5 * g.lengths)
         # The supplementary's starts: around the inlet (20 %) or seeds along the vessels leading to the target.
@@ -151,7 +165,8 @@ class Trainer:
         def act(x: np.ndarray) -> np.ndarray:
             return net(torch.as_tensor(x, dtype=torch.float32))[1].numpy()
 
-        self.last_eval = evaluate(act, self.flow, self.params, self.config.eval_walkers, self.config.seed)
+        self.last_eval = evaluate(act, self.flow, self.params, self.config.eval_walkers, self.config.seed,
+                                  potential=self.potential)
         key = (self.last_eval["success_rate"], self.last_eval["return"])
         if key > (self.best["success_rate"], self.best["return"]):
             self.best.update(self.last_eval, global_step=self.experiences)
@@ -212,7 +227,8 @@ class Trainer:
         (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
         log = open(self.out / "metrics.jsonl", "a")
         if cfg.eval_interval and "passive" not in self.best:  # the baseline a learned policy must beat
-            self.best["passive"] = evaluate(np.zeros_like, self.flow, self.params, cfg.eval_walkers, cfg.seed)
+            self.best["passive"] = evaluate(np.zeros_like, self.flow, self.params, cfg.eval_walkers, cfg.seed,
+                                            potential=self.potential)
             _write_row(log, {"global_step": self.experiences,
                              **{f"eval/passive_{k}": v for k, v in self.best["passive"].items()}})
         t0 = time.perf_counter()
@@ -388,7 +404,8 @@ def build_parser() -> argparse.ArgumentParser:
         if f.name == "hidden":
             p.add_argument(flag, type=int, nargs="+", default=list(f.default), help=docs[f.name])
         else:
-            p.add_argument(flag, type=type(f.default), default=f.default, help=docs[f.name])
+            choices = SHAPINGS if f.name == "shaping" else None
+            p.add_argument(flag, type=type(f.default), default=f.default, choices=choices, help=docs[f.name])
     return p
 
 

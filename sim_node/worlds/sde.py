@@ -155,6 +155,15 @@ def box_muller(u1: float, u2: float) -> wp.vec2:
     return wp.vec2(r * wp.cos(phi), r * wp.sin(phi))
 
 
+@wp.func
+def shaping_distance(x: wp.vec3, target: wp.vec3, potential: wp.array3d(dtype=float), use_potential: int,
+                     lower: wp.vec3, length: wp.vec3, h: float, shape: wp.vec3i, periodic: wp.vec3i) -> float:
+    """The distance in the reward's shaping term: Euclidean to the target, or a distance field sampled at x."""
+    if use_potential != 0:
+        return sample_scalar(potential, x, lower, h, shape, periodic)
+    return wp.length(offset_to(x, target, length, periodic))
+
+
 @wp.kernel
 def integrate_sde(
     offset: int,
@@ -175,6 +184,8 @@ def integrate_sde(
     shape: wp.vec3i,
     periodic: wp.vec3i,
     target: wp.vec3,
+    potential: wp.array3d(dtype=float),
+    use_potential: int,
     target_radius: float,
     dt_sub: float,
     substeps: int,
@@ -185,6 +196,7 @@ def integrate_sde(
     """Advance each walker that is not done by one control step of ``substeps`` Euler-Maruyama substeps.
 
     ``field`` packs (u_x, u_y, u_z, sdf); ``step_penalty`` is C dt. Done walkers get zero reward and no flags.
+    The reward's shaping distance is |x - target| or, with ``use_potential``, the ``potential`` field at x.
     """
     i = wp.tid() + offset
     if done[i] != 0:
@@ -225,7 +237,7 @@ def integrate_sde(
     x[i] = xi
     n = step[i] + 1
     step[i] = n
-    dist = wp.length(offset_to(xi, target, length, periodic))
+    dist = shaping_distance(xi, target, potential, use_potential, lower, length, h, shape, periodic)
     reward[i] = -step_penalty + distance[i] - dist
     distance[i] = dist
     reached[i] = hit
@@ -242,16 +254,21 @@ def integrate_reset(
     step: wp.array(dtype=wp.int32),
     done: wp.array(dtype=wp.int32),
     distance: wp.array(dtype=float),
+    lower: wp.vec3,
     length: wp.vec3,
+    h: float,
+    shape: wp.vec3i,
     periodic: wp.vec3i,
     target: wp.vec3,
+    potential: wp.array3d(dtype=float),
+    use_potential: int,
 ):
     i = wp.tid()
     if mask[i] != 0:
         x[i] = x0[i]
         step[i] = 0
         done[i] = 0
-        distance[i] = wp.length(offset_to(x0[i], target, length, periodic))
+        distance[i] = shaping_distance(x0[i], target, potential, use_potential, lower, length, h, shape, periodic)
 
 
 def walker_seeds(seed: int, walker_ids: np.ndarray) -> np.ndarray:
@@ -334,11 +351,13 @@ class SDEWorld:
 
     ``threads`` (CPU only) splits each step's launch over that many threads; by default as many as this process
     has CPUs, but no more than one per MIN_WALKERS_PER_THREAD walkers (so N = 1 stays one plain launch).
+    ``potential`` (grid.shape, optional) replaces |x - x_T| in the reward's shaping term by a distance field
+    sampled trilinearly, e.g. the distance to the target through the lumen where the route turns away from it.
     """
 
     def __init__(self, flow: CapillaryFlow, params: SDEParams | None = None, num_walkers: int = 1,
                  seed: int = 0, device: str | None = None, walker_ids: np.ndarray | None = None,
-                 threads: int | None = None) -> None:
+                 threads: int | None = None, potential: np.ndarray | None = None) -> None:
         if not isinstance(num_walkers, (int, np.integer)) or num_walkers < 1:
             raise ConfigError("num_walkers", num_walkers, "an integer >= 1")
         self.flow = flow
@@ -363,6 +382,11 @@ class SDEWorld:
         self._truncated = wp.zeros(self.n, dtype=wp.int32, device=dev)
         self._x0 = wp.zeros(self.n, dtype=wp.vec3, device=dev)
         self._mask = wp.zeros(self.n, dtype=wp.int32, device=dev)
+        if potential is not None and np.shape(potential) != tuple(flow.grid.shape):
+            raise ConfigError("potential", np.shape(potential), f"an array of the grid's shape {flow.grid.shape}")
+        self._use_potential = int(potential is not None)
+        self._potential = wp.array(np.zeros((1, 1, 1)) if potential is None else np.asarray(potential), dtype=float,
+                                   device=dev)
         if threads is None:
             avail = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
             threads = max(1, min(avail, self.n // MIN_WALKERS_PER_THREAD))
@@ -380,8 +404,8 @@ class SDEWorld:
             launches.append(wp.launch(integrate_sde, dim=int(b - a), device=self.device, record_cmd=True, inputs=[
                 int(a), self._x, self._p, self._speed, self._seeds, self._step, self._done_flags, self._distance,
                 self._reward, self._reached, self._truncated, m.field, m.lower, m.length, m.spacing, m.shape,
-                m.periodic, wp.vec3(*self.flow.target), float(prm.target_radius),
-                float(prm.dt / prm.substeps), int(prm.substeps),
+                m.periodic, wp.vec3(*self.flow.target), self._potential, self._use_potential,
+                float(prm.target_radius), float(prm.dt / prm.substeps), int(prm.substeps),
                 float(np.sqrt(2.0 * prm.noise_D * prm.dt / prm.substeps)), int(prm.max_steps),
                 float(prm.time_penalty * prm.dt)]))
         return launches
@@ -426,8 +450,8 @@ class SDEWorld:
         self._mask.assign(mask.astype(np.int32))
         m = self.model
         wp.launch(integrate_reset, dim=self.n, device=self.device, inputs=[
-            self._x0, self._mask, self._x, self._step, self._done_flags, self._distance, m.length, m.periodic,
-            wp.vec3(*self.flow.target)])
+            self._x0, self._mask, self._x, self._step, self._done_flags, self._distance, m.lower, m.length,
+            m.spacing, m.shape, m.periodic, wp.vec3(*self.flow.target), self._potential, self._use_potential])
         return self.position
 
     def reseed(self, walker_ids: np.ndarray, mask: np.ndarray | None = None) -> None:

@@ -106,6 +106,23 @@ def test_reward_telescopes_and_done_walkers_freeze(flow):
     np.testing.assert_allclose(w.position[1], flow.inlet, atol=1e-5)
 
 
+def test_shaping_potential_replaces_the_euclidean_distance(flow):
+    from abf_ros.geometry.grid import trilinear
+
+    prm = SDEParams(noise_D=0.2, t_max=3.0, time_penalty=1.0)
+    potential = 3.0 * flow.grid.points()[..., 0] + 7.0  # a field with a known value everywhere
+    w = SDEWorld(flow, prm, num_walkers=3, seed=0, potential=potential)
+    x0 = w.reset()
+    total = np.zeros(3)
+    while not w.done.all():
+        total += w.step(np.tile([1.0, 0.0, 0.0], (3, 1))).reward
+    phi0, phi1 = trilinear(flow.grid, potential, x0), trilinear(flow.grid, potential, w.position)
+    np.testing.assert_allclose(total, -prm.t_max + phi0 - phi1, rtol=1e-4, atol=1e-3)
+    assert not np.allclose(phi0 - phi1, w.distance_to_target(x0) - w.distance_to_target(w.position), atol=1.0)
+    with pytest.raises(ConfigError, match="potential"):
+        SDEWorld(flow, prm, 3, potential=np.zeros((2, 2, 2)))
+
+
 def test_reaching_the_target_ends_the_episode(flow):
     start = flow.target + np.array([-7.0, -3.0, 0.0])
     w = SDEWorld(flow, SDEParams(swim_speed=2.0, noise_D=0.0), num_walkers=1)
