@@ -73,6 +73,9 @@ class VRacerConfig:
     normalised position (not in the paper, which feeds the position alone: 0). See policy_node.rl.network."""
     shortest_period: float = 16.0
     """The shortest feature period P kept, simulation length units (used with position_octaves > 0)."""
+    mean_bound: float = 0.0
+    """b > 0 bounds the policy mean, mu = b tanh(.) per component (not in the paper: 0, unbounded; see
+    policy_node.rl.network for why a bound helps when the environment normalises the direction)."""
     reward_scale: float = 10.0
     """Rewards are divided by this before learning so values stay O(1..10) for a tanh network (not in the paper;
     Korali rescales rewards internally). A policy's V(s) is reported back in reward units."""
@@ -115,6 +118,7 @@ class VRacerConfig:
         check_range("initial_sigma", self.initial_sigma, 0.0, 100.0, lo_open=True)
         check_range("reward_scale", self.reward_scale, 0.0, 1e9, lo_open=True)
         check_range("shortest_period", self.shortest_period, 0.0, None, lo_open=True)
+        check_range("mean_bound", self.mean_bound, 0.0, 1e3)
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ConfigError("hidden", self.hidden, "one or more positive layer widths")

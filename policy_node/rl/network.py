@@ -11,7 +11,10 @@ buffers, so a saved policy carries them and callers pass raw positions.
 
 Outputs, for a batch of positions (B, 3):
   V(s)      (B,)   state value, in learning units (rewards divided by the config's reward_scale);
-  mu(s)     (B, 3) mean of the Gaussian policy: the un-normalised swimming direction p_hat;
+  mu(s)     (B, 3) mean of the Gaussian policy: the un-normalised swimming direction p_hat; with a mean bound b > 0
+                   (not in the paper) mu = b tanh(.), so that mu and sigma cannot grow together without limit: the
+                   environment normalises p_hat, so scaling both changes nothing and Adam lets them drift along
+                   that flat direction, which slows every later change of direction;
   sigma(s)  (B, 3) standard deviation per action component, softplus(.) so it stays positive, starting at the
                    configured initial exploration noise.
 """
@@ -56,7 +59,8 @@ class PolicyValueNet(nn.Module):
     """Shared tanh trunk with a linear head for [V, mu (3), sigma pre-activation (3)]."""
 
     def __init__(self, centre: np.ndarray, half_length: np.ndarray, hidden: tuple[int, ...] = (64, 64),
-                 initial_sigma: float = 0.1, position_octaves: int = 0, shortest_period: float = 16.0) -> None:
+                 initial_sigma: float = 0.1, position_octaves: int = 0, shortest_period: float = 16.0,
+                 mean_bound: float = 0.0) -> None:
         super().__init__()
         self.register_buffer("centre", torch.as_tensor(np.asarray(centre, dtype=np.float32)).reshape(3))
         self.register_buffer("half_length", torch.as_tensor(np.asarray(half_length, dtype=np.float32)).reshape(3))
@@ -79,6 +83,7 @@ class PolicyValueNet(nn.Module):
             self.head.bias[1 + ACTION_DIM:] = s + math.log(-math.expm1(-s))  # inverse softplus
         self.hidden = tuple(hidden)
         self.state_dim = width_in
+        self.mean_bound = float(mean_bound)
 
     def observe(self, x: torch.Tensor) -> torch.Tensor:
         """Raw positions (B, 3) -> network inputs (B, 3 + 2 M): s, then sin and cos of the M periodic features."""
@@ -97,5 +102,7 @@ class PolicyValueNet(nn.Module):
         out = self.head(self.trunk(s))
         value = out[:, 0]
         mu = out[:, 1:1 + ACTION_DIM]
+        if self.mean_bound > 0.0:
+            mu = self.mean_bound * torch.tanh(mu)
         sigma = nn.functional.softplus(out[:, 1 + ACTION_DIM:]) + SIGMA_FLOOR
         return value, mu, sigma

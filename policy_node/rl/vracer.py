@@ -201,7 +201,7 @@ class VRacer:
         self.config = config
         torch.manual_seed(config.seed)
         self.net = PolicyValueNet(centre, half_length, config.hidden, config.initial_sigma, config.position_octaves,
-                                  config.shortest_period)
+                                  config.shortest_period, config.mean_bound)
         self.memory = ReplayMemory(config.replay_size, config.num_walkers, self.net.state_dim)
         self.rng = np.random.default_rng([config.seed, 1])
         self.beta = float(config.beta)
@@ -286,6 +286,10 @@ class VRacer:
         w_head, b_head, dw_head, db_head = self._layers[-1]
         out = hidden[-1] @ w_head.T + b_head
         value, mean, pre = out[:, 0], out[:, 1:1 + ACTION_DIM], out[:, 1 + ACTION_DIM:]
+        bound = self.net.mean_bound
+        if bound > 0.0:
+            squashed = np.tanh(mean)
+            mean = bound * squashed
         sigma = np.logaddexp(0.0, pre) + SIGMA_FLOOR
 
         log_pi = gaussian_log_prob(a, mean, sigma)
@@ -302,6 +306,8 @@ class VRacer:
         d_out = np.empty_like(out)
         d_out[:, 0] = (value - v_tbc) / n
         d_out[:, 1:1 + ACTION_DIM] = (w_pi * diff + w_kl * drift) * inv_var
+        if bound > 0.0:
+            d_out[:, 1:1 + ACTION_DIM] *= bound * (1.0 - squashed**2)
         d_sigma = w_pi * (diff**2 * inv_var - 1.0) / sigma + w_kl * (1.0 - (sigma_b**2 + drift**2) * inv_var) / sigma
         d_out[:, 1 + ACTION_DIM:] = d_sigma * 0.5 * (1.0 + np.tanh(0.5 * pre))  # softplus' = logistic sigmoid
         np.matmul(d_out.T, hidden[-1], out=dw_head)

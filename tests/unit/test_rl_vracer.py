@@ -112,6 +112,8 @@ def filled_learner(seed: int = 0, **overrides) -> VRacer:
     """A learner on a 2-walker memory filled with random experiences, half of them far from the current policy."""
     cfg = VRacerConfig(num_walkers=2, replay_size=64, batch_size=16, hidden=(8, 8), beta=0.4, seed=seed, **overrides)
     agent = VRacer(cfg, np.zeros(3), np.full(3, 10.0))
+    with torch.no_grad():
+        agent.net.head.weight.mul_(30.0)  # pre-activations of order one, where tanh and softplus bend
     rng = np.random.default_rng(seed)
     for _ in range(agent.memory.rows):
         x = rng.normal(0.0, 5.0, (2, 3)).astype(np.float32)
@@ -142,9 +144,9 @@ def autograd_loss(agent: VRacer, idx: np.ndarray) -> torch.Tensor:
         + (1 - agent.beta) * kl.mean()
 
 
-@pytest.mark.parametrize("octaves", [0, 2])
-def test_hand_written_update_is_autograd_and_adam(octaves):
-    agent = filled_learner(position_octaves=octaves, shortest_period=4.0)
+@pytest.mark.parametrize("octaves, mean_bound", [(0, 0.0), (2, 1.0)])
+def test_hand_written_update_is_autograd_and_adam(octaves, mean_bound):
+    agent = filled_learner(position_octaves=octaves, shortest_period=4.0, mean_bound=mean_bound)
     params = [p for p in agent.net.parameters()]
     before = [p.detach().clone() for p in params]
     adam = torch.optim.Adam([p.detach().clone().requires_grad_(True) for p in params], lr=agent.eta)
