@@ -1,11 +1,14 @@
-"""Full-length DPD validations (meant for one H100): viscosity, tube Poiseuille, and the Fig. 2 ABF sweep.
+"""Full-length DPD validations (meant for one GPU): viscosity, tube Poiseuille, and the Fig. 2 ABF sweep.
 
-    python bench/dpd_validation.py --part flow --out bench/results            # viscosity + tube profile
-    python bench/dpd_validation.py --part abf --frequencies 3 5 7 --out ...   # swimming speed per frequency
-    python bench/dpd_validation.py --part figure --out bench/results          # merge abf_*.json, fit, plot
+    python bench/dpd_validation.py --part flow --out bench/results     # viscosity, wall calibration, tube
+    python bench/dpd_validation.py --part abf --params-from bench/results/dpd_flow_validation.json
+    python bench/dpd_validation.py --part figure --out bench/results   # fit, compare with experiments, plot
 
-Each part writes JSON (and the figure part a PNG) under --out; the ABF part can be split over processes by
-frequency lists, and the figure part merges them and compares with Mhanna et al. 2014 (the paper's Fig. 2).
+flow: reverse-Poiseuille viscosity, the solvent-wall dissipation that puts no slip at the wall of a tube, and a
+validation tube of another radius. abf: the moment that puts the ABF's step-out at the experiments' (one run
+with a trial moment), the frequency sweep with it, one frequency again at half the DPD rotation rate (Stokes
+check); JSON after every run. figure: step-out fits to the DPD runs and to Mhanna et al. 2014, the comparison
+and the paper's Fig. 2 as a PNG.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import json
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,192 +26,267 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from abf_ros.benchmarking import describe_machine  # noqa: E402
+from sim_node.worlds.dpd.abf import FIG2_ABF  # noqa: E402
 from sim_node.worlds.dpd.experiments import (  # noqa: E402
-    FIG2_MOMENT_N_M_PER_T as FIG2_MOMENT,
-)
-from sim_node.worlds.dpd.experiments import (  # noqa: E402
+    FIG2_FIELD_T,
+    SwimResult,
     abf_swimming,
+    calibrate_moment,
     fit_step_out,
     reverse_poiseuille,
+    rft_rotational_drag,
     step_out_speed,
     tube_poiseuille,
 )
-from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem  # noqa: E402
+from sim_node.worlds.dpd.experiments import FIG2_MOMENT_N_M_PER_T as FIG2_MOMENT  # noqa: E402
+from sim_node.worlds.dpd.units import WATER_VISCOSITY_PA_S, DPDParams, DPDUnitSystem  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "sim_node/worlds/dpd/data/mhanna2014_speed_vs_frequency.csv"
 
 
+def _slip_crossing(gammas: list[float], slip: list[float], radius: float) -> float:
+    """wall_gamma where the slip radius crosses the wall radius (linear interpolation between the bracketing
+    runs; the run nearest to it where none brackets)."""
+    g = np.asarray(gammas, dtype=float)
+    d = np.asarray(slip, dtype=float) - radius
+    for i in range(len(g) - 1):
+        if d[i] >= 0 >= d[i + 1] or d[i] <= 0 <= d[i + 1]:
+            return float(g[i] + (g[i + 1] - g[i]) * d[i] / (d[i] - d[i + 1])) if d[i] != d[i + 1] else float(g[i])
+    return float(g[np.argmin(np.abs(d))])
+
+
 def part_flow(args: argparse.Namespace, params: DPDParams) -> dict:
+    """Viscosity (reverse Poiseuille), then the wall: slip radius of a tube (R = 6) against the solvent-wall
+    dissipation, the wall_gamma that puts no slip at the wall, and a validation tube of another radius and force
+    (R = 8) with that wall_gamma against Poiseuille with the measured viscosity."""
     t = time.time()
-    vis = reverse_poiseuille(params, box=(16.0, 16.0, 32.0), g=0.03, steps=args.flow_steps, equilibrate=1000,
-                             device=args.device)
+    vis = reverse_poiseuille(params, box=(16.0, 16.0, 32.0), g=0.03, steps=args.viscosity_steps, device=args.device)
     t_vis = time.time() - t
-    print(f"viscosity: measured {vis.viscosity:.3f}, kinetic theory x correction {vis.predicted:.3f} "
-          f"(ratio {vis.ratio:.3f}), {t_vis:.0f} s", flush=True)
+    print(f"viscosity: measured {vis.viscosity:.3f}, kinetic theory {params.kinetic_viscosity:.3f} "
+          f"(ratio {vis.viscosity / params.kinetic_viscosity:.4f}), {t_vis:.0f} s", flush=True)
+    measured = replace(params, viscosity_correction=vis.viscosity / params.kinetic_viscosity)
+    calibration = []
+    for wg in args.wall_gammas:
+        t = time.time()
+        tube = tube_poiseuille(replace(measured, wall_gamma=wg), radius=6.0, length=16.0, g=0.1,
+                               steps=args.flow_steps, device=args.device)
+        calibration.append({"wall_gamma": wg, "slip_radius": tube.slip_radius,
+                            "max_relative_error": tube.max_relative_error, "inside_wall": tube.inside_wall,
+                            "r": tube.r.tolist(), "u": tube.u.tolist(), "density": tube.density.tolist()})
+        print(f"tube R=6, wall_gamma {wg:5.1f}: slip radius {tube.slip_radius:.3f}, max rel. error "
+              f"{tube.max_relative_error:.2%}, inside wall {tube.inside_wall}, {time.time() - t:.0f} s", flush=True)
+    wall_gamma = _slip_crossing([c["wall_gamma"] for c in calibration], [c["slip_radius"] for c in calibration], 6.0)
     t = time.time()
-    res = {}
-    for name, eta in (("measured_viscosity", vis.viscosity), ("unit_conversion_viscosity", params.viscosity)):
-        if name == "unit_conversion_viscosity" and res:
-            tube = res["measured_viscosity"]["_tube"]
-        else:
-            tube = tube_poiseuille(params, radius=6.0, length=16.0, g=0.1, steps=args.flow_steps, equilibrate=1000,
-                                   device=args.device, viscosity=eta)
-        analytic = params.mass_density * 0.1 * (6.0**2 - tube.r**2) / (4.0 * eta)
-        ok = np.isfinite(tube.u)
-        res[name] = {"_tube": tube, "viscosity": eta,
-                     "max_relative_error": float(np.max(np.abs(tube.u[ok] - analytic[ok])) / analytic[0])}
-    tube = res["measured_viscosity"]["_tube"]
-    print(f"tube: slip radius {tube.slip_radius:.3f} (wall 6), max rel. error {tube.max_relative_error:.3%} "
-          f"(measured eta), {res['unit_conversion_viscosity']['max_relative_error']:.3%} (unit conversion eta), "
-          f"inside wall {tube.inside_wall}, solvent {tube.solvent_count}, {time.time() - t:.0f} s", flush=True)
-    out = {"machine": describe_machine(args.device), "params": params.__dict__,
-           "viscosity": {"measured": vis.viscosity, "kinetic_theory": params.kinetic_viscosity,
-                         "unit_conversion": params.viscosity, "ratio_measured_to_unit_conversion": vis.ratio,
-                         "z": vis.z.tolist(), "u": vis.u.tolist(), "fit": vis.fit.tolist(), "seconds": t_vis},
-           "tube": {"radius": 6.0, "slip_radius": tube.slip_radius, "inside_wall": tube.inside_wall,
-                    "solvent_count_start_end": tube.solvent_count, "wall_bounces": tube.bounces,
-                    "r": tube.r.tolist(), "u": tube.u.tolist(),
-                    "max_relative_error_measured_viscosity": res["measured_viscosity"]["max_relative_error"],
-                    "max_relative_error_unit_conversion_viscosity":
-                        res["unit_conversion_viscosity"]["max_relative_error"]}}
-    return out
+    radius, g = 8.0, 0.05
+    tube = tube_poiseuille(replace(measured, wall_gamma=wall_gamma), radius=radius, length=16.0, g=g,
+                           steps=args.flow_steps, device=args.device)
+    print(f"validation tube R={radius:g}, wall_gamma {wall_gamma:.2f}: slip radius {tube.slip_radius:.3f}, "
+          f"max rel. error {tube.max_relative_error:.2%}, inside wall {tube.inside_wall}, solvent "
+          f"{tube.solvent_count}, bounces {tube.bounces}, {time.time() - t:.0f} s", flush=True)
+    return {"machine": describe_machine(args.device), "params": measured.__dict__,
+            "viscosity": {"measured": vis.viscosity, "kinetic_theory": params.kinetic_viscosity,
+                          "ratio_measured_to_kinetic_theory": vis.viscosity / params.kinetic_viscosity,
+                          "z": vis.z.tolist(), "u": vis.u.tolist(), "fit": vis.fit.tolist(), "seconds": t_vis},
+            "wall_calibration": {"radius": 6.0, "g": 0.1, "runs": calibration, "wall_gamma": wall_gamma},
+            "tube": {"radius": radius, "g": g, "wall_gamma": wall_gamma, "viscosity": tube.viscosity,
+                     "slip_radius": tube.slip_radius, "inside_wall": tube.inside_wall,
+                     "solvent_count_start_end": tube.solvent_count, "wall_bounces": tube.bounces,
+                     "r": tube.r.tolist(), "u": tube.u.tolist(), "analytic": tube.analytic.tolist(),
+                     "density": tube.density.tolist(), "max_relative_error": tube.max_relative_error}}
 
 
-def _plot_flow(out: dict, path: Path, params: DPDParams) -> None:
+def _plot_flow(out: dict, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
     v = out["viscosity"]
     ax[0].plot(v["z"], v["u"], "o", ms=3, label="DPD")
-    ax[0].plot(v["z"], v["fit"], "-", label=f"fit: eta = {v['measured']:.2f} (theory {v['kinetic_theory']:.2f})")
+    ax[0].plot(v["z"], v["fit"], "-", label=f"fit: eta = {v['measured']:.2f} (kinetic theory "
+               f"{v['kinetic_theory']:.2f})")
     ax[0].set(xlabel="z (r_c)", ylabel="u_x", title="reverse Poiseuille")
-    ax[0].legend()
+    ax[0].legend(fontsize=8)
+    cal = out["wall_calibration"]
+    for run in cal["runs"]:
+        ax[1].plot(run["r"], run["u"], "o-", ms=3, label=f"wall_gamma {run['wall_gamma']:g}: no-slip radius "
+                   f"{run['slip_radius']:.2f}")
+    ax[1].axvline(cal["radius"], color="k", lw=0.5)
+    ax[1].set(xlabel="r (r_c)", ylabel="u_x", title=f"wall calibration, tube R = {cal['radius']:g}")
+    ax[1].legend(fontsize=8)
     tb = out["tube"]
-    r = np.asarray(tb["r"])
-    ax[1].plot(r, tb["u"], "o", ms=3, label="DPD")
-    rr = np.linspace(0, tb["radius"], 100)
-    ax[1].plot(rr, params.mass_density * 0.1 * (tb["radius"]**2 - rr**2) / (4 * v["measured"]), "-",
-               label="Poiseuille (measured eta)")
-    ax[1].axvline(tb["radius"], color="k", lw=0.5)
-    ax[1].set(xlabel="r (r_c)", ylabel="u_x", title="tube, frozen walls + bounce-back")
-    ax[1].legend()
+    ax[2].plot(tb["r"], tb["u"], "o", ms=3, label="DPD")
+    ax[2].plot(tb["r"], tb["analytic"], "-", label=f"Poiseuille, eta = {tb['viscosity']:.2f}")
+    ax[2].axvline(tb["radius"], color="k", lw=0.5)
+    ax[2].set(xlabel="r (r_c)", ylabel="u_x")
+    ax[2].set_title(f"tube R = {tb['radius']:g}, wall_gamma {tb['wall_gamma']:.1f}: max error "
+                    f"{tb['max_relative_error']:.1%}", fontsize=10)
+    ax[2].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
 
-def part_abf(args: argparse.Namespace, params: DPDParams, units: DPDUnitSystem) -> dict:
-    rows = []
-    for f in args.frequencies:
+def _row(kind: str, moment: float, r: SwimResult, seconds: float) -> dict:
+    return {"kind": kind, "frequency_hz": r.frequency_hz, "moment_n_m_per_t": moment, "speed_um_s": r.speed_um_s,
+            "speed_sem_um_s": r.speed_sem_um_s, "rotation_hz": r.rotation_hz, "lag_sine": r.lag_sine,
+            "step_out_hz": r.step_out_hz, "reynolds": r.reynolds, "time_unit_s": r.time_unit_s, "steps": r.steps,
+            "seconds": seconds, "period_speeds_um_s": r.period_speeds_um_s.tolist(), "t_s": r.time_s.tolist(),
+            "com_x_um": r.com_um[:, 0].tolist()}
+
+
+def part_abf(args: argparse.Namespace, params: DPDParams) -> dict:
+    """Calibrate the moment (one run with a trial moment), then the frequency sweep with it, then (time allowing)
+    one frequency again at half the DPD rotation rate, to check that the result does not depend on it."""
+    units = DPDUnitSystem(params=params)
+    exp = np.loadtxt(DATA, delimiter=",", skiprows=1)
+    _, wc_exp = fit_step_out(exp[:, 0], exp[:, 1])
+    fc_exp = wc_exp / (2 * math.pi)
+    start = time.time()
+    path = Path(args.out, "dpd_abf_runs.json")
+    out = {"machine": describe_machine(args.device), "params": params.__dict__, "field_t": FIG2_FIELD_T,
+           "paper_moment_n_m_per_t": FIG2_MOMENT, "experiment_step_out_hz": fc_exp,
+           "rotation_rate": args.rotation_rate, "rows": []}
+
+    def record(kind: str, moment: float, r: SwimResult, seconds: float) -> None:
+        out["rows"].append(_row(kind, moment, r, seconds))
+        print(f"{kind:>11} {r.frequency_hz:5.2f} Hz, m = {moment:.3e}: speed {r.speed_um_s:6.3f} +- "
+              f"{r.speed_sem_um_s:.3f} um/s, rotation {r.rotation_hz:6.3f} Hz, lag sine {r.lag_sine:.3f}, step-out "
+              f"{r.step_out_hz:.2f} Hz, Re {r.reynolds:.3f}, {r.steps} steps, {seconds:.0f} s", flush=True)
+        path.write_text(json.dumps(out, default=float))
+
+    def swim(kind: str, f: float, moment: float, periods: int, rate: float) -> None:
         t = time.time()
-        measure = max(args.periods / f, args.min_window_s if f < 9.5 else 1.5 * args.min_window_s)
-        r = abf_swimming(f, params, units, device=args.device, measure_s=measure, warmup_s=args.warmup_s,
-                         seed=int(f * 100))
-        rows.append({"frequency_hz": f, "speed_um_s": r.speed_um_s, "rotation_hz": r.rotation_hz,
-                     "seconds": time.time() - t, "t_s": r.time_s.tolist(), "com_x_um": r.com_um[:, 0].tolist()})
-        print(f"abf {f:5.2f} Hz: speed {r.speed_um_s:7.3f} um/s, rotation {r.rotation_hz:6.3f} Hz, "
-              f"{time.time() - t:.0f} s", flush=True)
-        Path(args.out, f"abf_{args.tag}.json").write_text(json.dumps({"rows": rows, "units": _units(units)}))
-    return {"rows": rows}
+        r = abf_swimming(f, params, units, moment_n_m_per_t=moment, rotation_rate=rate, periods=periods,
+                         device=args.device, seed=int(f * 100) + len(out["rows"]))
+        record(kind, moment, r, time.time() - t)
+
+    moment, cal = calibrate_moment(fc_exp, params, units, args.trial_moment, args.calibration_hz,
+                                   rotation_rate=args.rotation_rate, periods=args.calibration_periods,
+                                   device=args.device, seed=int(args.calibration_hz * 100))
+    record("calibration", args.trial_moment, cal, time.time() - start)
+    out["calibrated_moment_n_m_per_t"] = moment
+    out["step_out_hz_at_paper_moment"] = cal.step_out_hz * FIG2_MOMENT / args.trial_moment
+    print(f"calibrated moment {moment:.4e} N m/T (step-out {fc_exp:.2f} Hz); the paper's 1e-14 gives "
+          f"{out['step_out_hz_at_paper_moment']:.2f} Hz", flush=True)
+    per_period = (time.time() - start) / (args.calibration_periods + 1)
+    for f in args.frequencies:
+        periods = args.periods if f < fc_exp else args.periods_above
+        if time.time() - start + (periods + 1) * per_period > args.budget_s:
+            print(f"skipping {f} Hz: over the time budget", flush=True)
+            continue
+        swim("sweep", f, moment, periods, args.rotation_rate)
+    f = args.reynolds_check_hz
+    if f > 0 and time.time() - start + 2 * (args.periods + 1) * per_period < args.budget_s:
+        swim("reynolds", f, moment, args.periods, 0.5 * args.rotation_rate)
+    return out
 
 
-def _units(u: DPDUnitSystem) -> dict:
-    return {"length_m": u.length_m, "time_s": u.time_s, "viscosity_pa_s": u.viscosity_pa_s, "mass_kg": u.mass_kg,
-            "torque_n_m": u.torque_n_m, "dpd_viscosity": u.params.viscosity}
-
-
-def fit_rotation(frequency_hz: np.ndarray, rotation_hz: np.ndarray) -> float:
-    """Step-out frequency f_c (Hz) from mean rotation rates: Omega = w below w_c, w - sqrt(w^2 - w_c^2) above."""
-    from scipy.optimize import least_squares
-
-    f = np.asarray(frequency_hz, dtype=float)
-    rot = np.asarray(rotation_hz, dtype=float)
-    res = least_squares(lambda p: step_out_speed(f, 1.0, p[0]) - rot, [float(np.max(rot))], bounds=([0], [np.inf]))
-    return float(res.x[0])
+def _sweep(rows: list[dict], kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    sel = sorted((r for r in rows if r["kind"] == kind), key=lambda r: r["frequency_hz"])
+    return tuple(np.array([r[k] for r in sel]) for k in ("frequency_hz", "speed_um_s", "speed_sem_um_s"))
 
 
 def part_figure(args: argparse.Namespace) -> dict:
-    """Merge the runs; the DPD model is V = a Omega with a from a regression of the speed on the body's own
-    rotation rate (geometry only) and f_c from the rotation rates (drag and magnetic torque)."""
-    flow = Path(args.out, "dpd_flow_validation.json")
-    if flow.is_file():
-        _plot_flow(json.loads(flow.read_text()), Path(args.out) / "dpd_flow_validation.png", DPDParams())
+    """Fit the step-out model to the DPD sweep and to the experiments, compare and plot (no GPU)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = []
-    for p in sorted(Path(args.out).glob("abf_*.json")):
-        rows += json.loads(p.read_text())["rows"]
-    rows.sort(key=lambda r: r["frequency_hz"])
-    f_dpd = np.array([r["frequency_hz"] for r in rows])
-    v_dpd = np.array([r["speed_um_s"] for r in rows])
-    rot = np.array([r["rotation_hz"] for r in rows])
+    runs = json.loads(Path(args.out, "dpd_abf_runs.json").read_text())
+    rows = runs["rows"]
+    f_dpd, v_dpd, e_dpd = _sweep(rows, "sweep")
     exp = np.loadtxt(DATA, delimiter=",", skiprows=1)
     a_exp, wc_exp = fit_step_out(exp[:, 0], exp[:, 1])
-    w_rot = 2 * math.pi * rot
-    a_dpd = float(np.sum(v_dpd * w_rot) / np.sum(w_rot**2))
-    fc_dpd = fit_rotation(f_dpd, rot)
-    m_match = FIG2_MOMENT * wc_exp / (2 * math.pi * fc_dpd)
-    v_exp_at = np.interp(f_dpd, exp[:, 0], exp[:, 1])
-    below = f_dpd <= fc_dpd
-    rel = np.abs(v_dpd[below] - v_exp_at[below]) / v_exp_at[below]
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
-    ff = np.linspace(0.1, 14, 300)
-    ax[0].plot(ff, step_out_speed(2 * math.pi * ff, a_exp, wc_exp), "k-", label="ODE model fit to experiments")
-    ax[0].plot(exp[:, 0], exp[:, 1], "kx", label="experiments (Mhanna et al. 2014)")
-    ax[0].plot(f_dpd, v_dpd, "C0^", label="DPD, m = 1e-14 N m/T")
-    ax[0].plot(ff, a_dpd * step_out_speed(ff, 2 * math.pi, fc_dpd), "C0--", lw=1,
-               label=f"DPD model: a = {a_dpd:.3f} um/rad, f_c = {fc_dpd:.2f} Hz")
-    ax[0].plot(ff, a_dpd * step_out_speed(ff, 2 * math.pi, wc_exp / (2 * math.pi)), "C1:",
-               label=f"DPD a and drag, m = {m_match:.2g} N m/T")
-    ax[0].set(xlabel="field frequency (Hz)", ylabel="swimming speed (um/s)", title="ABF of Fig. 2, B = 3 mT")
-    ax[0].legend(fontsize=7)
-    ax[1].plot(rot, v_dpd, "C0^", label="DPD runs")
-    rr = np.linspace(0, max(rot.max(), 9.5), 50)
-    ax[1].plot(rr, 2 * math.pi * a_dpd * rr, "C0--", label=f"DPD: a = {a_dpd:.3f} um/rad")
-    ax[1].plot(rr, 2 * math.pi * a_exp * rr, "k-", label=f"experiments: a = {a_exp:.3f} um/rad")
-    ax[1].set(xlabel="body rotation rate (Hz)", ylabel="swimming speed (um/s)", title="propulsion per turn")
-    ax[1].legend(fontsize=7)
+    a_dpd, wc_dpd = fit_step_out(f_dpd, v_dpd)
+    below = f_dpd < wc_exp / (2 * math.pi)
+    v_exp_at = step_out_speed(2 * math.pi * f_dpd, a_exp, wc_exp)
+    rel = np.abs(v_dpd - v_exp_at) / v_exp_at
+    params = DPDParams(**{k: v for k, v in runs["params"].items()})
+    rft = rft_rotational_drag(FIG2_ABF, WATER_VISCOSITY_PA_S)
+    rft_hz = FIG2_MOMENT * FIG2_FIELD_T / rft / (2 * math.pi)
+    moment = runs["calibrated_moment_n_m_per_t"]
+    in_step = [r for r in rows if r["kind"] == "sweep" and r["rotation_hz"] > 0.97 * r["frequency_hz"]]
+    out = {"machine": runs["machine"], "experiment_fit": {"a_um_per_rad": a_exp, "step_out_hz": wc_exp / (2 * math.pi)},
+           "dpd_fit": {"a_um_per_rad": a_dpd, "step_out_hz": wc_dpd / (2 * math.pi)},
+           "moment_n_m_per_t": {"paper": FIG2_MOMENT, "calibrated": moment,
+                                "rft_for_experiment_step_out": FIG2_MOMENT * (wc_exp / (2 * math.pi)) / rft_hz},
+           "step_out_hz_at_paper_moment": {"dpd": runs["step_out_hz_at_paper_moment"], "rft_water": rft_hz},
+           "rft_rotational_drag_n_m_s": rft,
+           "step_out_hz_from_in_step_lags": [r["step_out_hz"] for r in in_step],
+           "relative_error_below_step_out": dict(zip(map(float, f_dpd[below]), map(float, rel[below]), strict=True)),
+           "max_relative_error_below_step_out": float(rel[below].max()) if below.any() else None,
+           "reynolds": sorted({round(r["reynolds"], 4) for r in rows}),
+           "viscosity_dpd": params.viscosity,
+           "acceptance": {"within_20_percent_below_step_out": bool(below.any() and rel[below].max() <= 0.2),
+                          "dpd_step_out_between_9_and_10_hz": bool(9.0 <= wc_dpd / (2 * math.pi) <= 10.0)}}
+    re_rows = [r for r in rows if r["kind"] == "reynolds"]
+    if re_rows:
+        r2 = re_rows[0]
+        r1 = next((r for r in rows if r["kind"] == "sweep" and r["frequency_hz"] == r2["frequency_hz"]), None)
+        out["reynolds_check"] = {"frequency_hz": r2["frequency_hz"], "reynolds": [r2["reynolds"]] +
+                                 ([r1["reynolds"]] if r1 else []), "speed_um_s": [r2["speed_um_s"]] +
+                                 ([r1["speed_um_s"]] if r1 else []), "speed_sem_um_s": [r2["speed_sem_um_s"]] +
+                                 ([r1["speed_sem_um_s"]] if r1 else [])}
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    ff = np.linspace(0.0, max(14.0, f_dpd.max() + 1), 400)
+    ax.plot(exp[:, 0], exp[:, 1], "ks", ms=5, label="experiments (Mhanna et al. 2014)")
+    ax.plot(ff, step_out_speed(2 * math.pi * ff, a_exp, wc_exp), "k--", lw=1,
+            label=f"step-out model fit to experiments, f_c = {wc_exp / (2 * math.pi):.2f} Hz")
+    ax.errorbar(f_dpd, v_dpd, yerr=e_dpd, fmt="o", color="C0", capsize=3, label=f"DPD (m = {moment:.3g} N m/T)")
+    ax.plot(ff, step_out_speed(2 * math.pi * ff, a_dpd, wc_dpd), "C0-", lw=1,
+            label=f"step-out model fit to DPD, f_c = {wc_dpd / (2 * math.pi):.2f} Hz")
+    for r in re_rows:
+        ax.errorbar([r["frequency_hz"]], [r["speed_um_s"]], yerr=[r["speed_sem_um_s"]], fmt="^", color="C1",
+                    capsize=3, label=f"DPD at half the rotation rate (Re = {r['reynolds']:.2f})")
+    res = sorted(out["reynolds"])
+    re_text = f"{res[0]:.2f}" if len(res) == 1 else f"{res[0]:.2f}-{res[-1]:.2f}"
+    ax.set(xlabel="field frequency (Hz)", ylabel="speed (um/s)",
+           title=f"Fig. 2: ABF at B = 3 mT in water; DPD at Re = {re_text} ({runs['machine'].get('gpu')})")
+    ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(Path(args.out) / "dpd_abf_speed_vs_frequency.png", dpi=130)
-    out = {"frequency_hz": f_dpd.tolist(), "speed_um_s": v_dpd.tolist(), "rotation_hz": rot.tolist(),
-           "dpd": {"a_um_per_rad": a_dpd, "step_out_hz": fc_dpd, "moment_n_m_per_t": FIG2_MOMENT,
-                   "moment_matching_experimental_step_out": m_match},
-           "fit_experiment": {"a_um_per_rad": a_exp, "omega_c": wc_exp, "step_out_hz": wc_exp / (2 * math.pi)},
-           "max_relative_error_below_step_out": float(rel.max()) if rel.size else None,
-           "runs": rows}
-    print(json.dumps({k: v for k, v in out.items() if k != "runs"}, indent=1))
+    fig.savefig(Path(args.out, "dpd_abf_speed_vs_frequency.png"), dpi=130)
+    print(json.dumps({k: v for k, v in out.items() if k != "machine"}, indent=1))
     return out
 
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--part", choices=["flow", "abf", "figure"], required=True,
-                    help="flow: viscosity and tube runs; abf: swimming runs; figure: merge, fit and plot (no GPU)")
+                    help="flow: viscosity and tube runs; abf: moment calibration and swimming runs; figure: fit and "
+                         "plot the abf runs (no GPU)")
     ap.add_argument("--device", default=None, help="warp device (default: cuda:0 if present, else cpu)")
     ap.add_argument("--out", default="bench/results", help="folder for JSON and figures")
-    ap.add_argument("--frequencies", type=float, nargs="*", default=[3, 5, 7, 8, 9, 10, 11, 13],
-                    help="field frequencies (Hz) for --part abf")
-    ap.add_argument("--periods", type=float, default=2.0, help="field periods in the measurement window")
-    ap.add_argument("--min-window-s", type=float, default=0.2,
-                    help="shortest measurement window, s (x1.5 above 9.5 Hz, where the speed oscillates)")
-    ap.add_argument("--warmup-s", type=float, default=0.05, help="time before measuring, s")
-    ap.add_argument("--tag", default="0", help="suffix of the abf JSON file (one per process)")
     ap.add_argument("--flow-steps", type=int, default=6000, help="sampling steps of the flow validations")
-    ap.add_argument("--time-s", type=float, default=5e-3, help="seconds per DPD time unit for the ABF runs")
+    ap.add_argument("--viscosity-steps", type=int, default=30000, help="sampling steps of the viscosity run")
+    ap.add_argument("--wall-gammas", type=float, nargs="*", default=[10.0, 15.0, 20.0, 30.0],
+                    help="solvent-wall dissipation values of the wall calibration (--part flow)")
+    ap.add_argument("--frequencies", type=float, nargs="*", default=[2, 4, 6, 8, 9, 10, 11, 13],
+                    help="field frequencies (Hz) of the sweep")
+    ap.add_argument("--rotation-rate", type=float, default=0.2,
+                    help="DPD rotation rate of the field, rad per DPD time (sets each run's time unit and Re)")
+    ap.add_argument("--periods", type=int, default=6, help="measured field periods below step-out")
+    ap.add_argument("--periods-above", type=int, default=9, help="measured field periods above step-out")
+    ap.add_argument("--trial-moment", type=float, default=3e-14, help="moment of the calibration run, N m/T")
+    ap.add_argument("--calibration-hz", type=float, default=5.0, help="field frequency of the calibration run")
+    ap.add_argument("--calibration-periods", type=int, default=4, help="measured periods of the calibration run")
+    ap.add_argument("--reynolds-check-hz", type=float, default=6.0,
+                    help="frequency rerun at half the rotation rate (0: none)")
+    ap.add_argument("--budget-s", type=float, default=1e9, help="wall-clock budget of --part abf, s")
+    ap.add_argument("--params-from", default=None,
+                    help="a dpd_flow_validation.json whose params (measured viscosity) the abf part uses")
     args = ap.parse_args(argv)
     Path(args.out).mkdir(parents=True, exist_ok=True)
     params = DPDParams()
-    units = DPDUnitSystem(params=params, time_s=args.time_s)
+    if args.params_from:
+        params = DPDParams(**json.loads(Path(args.params_from).read_text())["params"])
     if args.part == "flow":
         out = part_flow(args, params)
         Path(args.out, "dpd_flow_validation.json").write_text(json.dumps(out, indent=1, default=float))
+        _plot_flow(out, Path(args.out, "dpd_flow_validation.png"))
     elif args.part == "abf":
-        part_abf(args, params, units)
+        part_abf(args, params)
     else:
         out = part_figure(args)
         Path(args.out, "dpd_abf_validation.json").write_text(json.dumps(out, indent=1))

@@ -12,7 +12,14 @@ from abf_ros.errors import ConfigError
 from field_node.field import RotatingField
 from sim_node.worlds.dpd import kernels as K
 from sim_node.worlds.dpd.abf import HelixShape
-from sim_node.worlds.dpd.experiments import fit_step_out, reverse_poiseuille, step_out_speed, tube_poiseuille
+from sim_node.worlds.dpd.experiments import (
+    fit_step_out,
+    reverse_poiseuille,
+    rft_rotational_drag,
+    step_out_speed,
+    stokes_units,
+    tube_poiseuille,
+)
 from sim_node.worlds.dpd.loop import DPDLoopWorld, quat_from_x_to
 from sim_node.worlds.dpd.simulation import (
     DPD,
@@ -36,8 +43,9 @@ TINY_ABF = HelixShape(helix_diameter=2.0, length=4.0, turns=1.0, cross_section=(
 def _pairs(a: wp.array(dtype=int), b: wp.array(dtype=int), step: int, out_ab: wp.array(dtype=float),
            out_ba: wp.array(dtype=float)):
     i = wp.tid()
-    out_ab[i] = K.pair_random(a[i], b[i], step, 7)
-    out_ba[i] = K.pair_random(b[i], a[i], step, 7)
+    h = K.step_seed(step, 7)
+    out_ab[i] = K.pair_random(a[i], b[i], h)
+    out_ba[i] = K.pair_random(b[i], a[i], h)
 
 
 def test_pair_random_is_symmetric_with_unit_variance():
@@ -53,6 +61,35 @@ def test_pair_random_is_symmetric_with_unit_variance():
     ab2 = wp.zeros(n, dtype=float, device="cpu")
     wp.launch(_pairs, dim=n, inputs=[a, b, 4, ab2, ba], device="cpu")
     assert abs(np.corrcoef(x, ab2.numpy())[0, 1]) < 0.05  # a new step draws new numbers
+
+
+@pytest.mark.parametrize("power", [0.125, 0.3, 1.0])
+def test_pair_forces_match_brute_force_minimum_image(power):
+    # a box of 3 x 4 x 5 cells puts every particle's stencil across a periodic seam; kBT = 0 leaves the
+    # conservative and dissipative forces, which a float64 all-pairs sum gives exactly
+    rng = np.random.default_rng(5)
+    box = np.array([3.0, 4.3, 5.0])
+    x = rng.random((300, 3)) * box
+    v = rng.normal(size=x.shape)
+    sim = Simulation(Domain(tuple(box)), dt=SMALL.dt, device="cpu", seed=2)
+    s = sim.register(Solvent("solvent", x, velocities=v))
+    dpd = DPD("dpd", SMALL, kBT=0.0, power=power)
+    sim.set_interaction(dpd, s, s)
+    sim.set_integrator(VelocityVerlet("vv"), s)
+    sim.run(1)
+    d = x[:, None, :] - x[None, :, :]
+    d -= box * np.round(d / box)
+    r = np.linalg.norm(d, axis=-1)
+    np.fill_diagonal(r, np.inf)
+    near = r < 1.0
+    e = np.where(near[..., None], d / np.where(near, r, 1.0)[..., None], 0.0)
+    q = np.where(near, 1.0 - r, 0.0)
+    ev = np.einsum("ijk,ijk->ij", e, v[:, None, :] - v[None, :, :])
+    mag = dpd.a * q - dpd.gamma * q ** (2 * power) * ev
+    ref = np.sum(np.where(near, mag, 0.0)[..., None] * e, axis=1)
+    got = sim.f.numpy()[s.indices]
+    assert near.sum() > 300 * 10
+    np.testing.assert_allclose(got, ref, atol=2e-4 * np.abs(ref).max())
 
 
 def test_solvent_conserves_momentum_and_holds_temperature():
@@ -90,6 +127,15 @@ def test_tube_walls_keep_every_particle_in_the_fluid():
     assert np.all(r.u[np.isfinite(r.u)] < 1.0)
 
 
+def test_tube_flow_with_the_calibrated_wall_is_poiseuille_without_slip():
+    # bench/dpd_validation.py --part flow runs R = 6 and 8 on a GPU (1.9% at R = 8); here a short, noisier R = 3.
+    # With the solvent's own gamma at the wall (10) this run is 31% off Poiseuille.
+    r = tube_poiseuille(DPDParams(), radius=3.0, length=4.0, g=0.3, steps=2000, device="cpu", seed=0, nbins=6)
+    assert r.inside_wall == 0
+    assert abs(r.slip_radius - 3.0) < 0.1
+    assert r.max_relative_error < 0.15
+
+
 def test_magnetic_torque_is_m_cross_field_command_on_device():
     units = DPDUnitSystem(params=SMALL)
     rng = np.random.default_rng(0)
@@ -115,6 +161,27 @@ def test_helix_sdf_and_volume():
     contour = 2.0 * math.hypot(2 * math.pi * 2.0, 4.0)
     tube = math.pi * 0.5 * 0.8 * contour
     assert shape.volume == pytest.approx(tube, rel=0.08)
+
+
+def test_stokes_units_keep_frequency_over_step_out_and_physical_speed():
+    # one field frequency at two DPD rotation rates: omega / omega_c and the physical speed of V = a Omega must agree
+    base = DPDUnitSystem(params=SMALL)
+    ratios, speeds = [], []
+    for rate in (0.1, 0.4):
+        u = stokes_units(base, 5.0, rate)
+        assert 2 * math.pi * 5.0 * u.time_s == pytest.approx(rate)
+        ratios.append(rate / (1e-14 * u.to_sim_magnetic_field(3e-3)))
+        speeds.append(u.to_si_velocity(0.3 * rate))
+    assert ratios[0] == pytest.approx(ratios[1], rel=1e-12)
+    assert speeds[0] == pytest.approx(speeds[1], rel=1e-12)
+
+
+def test_rft_drag_of_a_slender_helix_approaches_the_tangential_limit():
+    # a tight, thin helix moves along its own filament when turned: drag -> C_t R^2 L_c
+    h = HelixShape(helix_diameter=4.0, length=2.0, turns=10.0, cross_section=(0.01, 0.01), sdf_spacing=0.004)
+    r, lc = 2e-6, math.hypot(2 * math.pi * 2.0 * 10.0, 2.0) * 1e-6
+    log = math.log(2 * 0.09 * lc / 10.0 / 0.005e-6)
+    assert rft_rotational_drag(h, 1e-3) == pytest.approx(2 * math.pi * 1e-3 / (log - 0.5) * r**2 * lc, rel=0.02)
 
 
 def test_step_out_fit_recovers_parameters():
@@ -146,8 +213,8 @@ def test_loop_world_advances_and_resumes_from_checkpoint(tmp_path):
 
 @pytest.mark.slow
 def test_reverse_poiseuille_viscosity_matches_unit_conversion():
-    # about 2.5 min on one CPU core; bench/dpd_validation.py --part flow runs the larger box on a GPU
-    res = reverse_poiseuille(DPDParams(), box=(6.0, 6.0, 16.0), g=0.08, steps=2500, equilibrate=500, device="cpu",
+    # about 1 min on one CPU core; bench/dpd_validation.py --part flow runs the larger box on a GPU
+    res = reverse_poiseuille(DPDParams(), box=(6.0, 6.0, 16.0), g=0.08, steps=2500, device="cpu",
                              nbins=16)
     assert res.ratio == pytest.approx(1.0, abs=0.05)
 

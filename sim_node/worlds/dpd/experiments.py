@@ -2,14 +2,15 @@
 
 - ``reverse_poiseuille``: viscosity from two counter-flowing Poiseuille profiles in a periodic box.
 - ``tube_poiseuille``: flow in a periodic tube with frozen-particle walls and bounce-back; profile, slip, leaks.
-- ``abf_swimming``: the rigid ABF in a rotating field; swimming speed along the field's rotation axis.
+- ``abf_swimming``: the rigid ABF in a rotating field; swimming speed along the field's rotation axis, each
+  frequency at the same DPD rotation rate (``stokes_units``); ``calibrate_moment``: the moment for a step-out.
 - ``step_out_speed`` / ``fit_step_out``: the step-out ODE model V = a w (w <= w_c), a (w - sqrt(w^2 - w_c^2)).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -36,9 +37,17 @@ from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem
 from sim_node.worlds.stepout import fit_step_out as stepout_fit
 from sim_node.worlds.stepout import rotation_rate
 
-#: Magnetic moment and field of the paper's Fig. 2 validation.
+#: Magnetic moment and field of the paper's Fig. 2 validation, as the paper states them.
 FIG2_MOMENT_N_M_PER_T = 1e-14
 FIG2_FIELD_T = 3e-3
+#: The moment our Fig. 2 ABF needs for the experiments' step-out (9.26 Hz, the step-out model fitted to Mhanna et
+#: al. 2014) at 3 mT in water (1 mPa s). The paper set 1e-14 N m/T "tuned to match the experimental data", a tuning
+#: done in its own unit mapping: with our DPD drag 1e-14 gives a step-out of 3.06 Hz, and an independent
+#: resistive-force-theory drag (``rft_rotational_drag``) 1.8 Hz, so 1e-14 cannot give 9-10 Hz in water. We repeat
+#: the paper's procedure with our own drag instead: ``calibrate_moment`` (one run with a trial moment; omega_c is
+#: linear in m) gave this value, and the lags of the in-step runs of the sweep at 2-8 Hz give 9.17-9.37 Hz with
+#: it (``bench/results/dpd_abf_validation.json``). RFT would need 5.2e-14.
+FIG2_CALIBRATED_MOMENT_N_M_PER_T = 3.03e-14
 
 
 @dataclass
@@ -56,10 +65,22 @@ class ViscosityResult:
         return self.viscosity / self.predicted
 
 
+def momentum_diffusion_time(params: DPDParams, length: float) -> float:
+    """rho L^2 / eta: the decay time of the slowest shear mode of wavenumber 1/L (DPD time units). A flow started
+    from rest is steady only after a few of these; averaging earlier biases the measured profile low."""
+    return params.mass_density * length**2 / params.kinetic_viscosity
+
+
 def reverse_poiseuille(params: DPDParams, box: tuple[float, float, float] = (10.0, 10.0, 20.0), g: float = 0.05,
-                       steps: int = 4000, equilibrate: int = 1000, device: str | None = None, seed: int = 0,
+                       steps: int = 4000, equilibrate: int | None = None, device: str | None = None, seed: int = 0,
                        nbins: int = 40) -> ViscosityResult:
-    """Force +g e_x for z < Lz/2 and -g e_x above; u(z) = s rho g zeta (Lz/2 - zeta) / (2 eta), zeta = z mod Lz/2."""
+    """Force +g e_x for z < Lz/2 and -g e_x above; u(z) = s rho g zeta (Lz/2 - zeta) / (2 eta), zeta = z mod Lz/2.
+
+    Sampling starts after ``equilibrate`` steps, by default six decay times of the slowest mode (wavenumber
+    2 pi / Lz): with only 1000 steps in a 32-long box the profile was still 8% short of steady on average, which
+    read as an 8.6% higher viscosity."""
+    if equilibrate is None:
+        equilibrate = int(math.ceil(6.0 * momentum_diffusion_time(params, box[2] / (2 * math.pi)) / params.dt))
     rng = np.random.default_rng(seed)
     sim = Simulation(Domain(box), dt=params.dt, device=device, seed=seed)
     s = sim.register(Solvent("solvent", uniform_positions(sim.domain, params.number_density, rng), params.mass,
@@ -104,11 +125,19 @@ class TubeResult:
     """Solvent particles with sdf >= 0 at the end (must be 0)."""
     solvent_count: tuple[int, int]
     bounces: int
+    density: np.ndarray
+    """Mean solvent number density per radial bin."""
 
 
 def tube_poiseuille(params: DPDParams, radius: float = 4.0, length: float = 8.0, g: float = 0.02,
-                    steps: int = 3000, equilibrate: int = 1000, thickness: float = 1.5, device: str | None = None,
-                    seed: int = 0, viscosity: float | None = None, nbins: int = 16) -> TubeResult:
+                    steps: int = 3000, equilibrate: int | None = None, thickness: float = 1.5,
+                    device: str | None = None, seed: int = 0, viscosity: float | None = None,
+                    nbins: int = 16) -> TubeResult:
+    """Periodic Poiseuille flow in a tube of frozen wall particles (solvent-wall dissipation
+    ``params.wall_gamma``) with bounce-back, sampled after ``equilibrate`` steps (default: six decay times of the
+    slowest mode, rho R^2 / (2.405^2 eta))."""
+    if equilibrate is None:
+        equilibrate = int(math.ceil(6.0 * momentum_diffusion_time(params, radius / 2.405) / params.dt))
     rng = np.random.default_rng(seed)
     grid, sdf = tube_grid(radius, length, thickness)
     dom = Domain.of_grid(grid)
@@ -120,7 +149,7 @@ def tube_poiseuille(params: DPDParams, radius: float = 4.0, length: float = 8.0,
     frozen = sim.register(wall.frozen_particles(params.number_density, thickness, rng, dom))
     dpd = DPD("dpd", params)
     sim.set_interaction(dpd, s, s)
-    sim.set_interaction(dpd, s, frozen)
+    sim.set_interaction(wall_interaction(params), s, frozen)
     sim.register_wall(wall, bounce=[s])
     sim.set_integrator(VelocityVerlet("vv", ConstantForce((g, 0.0, 0.0))), s)
     c = 0.5 * dom.box[1]
@@ -138,7 +167,16 @@ def tube_poiseuille(params: DPDParams, radius: float = 4.0, length: float = 8.0,
     err = float(np.max(np.abs(u[ok] - analytic[ok])) / analytic[0])
     x = sim.positions(s)
     inside = int(np.count_nonzero(wall.sdf_at(x) >= 0))
-    return TubeResult(r, u, analytic, eta, slip, err, inside, (len(pts), len(x)), int(sim.bounces.numpy()[0]))
+    edges = np.linspace(0.0, radius, nbins + 1)
+    samples = len(range(equilibrate, equilibrate + steps + 1, 10)) - (equilibrate % 10 != 0)
+    density = cnt / (samples * math.pi * (edges[1:] ** 2 - edges[:-1] ** 2) * dom.box[0])
+    return TubeResult(r, u, analytic, eta, slip, err, inside, (len(pts), len(x)), int(sim.bounces.numpy()[0]),
+                      density)
+
+
+def wall_interaction(params: DPDParams) -> DPD:
+    """Solvent-wall DPD: the solvent's parameters with the calibrated wall dissipation ``params.wall_gamma``."""
+    return DPD("wall", params, gamma=params.wall_gamma)
 
 
 # -- the ABF ------------------------------------------------------------------------------------------------------
@@ -147,7 +185,7 @@ def tube_poiseuille(params: DPDParams, radius: float = 4.0, length: float = 8.0,
 def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[float, float, float],
                          shape: HelixShape = FIG2_ABF, com: tuple[float, float, float] | None = None,
                          quat: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0),
-                         moment_n_m_per_t: float = FIG2_MOMENT_N_M_PER_T, device: str | None = None,
+                         moment_n_m_per_t: float = FIG2_CALIBRATED_MOMENT_N_M_PER_T, device: str | None = None,
                          seed: int = 0, trajectory_every: int = 50, wall: SDFWall | None = None,
                          forcing=None, wall_thickness: float = 1.5) -> tuple[Simulation, RigidBodies, Trajectory]:
     """Solvent + one rigid ABF (moment along body e_y, perpendicular to the helix axis e_x), optionally in a
@@ -171,7 +209,7 @@ def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[flo
     sim.set_interaction(dpd, s, abf)
     if wall is not None:
         frozen = sim.register(wall.frozen_particles(params.number_density, wall_thickness, rng, dom))
-        sim.set_interaction(dpd, s, frozen)
+        sim.set_interaction(wall_interaction(params), s, frozen)
         sim.set_interaction(dpd, abf, frozen)
         sim.register_wall(wall, bounce=[s])
     sim.set_integrator(VelocityVerlet("vv", forcing), s)
@@ -180,15 +218,49 @@ def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[flo
     return sim, abf, traj
 
 
+def stokes_units(units: DPDUnitSystem, frequency_hz: float, rotation_rate: float) -> DPDUnitSystem:
+    """The unit system in which a field of ``frequency_hz`` turns at ``rotation_rate`` rad per DPD time unit.
+
+    While the Reynolds number is small the swimmer's motion depends only on omega / omega_c and its geometry, and
+    omega_c = M m B grows with the time unit as omega does (the DPD torque unit shrinks with it), so each frequency
+    may run at the same DPD rotation rate: the same Reynolds number and cost per period for every run, and a
+    larger drive against the thermal noise at low frequencies (the Stokes-regime trick)."""
+    return replace(units, time_s=rotation_rate / (2 * math.pi * frequency_hz))
+
+
+def rotation_reynolds(params: DPDParams, rotation_rate: float, radius: float) -> float:
+    """rho omega R^2 / eta of a body turning at ``rotation_rate`` (DPD units) with radius R (DPD lengths)."""
+    return params.mass_density * rotation_rate * radius**2 / params.viscosity
+
+
 @dataclass
 class SwimResult:
     frequency_hz: float
     speed_um_s: float
-    """Mean speed along the rotation axis over the measurement window, um/s."""
+    """Mean speed along the rotation axis over the measured field periods, um/s."""
+    speed_sem_um_s: float
+    """Standard error of that mean from the spread of the per-period speeds."""
     rotation_hz: float
     """Mean rotation rate of the body about the axis, Hz (equals the field's below step-out)."""
+    lag_sine: float
+    """Mean (m x B) . e_x / (m B): sin of the lag of the moment behind the field; in step, omega / omega_c."""
+    reynolds: float
+    """rho omega R^2 / eta of the run, R the helix radius (DPD units)."""
+    time_unit_s: float
+    """Seconds per DPD time unit of the run (``stokes_units``)."""
+    steps: int
+    period_speeds_um_s: np.ndarray = field(repr=False)
     time_s: np.ndarray = field(repr=False)
     com_um: np.ndarray = field(repr=False)
+
+    @property
+    def step_out_hz(self) -> float:
+        """omega_c / 2 pi from this run: f / sin(lag) in step; from the slip rate Omega = omega - sqrt(omega^2 -
+        omega_c^2) past step-out."""
+        f, rot = self.frequency_hz, self.rotation_hz
+        if rot > 0.97 * f:
+            return f / self.lag_sine
+        return math.sqrt(max(f**2 - (f - rot) ** 2, 0.0))
 
 
 def rotation_angle(quats: np.ndarray) -> np.ndarray:
@@ -199,26 +271,71 @@ def rotation_angle(quats: np.ndarray) -> np.ndarray:
 
 def abf_swimming(frequency_hz: float, params: DPDParams, units: DPDUnitSystem,
                  box: tuple[float, float, float] = (40.0, 24.0, 24.0), shape: HelixShape = FIG2_ABF,
-                 field_t: float = FIG2_FIELD_T, moment_n_m_per_t: float = FIG2_MOMENT_N_M_PER_T,
-                 warmup_s: float = 0.05, measure_s: float | None = None, device: str | None = None,
-                 seed: int = 0, record_every: int = 50) -> SwimResult:
-    """The ABF starts aligned with the field's rotation axis e_x; speed = slope of com_x over the window
-    (default window: two field periods, at least 0.25 s)."""
-    sim, _, traj = build_abf_simulation(params, units, box, shape, moment_n_m_per_t=moment_n_m_per_t,
-                                        device=device, seed=seed, trajectory_every=record_every)
-    sim.set_field(RotatingField(axis=(1.0, 0.0, 0.0), frequency_hz=frequency_hz, magnitude_t=field_t))
-    measure_s = max(2.0 / frequency_hz, 0.25) if measure_s is None else measure_s
-    dt_s = units.time_s * params.dt
-    n_warm = int(round(warmup_s / dt_s / record_every)) * record_every
-    n_meas = int(round(measure_s / dt_s / record_every)) * record_every
-    sim.run(n_warm + n_meas)
-    t = np.asarray(traj.time) * units.time_s
-    com = np.array([c[0] for c in traj.com]) * units.length_m * 1e6
-    ang = rotation_angle(np.array([q[0] for q in traj.quat]))
-    w = t >= t[0] + warmup_s - 1e-12
-    speed = np.polyfit(t[w], com[w, 0], 1)[0]
-    rot = np.polyfit(t[w], ang[w], 1)[0] / (2 * math.pi)
-    return SwimResult(frequency_hz, float(speed), float(rot), t, com)
+                 field_t: float = FIG2_FIELD_T, moment_n_m_per_t: float = FIG2_CALIBRATED_MOMENT_N_M_PER_T,
+                 rotation_rate: float = 0.2, warmup_periods: int = 1, periods: int = 6, device: str | None = None,
+                 seed: int = 0, samples_per_period: int = 16) -> SwimResult:
+    """The ABF starts aligned with the field's rotation axis e_x and runs ``warmup_periods`` + ``periods`` field
+    periods at the DPD rotation rate ``rotation_rate`` (``stokes_units``; the period is rounded to a whole number
+    of steps). Speed = displacement along e_x over each measured period (whole periods cancel the wobble)."""
+    n_period = max(samples_per_period, int(round(2 * math.pi / (rotation_rate * params.dt) / samples_per_period))
+                   * samples_per_period)
+    rate = 2 * math.pi / (n_period * params.dt)
+    run_units = stokes_units(units, frequency_hz, rate)
+    every = n_period // samples_per_period
+    sim, _, traj = build_abf_simulation(params, run_units, box, shape, moment_n_m_per_t=moment_n_m_per_t,
+                                        device=device, seed=seed, trajectory_every=every)
+    command = RotatingField(axis=(1.0, 0.0, 0.0), frequency_hz=frequency_hz, magnitude_t=field_t)
+    sim.set_field(command)
+    steps = (warmup_periods + periods) * n_period
+    sim.run(steps)
+    t = np.asarray(traj.time) * run_units.time_s
+    com = np.array([c[0] for c in traj.com]) * run_units.length_m * 1e6
+    quats = np.array([q[0] for q in traj.quat])
+    k0 = warmup_periods * samples_per_period - 1  # sample index at the end of the warm-up (samples start at every)
+    ends = com[k0::samples_per_period, 0]
+    period_s = 1.0 / frequency_hz
+    per_period = np.diff(ends) / period_s
+    ang = rotation_angle(quats)
+    w = slice(k0, None)
+    rot = (ang[-1] - ang[k0]) / (2 * math.pi) / (t[-1] - t[k0])
+    m_world = np.einsum("nij,j->ni", np.array([quat_to_matrix(q) for q in quats]), [0.0, 1.0, 0.0])
+    b = np.array([command.sample(ti) for ti in t]) / field_t
+    lag = float(np.mean(np.cross(m_world, b)[w, 0]))
+    re = rotation_reynolds(params, rate, 0.5 * shape.helix_diameter)
+    return SwimResult(frequency_hz, float(per_period.mean()), float(per_period.std(ddof=1) / math.sqrt(periods)),
+                      float(rot), lag, re, run_units.time_s, steps, per_period, t, com)
+
+
+def calibrate_moment(step_out_hz: float, params: DPDParams, units: DPDUnitSystem, trial_moment_n_m_per_t: float,
+                     frequency_hz: float, **swim) -> tuple[float, SwimResult]:
+    """The magnetic moment that puts this ABF's step-out at ``step_out_hz`` under the same field: one run with a
+    trial moment gives omega_c (``SwimResult.step_out_hz``), and omega_c = M m B is linear in m."""
+    run = abf_swimming(frequency_hz, params, units, moment_n_m_per_t=trial_moment_n_m_per_t, **swim)
+    return trial_moment_n_m_per_t * step_out_hz / run.step_out_hz, run
+
+
+def rft_rotational_drag(shape: HelixShape, viscosity_pa_s: float, length_m: float = 1e-6) -> float:
+    """Resistive-force-theory drag torque per unit rotation rate (N m s) of a free-swimming helix about its axis.
+
+    Gray & Hancock (1955) coefficients C_t = 2 pi mu / (ln(2q/a) - 1/2), C_n = 4 pi mu / (ln(2q/a) + 1/2) with
+    q = 0.09 Lambda; here Lambda is the filament length of one turn and a the geometric mean of the cross-section's
+    semi-axes (with Lambda = the pitch the logarithm is negative: the filament is too thick for slender-body
+    theory, so this is an order-of-magnitude check). With pitch angle psi (tan psi = 2 pi R / P) and filament
+    length L_c, the propulsion matrix entries are A = L_c (C_t cos^2 + C_n sin^2), B = L_c R (C_n - C_t) sin cos,
+    D = L_c R^2 (C_t sin^2 + C_n cos^2); swimming force-free leaves D - B^2 / A."""
+    r = 0.5 * shape.helix_diameter * length_m
+    pitch = shape.pitch * length_m
+    psi = math.atan(2 * math.pi * r / pitch)
+    lc = shape.length * length_m / math.cos(psi)
+    a = 0.5 * math.sqrt(shape.cross_section[0] * shape.cross_section[1]) * length_m
+    log = math.log(2 * 0.09 * (lc / shape.turns) / a)
+    ct = 2 * math.pi * viscosity_pa_s / (log - 0.5)
+    cn = 4 * math.pi * viscosity_pa_s / (log + 0.5)
+    s, c = math.sin(psi), math.cos(psi)
+    drag_a = lc * (ct * c * c + cn * s * s)
+    drag_b = lc * r * (cn - ct) * s * c
+    drag_d = lc * r * r * (ct * s * s + cn * c * c)
+    return drag_d - drag_b**2 / drag_a
 
 
 def step_out_speed(omega: np.ndarray, a: float, omega_c: float) -> np.ndarray:

@@ -5,8 +5,11 @@ particle's index never changes, so rigid bodies and samplers can address their p
 the periodic box), v (vec3, the half-step velocity of the leapfrog form of velocity-Verlet), vt (vec3, the
 predicted velocity the dissipative force sees), f (vec3), kind (int32, index into the per-kind tables) and pid
 (int32, a global id that seeds the pair-symmetric random numbers). Every step the particles are binned into cells
-of edge >= r_c with a stable radix sort, and copies of x, vt, kind, pid are gathered in cell order so that the
-pair kernel reads neighbours contiguously; forces are scattered back to the fixed order.
+of edge >= r_c with a stable radix sort (stable, so that a run is reproducible bit for bit), each cell's first
+sorted slot is found by binary search, and copies of x with the kind packed as a 4th component, vt and pid are
+gathered in cell order so that the pair kernel reads neighbours contiguously; forces are scattered back to the
+fixed order. Per step: keys, sort, cell starts, gather, pair forces, body force, integration (+ rigid-body kernels
+with an ABF), all captured in one CUDA graph per chunk of steps.
 """
 
 from __future__ import annotations
@@ -36,44 +39,87 @@ def _mix32(h: wp.uint32) -> wp.uint32:
 
 
 @wp.func
-def pair_random(pid_i: int, pid_j: int, step: int, seed: int) -> float:
-    """xi_ij = xi_ji, uniform with zero mean and unit variance, from (sorted pair ids, step, seed) only."""
+def step_seed(step: int, seed: int) -> wp.uint32:
+    """The per-step part of the pair hash, computed once per particle instead of once per pair."""
+    return _mix32(wp.uint32(seed) ^ _mix32(wp.uint32(step) * wp.uint32(0x9E3779B1)))
+
+
+@wp.func
+def pair_random(pid_i: int, pid_j: int, h_step: wp.uint32) -> float:
+    """xi_ij = xi_ji, uniform with zero mean and unit variance, from (sorted pair ids, ``step_seed``) only."""
     lo = wp.uint32(wp.min(pid_i, pid_j))
     hi = wp.uint32(wp.max(pid_i, pid_j))
-    h = _mix32(wp.uint32(seed) ^ _mix32(wp.uint32(step) * wp.uint32(0x9E3779B1)))
-    h = _mix32(h ^ (lo * wp.uint32(0x85EBCA77)))
+    h = _mix32(h_step ^ (lo * wp.uint32(0x85EBCA77)))
     h = _mix32(h ^ (hi * wp.uint32(0xC2B2AE3D)))
     u = float(h >> wp.uint32(8)) * (1.0 / 16777216.0)
     return (2.0 * u - 1.0) * 1.7320508075688772
 
 
 @wp.func
-def dpd_pair_force(d: wp.vec3, dv: wp.vec3, a: float, gamma: float, sigma: float, power: float, rc: float,
-                   xi: float, inv_sqrt_dt: float) -> wp.vec3:
-    """Conservative + dissipative + random force on i from j, d = x_i - x_j, dv = v_i - v_j."""
-    r2 = wp.dot(d, d)
-    if r2 >= rc * rc or r2 < 1.0e-12:
-        return wp.vec3(0.0, 0.0, 0.0)
+def kernel_weight(q: float, power: float) -> float:
+    """w_R = q^s, q = 1 - r/r_c. The exponents in use get square roots and a product: a general pow is an exp and
+    a log per pair, the most expensive part of the pair force."""
+    if power == 0.125:
+        return wp.sqrt(wp.sqrt(wp.sqrt(q)))
+    if power == 0.25:
+        return wp.sqrt(wp.sqrt(q))
+    if power == 0.5:
+        return wp.sqrt(q)
+    if power == 1.0:
+        return q
+    return wp.pow(q, power)
+
+
+@wp.func
+def dpd_pair_force(d: wp.vec3, r2: float, dv: wp.vec3, pair: wp.vec4, rc: float, xi: float,
+                   inv_sqrt_dt: float) -> wp.vec3:
+    """Conservative + dissipative + random force on i from j at d = x_i - x_j (r2 = |d|^2 < rc^2), dv = v_i - v_j;
+    pair = (a, gamma, sigma, s)."""
     r = wp.sqrt(r2)
     e = d / r
     q = 1.0 - r / rc
-    w_r = wp.pow(q, power)
-    return (a * q - (gamma * w_r * wp.dot(e, dv) - sigma * xi * inv_sqrt_dt) * w_r) * e
+    w_r = kernel_weight(q, pair[3])
+    return (pair[0] * q - (pair[1] * w_r * wp.dot(e, dv) - pair[2] * xi * inv_sqrt_dt) * w_r) * e
 
 
 @wp.func
 def cell_coords(x: wp.vec3, lower: wp.vec3, cell: wp.vec3, ncell: wp.vec3i) -> wp.vec3i:
-    c = wp.vec3i(0, 0, 0)
-    for a in range(3):
-        ia = int(wp.floor((x[a] - lower[a]) / cell[a]))
-        c[a] = wp.clamp(ia, 0, ncell[a] - 1)
-    return c
+    return wp.vec3i(wp.clamp(int(wp.floor((x[0] - lower[0]) / cell[0])), 0, ncell[0] - 1),
+                    wp.clamp(int(wp.floor((x[1] - lower[1]) / cell[1])), 0, ncell[1] - 1),
+                    wp.clamp(int(wp.floor((x[2] - lower[2]) / cell[2])), 0, ncell[2] - 1))
 
 
 @wp.func
 def min_image(d: wp.vec3, box: wp.vec3) -> wp.vec3:
     return wp.vec3(d[0] - box[0] * wp.round(d[0] / box[0]), d[1] - box[1] * wp.round(d[1] / box[1]),
                    d[2] - box[2] * wp.round(d[2] / box[2]))
+
+
+@wp.func
+def wrapped_cell(c: int, n: int, length: float) -> wp.vec2:
+    """(cell index wrapped into [0, n), shift to add to the positions of its particles as seen from cell c)."""
+    if c < 0:
+        return wp.vec2(float(c + n), -length)
+    if c >= n:
+        return wp.vec2(float(c - n), length)
+    return wp.vec2(float(c), 0.0)
+
+
+@wp.func
+def row_run(cx: int, nx: int, length: float, half: int) -> wp.vec3:
+    """The cells cx - 1 .. cx + 1 of a row as two runs of consecutive cells, (first, last, x shift) for
+    half 0 and 1; at the periodic seam one run is the wrapped cell, elsewhere the second run is empty."""
+    if half == 0:
+        if cx == 0:
+            return wp.vec3(float(nx - 1), float(nx - 1), -length)
+        if cx == nx - 1:
+            return wp.vec3(float(nx - 2), float(nx - 1), 0.0)
+        return wp.vec3(float(cx - 1), float(cx + 1), 0.0)
+    if cx == 0:
+        return wp.vec3(0.0, 1.0, 0.0)
+    if cx == nx - 1:
+        return wp.vec3(0.0, 0.0, length)
+    return wp.vec3(1.0, 0.0, 0.0)
 
 
 @wp.kernel
@@ -86,70 +132,81 @@ def eval_cell_keys(x: wp.array(dtype=wp.vec3), lower: wp.vec3, cell: wp.vec3, nc
 
 
 @wp.kernel
-def eval_cell_ranges(keys: wp.array(dtype=wp.int32), n: int, cell_start: wp.array(dtype=wp.int32),
-                     cell_end: wp.array(dtype=wp.int32)):
-    s = wp.tid()
-    k = keys[s]
-    if s == 0:
-        cell_start[k] = s
-    elif keys[s - 1] != k:
-        cell_start[k] = s
-    if s == n - 1:
-        cell_end[k] = s + 1
-    elif keys[s + 1] != k:
-        cell_end[k] = s + 1
+def eval_cell_starts(keys: wp.array(dtype=wp.int32), n: int, cell_start: wp.array(dtype=wp.int32)):
+    """cell_start[c] = first sorted slot with key >= c (binary search), for c in [0, ncells]: cell c holds the
+    slots [cell_start[c], cell_start[c + 1]), and a row of consecutive cells is one contiguous range."""
+    c = wp.tid()
+    lo = wp.int32(0)
+    hi = n
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if keys[mid] < c:
+            lo = mid + 1
+        else:
+            hi = mid
+    cell_start[c] = lo
 
 
 @wp.kernel
 def eval_gather(order: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
-                kind: wp.array(dtype=wp.int32), pid: wp.array(dtype=wp.int32), xs: wp.array(dtype=wp.vec3),
-                vs: wp.array(dtype=wp.vec3), ks: wp.array(dtype=wp.int32), ps: wp.array(dtype=wp.int32)):
+                kind: wp.array(dtype=wp.int32), pid: wp.array(dtype=wp.int32), xs: wp.array(dtype=wp.vec4),
+                vs: wp.array(dtype=wp.vec3), ps: wp.array(dtype=wp.int32)):
+    """Copies in cell order; xs packs the kind (exact in float32) as the 4th component so that the pair loop
+    reads each candidate neighbour with one 16-byte load."""
     s = wp.tid()
     i = order[s]
-    xs[s] = x[i]
+    xi = x[i]
+    xs[s] = wp.vec4(xi[0], xi[1], xi[2], float(kind[i]))
     vs[s] = vt[i]
-    ks[s] = kind[i]
     ps[s] = pid[i]
 
 
 @wp.kernel
-def eval_pair_forces(xs: wp.array(dtype=wp.vec3), vs: wp.array(dtype=wp.vec3), ks: wp.array(dtype=wp.int32),
-                     ps: wp.array(dtype=wp.int32), order: wp.array(dtype=wp.int32),
-                     cell_start: wp.array(dtype=wp.int32), cell_end: wp.array(dtype=wp.int32),
-                     lower: wp.vec3, box: wp.vec3, cell: wp.vec3, ncell: wp.vec3i, nkinds: int,
-                     pair_on: wp.array(dtype=wp.int32), pair_a: wp.array(dtype=float),
-                     pair_gamma: wp.array(dtype=float), pair_sigma: wp.array(dtype=float),
-                     pair_power: wp.array(dtype=float), kind_flags: wp.array(dtype=wp.int32), rc: float,
-                     step: wp.array(dtype=wp.int32), seed: int, inv_sqrt_dt: float, f: wp.array(dtype=wp.vec3)):
-    """f_i = sum_j F_ij over the 27 cells around i's cell (minimum image); writes f in the fixed order."""
+def eval_pair_forces(xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype=wp.vec3), ps: wp.array(dtype=wp.int32),
+                     order: wp.array(dtype=wp.int32), cell_start: wp.array(dtype=wp.int32), lower: wp.vec3,
+                     box: wp.vec3, cell: wp.vec3, ncell: wp.vec3i, nkinds: int, pair: wp.array(dtype=wp.vec4),
+                     kind_flags: wp.array(dtype=wp.int32), rc: float, step: wp.array(dtype=wp.int32), seed: int,
+                     inv_sqrt_dt: float, stencil_rows: int, f: wp.array(dtype=wp.vec3)):
+    """f_i = sum_j F_ij over the 27 cells around i's cell; writes f in the fixed order.
+
+    The 27 cells are walked as 9 rows along x, each one contiguous range of sorted slots (two at the periodic
+    seam), and each row's periodic image shift is added to the neighbour positions, so no per-pair minimum image
+    is needed. ``stencil_rows`` (9) is an argument, not a constant, so that Warp does not unroll the loop: 9 or
+    27 inlined copies of the pair force overflow the GPU's instruction cache. Pairs beyond r_c (about 5 in 6 of
+    the candidates) are rejected before any table lookup; pair = (a, gamma, sigma, s) per kind pair, s = 0 where
+    the kinds do not interact."""
     s = wp.tid()
-    ki = ks[s]
+    xi4 = xs[s]
+    ki = int(xi4[3])
     if (kind_flags[ki] & FLAG_NEEDS_FORCE) == 0:
         return
-    xi = xs[s]
+    xi = wp.vec3(xi4[0], xi4[1], xi4[2])
     vi = vs[s]
     pi = ps[s]
-    st = step[0]
+    h_step = step_seed(step[0], seed)
+    rc2 = rc * rc
     c = cell_coords(xi, lower, cell, ncell)
+    nx = ncell[0]
     fi = wp.vec3(0.0, 0.0, 0.0)
-    for dz in range(-1, 2):
-        cz = (c[2] + dz + ncell[2]) % ncell[2]
-        for dy in range(-1, 2):
-            cy = (c[1] + dy + ncell[1]) % ncell[1]
-            row = (cz * ncell[1] + cy) * ncell[0]
-            for dx in range(-1, 2):
-                cx = (c[0] + dx + ncell[0]) % ncell[0]
-                cid = row + cx
-                for t in range(cell_start[cid], cell_end[cid]):
-                    if t != s:
-                        kj = ks[t]
-                        pk = ki * nkinds + kj
-                        if pair_on[pk] != 0:
-                            d = min_image(xi - xs[t], box)
-                            if wp.dot(d, d) < rc * rc:
-                                xi_r = pair_random(pi, ps[t], st, seed)
-                                fi += dpd_pair_force(d, vi - vs[t], pair_a[pk], pair_gamma[pk], pair_sigma[pk],
-                                                     pair_power[pk], rc, xi_r, inv_sqrt_dt)
+    for k in range(stencil_rows * 2):
+        row9 = k // 2
+        wz = wrapped_cell(c[2] + row9 // 3 - 1, ncell[2], box[2])
+        wy = wrapped_cell(c[1] + row9 % 3 - 1, ncell[1], box[1])
+        base = (int(wz[0]) * ncell[1] + int(wy[0])) * nx
+        run = row_run(c[0], nx, box[0], k % 2)
+        first = int(run[0])
+        last = int(run[1])
+        sx = run[2]
+        shift = wp.vec3(sx, wy[1], wz[1])
+        for t in range(cell_start[base + first], cell_start[base + last + 1]):
+            xj4 = xs[t]
+            d = xi - (wp.vec3(xj4[0], xj4[1], xj4[2]) + shift)
+            r2 = wp.dot(d, d)
+            if r2 < rc2 and t != s:
+                p = pair[ki * nkinds + int(xj4[3])]
+                if p[3] > 0.0 and r2 > 1.0e-12:
+                    xi_r = pair_random(pi, ps[t], h_step)
+                    fi += dpd_pair_force(d, r2, vi - vs[t], p, rc, xi_r, inv_sqrt_dt)
     f[order[s]] = fi
 
 

@@ -31,7 +31,7 @@ from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.world import CapillaryFlow
 from field_node.field import RotatingField, unit_direction
 from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape
-from sim_node.worlds.dpd.experiments import FIG2_MOMENT_N_M_PER_T, build_abf_simulation
+from sim_node.worlds.dpd.experiments import FIG2_CALIBRATED_MOMENT_N_M_PER_T, build_abf_simulation
 from sim_node.worlds.dpd.simulation import PressureGradientForce, SDFWall, Simulation
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem
 
@@ -57,8 +57,9 @@ class DPDLoopWorld:
 
     def __init__(self, flow: CapillaryFlow | None = None, params: DPDParams | None = None,
                  units: DPDUnitSystem | None = None, shape: HelixShape = FIG2_ABF,
-                 moment_n_m_per_t: float = FIG2_MOMENT_N_M_PER_T, box: tuple[float, float, float] = (40., 24., 24.),
-                 inlet_velocity: float = 0.0, device: str | None = None, seed: int = 0) -> None:
+                 moment_n_m_per_t: float = FIG2_CALIBRATED_MOMENT_N_M_PER_T,
+                 box: tuple[float, float, float] = (40., 24., 24.), inlet_velocity: float = 0.0,
+                 device: str | None = None, seed: int = 0) -> None:
         self.params = params or DPDParams()
         self.units = units or DPDUnitSystem(params=self.params)
         if self.units.params != self.params:

@@ -505,11 +505,10 @@ class Simulation:
         self._keys = wp.zeros(2 * n, dtype=wp.int32, device=dev)
         self._order = wp.zeros(2 * n, dtype=wp.int32, device=dev)
         nc = int(np.prod(ncell))
-        self._cell_start = wp.zeros(nc, dtype=wp.int32, device=dev)
-        self._cell_end = wp.zeros(nc, dtype=wp.int32, device=dev)
-        self._xs = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self._ncells = nc
+        self._cell_start = wp.zeros(nc + 1, dtype=wp.int32, device=dev)
+        self._xs = wp.zeros(n, dtype=wp.vec4, device=dev)  # x and kind, in cell order
         self._vs = wp.zeros(n, dtype=wp.vec3, device=dev)
-        self._ks = wp.zeros(n, dtype=wp.int32, device=dev)
         self._ps = wp.zeros(n, dtype=wp.int32, device=dev)
         self._step = wp.zeros(1, dtype=wp.int32, device=dev)
         self.bounces = wp.zeros(2, dtype=wp.int32, device=dev)  # [wall, rigid] bounce counts
@@ -522,12 +521,9 @@ class Simulation:
 
     def _build_tables(self) -> None:
         nk = len(self.sets)
-        on = np.zeros((nk, nk), dtype=np.int32)
-        tab = {k: np.zeros((nk, nk), dtype=np.float32) for k in ("a", "gamma", "sigma", "power")}
+        tab = np.zeros((nk, nk, 4), dtype=np.float32)  # (a, gamma, sigma, s); s = 0: no interaction
         for (i, j), it in self.interactions.items():
-            on[i, j] = 1
-            tab["a"][i, j], tab["gamma"][i, j], tab["sigma"][i, j], tab["power"][i, j] = it.a, it.gamma, it.sigma, \
-                it.power
+            tab[i, j] = it.a, it.gamma, it.sigma, it.power
         flags = np.zeros(nk, dtype=np.int32)
         lam = 0.5
         for p in self.sets:
@@ -543,8 +539,7 @@ class Simulation:
         self._flags_np = flags
         dev = self.device
         self._nkinds = nk
-        self._pair_on = wp.array(on.ravel(), dtype=wp.int32, device=dev)
-        self._pair = {k: wp.array(v.ravel(), dtype=float, device=dev) for k, v in tab.items()}
+        self._pair = wp.array(tab.reshape(-1, 4), dtype=wp.vec4, device=dev)
         self._kind_mass = wp.array(np.array([p.mass for p in self.sets], dtype=np.float32), dtype=float, device=dev)
 
     def _build_forcing(self) -> None:
@@ -616,16 +611,13 @@ class Simulation:
         wp.launch(K.eval_cell_keys, dim=n, device=dev, inputs=[self.x, self._lower, self._cell, self._ncell,
                                                                 self._keys, self._order])
         wp.utils.radix_sort_pairs(self._keys, self._order, n)
-        self._cell_start.zero_()
-        self._cell_end.zero_()
-        wp.launch(K.eval_cell_ranges, dim=n, device=dev, inputs=[self._keys, n, self._cell_start, self._cell_end])
+        wp.launch(K.eval_cell_starts, dim=self._ncells + 1, device=dev, inputs=[self._keys, n, self._cell_start])
         wp.launch(K.eval_gather, dim=n, device=dev, inputs=[self._order, self.x, self.vt, self.kind, self.pid,
-                                                             self._xs, self._vs, self._ks, self._ps])
+                                                             self._xs, self._vs, self._ps])
         wp.launch(K.eval_pair_forces, dim=n, device=dev, inputs=[
-            self._xs, self._vs, self._ks, self._ps, self._order, self._cell_start, self._cell_end, self._lower,
-            self._box, self._cell, self._ncell, self._nkinds, self._pair_on, self._pair["a"], self._pair["gamma"],
-            self._pair["sigma"], self._pair["power"], self._kind_flags, 1.0, self._step, self.seed,
-            1.0 / math.sqrt(self.dt), self.f])
+            self._xs, self._vs, self._ps, self._order, self._cell_start, self._lower, self._box, self._cell,
+            self._ncell, self._nkinds, self._pair, self._kind_flags, 1.0, self._step, self.seed,
+            1.0 / math.sqrt(self.dt), 9, self.f])
         fz = self.forcing
         if fz is not None:
             axis = getattr(fz, "axis", 0)

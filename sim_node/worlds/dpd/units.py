@@ -14,10 +14,13 @@ What comes from physics, and how:
   equation of state p = rho k_B T + alpha a rho^2 (alpha = 0.101): a = (kappa^-1 - 1) k_B T / (2 alpha rho).
 - The viscosity eta follows from (rho, gamma, k_B T, s) by kinetic theory (Marsh; Groot & Warren 1997, eq. 38,
   generalised to any s): eta = 3 m k_B T / (2 gamma Int w_D) + gamma rho^2 Int r^2 w_D / 30, the integrals over
-  the ball of radius r_c. ``bench/dpd_validation.py`` measures eta by reverse Poiseuille flow and reports the
-  ratio to this value; ``DPDParams.viscosity_correction`` carries that measured ratio (1.086 at the defaults:
-  kinetic theory underestimates eta by 8.6% at rho = 10), so the viscosity every conversion below uses is
-  ``DPDParams.viscosity`` = kinetic theory x correction.
+  the ball of radius r_c. ``bench/dpd_validation.py --part flow`` measures eta by reverse Poiseuille flow;
+  ``DPDParams.viscosity_correction`` carries the measured ratio to kinetic theory (0.960 at the defaults), so the
+  viscosity every conversion below uses is ``DPDParams.viscosity`` = kinetic theory x correction. (An earlier
+  1.086 came from sampling a reverse-Poiseuille flow that was still accelerating: 1000 steps are one decay time
+  of its slowest mode in a 32-long box; the measurement now waits six.)
+- Walls of frozen particles exert the solvent's DPD forces, except for the dissipative coefficient
+  ``DPDParams.wall_gamma``, calibrated so that tube flow has no slip at the wall's zero level.
 - Scales: one r_c is ``length_m`` metres; the mass scale is set by matching the fluid's physical viscosity, and
   the time scale either directly (``time_s``, for the swimmer: it only has to keep the rotation Reynolds number
   small) or from a target inlet Reynolds number (``DPDUnitSystem.for_reynolds``, for flows: the blood runs of the
@@ -83,14 +86,22 @@ class DPDParams:
     """Particle mass, the mass unit."""
     dt: float = 0.005
     """Time step in DPD time units."""
-    viscosity_correction: float = 1.086
-    """Measured eta / kinetic-theory eta at these defaults: reverse Poiseuille gave eta = 53.61 on an H100 (box
-    16 x 16 x 32, 82k particles) and 53.56 on a CPU (6 x 6 x 16), against 49.35 from kinetic theory
-    (``bench/results/dpd_flow_validation.json``). Re-measure with ``bench/dpd_validation.py --part flow`` when
-    changing number_density, gamma, power or kBT, and pass the new ratio here."""
+    viscosity_correction: float = 0.9595
+    """Measured eta / kinetic-theory eta at these defaults: reverse Poiseuille gave eta = 47.35 on an H200 (box
+    16 x 16 x 32, 82k particles, 20000 sampled steps after 6 decay times) against 49.35 from kinetic theory
+    (``bench/results/dpd_flow_validation.json``; a 6000-step run gave 48.04, and the tubes fit within 2% with
+    47.35). Re-measure with ``bench/dpd_validation.py --part flow`` when changing number_density, gamma, power or
+    kBT, and pass the new ratio here."""
+    wall_gamma: float = 17.4
+    """Dissipative coefficient between solvent and frozen wall particles. With the solvent's gamma (10) the flow
+    slips at a wall of random frozen particles (no-slip radius 6.21 in a tube of radius 6, 20% above Poiseuille at
+    the centre with the old viscosity); calibrated by ``bench/dpd_validation.py --part flow`` (tube R = 6: the
+    wall_gamma whose no-slip radius is the wall radius; checked on a tube of R = 8 at another force: no-slip
+    radius 7.96, within 1.9% of Poiseuille)."""
 
     def __post_init__(self) -> None:
         check_range("number_density", self.number_density, 0.0, 100.0, lo_open=True)
+        check_range("wall_gamma", self.wall_gamma, 0.0, 1e4)
         check_range("kBT", self.kBT, 0.0, 100.0, lo_open=True)
         check_range("gamma", self.gamma, 0.0, 1e4, lo_open=True)
         check_range("power", self.power, 0.0, 4.0, lo_open=True)
