@@ -83,7 +83,7 @@ def part_flow(args: argparse.Namespace, params: DPDParams) -> dict:
     print(f"validation tube R={radius:g}, wall_gamma {wall_gamma:.2f}: slip radius {tube.slip_radius:.3f}, "
           f"max rel. error {tube.max_relative_error:.2%}, inside wall {tube.inside_wall}, solvent "
           f"{tube.solvent_count}, bounces {tube.bounces}, {time.time() - t:.0f} s", flush=True)
-    return {"machine": describe_machine(args.device), "params": measured.__dict__,
+    return {"machine": describe_machine(args.device), "params": replace(measured, wall_gamma=wall_gamma).__dict__,
             "viscosity": {"measured": vis.viscosity, "kinetic_theory": params.kinetic_viscosity,
                           "ratio_measured_to_kinetic_theory": vis.viscosity / params.kinetic_viscosity,
                           "z": vis.z.tolist(), "u": vis.u.tolist(), "fit": vis.fit.tolist(), "seconds": t_vis},
