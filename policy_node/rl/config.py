@@ -76,6 +76,9 @@ class VRacerConfig:
     mean_bound: float = 0.0
     """b > 0 bounds the policy mean, mu = b tanh(.) per component (not in the paper: 0, unbounded; see
     policy_node.rl.network for why a bound helps when the environment normalises the direction)."""
+    sigma_max: float = 0.0
+    """c > 0 caps the policy's standard deviation, sigma = floor + (c - floor) sigmoid(.) (not in the paper: 0,
+    uncapped; see policy_node.rl.network). Must exceed initial_sigma."""
     reward_scale: float = 10.0
     """Rewards are divided by this before learning so values stay O(1..10) for a tanh network (not in the paper;
     Korali rescales rewards internally). A policy's V(s) is reported back in reward units."""
@@ -119,6 +122,9 @@ class VRacerConfig:
         check_range("reward_scale", self.reward_scale, 0.0, 1e9, lo_open=True)
         check_range("shortest_period", self.shortest_period, 0.0, None, lo_open=True)
         check_range("mean_bound", self.mean_bound, 0.0, 1e3)
+        check_range("sigma_max", self.sigma_max, 0.0, 1e3)
+        if 0.0 < self.sigma_max <= self.initial_sigma:
+            raise ConfigError("sigma_max", self.sigma_max, f"0 (no cap) or above initial_sigma = {self.initial_sigma}")
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ConfigError("hidden", self.hidden, "one or more positive layer widths")

@@ -15,7 +15,9 @@ Outputs, for a batch of positions (B, 3):
                    (not in the paper) mu = b tanh(.), so that mu and sigma cannot grow together without limit: the
                    environment normalises p_hat, so scaling both changes nothing and Adam lets them drift along
                    that flat direction, which slows every later change of direction;
-  sigma(s)  (B, 3) standard deviation per action component, softplus(.) so it stays positive, starting at the
+  sigma(s)  (B, 3) standard deviation per action component, softplus(.) so it stays positive (or, with a sigma
+                   cap c > 0, not in the paper, floor + (c - floor) sigmoid(.): in this world V-RACER widens the
+                   policy while its mean is stuck, until the runs degrade), starting at the
                    configured initial exploration noise.
 """
 
@@ -60,7 +62,7 @@ class PolicyValueNet(nn.Module):
 
     def __init__(self, centre: np.ndarray, half_length: np.ndarray, hidden: tuple[int, ...] = (64, 64),
                  initial_sigma: float = 0.1, position_octaves: int = 0, shortest_period: float = 16.0,
-                 mean_bound: float = 0.0) -> None:
+                 mean_bound: float = 0.0, sigma_max: float = 0.0) -> None:
         super().__init__()
         self.register_buffer("centre", torch.as_tensor(np.asarray(centre, dtype=np.float32)).reshape(3))
         self.register_buffer("half_length", torch.as_tensor(np.asarray(half_length, dtype=np.float32)).reshape(3))
@@ -80,10 +82,15 @@ class PolicyValueNet(nn.Module):
             self.head.weight.mul_(0.1)
             self.head.bias.zero_()
             s = initial_sigma - SIGMA_FLOOR
-            self.head.bias[1 + ACTION_DIM:] = s + math.log(-math.expm1(-s))  # inverse softplus
+            if sigma_max > 0.0:
+                f = s / (sigma_max - SIGMA_FLOOR)
+                self.head.bias[1 + ACTION_DIM:] = math.log(f / (1.0 - f))  # inverse of the scaled sigmoid
+            else:
+                self.head.bias[1 + ACTION_DIM:] = s + math.log(-math.expm1(-s))  # inverse softplus
         self.hidden = tuple(hidden)
         self.state_dim = width_in
         self.mean_bound = float(mean_bound)
+        self.sigma_max = float(sigma_max)
 
     def observe(self, x: torch.Tensor) -> torch.Tensor:
         """Raw positions (B, 3) -> network inputs (B, 3 + 2 M): s, then sin and cos of the M periodic features."""
@@ -104,5 +111,9 @@ class PolicyValueNet(nn.Module):
         mu = out[:, 1:1 + ACTION_DIM]
         if self.mean_bound > 0.0:
             mu = self.mean_bound * torch.tanh(mu)
-        sigma = nn.functional.softplus(out[:, 1 + ACTION_DIM:]) + SIGMA_FLOOR
+        pre = out[:, 1 + ACTION_DIM:]
+        if self.sigma_max > 0.0:
+            sigma = SIGMA_FLOOR + (self.sigma_max - SIGMA_FLOOR) * torch.sigmoid(pre)
+        else:
+            sigma = nn.functional.softplus(pre) + SIGMA_FLOOR
         return value, mu, sigma

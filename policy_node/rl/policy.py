@@ -113,7 +113,8 @@ def load_policy(path: str | Path, flow: CapillaryFlow | None = None, check_world
     config = VRacerConfig.from_dict(d["config"])
     obs = d["observation"]
     net = PolicyValueNet(np.asarray(obs["centre"]), np.asarray(obs["half_length"]), tuple(d["hidden"]),
-                         config.initial_sigma, config.position_octaves, config.shortest_period, config.mean_bound)
+                         config.initial_sigma, config.position_octaves, config.shortest_period, config.mean_bound,
+                         config.sigma_max)
     net.load_state_dict(d["state_dict"])
     if flow is not None and check_world:
         ident = world_identity(flow)

@@ -201,7 +201,7 @@ class VRacer:
         self.config = config
         torch.manual_seed(config.seed)
         self.net = PolicyValueNet(centre, half_length, config.hidden, config.initial_sigma, config.position_octaves,
-                                  config.shortest_period, config.mean_bound)
+                                  config.shortest_period, config.mean_bound, config.sigma_max)
         self.memory = ReplayMemory(config.replay_size, config.num_walkers, self.net.state_dim)
         self.rng = np.random.default_rng([config.seed, 1])
         self.beta = float(config.beta)
@@ -290,7 +290,12 @@ class VRacer:
         if bound > 0.0:
             squashed = np.tanh(mean)
             mean = bound * squashed
-        sigma = np.logaddexp(0.0, pre) + SIGMA_FLOOR
+        cap = self.net.sigma_max
+        if cap > 0.0:
+            gate = 0.5 * (1.0 + np.tanh(0.5 * pre))  # logistic sigmoid
+            sigma = SIGMA_FLOOR + (cap - SIGMA_FLOOR) * gate
+        else:
+            sigma = np.logaddexp(0.0, pre) + SIGMA_FLOOR
 
         log_pi = gaussian_log_prob(a, mean, sigma)
         rho = np.exp(log_pi - gaussian_log_prob(a, mu_b, sigma_b))
@@ -309,7 +314,10 @@ class VRacer:
         if bound > 0.0:
             d_out[:, 1:1 + ACTION_DIM] *= bound * (1.0 - squashed**2)
         d_sigma = w_pi * (diff**2 * inv_var - 1.0) / sigma + w_kl * (1.0 - (sigma_b**2 + drift**2) * inv_var) / sigma
-        d_out[:, 1 + ACTION_DIM:] = d_sigma * 0.5 * (1.0 + np.tanh(0.5 * pre))  # softplus' = logistic sigmoid
+        if cap > 0.0:
+            d_out[:, 1 + ACTION_DIM:] = d_sigma * (cap - SIGMA_FLOOR) * gate * (1.0 - gate)
+        else:
+            d_out[:, 1 + ACTION_DIM:] = d_sigma * 0.5 * (1.0 + np.tanh(0.5 * pre))  # softplus' = logistic sigmoid
         np.matmul(d_out.T, hidden[-1], out=dw_head)
         d_out.sum(0, out=db_head)
         d_h = d_out @ w_head

@@ -144,9 +144,9 @@ def autograd_loss(agent: VRacer, idx: np.ndarray) -> torch.Tensor:
         + (1 - agent.beta) * kl.mean()
 
 
-@pytest.mark.parametrize("octaves, mean_bound", [(0, 0.0), (2, 1.0)])
-def test_hand_written_update_is_autograd_and_adam(octaves, mean_bound):
-    agent = filled_learner(position_octaves=octaves, shortest_period=4.0, mean_bound=mean_bound)
+@pytest.mark.parametrize("octaves, mean_bound, sigma_max", [(0, 0.0, 0.0), (2, 1.0, 0.0), (0, 1.0, 0.5)])
+def test_hand_written_update_is_autograd_and_adam(octaves, mean_bound, sigma_max):
+    agent = filled_learner(position_octaves=octaves, shortest_period=4.0, mean_bound=mean_bound, sigma_max=sigma_max)
     params = [p for p in agent.net.parameters()]
     before = [p.detach().clone() for p in params]
     adam = torch.optim.Adam([p.detach().clone().requires_grad_(True) for p in params], lr=agent.eta)
@@ -160,6 +160,9 @@ def test_hand_written_update_is_autograd_and_adam(octaves, mean_bound):
             q.grad = p.grad.clone()
             p.requires_grad_(False)
         agent.update()
+        # the gradient itself (Adam's first steps hide its scale), then the step Adam takes with it
+        expected = np.concatenate([q.grad.numpy().ravel() for q in adam.param_groups[0]["params"]])
+        np.testing.assert_allclose(agent.grad, expected, rtol=1e-3, atol=1e-6 * np.abs(expected).max())
         adam.step()
         assert agent.losses()["batch_near_fraction"] > 0.0
         for p, q in zip(params, adam.param_groups[0]["params"], strict=True):
