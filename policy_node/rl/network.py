@@ -24,12 +24,16 @@ Outputs, for a batch of positions (B, 3):
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from torch import nn
 
 from abf_ros.geometry.world import CapillaryFlow
+
+if TYPE_CHECKING:
+    from policy_node.rl.config import VRacerConfig
 
 ACTION_DIM = 3
 SIGMA_FLOOR = 1e-4
@@ -91,6 +95,12 @@ class PolicyValueNet(nn.Module):
         self.state_dim = width_in
         self.mean_bound = float(mean_bound)
         self.sigma_max = float(sigma_max)
+
+    @classmethod
+    def of(cls, config: VRacerConfig, centre: np.ndarray, half_length: np.ndarray) -> PolicyValueNet:
+        """The network a VRacerConfig describes (trainer and policy files build it the same way)."""
+        return cls(centre, half_length, config.hidden, config.initial_sigma, config.position_octaves,
+                   config.shortest_period, config.mean_bound, config.sigma_max)
 
     def observe(self, x: torch.Tensor) -> torch.Tensor:
         """Raw positions (B, 3) -> network inputs (B, 3 + 2 M): s, then sin and cos of the M periodic features."""

@@ -25,9 +25,9 @@ from policy_node.rl.config import VRacerConfig
 from policy_node.rl.network import PolicyValueNet
 
 FORMAT = "abf-ros/vracer-policy"
+FORMAT_VERSION = 1
 SHIPPED_DIR = Path(__file__).resolve().parents[1] / "data"
 """Where the learned policies that ship with abf-ros live, one ``<world name>-vracer.pt`` per world."""
-FORMAT_VERSION = 1
 
 
 def world_identity(flow: CapillaryFlow) -> dict:
@@ -112,9 +112,7 @@ def load_policy(path: str | Path, flow: CapillaryFlow | None = None, check_world
     d = read_policy_file(path)
     config = VRacerConfig.from_dict(d["config"])
     obs = d["observation"]
-    net = PolicyValueNet(np.asarray(obs["centre"]), np.asarray(obs["half_length"]), tuple(d["hidden"]),
-                         config.initial_sigma, config.position_octaves, config.shortest_period, config.mean_bound,
-                         config.sigma_max)
+    net = PolicyValueNet.of(config, np.asarray(obs["centre"]), np.asarray(obs["half_length"]))
     net.load_state_dict(d["state_dict"])
     if flow is not None and check_world:
         ident = world_identity(flow)

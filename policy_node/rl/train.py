@@ -39,11 +39,11 @@ EVAL_ID_OFFSET = 1 << 40
 LEARNING_STARTS_BATCHES = 8
 """Updates begin once the replay holds this many mini-batches (and a Retrace sweep has run)."""
 SUCCESS_WINDOW = 200
+"""Training success rate and return are averaged over this many most recent episodes."""
 RESUMABLE_CHANGES = frozenset({"total_experiences", "device", "torch_threads", "eval_interval", "checkpoint_interval",
                                "log_interval"})
 """Config fields a resumed run may change: how long and where it runs, not what it learns (a run may move from a
 laptop's CPU to a GPU machine and back; its walkers' state is kept on the host in checkpoints)."""
-"""Training success rate and return are averaged over this many most recent episodes."""
 
 
 def load_world(spec: str) -> CapillaryFlow:

@@ -200,8 +200,7 @@ class VRacer:
     def __init__(self, config: VRacerConfig, centre: np.ndarray, half_length: np.ndarray) -> None:
         self.config = config
         torch.manual_seed(config.seed)
-        self.net = PolicyValueNet(centre, half_length, config.hidden, config.initial_sigma, config.position_octaves,
-                                  config.shortest_period, config.mean_bound, config.sigma_max)
+        self.net = PolicyValueNet.of(config, centre, half_length)
         self.memory = ReplayMemory(config.replay_size, config.num_walkers, self.net.state_dim)
         self.rng = np.random.default_rng([config.seed, 1])
         self.beta = float(config.beta)
