@@ -34,8 +34,8 @@ class VRacerConfig:
     shaping: str = "euclidean"
     """The distance d in the reward's shaping term d(x_{t-1}) - d(x_t): "euclidean", |x - x_T| (paper), or "lumen",
     the shortest distance to the target ball through the vessels (not in the paper). Both are potential-based
-    shaping (Ng et al. 1999: the optimal policy is the same), but where the route first turns away from the target
-    the Euclidean one pays a swimmer to hover against the flow instead."""
+    shaping (Ng et al. 1999: the optimal policy is the same), but the Euclidean one also rewards drifting down a
+    neighbouring vessel that passes close to the target, which the lumen distance counts as far away."""
     target_radius: float = 5.0
     """delta: success once the swimmer is this close to the target (paper: 5)."""
     t_max: float = 500.0

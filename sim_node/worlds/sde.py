@@ -352,7 +352,7 @@ class SDEWorld:
     ``threads`` (CPU only) splits each step's launch over that many threads; by default as many as this process
     has CPUs, but no more than one per MIN_WALKERS_PER_THREAD walkers (so N = 1 stays one plain launch).
     ``potential`` (grid.shape, optional) replaces |x - x_T| in the reward's shaping term by a distance field
-    sampled trilinearly, e.g. the distance to the target through the lumen where the route turns away from it.
+    sampled trilinearly, e.g. the distance to the target through the lumen.
     """
 
     def __init__(self, flow: CapillaryFlow, params: SDEParams | None = None, num_walkers: int = 1,
