@@ -146,7 +146,8 @@ def part_abf(args: argparse.Namespace, params: DPDParams) -> dict:
     path = Path(args.out, "dpd_abf_runs.json")
     out = {"machine": describe_machine(args.device), "params": params.__dict__, "field_t": FIG2_FIELD_T,
            "paper_moment_n_m_per_t": FIG2_MOMENT, "experiment_step_out_hz": fc_exp,
-           "rotation_rate": args.rotation_rate, "rows": []}
+           "rotation_rate": args.rotation_rate, "box": list(args.box),
+           "surface_gamma": params.gamma if args.surface_gamma is None else args.surface_gamma, "rows": []}
 
     def record(kind: str, moment: float, r: SwimResult, seconds: float) -> None:
         out["rows"].append(_row(kind, moment, r, seconds))
@@ -158,11 +159,13 @@ def part_abf(args: argparse.Namespace, params: DPDParams) -> dict:
     def swim(kind: str, f: float, moment: float, periods: int, rate: float) -> None:
         t = time.time()
         r = abf_swimming(f, params, units, moment_n_m_per_t=moment, rotation_rate=rate, periods=periods,
+                         box=tuple(args.box), surface_gamma=args.surface_gamma,
                          device=args.device, seed=int(f * 100) + len(out["rows"]))
         record(kind, moment, r, time.time() - t)
 
     moment, cal = calibrate_moment(fc_exp, params, units, args.trial_moment, args.calibration_hz,
                                    rotation_rate=args.rotation_rate, periods=args.calibration_periods,
+                                   box=tuple(args.box), surface_gamma=args.surface_gamma,
                                    device=args.device, seed=int(args.calibration_hz * 100))
     record("calibration", args.trial_moment, cal, time.time() - start)
     out["calibrated_moment_n_m_per_t"] = moment
@@ -273,6 +276,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--calibration-periods", type=int, default=4, help="measured periods of the calibration run")
     ap.add_argument("--reynolds-check-hz", type=float, default=6.0,
                     help="frequency rerun at half the rotation rate (0: none)")
+    ap.add_argument("--box", type=float, nargs=3, default=[40.0, 24.0, 24.0],
+                    help="periodic box of the ABF runs, r_c (um); the helix is 15.75 x 5.3")
+    ap.add_argument("--surface-gamma", type=float, default=None,
+                    help="solvent-ABF dissipation (default: the solvent's gamma; the wall's no-slip value "
+                         "wall_gamma is the candidate for less slip on the filament)")
     ap.add_argument("--budget-s", type=float, default=1e9, help="wall-clock budget of --part abf, s")
     ap.add_argument("--params-from", default=None,
                     help="a dpd_flow_validation.json whose params (measured viscosity) the abf part uses")

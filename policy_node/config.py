@@ -5,7 +5,7 @@ from __future__ import annotations
 from abf_ros.params import Param
 
 POLICY_PARAMS: tuple[Param, ...] = (
-    Param("policy", "optimal-control", "Policy: a registered name (passive, greedy, geodesic, optimal-control, "
+    Param("policy", "vracer", "Policy: a registered name (passive, greedy, geodesic, optimal-control, "
           "vracer = the learned policy shipped for the world) or a learned-policy file (*.pt)"),
     Param("geometry", "retina", "Capillary world the policy navigates: a name or a .npz file (must match the "
           "simulator's)"),

@@ -47,7 +47,11 @@ class VRacerConfig:
 
     # -- V-RACER and ReF-ER --------------------------------------------------------------------------------
     gamma: float = 1.0
-    """Discount factor (paper: 1)."""
+    """Discount factor per control step (paper: 1). Below 1 bounds V: with gamma = 1 an episode cut at T_max is
+    bootstrapped from V(s_T), and where the target cannot be reached at all (swept down the wrong branch), the
+    true value is unbounded below while the network's estimate lags far above it, so failing looks cheap and the
+    learned policy from the inlet takes the wrong branch. 0.99 at dt = 1 (a horizon of about 100 time units)
+    trains the retina policy (see policy_node/data/README.md)."""
     learning_rate: float = 1e-4
     """Adam learning rate, also the step eta of the beta update (paper: 1e-4)."""
     batch_size: int = 128

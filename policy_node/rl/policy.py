@@ -6,7 +6,7 @@ The file (``torch.save`` of plain tensors, lists and numbers; a few tens of kB) 
   hidden                    hidden layer widths
   observation               {"centre": [3], "half_length": [3]}: s = (x - centre) / half_length, per axis
   config                    the VRacerConfig of the training run (VRacerConfig.to_dict())
-  world                     {"name", "hash"}: the capillary network it was trained on (see ``world_identity``)
+  world                     {"name", "hash", "fingerprint"}: the network it was trained on (see ``world_identity``)
   metrics                   final or best evaluation metrics of the run
 Acting is deterministic: the direction is the policy mean mu(s); the environment normalises it.
 """
@@ -30,12 +30,37 @@ SHIPPED_DIR = Path(__file__).resolve().parents[1] / "data"
 """Where the learned policies that ship with abf-ros live, one ``<world name>-vracer.pt`` per world."""
 
 
+FINGERPRINT_RTOL = 1e-4
+"""Relative tolerance of a world fingerprint match: far above the last-bit differences of a Stokes solve on another
+CPU, far below what a rebuilt network or a moved target changes."""
+
+
+def world_fingerprint(flow: CapillaryFlow) -> list[float]:
+    """Moments of the SDF and the velocity, the grid's shape and spacing, the inlet and the target (float64)."""
+    g = flow.grid
+    sdf, u = flow.sdf.astype(np.float64), flow.velocity.astype(np.float64)
+    return [*map(float, g.shape), float(g.spacing), float(sdf.mean()), float(np.abs(sdf).mean()),
+            *map(float, u.mean(axis=(0, 1, 2))), float(np.abs(u).mean()), float((u * u).mean()),
+            *map(float, flow.inlet), *map(float, flow.target)]
+
+
 def world_identity(flow: CapillaryFlow) -> dict:
-    """Name and content hash of a world: sha256 of its SDF, velocity, inlet and target (first 16 hex digits)."""
+    """Name, content hash (sha256 of SDF, velocity, inlet and target, first 16 hex digits: exact, for the record)
+    and fingerprint (``world_fingerprint``: what a policy file is checked against, to FINGERPRINT_RTOL, so that the
+    same network built on another machine still matches)."""
     h = hashlib.sha256()
     for a in (flow.sdf, flow.velocity, flow.inlet.astype(np.float64), flow.target.astype(np.float64)):
         h.update(np.ascontiguousarray(a).tobytes())
-    return {"name": flow.name, "hash": h.hexdigest()[:16]}
+    return {"name": flow.name, "hash": h.hexdigest()[:16], "fingerprint": world_fingerprint(flow)}
+
+
+def same_world(saved: dict, ident: dict) -> bool:
+    """Whether a policy file's world entry matches ``world_identity`` of a world (files without a fingerprint,
+    written before it existed, by their exact hash)."""
+    if "fingerprint" not in saved:
+        return saved["hash"] == ident["hash"]
+    a, b = np.asarray(saved["fingerprint"]), np.asarray(ident["fingerprint"])
+    return a.shape == b.shape and bool(np.allclose(a, b, rtol=FINGERPRINT_RTOL, atol=1e-9))
 
 
 def save_policy(path: str | Path, net: PolicyValueNet, config: VRacerConfig, flow: CapillaryFlow,
@@ -119,7 +144,7 @@ def load_policy(path: str | Path, flow: CapillaryFlow | None = None, check_world
         if ident["name"] != d["world"]["name"]:
             raise ConfigError("policy", str(path), f"a policy trained on world {ident['name']!r}; this one was "
                               f"trained on {d['world']['name']!r} (pass check_world=False to use it anyway)")
-        if ident["hash"] != d["world"]["hash"]:
+        if not same_world(d["world"], ident):
             raise ConfigError("policy", str(path), f"a policy trained on this {ident['name']!r} (content hash "
                               f"{ident['hash']}); this one was trained on a {d['world']['name']!r} with content hash "
                               f"{d['world']['hash']}: retrain it with abf-train, or pass check_world=False")

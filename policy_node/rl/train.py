@@ -383,13 +383,18 @@ def ship_policy(run_dir: str | Path, data_dir: str | Path) -> Path:
     return dest
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(with_defaults: bool = True) -> argparse.ArgumentParser:
+    """The command line; ``with_defaults=False`` leaves out every flag not given (to tell given from default)."""
     p = argparse.ArgumentParser(
-        prog="abf-train",
+        prog="abf-train", argument_default=None if with_defaults else argparse.SUPPRESS,
         description="Learn a navigation policy for the reduced-order ABF model with V-RACER and ReF-ER "
                     "(Novati & Koumoutsakos 2019). Defaults are the paper's hyper-parameters. Writes metrics, "
                     "checkpoints, learned-policy files (best.pt, final.pt) and a training-curve figure into --out.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--config", metavar="JSON", default=None,
+                   help="start from the hyper-parameters in this file: a run's config.json or a shipped policy's "
+                        "sidecar (policy_node/data/<world>-vracer.json reproduces the shipped policy); flags given "
+                        "on the command line override it")
     p.add_argument("--out", default=None, help="output folder (default: runs/<world>-vracer-seed<seed>)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     p.add_argument("--max-minutes", type=float, default=None,
@@ -401,17 +406,36 @@ def build_parser() -> argparse.ArgumentParser:
     docs = field_docs()
     for f in fields(VRacerConfig):
         flag = "--" + f.name.replace("_", "-")
+        default = {"default": list(f.default) if f.name == "hidden" else f.default} if with_defaults else {}
         if f.name == "hidden":
-            p.add_argument(flag, type=int, nargs="+", default=list(f.default), help=docs[f.name])
+            p.add_argument(flag, type=int, nargs="+", help=docs[f.name], **default)
         else:
             choices = SHAPINGS if f.name == "shaping" else None
-            p.add_argument(flag, type=type(f.default), default=f.default, choices=choices, help=docs[f.name])
+            p.add_argument(flag, type=type(f.default), choices=choices, help=docs[f.name], **default)
     return p
 
 
+def config_from_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, VRacerConfig]:
+    """The parsed flags and the VRacerConfig they give: the paper's defaults, then ``--config``, then the flags
+    actually written on the command line."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    values = {f.name: getattr(args, f.name) for f in fields(VRacerConfig)}
+    if args.config:
+        path = Path(args.config)
+        if not path.is_file():
+            raise ConfigError("config", str(path), "an existing JSON file (a run's config.json or a policy sidecar)")
+        d = json.loads(path.read_text())
+        d = d.get("config", d)
+        VRacerConfig.from_dict(d)  # names any unknown field
+        # What the command line set explicitly wins: parse once more with every default suppressed.
+        given = vars(build_parser(with_defaults=False).parse_args(argv))
+        values.update({k: (tuple(v) if k == "hidden" else v) for k, v in d.items() if k not in given})
+    return args, VRacerConfig(**values)
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    config = VRacerConfig(**{f.name: getattr(args, f.name) for f in fields(VRacerConfig)})
+    args, config = config_from_args(argv)
     out = Path(args.out or f"runs/{Path(config.world).stem}-vracer-seed{config.seed}")
     trainer = Trainer(config, out)
     if args.resume:

@@ -13,6 +13,7 @@ from field_node.field import RotatingField
 from sim_node.worlds.dpd import kernels as K
 from sim_node.worlds.dpd.abf import HelixShape
 from sim_node.worlds.dpd.experiments import (
+    build_abf_simulation,
     fit_step_out,
     reverse_poiseuille,
     rft_rotational_drag,
@@ -238,3 +239,14 @@ def test_loop_world_in_vessel_walls_reports_sde_positions():
     assert np.all(flow.sdf_at(sim.positions(solvent)) < 0)
     with pytest.raises(ConfigError, match="position"):
         world.reset(position=np.array([4.0, 0.5, 0.5]))
+
+
+def test_abf_surface_dissipation_is_its_own_interaction():
+    """The solvent-ABF pairs carry their own gamma (the knob for slip on the filament), solvent pairs keep theirs."""
+    units = DPDUnitSystem(params=SMALL)
+    for surface_gamma, expected in ((None, SMALL.gamma), (SMALL.wall_gamma, SMALL.wall_gamma)):
+        sim, abf, _ = build_abf_simulation(SMALL, units, (10.0, 10.0, 10.0), TINY_ABF, device="cpu",
+                                           surface_gamma=surface_gamma)
+        solvent = next(p for p in sim.sets if p.name == "solvent")
+        assert sim.interactions[(solvent.kind, abf.kind)].gamma == expected
+        assert sim.interactions[(solvent.kind, solvent.kind)].gamma == SMALL.gamma

@@ -4,12 +4,13 @@ import numpy as np
 import pytest
 import torch
 
+from abf_ros.errors import ConfigError
 from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.world import CapillaryFlow
 from policy_node.policies import load_policy as load_any_policy
 from policy_node.rl.config import VRacerConfig
-from policy_node.rl.policy import load_policy, save_policy
-from policy_node.rl.train import Trainer, build_parser, evaluate, ship_policy
+from policy_node.rl.policy import SHIPPED_DIR, load_policy, read_policy_file, save_policy
+from policy_node.rl.train import Trainer, build_parser, config_from_args, evaluate, ship_policy
 
 
 def straight_tube() -> CapillaryFlow:
@@ -98,6 +99,14 @@ def test_policy_file_is_small_and_loads_through_the_policy_registry(tmp_path):
                           target=flow.target + [2.0, 0.0, 0.0], meta=flow.meta)
     with pytest.raises(ValueError, match="content hash"):
         load_policy(path, moved)
+    # The same network solved on another CPU differs in the last bits: still the same world. A wider tube is not.
+    rebuilt = CapillaryFlow(grid=flow.grid, sdf=flow.sdf * (1.0 + 1e-7), velocity=flow.velocity, inlet=flow.inlet,
+                            target=flow.target, meta=flow.meta)
+    assert load_policy(path, rebuilt)(x).shape == (2, 3)
+    wider = CapillaryFlow(grid=flow.grid, sdf=flow.sdf - 0.5, velocity=flow.velocity, inlet=flow.inlet,
+                          target=flow.target, meta=flow.meta)
+    with pytest.raises(ValueError, match="content hash"):
+        load_policy(path, wider)
 
 
 def test_every_hyper_parameter_has_a_command_line_flag_with_help():
@@ -108,8 +117,29 @@ def test_every_hyper_parameter_has_a_command_line_flag_with_help():
     assert args.hidden == [32, 32] and args.c_max == 2.0
 
 
+def test_config_file_sets_hyper_parameters_and_command_line_flags_override_it(tmp_path):
+    sidecar = tmp_path / "retina-vracer.json"
+    sidecar.write_text('{"policy": "retina-vracer.pt", "config": {"gamma": 0.99, "dt": 1.0, "hidden": [32, 32], '
+                       '"seed": 5}}')
+    _, config = config_from_args(["--config", str(sidecar), "--seed", "7", "--substeps", "100"])
+    assert (config.gamma, config.dt, config.hidden, config.seed, config.substeps) == (0.99, 1.0, (32, 32), 7, 100)
+    assert config.batch_size == VRacerConfig().batch_size  # neither file nor flag: the paper's default
+    (tmp_path / "bad.json").write_text('{"gamma": 0.99, "gamm": 1.0}')
+    with pytest.raises(ConfigError, match="gamm"):
+        config_from_args(["--config", str(tmp_path / "bad.json")])
+    with pytest.raises(ConfigError, match="missing.json"):
+        config_from_args(["--config", str(tmp_path / "missing.json")])
+
+
 def test_vracer_name_loads_the_policy_shipped_for_the_world(toy_world):
     policy = load_any_policy("vracer", toy_world)
     assert policy.name == "vracer" and policy(toy_world.inlet[None]).shape == (1, 3)
     with pytest.raises(ValueError, match="abf-train --world test-tube"):
         load_any_policy("vracer", straight_tube())
+
+
+def test_shipped_retina_policy_carries_the_recipe_that_reproduces_it():
+    d = read_policy_file(SHIPPED_DIR / "retina-vracer.pt")
+    assert d["world"]["name"] == "retina" and len(d["world"]["fingerprint"]) == 17
+    _, config = config_from_args(["--config", str(SHIPPED_DIR / "retina-vracer.json")])
+    assert config == VRacerConfig.from_dict(d["config"]) and config.gamma < 1.0

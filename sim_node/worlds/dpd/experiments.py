@@ -187,9 +187,15 @@ def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[flo
                          quat: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0),
                          moment_n_m_per_t: float = FIG2_CALIBRATED_MOMENT_N_M_PER_T, device: str | None = None,
                          seed: int = 0, trajectory_every: int = 50, wall: SDFWall | None = None,
-                         forcing=None, wall_thickness: float = 1.5) -> tuple[Simulation, RigidBodies, Trajectory]:
+                         forcing=None, wall_thickness: float = 1.5,
+                         surface_gamma: float | None = None) -> tuple[Simulation, RigidBodies, Trajectory]:
     """Solvent + one rigid ABF (moment along body e_y, perpendicular to the helix axis e_x), optionally in a
-    wall with a body force. Solvent particles inside the ABF or the wall are removed."""
+    wall with a body force. Solvent particles inside the ABF or the wall are removed.
+
+    ``surface_gamma`` is the dissipation of solvent-ABF pairs; the default, the solvent's own gamma, is what the
+    Fig. 2 results in bench/results were measured with. The ABF is frozen particles like a wall, whose calibrated
+    no-slip value is ``params.wall_gamma``; whether it also removes the slip that may make our speeds low on the
+    thin filament (1.2 x 2.2 r_c) is for a GPU run of ``bench/dpd_validation.py --surface-gamma`` to show."""
     rng = np.random.default_rng(seed)
     dom = Domain(box) if wall is None else Domain.of_grid(wall.grid)
     com = np.asarray(dom.lower) + 0.5 * np.asarray(dom.box) if com is None else np.asarray(com, dtype=float)
@@ -205,8 +211,9 @@ def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[flo
     abf = sim.register(RigidBodies("abf", shape, com[None], np.asarray(quat)[None], params.number_density, rng,
                                    params.mass))
     dpd = DPD("dpd", params)
+    surface = DPD("surface", params, gamma=params.gamma if surface_gamma is None else surface_gamma)
     sim.set_interaction(dpd, s, s)
-    sim.set_interaction(dpd, s, abf)
+    sim.set_interaction(surface, s, abf)
     if wall is not None:
         frozen = sim.register(wall.frozen_particles(params.number_density, wall_thickness, rng, dom))
         sim.set_interaction(wall_interaction(params), s, frozen)
@@ -273,7 +280,7 @@ def abf_swimming(frequency_hz: float, params: DPDParams, units: DPDUnitSystem,
                  box: tuple[float, float, float] = (40.0, 24.0, 24.0), shape: HelixShape = FIG2_ABF,
                  field_t: float = FIG2_FIELD_T, moment_n_m_per_t: float = FIG2_CALIBRATED_MOMENT_N_M_PER_T,
                  rotation_rate: float = 0.2, warmup_periods: int = 1, periods: int = 6, device: str | None = None,
-                 seed: int = 0, samples_per_period: int = 16) -> SwimResult:
+                 seed: int = 0, samples_per_period: int = 16, surface_gamma: float | None = None) -> SwimResult:
     """The ABF starts aligned with the field's rotation axis e_x and runs ``warmup_periods`` + ``periods`` field
     periods at the DPD rotation rate ``rotation_rate`` (``stokes_units``; the period is rounded to a whole number
     of steps). Speed = displacement along e_x over each measured period (whole periods cancel the wobble)."""
@@ -283,7 +290,8 @@ def abf_swimming(frequency_hz: float, params: DPDParams, units: DPDUnitSystem,
     run_units = stokes_units(units, frequency_hz, rate)
     every = n_period // samples_per_period
     sim, _, traj = build_abf_simulation(params, run_units, box, shape, moment_n_m_per_t=moment_n_m_per_t,
-                                        device=device, seed=seed, trajectory_every=every)
+                                        device=device, seed=seed, trajectory_every=every,
+                                        surface_gamma=surface_gamma)
     command = RotatingField(axis=(1.0, 0.0, 0.0), frequency_hz=frequency_hz, magnitude_t=field_t)
     sim.set_field(command)
     steps = (warmup_periods + periods) * n_period
