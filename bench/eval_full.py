@@ -27,8 +27,8 @@ RESULTS = Path(__file__).resolve().parent / "results" / "sde_eval_full.json"
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--world", default="retina", help="world spec (default: retina)")
-    ap.add_argument("--policies", nargs="+", default=["passive", "optimal-control"],
-                    help="policies to evaluate (default: passive optimal-control)")
+    ap.add_argument("--policies", nargs="+", default=["passive", "optimal-control", "vracer"],
+                    help="policies to evaluate (default: passive optimal-control vracer)")
     ap.add_argument("--trials", type=int, default=1000, help="trials per level (default: 1000)")
     ap.add_argument("--out", type=Path, default=RESULTS, help=f"JSON output (default: {RESULTS})")
     args = ap.parse_args(argv)

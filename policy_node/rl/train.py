@@ -16,6 +16,7 @@ import argparse
 import json
 import shutil
 import signal
+import sys
 import time
 from collections import deque
 from dataclasses import fields
@@ -26,7 +27,7 @@ import torch
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from abf_ros.errors import ConfigError
+from abf_ros.errors import AbfError, ConfigError
 from abf_ros.geometry.world import CapillaryFlow
 from policy_node.rl.config import SHAPINGS, VRacerConfig, field_docs
 from policy_node.rl.policy import read_policy_file, save_policy, world_identity
@@ -425,8 +426,13 @@ def config_from_args(argv: list[str] | None = None) -> tuple[argparse.Namespace,
         path = Path(args.config)
         if not path.is_file():
             raise ConfigError("config", str(path), "an existing JSON file (a run's config.json or a policy sidecar)")
-        d = json.loads(path.read_text())
-        d = d.get("config", d)
+        try:
+            d = json.loads(path.read_text())
+        except ValueError as e:
+            raise ConfigError("config", str(path), f"a JSON file ({e})") from e
+        d = d.get("config", d) if isinstance(d, dict) else d
+        if not isinstance(d, dict):
+            raise ConfigError("config", str(path), "a JSON object of VRacerConfig fields")
         VRacerConfig.from_dict(d)  # names any unknown field
         # What the command line set explicitly wins: parse once more with every default suppressed.
         given = vars(build_parser(with_defaults=False).parse_args(argv))
@@ -435,18 +441,23 @@ def config_from_args(argv: list[str] | None = None) -> tuple[argparse.Namespace,
 
 
 def main(argv: list[str] | None = None) -> int:
-    args, config = config_from_args(argv)
-    out = Path(args.out or f"runs/{Path(config.world).stem}-vracer-seed{config.seed}")
-    trainer = Trainer(config, out)
-    if args.resume:
-        trainer.resume()
-    summary = trainer.run(None if args.max_minutes is None else 60.0 * args.max_minutes,
-                          progress=not args.no_progress)
-    best = summary["best"]
-    print(json.dumps({"out": str(out), "world": world_identity(trainer.flow), "experiences": summary["global_step"],
-                      "wall_seconds": round(summary["wall_seconds"], 1), "best_eval": _strict(best)}))
-    if args.ship:
-        print(f"shipped {ship_policy(out, args.ship)}")
+    try:
+        args, config = config_from_args(argv)
+        out = Path(args.out or f"runs/{Path(config.world).stem}-vracer-seed{config.seed}")
+        trainer = Trainer(config, out)
+        if args.resume:
+            trainer.resume()
+        summary = trainer.run(None if args.max_minutes is None else 60.0 * args.max_minutes,
+                              progress=not args.no_progress)
+        world = world_identity(trainer.flow)
+        print(json.dumps({"out": str(out), "world": {"name": world["name"], "hash": world["hash"]},
+                          "experiences": summary["global_step"], "wall_seconds": round(summary["wall_seconds"], 1),
+                          "best_eval": _strict(summary["best"])}))
+        if args.ship:
+            print(f"shipped {ship_policy(out, args.ship)}")
+    except AbfError as e:  # a bad value, config file or world: say which, no traceback
+        print(f"abf-train: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -10,7 +10,7 @@ from abf_ros.geometry.world import CapillaryFlow
 from policy_node.policies import load_policy as load_any_policy
 from policy_node.rl.config import VRacerConfig
 from policy_node.rl.policy import SHIPPED_DIR, load_policy, read_policy_file, save_policy
-from policy_node.rl.train import Trainer, build_parser, config_from_args, evaluate, ship_policy
+from policy_node.rl.train import Trainer, build_parser, config_from_args, evaluate, main, ship_policy
 
 
 def straight_tube() -> CapillaryFlow:
@@ -117,7 +117,7 @@ def test_every_hyper_parameter_has_a_command_line_flag_with_help():
     assert args.hidden == [32, 32] and args.c_max == 2.0
 
 
-def test_config_file_sets_hyper_parameters_and_command_line_flags_override_it(tmp_path):
+def test_config_file_sets_hyper_parameters_and_command_line_flags_override_it(tmp_path, capsys):
     sidecar = tmp_path / "retina-vracer.json"
     sidecar.write_text('{"policy": "retina-vracer.pt", "config": {"gamma": 0.99, "dt": 1.0, "hidden": [32, 32], '
                        '"seed": 5}}')
@@ -127,8 +127,14 @@ def test_config_file_sets_hyper_parameters_and_command_line_flags_override_it(tm
     (tmp_path / "bad.json").write_text('{"gamma": 0.99, "gamm": 1.0}')
     with pytest.raises(ConfigError, match="gamm"):
         config_from_args(["--config", str(tmp_path / "bad.json")])
+    (tmp_path / "broken.json").write_text('{"gamma": ')
+    with pytest.raises(ConfigError, match="broken.json"):
+        config_from_args(["--config", str(tmp_path / "broken.json")])
     with pytest.raises(ConfigError, match="missing.json"):
         config_from_args(["--config", str(tmp_path / "missing.json")])
+    assert main(["--config", str(tmp_path / "missing.json")]) == 2  # said on stderr, no traceback
+    assert main(["--gamma", "2"]) == 2
+    assert "gamma=2.0" in capsys.readouterr().err
 
 
 def test_vracer_name_loads_the_policy_shipped_for_the_world(toy_world):
