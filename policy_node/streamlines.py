@@ -427,9 +427,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "value in grey and the target as a red disk (Fig. 'rl:policy:value'). Writes "
                     "policy_<name>_bifurcations.png, policy_<name>_value.png and policy_<name>.json (the "
                     "bifurcations found, the value range). Also part of abf-figures (--only policy_streamlines).")
-    p.add_argument("--policy", default="optimal-control",
+    p.add_argument("--policy", default="vracer",
                    help="A registered policy (passive, greedy, geodesic, optimal-control, vracer) or a learned-policy "
-                        "file (*.pt); default: optimal-control, whose -T* stands for the value")
+                        "file (*.pt); default: vracer, the learned policy shipped for the world (optimal-control "
+                        "draws -T* as its value)")
     p.add_argument("--world", default="retina", help="A world name (retina, retina-small, toy-bifurcation) or a "
                    "saved .npz world (default: retina)")
     p.add_argument("--out", type=Path, default=Path("figures"), help="Folder to write into (default: figures/)")
