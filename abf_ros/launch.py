@@ -27,6 +27,10 @@ SHARED = {"geometry"}
 ALL_PARAMS = SIM_PARAMS + tuple(p for p in POLICY_PARAMS if p.name not in SHARED) + FIELD_PARAMS
 
 
+RECORDED_POSE_SUBSCRIBERS = 3
+"""The pose's subscribers when a run is recorded (policy, field and recorder nodes): the simulator starts only
+once all three listen, or the recorder may miss the first poses (or, across processes, all of them)."""
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="abf-run",
@@ -84,7 +88,7 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
                                                     "policy": pol_v["policy"], "config_json": json.dumps(values)}),
                                context=context)
             nodes.append(rec)
-            sim_v = {**sim_v, "min_subscribers": max(2, int(sim_v["min_subscribers"]))}
+            sim_v = {**sim_v, "min_subscribers": max(RECORDED_POSE_SUBSCRIBERS, int(sim_v["min_subscribers"]))}
         nodes.append(FieldNode(parameter_overrides(fld_v), context=context))
         nodes.append(PolicyNode(parameter_overrides(pol_v), flow=flow, context=context))
         sim = SimNode(parameter_overrides(sim_v), flow=flow, context=context)
@@ -146,7 +150,7 @@ def run_processes(values: dict, output: Path | None) -> dict:
         rec = subprocess.Popen([py, "-m", "abf_ros.ros.recorder_node", "--output", str(output), "--world",
                                 str(sim_v["world"]), "--policy", str(pol_v["policy"]), "--config-json",
                                 json.dumps(values)], stdout=subprocess.PIPE, text=True)
-        sim_v = {**sim_v, "min_subscribers": max(2, int(sim_v["min_subscribers"]))}
+        sim_v = {**sim_v, "min_subscribers": max(RECORDED_POSE_SUBSCRIBERS, int(sim_v["min_subscribers"]))}
     procs.append(subprocess.Popen([py, "-m", "field_node.node", *_flags(fld_v, fld_v)]))
     procs.append(subprocess.Popen([py, "-m", "policy_node.node", *_flags(pol_v, pol_v)]))
     sim = subprocess.Popen([py, "-m", "sim_node.node", *_flags(sim_v, sim_v)], stdout=subprocess.PIPE, text=True)
