@@ -31,6 +31,7 @@ RECORDED_POSE_SUBSCRIBERS = 3
 """The pose's subscribers when a run is recorded (policy, field and recorder nodes): the simulator starts only
 once all three listen, or the recorder may miss the first poses (or, across processes, all of them)."""
 
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="abf-run",
