@@ -150,7 +150,7 @@ def run_processes(values: dict, output: Path | None) -> dict:
     if output is not None:
         rec = subprocess.Popen([py, "-m", "abf_ros.ros.recorder_node", "--output", str(output), "--world",
                                 str(sim_v["world"]), "--policy", str(pol_v["policy"]), "--config-json",
-                                json.dumps(values)], stdout=subprocess.PIPE, text=True)
+                                json.dumps(values), "--await-publishers-s", "30"], stdout=subprocess.PIPE, text=True)
         sim_v = {**sim_v, "min_subscribers": max(RECORDED_POSE_SUBSCRIBERS, int(sim_v["min_subscribers"]))}
     procs.append(subprocess.Popen([py, "-m", "field_node.node", *_flags(fld_v, fld_v)]))
     procs.append(subprocess.Popen([py, "-m", "policy_node.node", *_flags(pol_v, pol_v)]))

@@ -12,9 +12,11 @@ import importlib
 import json
 import struct
 import sys
+import time
 from pathlib import Path
 
 from abf_interfaces.msg import EpisodeEvent
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 
@@ -32,6 +34,10 @@ RECORD_PARAMS: tuple[Param, ...] = (
     Param("world", "sde", "World name used in the automatic file name"),
     Param("policy", "unknown", "Policy name used in the automatic file name"),
     Param("config_json", "{}", "The run's full configuration as JSON, stored as MCAP metadata 'config'"),
+    Param("await_publishers_s", 0.0, "Subscribe to the pose only once every other contract topic has a publisher, "
+          "waiting at most this many wall-clock seconds (0: at once). A simulator that waits for the recorder's "
+          "pose subscription (min_subscribers) then starts only when the recorder hears every node",
+          (0.0, 3600.0)),
 )
 
 
@@ -73,8 +79,29 @@ class RecorderNode(Node):
         self.events: list[dict] = []
         for topic in contract.TOPICS:
             self.recorder.add_channel(topic.name, topic.type, qos_yaml(topic))
-            self.create_subscription(message_class(topic.type), topic.name, self._writer_for(topic.name),
-                                     profile(topic.qos), raw=True)
+            if topic.name != contract.POSE.name:
+                self._subscribe(topic)
+        wait_s = float(self.values["await_publishers_s"])
+        if wait_s <= 0.0:
+            self._subscribe(contract.POSE)
+        else:
+            self._pose_deadline = time.monotonic() + wait_s
+            # Wall-clock: the simulation clock starts only once the pose is subscribed.
+            self._pose_timer = self.create_timer(0.05, self._subscribe_pose_when_heard,
+                                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _subscribe(self, topic) -> None:
+        self.create_subscription(message_class(topic.type), topic.name, self._writer_for(topic.name),
+                                 profile(topic.qos), raw=True)
+
+    def _subscribe_pose_when_heard(self) -> None:
+        silent = [t.name for t in contract.TOPICS if t.name != contract.POSE.name and not self.count_publishers(t.name)]
+        if silent and time.monotonic() < self._pose_deadline:
+            return
+        if silent:
+            self.get_logger().warning(f"no publisher yet for {', '.join(silent)}: recording starts without them")
+        self.destroy_timer(self._pose_timer)
+        self._subscribe(contract.POSE)
 
     @property
     def path(self) -> Path:
