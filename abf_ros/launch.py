@@ -31,6 +31,10 @@ RECORDED_POSE_SUBSCRIBERS = 3
 """The pose's subscribers when a run is recorded (policy, field and recorder nodes): the simulator starts only
 once all three listen, or the recorder may miss the first poses (or, across processes, all of them)."""
 
+RECORDER_AWAIT_PUBLISHERS_S = 30.0
+"""Across processes, the longest the recorder waits to hear every node before it subscribes to the pose (and so
+before the simulator starts): discovery takes seconds, a node that never comes should not stall the run."""
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -150,7 +154,8 @@ def run_processes(values: dict, output: Path | None) -> dict:
     if output is not None:
         rec = subprocess.Popen([py, "-m", "abf_ros.ros.recorder_node", "--output", str(output), "--world",
                                 str(sim_v["world"]), "--policy", str(pol_v["policy"]), "--config-json",
-                                json.dumps(values), "--await-publishers-s", "30"], stdout=subprocess.PIPE, text=True)
+                                json.dumps(values), "--await-publishers-s", str(RECORDER_AWAIT_PUBLISHERS_S)],
+                               stdout=subprocess.PIPE, text=True)
         sim_v = {**sim_v, "min_subscribers": max(RECORDED_POSE_SUBSCRIBERS, int(sim_v["min_subscribers"]))}
     procs.append(subprocess.Popen([py, "-m", "field_node.node", *_flags(fld_v, fld_v)]))
     procs.append(subprocess.Popen([py, "-m", "policy_node.node", *_flags(pol_v, pol_v)]))

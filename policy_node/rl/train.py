@@ -436,7 +436,7 @@ def config_from_args(argv: list[str] | None = None) -> tuple[argparse.Namespace,
         VRacerConfig.from_dict(d)  # names any unknown field
         # What the command line set explicitly wins: parse once more with every default suppressed.
         given = vars(build_parser(with_defaults=False).parse_args(argv))
-        values.update({k: (tuple(v) if k == "hidden" else v) for k, v in d.items() if k not in given})
+        values.update({k: v for k, v in d.items() if k not in given})  # hidden: the config makes it a tuple
     return args, VRacerConfig(**values)
 
 

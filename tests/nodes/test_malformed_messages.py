@@ -17,14 +17,6 @@ from abf_ros.ros.runtime import parameter_overrides
 from field_node.node import FieldNode
 from msgs_schema import contract
 from policy_node.node import PolicyNode
-from tests.ros_helpers import RosHarness
-
-
-@pytest.fixture
-def ros():
-    h = RosHarness()
-    yield h
-    h.close()
 
 
 def _probe(ros, pub_topic, pub_type, sub_topic, sub_type):

@@ -2,21 +2,12 @@
 
 from __future__ import annotations
 
-import pytest
 import rclpy
 
 from abf_ros.ros.qos import profile
 from abf_ros.ros.recorder_node import RecorderNode, message_class
 from abf_ros.ros.runtime import parameter_overrides
 from msgs_schema import contract
-from tests.ros_helpers import RosHarness
-
-
-@pytest.fixture
-def ros():
-    h = RosHarness()
-    yield h
-    h.close()
 
 
 def _recorder(ros, path, wait_s: float) -> RecorderNode:
