@@ -292,8 +292,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("eval"),
                     help="output folder for results.json and the figures (default: ./eval)")
     ap.add_argument("--no-figures", action="store_true", help="write only results.json")
+    ap.add_argument("--torch-threads", type=int, default=1,
+                    help="threads of a learned policy's network (default: 1; the 64-wide network gains little "
+                    "from more, and several evaluations or a training run beside it then slow each other down "
+                    "many times over)")
     args = ap.parse_args(argv)
     try:
+        if args.torch_threads < 1:
+            raise ConfigError("torch_threads", args.torch_threads, "an integer >= 1")
+        import torch  # here, so that evaluating only the analytic policies does not load it
+
+        torch.set_num_threads(args.torch_threads)
         cfg = EvalConfig(noise_levels=tuple(args.levels), trials=args.trials, swim_speed=args.swim_speed,
                          seed=args.seed, start=args.start, trajectories=args.trajectories,
                          optimality=not args.no_optimality, device=args.device)

@@ -16,6 +16,7 @@ from abf_ros.errors import ConfigError, check_range
 from sim_node.worlds.sde import SDEParams
 
 SHAPINGS = ("euclidean", "lumen")
+TIME_LIMITS = ("bootstrap", "terminal")
 
 
 @dataclass(frozen=True)
@@ -39,7 +40,13 @@ class VRacerConfig:
     target_radius: float = 5.0
     """delta: success once the swimmer is this close to the target (paper: 5)."""
     t_max: float = 500.0
-    """T_max: episode time limit; an episode cut here is truncated, not terminal (paper: 500)."""
+    """T_max: episode time limit (paper: 500); what an episode cut here means is ``time_limit``."""
+    time_limit: str = "bootstrap"
+    """An episode cut at T_max: "bootstrap", truncated, its return continued by V(s_T) (the position alone does not
+    tell how much time is left), or "terminal", ended there with nothing after (not in the paper). Terminal makes
+    the time limit part of the task, as the success table measures it, and bounds V at gamma = 1: a branch the
+    target cannot be reached from then costs C (T_max - t) plus the shaping's loss instead of an estimate of V
+    that bootstraps from itself."""
     dt: float = 0.1
     """Control step: one action, one experience, every dt (paper: 0.1)."""
     substeps: int = 10
@@ -115,6 +122,8 @@ class VRacerConfig:
         self.sde_params()  # validates the environment fields
         if self.shaping not in SHAPINGS:
             raise ConfigError("shaping", self.shaping, f"one of {', '.join(SHAPINGS)}")
+        if self.time_limit not in TIME_LIMITS:
+            raise ConfigError("time_limit", self.time_limit, f"one of {', '.join(TIME_LIMITS)}")
         check_range("gamma", self.gamma, 0.0, 1.0)
         check_range("learning_rate", self.learning_rate, 0.0, 1.0, lo_open=True)
         check_range("updates_per_experience", self.updates_per_experience, 0.0, 64.0, lo_open=True)

@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from abf_ros.errors import AbfError, ConfigError
 from abf_ros.geometry.world import CapillaryFlow
-from policy_node.rl.config import SHAPINGS, VRacerConfig, field_docs
+from policy_node.rl.config import SHAPINGS, TIME_LIMITS, VRacerConfig, field_docs
 from policy_node.rl.policy import read_policy_file, save_policy, world_identity
 from policy_node.rl.vracer import CONTINUES, TERMINAL, TRUNCATED, VRacer
 from sim_node.worlds.sde import SDEParams, SDEWorld
@@ -125,7 +125,8 @@ class Trainer:
         cfg, agent = self.config, self.agent
         a, mu, sigma, v, s = agent.act(self.x)
         res = self.world.step(a)
-        ending = np.where(res.reached, TERMINAL, np.where(res.truncated, TRUNCATED, CONTINUES)).astype(np.int8)
+        cut = TERMINAL if cfg.time_limit == "terminal" else TRUNCATED
+        ending = np.where(res.reached, TERMINAL, np.where(res.truncated, cut, CONTINUES)).astype(np.int8)
         agent.memory.append(s, a, res.reward / cfg.reward_scale, mu, sigma, ending, res.position, v)
         self.ep_return += res.reward
         done = ending != CONTINUES
@@ -411,7 +412,7 @@ def build_parser(with_defaults: bool = True) -> argparse.ArgumentParser:
         if f.name == "hidden":
             p.add_argument(flag, type=int, nargs="+", help=docs[f.name], **default)
         else:
-            choices = SHAPINGS if f.name == "shaping" else None
+            choices = {"shaping": SHAPINGS, "time_limit": TIME_LIMITS}.get(f.name)
             p.add_argument(flag, type=type(f.default), choices=choices, help=docs[f.name], **default)
     return p
 

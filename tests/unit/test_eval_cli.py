@@ -74,5 +74,7 @@ def test_wilson_interval():
 def test_bad_arguments_are_reported(upstream_tube, capsys):
     assert main(["passive", "--world", str(upstream_tube), "--trials", "0"]) == 2
     assert "trials=0" in capsys.readouterr().err
+    assert main(["passive", "--world", str(upstream_tube), "--torch-threads", "0"]) == 2
+    assert "torch_threads=0" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["--help"])

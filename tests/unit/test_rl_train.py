@@ -11,6 +11,7 @@ from policy_node.policies import load_policy as load_any_policy
 from policy_node.rl.config import VRacerConfig
 from policy_node.rl.policy import SHIPPED_DIR, load_policy, read_policy_file, save_policy
 from policy_node.rl.train import Trainer, build_parser, config_from_args, evaluate, main, ship_policy
+from policy_node.rl.vracer import CONTINUES, TERMINAL, TRUNCATED
 
 
 def straight_tube() -> CapillaryFlow:
@@ -56,6 +57,18 @@ def test_training_improves_the_return_on_a_straight_tube(tmp_path):
     assert shipped.name == "test-tube-vracer.pt"
     assert (tmp_path / "data" / "test-tube-vracer.json").is_file()
     assert load_policy(shipped, trainer.flow)(trainer.flow.inlet[None]).shape == (1, 3)
+
+
+@pytest.mark.parametrize(("time_limit", "stored"), [("bootstrap", TRUNCATED), ("terminal", TERMINAL)])
+def test_time_limit_decides_whether_an_episode_cut_at_t_max_is_bootstrapped(tmp_path, time_limit, stored):
+    # No swimming, no flow: nobody reaches the target, every episode is cut at T_max = 10 steps.
+    trainer = Trainer(tiny_config(swim_speed=0.0, t_max=5.0, time_limit=time_limit), tmp_path, flow=straight_tube())
+    for _ in range(10):
+        trainer.step(learn=False)
+    ending = trainer.agent.memory.ending[:10]
+    assert (ending[:9] == CONTINUES).all() and (ending[9] == stored).all()
+    with pytest.raises(ConfigError, match="time_limit"):
+        tiny_config(time_limit="never")
 
 
 def test_resume_continues_exactly_as_an_uninterrupted_run(tmp_path):
