@@ -58,7 +58,8 @@ class VRacerConfig:
     bootstrapped from V(s_T), and where the target cannot be reached at all (swept down the wrong branch), the
     true value is unbounded below while the network's estimate lags far above it, so failing looks cheap and the
     learned policy from the inlet takes the wrong branch. 0.99 at dt = 1 (a horizon of about 100 time units)
-    trains the retina policy (see policy_node/data/README.md)."""
+    trains the retina policy; gamma = 1 with time_limit = "terminal" learns too, about 3x slower (see
+    policy_node/data/README.md)."""
     learning_rate: float = 1e-4
     """Adam learning rate, also the step eta of the beta update (paper: 1e-4)."""
     batch_size: int = 128
