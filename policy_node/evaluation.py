@@ -295,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--torch-threads", type=int, default=1,
                     help="threads of a learned policy's network (default: 1; the 64-wide network gains little "
                     "from more, and several evaluations or a training run beside it then slow each other down "
-                    "many times over)")
+                    "several times over: bench/eval_threads.py)")
     args = ap.parse_args(argv)
     try:
         if args.torch_threads < 1:
