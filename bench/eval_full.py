@@ -12,11 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import time
 from pathlib import Path
 
+from abf_ros.benchmarking import describe_machine
 from abf_ros.geometry.catalog import get_world
 from policy_node.evaluation import EvalConfig, evaluate
 from policy_node.policies.optimal import OptimalControlPolicy
@@ -39,8 +38,7 @@ def main(argv: list[str] | None = None) -> dict:
     t_star_s = time.perf_counter() - t0
     out = {"benchmark": "sde_eval_full", "world": flow.name, "trials_per_level": cfg.trials,
            "noise_levels": list(cfg.noise_levels), "t_star_first_solve_s": t_star_s, "goal_s": 300.0,
-           "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count(),
-                       "usable_cpus": len(os.sched_getaffinity(0)), "load_average": os.getloadavg()},
+           "machine": describe_machine(),
            "policies": {}}
     for spec in args.policies:
         t0 = time.perf_counter()
