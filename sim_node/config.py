@@ -21,8 +21,8 @@ SIM_PARAMS: tuple[Param, ...] = (
           "supplementary", None, ("inlet", "sampled")),
     Param("swim_speed", _SDE.swim_speed, "U, swimming speed at the operating field, in units of the mean inlet "
           "velocity", (0.0, 100.0)),
-    Param("noise_D", D_SIM, "D, diffusion coefficient in simulation units (paper: D_sim = 0.0123 in blood, 0.1 "
-          "for training)", (0.0, 1000.0)),
+    Param("noise_D", D_SIM, "D of eq. sde:rl, noise variance per axis and time unit, simulation units (paper: D_sim = "
+          "0.0123 in blood, 0.1 for training)", (0.0, 1000.0)),
     Param("step_out_frequency", DEFAULT_STEP_OUT_FREQUENCY_HZ, "Step-out frequency of the ABF at 3 mT, Hz: above "
           "it the swimmer slips and slows (swim_speed holds at the paper's 1 kHz, 3 mT)", (1.0, 1e7)),
     Param("dt", _SDE.dt, "Control step, simulation time units (1 unit = 1 ms by default)", (1e-6, 1000.0)),

@@ -96,7 +96,7 @@ class Recording:
     def speed(self, window: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """(midpoint times s, |x(t + w) - x(t)| / w dt m/s) over ``window`` poses within one episode.
 
-        One step's displacement is dominated by the noise (sqrt(2 D dt) per axis); a longer window shows the
+        One step's displacement is dominated by the noise (sqrt(D dt) per axis); a longer window shows the
         drift, the noise shrinking as 1/sqrt(window).
         """
         w = int(window)

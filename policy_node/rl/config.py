@@ -29,7 +29,7 @@ class VRacerConfig:
     swim_speed: float = 0.2
     """U: self-propulsion speed, units of the mean inlet velocity (paper: 0.2)."""
     noise_D: float = 0.1
-    """D: diffusion coefficient of the reduced-order model during training (paper: 0.1, about 8 D_sim)."""
+    """D of eq. sde:rl (sqrt(D) xi) during training (paper: 0.1, about 8 D_sim)."""
     time_penalty: float = 1.0
     """C in r_t = -C dt + |x_{t-1} - x_T| - |x_t - x_T| (paper: C = U_in = 1)."""
     shaping: str = "euclidean"

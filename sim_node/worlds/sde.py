@@ -1,11 +1,13 @@
 """The reduced-order world of the paper (eq. sde:rl), for N walkers at once, on CPU or CUDA through Warp.
 
-    dx/dt = u(x) + U p + sqrt(2 D) xi
+    dx/dt = u(x) + U p + sqrt(D) xi
 
 u is the Stokes velocity of the capillary network (trilinear on its grid), U the swimming speed, p the unit
-swimming direction held for one control step dt, and xi white noise. We read D as the diffusion coefficient the
-paper calibrates (the slope of <|dx|^2> against 6t), so each Euler-Maruyama substep adds sqrt(2 D h) N(0, 1) per
-axis. A substep that ends outside the vessel (SDF >= 0, or beyond the grid along a bounded axis) is undone, the
+swimming direction held for one control step dt, and xi white noise. D enters as eq. sde:rl prints it, so each
+Euler-Maruyama substep adds sqrt(D h) N(0, 1) per axis (<|dx|^2> = 3 D t in open fluid). The supplementary's
+calibration (a slope against 6t) hints at sqrt(2 D) instead, but the paper's success table was measured with its
+equation, and at twice the variance even the time-optimal controller stays far below it (README, Units). A
+substep that ends outside the vessel (SDF >= 0, or beyond the grid along a bounded axis) is undone, the
 paper's bounce-back. An episode ends when a walker comes closer than target_radius to the target (terminal) or
 when its time reaches t_max (truncated).
 
@@ -48,7 +50,7 @@ class SDEParams:
     swim_speed: float = 0.2
     """U: self-propulsion speed along p, in units of the mean inlet velocity."""
     noise_D: float = 0.1
-    """D: diffusion coefficient (paper: 0.1 for training, about 8.14 D_sim)."""
+    """D of eq. sde:rl, the noise variance per axis and time unit (paper: 0.1 for training, about 8.14 D_sim)."""
     dt: float = 0.1
     """Control step: p is held constant over dt (paper: 0.1)."""
     substeps: int = 10
@@ -406,7 +408,7 @@ class SDEWorld:
                 self._reward, self._reached, self._truncated, m.field, m.lower, m.length, m.spacing, m.shape,
                 m.periodic, wp.vec3(*self.flow.target), self._potential, self._use_potential,
                 float(prm.target_radius), float(prm.dt / prm.substeps), int(prm.substeps),
-                float(np.sqrt(2.0 * prm.noise_D * prm.dt / prm.substeps)), int(prm.max_steps),
+                float(np.sqrt(prm.noise_D * prm.dt / prm.substeps)), int(prm.max_steps),
                 float(prm.time_penalty * prm.dt)]))
         return launches
 

@@ -147,7 +147,7 @@ def test_walls_hold_the_walkers(flow):
 
 
 def test_free_diffusion_and_drift():
-    """<|x - x0 - (u + U p) t|^2> = 6 D t in open fluid."""
+    """<|x - x0 - (u + U p) t|^2> = 3 D t in open fluid: eq. sde:rl's sqrt(D) xi, D per axis and time."""
     u, U, D, t = np.array([0.3, 0.0, -0.1]), 0.2, 0.05, 10.0
     box = open_box(u)
     n = 4000
@@ -158,9 +158,9 @@ def test_free_diffusion_and_drift():
     disp = res.position - x0
     disp -= box.grid.lengths * np.round(disp / box.grid.lengths)  # displacements stay well under a period
     drift = (u + U * np.array([0.0, 1.0, 0.0])) * t
-    np.testing.assert_allclose(disp.mean(axis=0), drift, atol=4 * np.sqrt(2 * D * t / n))
+    np.testing.assert_allclose(disp.mean(axis=0), drift, atol=4 * np.sqrt(D * t / n))
     msd = np.mean(np.sum((disp - drift) ** 2, axis=1))
-    assert msd == pytest.approx(6 * D * t, rel=0.06)
+    assert msd == pytest.approx(3 * D * t, rel=0.06)
 
 
 def test_state_round_trip_resumes_bit_for_bit(flow):
