@@ -42,6 +42,9 @@ EVAL_SEED_BASE = 10**6
 LEVEL_ID_STRIDE = 10**7
 """Noise level i's trial k draws its noise from walker id i * LEVEL_ID_STRIDE + k."""
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
+PAPER_SUCCESS_BOUNDS = ((1.0, 1.0, 1.0), (1.0, 10.0, 0.98), (10.0, 20.0, 0.85))
+"""(from D / D_sim, to D / D_sim, least success) the paper reports: 100% at D_sim, > 98% below 10 D_sim, > 85% up
+to 20 D_sim; drawn on the success figure so a reader sees the acceptance bar beside the measurement."""
 
 
 @dataclass(frozen=True)
@@ -214,6 +217,12 @@ def plot_success(results: list[dict], path: Path) -> Path:
         s = np.array([e["success_rate"] for e in lv])
         ci = np.array([e["success_rate_ci95"] for e in lv])
         ax.errorbar(d, 100 * s, yerr=100 * np.abs(ci.T - s), marker="o", capsize=3, label=r["policy_name"])
+    for k, (lo, hi, least) in enumerate(PAPER_SUCCESS_BOUNDS):
+        style = {"color": "0.35", "lw": 1.2, "ls": "--", "label": "the paper's bounds" if k == 0 else None}
+        if lo == hi:
+            ax.plot([lo], [100 * least], marker="_", ms=14, mew=1.5, **style)
+        else:
+            ax.hlines(100 * least, lo, hi, **style)
     ax.set_xlabel(r"$D / D_\mathrm{sim}$")
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(-3, 103)
