@@ -47,6 +47,10 @@ class VRacerConfig:
     the time limit part of the task, as the success table measures it, and bounds V at gamma = 1: a branch the
     target cannot be reached from then costs C (T_max - t) plus the shaping's loss instead of an estimate of V
     that bootstraps from itself."""
+    inlet_probability: float = 0.2
+    """Share of training episodes that start around the network inlet, the rest around the supplementary's seeds
+    along the vessels to the target (paper: 0.2). The success table starts every trial at the inlet, so a larger
+    share spends more of the training on the upstream bifurcations."""
     dt: float = 0.1
     """Control step: one action, one experience, every dt (paper: 0.1)."""
     substeps: int = 10
@@ -125,6 +129,7 @@ class VRacerConfig:
             raise ConfigError("shaping", self.shaping, f"one of {', '.join(SHAPINGS)}")
         if self.time_limit not in TIME_LIMITS:
             raise ConfigError("time_limit", self.time_limit, f"one of {', '.join(TIME_LIMITS)}")
+        check_range("inlet_probability", self.inlet_probability, 0.0, 1.0)
         check_range("gamma", self.gamma, 0.0, 1.0)
         check_range("learning_rate", self.learning_rate, 0.0, 1.0, lo_open=True)
         check_range("updates_per_experience", self.updates_per_experience, 0.0, 64.0, lo_open=True)

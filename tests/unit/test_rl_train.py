@@ -71,6 +71,21 @@ def test_time_limit_decides_whether_an_episode_cut_at_t_max_is_bootstrapped(tmp_
         tiny_config(time_limit="never")
 
 
+def test_inlet_probability_decides_where_training_episodes_start(tmp_path):
+    """In the tube the seeds sit at the target, 20 units downstream: all-inlet starts stay within the sampler's
+    2 sigma of the inlet, all-seed starts centre on the target."""
+    def starts(p):
+        trainer = Trainer(tiny_config(inlet_probability=p), tmp_path / str(p), flow=straight_tube())
+        return trainer.starts.sample(400)
+
+    inlet, target = straight_tube().inlet, straight_tube().target
+    all_inlet, all_seeds = starts(1.0), starts(0.0)
+    assert np.all(np.linalg.norm(all_inlet - inlet, axis=1) <= 2 * 8.7 + 1e-9)
+    assert np.mean(np.linalg.norm(all_seeds - target, axis=1)) < np.mean(np.linalg.norm(all_seeds - inlet, axis=1))
+    with pytest.raises(ConfigError, match="inlet_probability"):
+        tiny_config(inlet_probability=1.5)
+
+
 def test_resume_continues_exactly_as_an_uninterrupted_run(tmp_path):
     flow = straight_tube()
     whole = Trainer(tiny_config(total_experiences=2048), tmp_path / "whole", flow=flow)
