@@ -73,7 +73,7 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from abf_ros.ros.recorder_node import RecorderNode
-    from abf_ros.ros.runtime import parameter_overrides
+    from abf_ros.ros.runtime import parameter_overrides, stop_requested
     from field_node.node import FieldNode
     from policy_node.node import PolicyNode
     from sim_node.node import SimNode
@@ -107,8 +107,11 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
         for n in nodes:
             executor.add_node(n)
         try:
-            while context.ok() and not sim.finished:
-                executor.spin_once(timeout_sec=0.1)
+            with stop_requested() as stop:
+                while context.ok() and not sim.finished and not stop.is_set():
+                    executor.spin_once(timeout_sec=0.1)
+            if stop.is_set():
+                sim.error = sim.error or "interrupted"
             _drain(executor, rec if output is not None else None, len(sim.loop.outcomes))
         except (KeyboardInterrupt, ExternalShutdownException):
             sim.error = sim.error or "interrupted"

@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 
 from abf_ros.errors import AbfError
 from abf_ros.params import Param, add_arguments, overrides_from_args
@@ -32,8 +34,31 @@ def parameter_overrides(values: dict[str, object]) -> list:
     return [Parameter("use_sim_time", value=True)] + [Parameter(k, value=v) for k, v in values.items()]
 
 
-def _terminate(signum, frame) -> None:
-    raise KeyboardInterrupt  # SIGTERM shuts down like Ctrl-C: recordings are closed, nodes destroyed
+@contextmanager
+def stop_requested() -> Iterator[threading.Event]:
+    """An event that Ctrl-C or SIGTERM sets, for a spin loop to test between two spin_once calls.
+
+    Why not KeyboardInterrupt: raised wherever the main thread happens to be, it can land in a finalizer or in a
+    callback the EventsExecutor runs from C++, where it is dropped; abf-run then ignored Ctrl-C (seen twice in
+    full test runs on a loaded machine). A flag the loop reads cannot be lost. A second signal still raises
+    KeyboardInterrupt, for a loop stuck where it never reads the flag. Enter it after the executor exists (its
+    constructor takes SIGINT and SIGTERM for itself); off the main thread it only hands out the event."""
+    event = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield event
+        return
+
+    def handler(signum, frame) -> None:
+        if event.is_set():
+            raise KeyboardInterrupt
+        event.set()
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield event
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def run_node(prog: str, description: str, params: Sequence[Param], make_node: Callable[[list], object],
@@ -55,15 +80,15 @@ def run_node(prog: str, description: str, params: Sequence[Param], make_node: Ca
     from rclpy.experimental import EventsExecutor
 
     rclpy.init(args=["prog", *ros_args])
-    signal.signal(signal.SIGTERM, _terminate)
     node = None
     code = 0
     try:
         node = make_node(parameter_overrides(overrides))
         executor = EventsExecutor()  # single-threaded use only, which this loop is; ~2x lower latency
         executor.add_node(node)
-        while rclpy.ok() and not (until is not None and until(node)):
-            executor.spin_once(timeout_sec=0.1)
+        with stop_requested() as stop:  # SIGTERM shuts down like Ctrl-C: recordings closed, nodes destroyed
+            while rclpy.ok() and not stop.is_set() and not (until is not None and until(node)):
+                executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except AbfError as e:

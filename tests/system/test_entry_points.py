@@ -97,7 +97,12 @@ def test_ctrl_c_closes_the_recording_properly(tmp_path):
     try:
         _wait_for_bytes(path, 150_000, 120)
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
+        try:
+            proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)  # faulthandler (on in rclpy's EventsExecutor) prints every thread
+            _, err = proc.communicate(timeout=30)
+            pytest.fail(f"abf-run still running 60 s after SIGINT; its threads:\n{err[-6000:]}")
     finally:
         if proc.poll() is None:
             proc.kill()
