@@ -101,7 +101,8 @@ class Trainer:
                               potential=self.potential)
         g = self.flow.grid
         self.agent = VRacer(config, g.lower + 0.5 * g.lengths, 0.5 * g.lengths)
-        # The supplementary's starts: around the inlet (20 %) or seeds along the vessels leading to the target.
+        # The supplementary's starts: around the inlet (inlet_probability, paper 20 %) or seeds along the vessels
+        # leading to the target.
         self.starts = StartSampler(self.flow, self.params, config.seed,
                                    StartConfig(inlet_probability=config.inlet_probability))
         # SDEWorld draws a walker's noise from (seed, walker id, step): one id per episode (its global number)
