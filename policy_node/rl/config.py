@@ -14,6 +14,7 @@ from functools import cache
 
 from abf_ros.errors import ConfigError, check_range
 from sim_node.worlds.sde import SDEParams
+from sim_node.worlds.starts import StartConfig
 
 SHAPINGS = ("euclidean", "lumen")
 TIME_LIMITS = ("bootstrap", "terminal")
@@ -125,11 +126,11 @@ class VRacerConfig:
 
     def __post_init__(self) -> None:
         self.sde_params()  # validates the environment fields
+        self.start_config()  # and the start distribution's
         if self.shaping not in SHAPINGS:
             raise ConfigError("shaping", self.shaping, f"one of {', '.join(SHAPINGS)}")
         if self.time_limit not in TIME_LIMITS:
             raise ConfigError("time_limit", self.time_limit, f"one of {', '.join(TIME_LIMITS)}")
-        check_range("inlet_probability", self.inlet_probability, 0.0, 1.0)
         check_range("gamma", self.gamma, 0.0, 1.0)
         check_range("learning_rate", self.learning_rate, 0.0, 1.0, lo_open=True)
         check_range("updates_per_experience", self.updates_per_experience, 0.0, 64.0, lo_open=True)
@@ -163,6 +164,10 @@ class VRacerConfig:
         """The SDE engine's parameters for this run."""
         return SDEParams(swim_speed=self.swim_speed, noise_D=self.noise_D, dt=self.dt, substeps=self.substeps,
                          target_radius=self.target_radius, t_max=self.t_max, time_penalty=self.time_penalty)
+
+    def start_config(self) -> StartConfig:
+        """The training start distribution's parameters for this run (the supplementary's, but for the inlet share)."""
+        return StartConfig(inlet_probability=self.inlet_probability)
 
     def to_dict(self) -> dict:
         d = asdict(self)

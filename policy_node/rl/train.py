@@ -33,7 +33,7 @@ from policy_node.rl.config import SHAPINGS, TIME_LIMITS, VRacerConfig, field_doc
 from policy_node.rl.policy import read_policy_file, save_policy, world_identity
 from policy_node.rl.vracer import CONTINUES, TERMINAL, TRUNCATED, VRacer
 from sim_node.worlds.sde import SDEParams, SDEWorld
-from sim_node.worlds.starts import StartConfig, StartSampler
+from sim_node.worlds.starts import StartSampler
 
 EVAL_ID_OFFSET = 1 << 40
 """Evaluation episodes draw SDE noise from walker ids at and above this; training episodes use ids below it."""
@@ -103,8 +103,7 @@ class Trainer:
         self.agent = VRacer(config, g.lower + 0.5 * g.lengths, 0.5 * g.lengths)
         # The supplementary's starts: around the inlet (inlet_probability, paper 20 %) or seeds along the vessels
         # leading to the target.
-        self.starts = StartSampler(self.flow, self.params, config.seed,
-                                   StartConfig(inlet_probability=config.inlet_probability))
+        self.starts = StartSampler(self.flow, self.params, config.seed, config.start_config())
         # SDEWorld draws a walker's noise from (seed, walker id, step): one id per episode (its global number)
         # gives every episode fresh noise.
         self.episode_ids = np.arange(n, dtype=np.int64)

@@ -12,6 +12,7 @@ from policy_node.rl.config import VRacerConfig
 from policy_node.rl.policy import SHIPPED_DIR, load_policy, read_policy_file, save_policy
 from policy_node.rl.train import Trainer, build_parser, config_from_args, evaluate, main, ship_policy
 from policy_node.rl.vracer import CONTINUES, TERMINAL, TRUNCATED
+from sim_node.worlds.starts import StartConfig
 
 
 def straight_tube() -> CapillaryFlow:
@@ -80,7 +81,8 @@ def test_inlet_probability_decides_where_training_episodes_start(tmp_path):
 
     inlet, target = straight_tube().inlet, straight_tube().target
     all_inlet, all_seeds = starts(1.0), starts(0.0)
-    assert np.all(np.linalg.norm(all_inlet - inlet, axis=1) <= 2 * 8.7 + 1e-9)
+    reach = StartConfig().max_sigmas * StartConfig().sigma  # the sampler's largest offset from a start's mean
+    assert np.all(np.linalg.norm(all_inlet - inlet, axis=1) <= reach + 1e-9)
     assert np.mean(np.linalg.norm(all_seeds - target, axis=1)) < np.mean(np.linalg.norm(all_seeds - inlet, axis=1))
     with pytest.raises(ConfigError, match="inlet_probability"):
         tiny_config(inlet_probability=1.5)
