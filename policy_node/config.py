@@ -6,7 +6,7 @@ from abf_ros.params import Param
 
 POLICY_PARAMS: tuple[Param, ...] = (
     Param("policy", "vracer", "Policy: a registered name (passive, greedy, geodesic, optimal-control, "
-          "vracer = the learned policy shipped for the world) or a learned-policy file (*.pt)"),
+          "max-success, vracer = the learned policy shipped for the world) or a learned-policy file (*.pt)"),
     Param("geometry", "retina", "Capillary world the policy navigates: a name or a .npz file (must match the "
           "simulator's)"),
 )

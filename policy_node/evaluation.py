@@ -135,8 +135,13 @@ def run_episodes(flow: CapillaryFlow, policy: Policy, params: SDEParams, starts:
     return out
 
 
-def _policy_options(spec: str, swim_speed: float) -> dict:
-    return {"swim_speed": swim_speed} if spec == "optimal-control" else {}
+def _policy_options(spec: str, swim_speed: float, progress: bool) -> dict:
+    """The evaluation's U for the controllers solved for one (a learned policy carries its own)."""
+    if spec == "optimal-control":
+        return {"swim_speed": swim_speed}
+    if spec == "max-success":
+        return {"swim_speed": swim_speed, "progress": progress}
+    return {}
 
 
 def evaluate(flow: CapillaryFlow, policy_spec: str, config: EvalConfig | None = None,
@@ -145,7 +150,7 @@ def evaluate(flow: CapillaryFlow, policy_spec: str, config: EvalConfig | None = 
     cfg = config or EvalConfig()
     seed = EVAL_SEED_BASE + int(cfg.seed)
     t0 = time.perf_counter()
-    policy = load_policy(policy_spec, flow, **_policy_options(policy_spec, cfg.swim_speed))
+    policy = load_policy(policy_spec, flow, **_policy_options(policy_spec, cfg.swim_speed, progress))
     t_policy = time.perf_counter() - t0
     if cfg.start == "sampled":
         starts = StartSampler(flow, cfg.sde, seed=seed).sample(cfg.trials)

@@ -98,9 +98,12 @@ class Bifurcation:
 
 def value_of(policy: Policy) -> tuple[Callable[[np.ndarray], np.ndarray], str] | None:
     """The value-like field a policy offers and its colour-bar label: V(s) of a learned policy, -T* of the
-    time-optimal one (larger is better, as for a value), None for a policy with neither."""
+    time-optimal one (larger is better, as for a value), the success-optimal one's chance of arriving, None for a
+    policy with none of them."""
     if callable(getattr(policy, "value", None)):
         return policy.value, "state value V(s) (reward units)"
+    if callable(getattr(policy, "success_chance", None)):
+        return policy.success_chance, "chance of arriving within T_max (discounted by exp(-lambda T))"
     if callable(getattr(policy, "travel_time", None)):
         ms = PAPER_UNITS.time_s * 1e3
         return (lambda x: 0.0 - policy.travel_time(x),  # 0 - T, not -T: no -0 at the target
@@ -428,7 +431,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "policy_<name>_bifurcations.png, policy_<name>_value.png and policy_<name>.json (the "
                     "bifurcations found, the value range). Also part of abf-figures (--only policy_streamlines).")
     p.add_argument("--policy", default="vracer",
-                   help="A registered policy (passive, greedy, geodesic, optimal-control, vracer) or a learned-policy "
+                   help="A registered policy (passive, greedy, geodesic, optimal-control, max-success, vracer) or a "
+                        "learned-policy "
                         "file (*.pt); default: vracer, the learned policy shipped for the world (optimal-control "
                         "draws -T* as its value)")
     p.add_argument("--world", default="retina", help="A world name (retina, retina-small, toy-bifurcation) or a "

@@ -33,6 +33,7 @@ _FACTORIES: dict[str, str] = {
     "greedy": "policy_node.policies.simple:GreedyPolicy",
     "geodesic": "policy_node.policies.simple:GeodesicPolicy",
     "optimal-control": "policy_node.policies.optimal:make_policy",
+    "max-success": "policy_node.policies.reliable:make_policy",
     "vracer": "policy_node.rl.policy:shipped_policy",
 }
 #: file suffix -> "module:loader"; a loader takes (path, flow) and returns a Policy.
