@@ -16,8 +16,8 @@ chance is nearly 1 by arriving sooner: without it V is flat far from any danger 
 A move whose end or midpoint lies in the wall keeps the swimmer where it is, as the SDE engine's bounce-back does.
 
 Semi-Lagrangian interpolation adds numerical diffusion (up to about h^2 / (8 dt) per axis), so V underestimates
-the success of its own policy; ``abf-eval`` measures that. Results are cached like T*; the retina takes about 8
-minutes on one CPU core per noise level.
+the success of its own policy; ``abf-eval`` measures that. Results are cached like T*; the retina takes about 13
+minutes on one shared CPU core per noise level (463k fluid samples, 500 steps).
 """
 
 from __future__ import annotations
