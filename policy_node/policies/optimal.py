@@ -48,6 +48,30 @@ def cache_dir() -> Path:
     return Path(os.environ.get("ABF_ROS_CACHE", Path.home() / ".cache" / "abf-ros"))
 
 
+def write_cache(path: Path, **arrays) -> None:
+    """Save a computed field under ``path`` whole or not at all (a killed run leaves no truncated cache file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part.npz")
+    np.savez_compressed(tmp, **arrays)
+    tmp.replace(path)
+
+
+def target_ball(flow: CapillaryFlow, target: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The fluid samples inside the target ball (grid.shape bool; the sample nearest the target if the ball holds
+    none), with each sample's offset from the target by the nearest periodic image and its length."""
+    g = flow.grid
+    fluid = flow.sdf < 0
+    d = g.points() - target
+    for a in range(3):
+        if g.periodic[a]:
+            d[..., a] -= g.lengths[a] * np.round(d[..., a] / g.lengths[a])
+    dist = np.linalg.norm(d, axis=-1)
+    inside = fluid & (dist < radius)
+    if not inside.any():  # the ball is smaller than a cell: seed the sample nearest the target
+        inside.flat[np.argmin(np.where(fluid, dist, np.inf))] = True
+    return inside, d, dist
+
+
 @wp.func
 def sample_reached(time: wp.array3d(dtype=float), x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i,
                    periodic: wp.vec3i) -> float:
@@ -351,15 +375,7 @@ def solve_travel_time(flow: CapillaryFlow, swim_speed: float, target: np.ndarray
                               float(target_radius), float(reach), int(z["sweeps"]))
 
     fluid = flow.sdf < 0
-    pts = g.points()
-    d = pts - target
-    for a in range(3):
-        if g.periodic[a]:
-            d[..., a] -= g.lengths[a] * np.round(d[..., a] / g.lengths[a])
-    dist = np.linalg.norm(d, axis=-1)
-    in_target = fluid & (dist < target_radius)
-    if not in_target.any():  # the ball is smaller than a cell: seed the sample nearest the target
-        in_target.flat[np.argmin(np.where(fluid, dist, np.inf))] = True
+    in_target, d, dist = target_ball(flow, target, target_radius)
     t = np.where(in_target, 0.0, UNREACHED).astype(np.float32)
     t[~fluid] = UNREACHED
     ctrl = np.zeros((*g.shape, 3), dtype=np.float32)
@@ -412,10 +428,7 @@ def solve_travel_time(flow: CapillaryFlow, swim_speed: float, target: np.ndarray
     result = TravelTime(flow, time, control, float(swim_speed), with_flow, target, float(target_radius),
                         float(reach), sweeps)
     if cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".part.npz")
-        np.savez_compressed(tmp, time=time, control=control, sweeps=sweeps)
-        tmp.replace(path)
+        write_cache(path, time=time, control=control, sweeps=sweeps)
     return result
 
 

@@ -35,21 +35,26 @@ from abf_ros.errors import ConfigError, check_range
 from abf_ros.geometry.grid import trilinear
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.units import D_SIM
-from policy_node.policies.optimal import cache_dir
+from policy_node.policies.optimal import cache_dir, target_ball, write_cache
 from sim_node.worlds.sde import sample_scalar, sample_vec3, wrap_position
 
 #: Bump when the solver changes, so cached fields computed by an older one are not reused.
 SOLVER_VERSION = 1
 
 
+@wp.func
+def unravel(c: int, shape: wp.vec3i) -> wp.vec3i:
+    return wp.vec3i(c // (shape[1] * shape[2]), (c // shape[2]) % shape[1], c % shape[2])
+
+
 @wp.kernel
 def integrate_heat(cells: wp.array(dtype=wp.int32), value: wp.array3d(dtype=float),
                    fluid: wp.array3d(dtype=wp.int32), out: wp.array3d(dtype=float), a: float, shape: wp.vec3i):
     """One explicit heat step out = v + a lap(v) on the fluid samples; a wall neighbour counts as v itself."""
-    c = cells[wp.tid()]
-    k = c % shape[2]
-    j = (c // shape[2]) % shape[1]
-    i = c // (shape[1] * shape[2])
+    ijk = unravel(cells[wp.tid()], shape)
+    i = ijk[0]
+    j = ijk[1]
+    k = ijk[2]
     vc = value[i, j, k]
     lap = wp.float32(0.0)
     for d in range(6):
@@ -66,11 +71,6 @@ def integrate_heat(cells: wp.array(dtype=wp.int32), value: wp.array3d(dtype=floa
         if fluid[ii, jj, kk] != 0:
             lap += value[ii, jj, kk] - vc
     out[i, j, k] = vc + a * lap
-
-
-@wp.func
-def unravel(c: int, shape: wp.vec3i) -> wp.vec3i:
-    return wp.vec3i(c // (shape[1] * shape[2]), (c // shape[2]) % shape[1], c % shape[2])
 
 
 @wp.kernel
@@ -127,14 +127,11 @@ def integrate_success(cells: wp.array(dtype=wp.int32), spread: wp.array3d(dtype=
                       length: wp.vec3, h: float, shape: wp.vec3i, periodic: wp.vec3i, swim_speed: float, dt: float,
                       decay: float):
     """One backward step of the dynamic programme at the fluid samples outside the target."""
-    c = cells[wp.tid()]
-    k = c % shape[2]
-    j = (c // shape[2]) % shape[1]
-    i = c // (shape[1] * shape[2])
-    x = lower + h * wp.vec3(float(i), float(j), float(k))
-    best = best_move(x, velocity[i, j, k], spread, sdf, candidates, lower, length, h, shape, periodic, swim_speed,
-                     dt)
-    out[i, j, k] = decay * best[0]
+    ijk = unravel(cells[wp.tid()], shape)
+    x = lower + h * wp.vec3(float(ijk[0]), float(ijk[1]), float(ijk[2]))
+    best = best_move(x, velocity[ijk[0], ijk[1], ijk[2]], spread, sdf, candidates, lower, length, h, shape,
+                     periodic, swim_speed, dt)
+    out[ijk[0], ijk[1], ijk[2]] = decay * best[0]
 
 
 @wp.kernel
@@ -148,6 +145,15 @@ def eval_success_control(xs: wp.array(dtype=wp.vec3), out: wp.array(dtype=wp.vec
     u = sample_vec3(velocity, x, lower, h, shape, periodic)
     best = best_move(x, u, spread, sdf, candidates, lower, length, h, shape, periodic, swim_speed, dt)
     out[t] = wp.vec3(best[1], best[2], best[3])
+
+
+def move_args(flow: CapillaryFlow, problem: SuccessProblem, device: str) -> list:
+    """The arguments best_move's kernels share after their own: velocity, SDF, candidates, grid, U, dt."""
+    g = flow.grid
+    return [wp.array(flow.velocity, dtype=wp.vec3, device=device), wp.array(flow.sdf, dtype=float, device=device),
+            wp.array(sphere_directions(problem.directions), dtype=wp.vec3, device=device), wp.vec3(*g.lower),
+            wp.vec3(*g.lengths), float(g.spacing), wp.vec3i(*g.shape), wp.vec3i(*(int(p) for p in g.periodic)),
+            float(problem.swim_speed), float(problem.dt)]
 
 
 def sphere_directions(n: int) -> np.ndarray:
@@ -214,14 +220,8 @@ class SuccessField:
         if len(x) == 0:
             return np.zeros((0, 3))
         if self._kernel_args is None:
-            g, pr = self.flow.grid, self.problem
-            self._kernel_args = [
-                wp.array(self.spread, dtype=float, device="cpu"),
-                wp.array(self.flow.velocity, dtype=wp.vec3, device="cpu"),
-                wp.array(self.flow.sdf, dtype=float, device="cpu"),
-                wp.array(sphere_directions(pr.directions), dtype=wp.vec3, device="cpu"), wp.vec3(*g.lower),
-                wp.vec3(*g.lengths), float(g.spacing), wp.vec3i(*g.shape), wp.vec3i(*(int(p) for p in g.periodic)),
-                float(pr.swim_speed), float(pr.dt)]
+            self._kernel_args = [wp.array(self.spread, dtype=float, device="cpu"),
+                                 *move_args(self.flow, self.problem, "cpu")]
         out = wp.zeros(len(x), dtype=wp.vec3, device="cpu")
         wp.launch(eval_success_control, dim=len(x), inputs=[wp.array(x, dtype=wp.vec3, device="cpu"), out,
                                                             *self._kernel_args], device="cpu")
@@ -234,10 +234,7 @@ def solve_success(flow: CapillaryFlow, problem: SuccessProblem | None = None, de
     pr = problem or SuccessProblem()
     g = flow.grid
     fluid = flow.sdf < 0
-    dist = np.linalg.norm(g.points() - flow.target, axis=-1)
-    target = fluid & (dist < pr.target_radius)
-    if not target.any():
-        raise ConfigError("target_radius", pr.target_radius, "a ball that contains at least one fluid sample")
+    target = target_ball(flow, flow.target, pr.target_radius)[0]
     key = hashlib.sha256(json.dumps({"v": SOLVER_VERSION, "grid": g.to_dict(), "problem": pr.__dict__,
                                      "target": np.asarray(flow.target).tolist()}).encode())
     key.update(flow.sdf.tobytes())
@@ -260,10 +257,7 @@ def solve_success(flow: CapillaryFlow, problem: SuccessProblem | None = None, de
     fluid_cells, free_cells, wall_cells = cells(fluid), cells(fluid & ~target), cells(~fluid)
     wall_nearest = wp.array(nearest.ravel()[~fluid.ravel()].astype(np.int32), dtype=wp.int32, device=device)
     fluid_wp = wp.array(fluid.astype(np.int32), dtype=wp.int32, device=device)
-    args = [wp.array(flow.velocity, dtype=wp.vec3, device=device), wp.array(flow.sdf, dtype=float, device=device),
-            wp.array(sphere_directions(pr.directions), dtype=wp.vec3, device=device), wp.vec3(*g.lower),
-            wp.vec3(*g.lengths), float(g.spacing), shape, wp.vec3i(*(int(p) for p in g.periodic)),
-            float(pr.swim_speed), float(pr.dt), float(np.exp(-pr.discount * pr.dt))]
+    args = [*move_args(flow, pr, device), float(np.exp(-pr.discount * pr.dt))]
     value = wp.array(target.astype(np.float32), dtype=float, device=device)  # 1 in the target, 0 in the walls
     spread = wp.zeros_like(value)
     scratch = wp.zeros_like(value)
@@ -290,10 +284,7 @@ def solve_success(flow: CapillaryFlow, problem: SuccessProblem | None = None, de
     fill_walls(value)
     result = SuccessField(flow, pr, value.numpy(), spread.numpy())
     if cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".part.npz")
-        np.savez_compressed(tmp, value=result.value, spread=result.spread)
-        tmp.replace(path)
+        write_cache(path, value=result.value, spread=result.spread)
     return result
 
 
