@@ -16,7 +16,7 @@ from abf_ros.errors import ConfigError, check_range
 from sim_node.worlds.sde import SDEParams
 from sim_node.worlds.starts import StartConfig
 
-SHAPINGS = ("euclidean", "lumen")
+SHAPINGS = ("euclidean", "lumen", "success")
 TIME_LIMITS = ("bootstrap", "terminal")
 
 
@@ -37,7 +37,13 @@ class VRacerConfig:
     """The distance d in the reward's shaping term d(x_{t-1}) - d(x_t): "euclidean", |x - x_T| (paper), or "lumen",
     the shortest distance to the target ball through the vessels (not in the paper). Both are potential-based
     shaping (Ng et al. 1999: the optimal policy is the same), but the Euclidean one also rewards drifting down a
-    neighbouring vessel that passes close to the target, which the lumen distance counts as far away."""
+    neighbouring vessel that passes close to the target, which the lumen distance counts as far away. "success":
+    d = (1 - V(x)) / lambda, V the success-optimal controller's value for this run's U, D, delta and T_max
+    (policy_node.policies.reliable, its discount lambda = 0.002 per time unit): the expected discounted time to go
+    of the best noise-aware controller, so the shaped optimal values are near zero (also not in the paper; its
+    first solve takes minutes, then it is cached). On the retina it made fine-tuning worse: the potential jumps
+    across the streamlines that part the branches, so the noise decides most of a step's shaped reward
+    (policy_node/data/README.md)."""
     target_radius: float = 5.0
     """delta: success once the swimmer is this close to the target (paper: 5)."""
     t_max: float = 500.0
@@ -57,14 +63,21 @@ class VRacerConfig:
     substeps: int = 10
     """Euler-Maruyama substeps per control step of the SDE engine (not in the paper: an integrator setting)."""
 
+    init_policy: str = ""
+    """A learned-policy file whose network weights start this run (fine-tuning a policy for another objective or
+    noise level; "": random initialisation). It must have been trained on this world with this network (hidden,
+    position_octaves, shortest_period, mean_bound, sigma_max); only the weights are taken, not the replay."""
+
     # -- V-RACER and ReF-ER --------------------------------------------------------------------------------
     gamma: float = 1.0
     """Discount factor per control step (paper: 1). Below 1 bounds V: with gamma = 1 an episode cut at T_max is
     bootstrapped from V(s_T), and where the target cannot be reached at all (swept down the wrong branch), the
     true value is unbounded below while the network's estimate lags far above it, so failing looks cheap and the
     learned policy from the inlet takes the wrong branch. 0.99 at dt = 1 (a horizon of about 100 time units)
-    trains the retina policy; gamma = 1 with time_limit = "terminal" learns too, about 3x slower (see
-    policy_node/data/README.md)."""
+    trains the retina policy's first stage from scratch; gamma = 1 with time_limit = "terminal" learns too, about
+    3x slower. The second stage starts from the first (init_policy) with 0.998: with C = 1 the return is then, up
+    to a constant, 500 E[gamma^T 1_success], so one more arrival in a hundred pays for 5 time units of detour,
+    and the policy learns to hedge at the bifurcations (see policy_node/data/README.md)."""
     learning_rate: float = 1e-4
     """Adam learning rate, also the step eta of the beta update (paper: 1e-4)."""
     batch_size: int = 128

@@ -151,6 +151,24 @@ def load_policy(path: str | Path, flow: CapillaryFlow | None = None, check_world
     return LearnedPolicy(net, config, d["world"], d.get("metrics", {}), name=name or Path(path).stem)
 
 
+NETWORK_FIELDS = ("hidden", "position_octaves", "shortest_period", "mean_bound", "sigma_max")
+"""The VRacerConfig fields that shape the network: a policy file can start a run only where all of them agree."""
+
+
+def initial_weights(config: VRacerConfig, flow: CapillaryFlow) -> dict[str, torch.Tensor]:
+    """The network weights of ``config.init_policy``, checked to fit this run's world and network."""
+    if not Path(config.init_policy).is_file():
+        raise ConfigError("init_policy", config.init_policy, "an existing learned-policy file (a relative path is "
+                          f"taken from the working directory, {Path.cwd()})")
+    saved = load_policy(config.init_policy, flow).config
+    differ = {f: (getattr(saved, f), getattr(config, f)) for f in NETWORK_FIELDS
+              if getattr(saved, f) != getattr(config, f)}
+    if differ:
+        raise ConfigError("init_policy", config.init_policy, "a policy with this run's network; it differs in "
+                          + ", ".join(f"{f} (file {a}, run {b})" for f, (a, b) in differ.items()))
+    return read_policy_file(config.init_policy)["state_dict"]
+
+
 def shipped_policy(flow: CapillaryFlow, **options) -> LearnedPolicy:
     """The V-RACER policy shipped for ``flow``'s world (the registered policy name "vracer")."""
     path = SHIPPED_DIR / f"{flow.name}-vracer.pt"

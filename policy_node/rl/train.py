@@ -30,7 +30,7 @@ from tqdm import tqdm
 from abf_ros.errors import AbfError, ConfigError
 from abf_ros.geometry.world import CapillaryFlow
 from policy_node.rl.config import SHAPINGS, TIME_LIMITS, VRacerConfig, field_docs
-from policy_node.rl.policy import read_policy_file, save_policy, world_identity
+from policy_node.rl.policy import initial_weights, read_policy_file, save_policy, world_identity
 from policy_node.rl.vracer import CONTINUES, TERMINAL, TRUNCATED, VRacer
 from sim_node.worlds.sde import SDEParams, SDEWorld
 from sim_node.worlds.starts import StartSampler
@@ -55,9 +55,17 @@ def load_world(spec: str) -> CapillaryFlow:
 
 
 def shaping_potential(config: VRacerConfig, flow: CapillaryFlow) -> np.ndarray | None:
-    """The SDE engine's shaping distance field for ``config.shaping`` (None: Euclidean, computed in the kernel)."""
+    """The SDE engine's shaping distance field for ``config.shaping`` (None: Euclidean, computed in the kernel), in
+    the reward's units (a length, or a time at unit speed)."""
     if config.shaping == "euclidean":
         return None
+    if config.shaping == "success":
+        from policy_node.policies.reliable import SuccessProblem, solve_success
+
+        problem = SuccessProblem(swim_speed=config.swim_speed, noise_D=config.noise_D,
+                                 target_radius=config.target_radius, t_max=config.t_max)
+        value = solve_success(flow, problem, device=config.device, progress=True).value
+        return (1.0 - value) / problem.discount
     from policy_node.policies.optimal import solve_travel_time
 
     # U = 1 without flow: the travel time is the distance through the lumen (cached like every T*).
@@ -101,6 +109,8 @@ class Trainer:
                               potential=self.potential)
         g = self.flow.grid
         self.agent = VRacer(config, g.lower + 0.5 * g.lengths, 0.5 * g.lengths)
+        if config.init_policy:
+            self.agent.net.load_state_dict(initial_weights(config, self.flow))
         # The supplementary's starts: around the inlet (inlet_probability, paper 20 %) or seeds along the vessels
         # leading to the target.
         self.starts = StartSampler(self.flow, self.params, config.seed, config.start_config())

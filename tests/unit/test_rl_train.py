@@ -10,7 +10,7 @@ from abf_ros.geometry.world import CapillaryFlow
 from policy_node.policies import load_policy as load_any_policy
 from policy_node.rl.config import VRacerConfig
 from policy_node.rl.policy import SHIPPED_DIR, load_policy, read_policy_file, save_policy
-from policy_node.rl.train import Trainer, build_parser, config_from_args, evaluate, main, ship_policy
+from policy_node.rl.train import Trainer, build_parser, config_from_args, evaluate, main, shaping_potential, ship_policy
 from policy_node.rl.vracer import CONTINUES, TERMINAL, TRUNCATED
 from sim_node.worlds.starts import StartConfig
 
@@ -139,6 +139,45 @@ def test_policy_file_is_small_and_loads_through_the_policy_registry(tmp_path):
         load_policy(path, wider)
 
 
+def test_init_policy_starts_a_run_from_a_policy_files_weights_and_refuses_another_network(tmp_path):
+    flow = straight_tube()
+    trained = Trainer(tiny_config(total_experiences=6000, learning_rate=3e-3), tmp_path / "a", flow=flow)
+    trained.run(progress=False)
+    file = tmp_path / "a" / "final.pt"
+    fresh = Trainer(tiny_config(seed=5), tmp_path / "fresh", flow=flow)
+    tuned = Trainer(tiny_config(seed=5, init_policy=str(file), gamma=0.9), tmp_path / "b", flow=flow)
+    x = torch.as_tensor(np.array([[5.0, 5.0, 5.0], [20.0, 6.0, 4.0]]), dtype=torch.float32)
+    with torch.no_grad():
+        mu_file, mu_tuned, mu_fresh = (t.agent.net(x)[1] for t in (trained, tuned, fresh))
+    torch.testing.assert_close(mu_tuned, mu_file)
+    assert not torch.allclose(mu_fresh, mu_file)
+    # The flat parameter vector the update works on is the loaded one, not a stale copy of the random start.
+    tuned.run(progress=False)
+    assert deterministic_return(tuned)["success_rate"] >= 0.9
+    with pytest.raises(ConfigError, match=r"init_policy.*hidden \(file \(64, 64\), run \(16,\)\)"):
+        Trainer(tiny_config(init_policy=str(file), hidden=(16,)), tmp_path / "c", flow=flow)
+    moved = CapillaryFlow(grid=flow.grid, sdf=flow.sdf, velocity=flow.velocity, inlet=flow.inlet,
+                          target=flow.target + [4.0, 0.0, 0.0], meta=flow.meta)
+    with pytest.raises(ConfigError, match="content hash"):
+        Trainer(tiny_config(init_policy=str(file)), tmp_path / "d", flow=moved)
+    with pytest.raises(ConfigError, match="init_policy.*missing.pt.*existing learned-policy file"):
+        Trainer(tiny_config(init_policy=str(tmp_path / "missing.pt")), tmp_path / "e", flow=flow)
+
+
+def test_success_shaping_is_the_expected_discounted_time_to_go_of_the_best_controller(tmp_path, monkeypatch):
+    monkeypatch.setenv("ABF_ROS_CACHE", str(tmp_path / "cache"))
+    flow = straight_tube()
+    d = shaping_potential(tiny_config(shaping="success"), flow)
+    assert d.shape == flow.grid.shape
+    along = d[:, 5, 5]  # the tube's axis, x = 0 .. 40; the target ball spans 23 < x < 27
+    assert along[25] == pytest.approx(0.0, abs=1e-6)
+    # From the inlet (x = 5) the swimmer needs 18 time units at U = 1 to the ball; (1 - exp(-0.002 T)) / 0.002 ~ T.
+    assert along[5] == pytest.approx(18.0, abs=2.5)
+    assert np.all(np.diff(along[2:23]) < 0) and np.all(np.diff(along[28:38]) > 0)
+    trainer = Trainer(tiny_config(shaping="success", total_experiences=2048), tmp_path / "run", flow=flow)
+    np.testing.assert_allclose(trainer.potential, d)
+
+
 def test_every_hyper_parameter_has_a_command_line_flag_with_help():
     parser = build_parser()
     text = parser.format_help()
@@ -174,8 +213,18 @@ def test_vracer_name_loads_the_policy_shipped_for_the_world(toy_world):
         load_any_policy("vracer", straight_tube())
 
 
-def test_shipped_retina_policy_carries_the_recipe_that_reproduces_it():
-    d = read_policy_file(SHIPPED_DIR / "retina-vracer.pt")
+@pytest.mark.parametrize("stem", ["retina-vracer", "retina-vracer-stage1"])
+def test_shipped_retina_policy_carries_the_recipe_that_reproduces_it(stem):
+    d = read_policy_file(SHIPPED_DIR / f"{stem}.pt")
     assert d["world"]["name"] == "retina" and len(d["world"]["fingerprint"]) == 17
-    _, config = config_from_args(["--config", str(SHIPPED_DIR / "retina-vracer.json")])
+    _, config = config_from_args(["--config", str(SHIPPED_DIR / f"{stem}.json")])
     assert config == VRacerConfig.from_dict(d["config"]) and config.gamma < 1.0
+
+
+def test_the_shipped_second_stage_starts_from_the_shipped_first():
+    stage2 = VRacerConfig.from_dict(read_policy_file(SHIPPED_DIR / "retina-vracer.pt")["config"])
+    stage1 = read_policy_file(SHIPPED_DIR / "retina-vracer-stage1.pt")
+    # Paths in a config are relative to the repository root, where the README's commands run.
+    assert (SHIPPED_DIR.parents[1] / stage2.init_policy).resolve() == (SHIPPED_DIR / "retina-vracer-stage1.pt")
+    assert VRacerConfig.from_dict(stage1["config"]).init_policy == ""
+    assert stage2.gamma > VRacerConfig.from_dict(stage1["config"]).gamma
