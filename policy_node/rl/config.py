@@ -16,7 +16,7 @@ from abf_ros.errors import ConfigError, check_range
 from sim_node.worlds.sde import SDEParams
 from sim_node.worlds.starts import StartConfig
 
-SHAPINGS = ("euclidean", "lumen", "success")
+SHAPINGS = ("euclidean", "lumen")
 TIME_LIMITS = ("bootstrap", "terminal")
 
 
@@ -37,13 +37,7 @@ class VRacerConfig:
     """The distance d in the reward's shaping term d(x_{t-1}) - d(x_t): "euclidean", |x - x_T| (paper), or "lumen",
     the shortest distance to the target ball through the vessels (not in the paper). Both are potential-based
     shaping (Ng et al. 1999: the optimal policy is the same), but the Euclidean one also rewards drifting down a
-    neighbouring vessel that passes close to the target, which the lumen distance counts as far away. "success":
-    d = (1 - V(x)) / lambda, V the success-optimal controller's value for this run's U, D, delta and T_max
-    (policy_node.policies.reliable, its discount lambda = 0.002 per time unit): the expected discounted time to go
-    of the best noise-aware controller, so the shaped optimal values are near zero (also not in the paper; its
-    first solve takes minutes, then it is cached). On the retina it made fine-tuning worse: the potential jumps
-    across the streamlines that part the branches, so the noise decides most of a step's shaped reward
-    (policy_node/data/README.md)."""
+    neighbouring vessel that passes close to the target, which the lumen distance counts as far away."""
     target_radius: float = 5.0
     """delta: success once the swimmer is this close to the target (paper: 5)."""
     t_max: float = 500.0

@@ -55,17 +55,9 @@ def load_world(spec: str) -> CapillaryFlow:
 
 
 def shaping_potential(config: VRacerConfig, flow: CapillaryFlow) -> np.ndarray | None:
-    """The SDE engine's shaping distance field for ``config.shaping`` (None: Euclidean, computed in the kernel), in
-    the reward's units (a length, or a time at unit speed)."""
+    """The SDE engine's shaping distance field for ``config.shaping`` (None: Euclidean, computed in the kernel)."""
     if config.shaping == "euclidean":
         return None
-    if config.shaping == "success":
-        from policy_node.policies.reliable import SuccessProblem, solve_success
-
-        problem = SuccessProblem(swim_speed=config.swim_speed, noise_D=config.noise_D,
-                                 target_radius=config.target_radius, t_max=config.t_max)
-        value = solve_success(flow, problem, device=config.device, progress=True).value
-        return (1.0 - value) / problem.discount
     from policy_node.policies.optimal import solve_travel_time
 
     # U = 1 without flow: the travel time is the distance through the lumen (cached like every T*).

@@ -10,7 +10,7 @@ from abf_ros.geometry.world import CapillaryFlow
 from policy_node.policies import load_policy as load_any_policy
 from policy_node.rl.config import VRacerConfig
 from policy_node.rl.policy import SHIPPED_DIR, load_policy, read_policy_file, save_policy
-from policy_node.rl.train import Trainer, build_parser, config_from_args, evaluate, main, shaping_potential, ship_policy
+from policy_node.rl.train import Trainer, build_parser, config_from_args, evaluate, main, ship_policy
 from policy_node.rl.vracer import CONTINUES, TERMINAL, TRUNCATED
 from sim_node.worlds.starts import StartConfig
 
@@ -162,20 +162,6 @@ def test_init_policy_starts_a_run_from_a_policy_files_weights_and_refuses_anothe
         Trainer(tiny_config(init_policy=str(file)), tmp_path / "d", flow=moved)
     with pytest.raises(ConfigError, match="init_policy.*missing.pt.*existing learned-policy file"):
         Trainer(tiny_config(init_policy=str(tmp_path / "missing.pt")), tmp_path / "e", flow=flow)
-
-
-def test_success_shaping_is_the_expected_discounted_time_to_go_of_the_best_controller(tmp_path, monkeypatch):
-    monkeypatch.setenv("ABF_ROS_CACHE", str(tmp_path / "cache"))
-    flow = straight_tube()
-    d = shaping_potential(tiny_config(shaping="success"), flow)
-    assert d.shape == flow.grid.shape
-    along = d[:, 5, 5]  # the tube's axis, x = 0 .. 40; the target ball spans 23 < x < 27
-    assert along[25] == pytest.approx(0.0, abs=1e-6)
-    # From the inlet (x = 5) the swimmer needs 18 time units at U = 1 to the ball; (1 - exp(-0.002 T)) / 0.002 ~ T.
-    assert along[5] == pytest.approx(18.0, abs=2.5)
-    assert np.all(np.diff(along[2:23]) < 0) and np.all(np.diff(along[28:38]) > 0)
-    trainer = Trainer(tiny_config(shaping="success", total_experiences=2048), tmp_path / "run", flow=flow)
-    np.testing.assert_allclose(trainer.potential, d)
 
 
 def test_every_hyper_parameter_has_a_command_line_flag_with_help():
