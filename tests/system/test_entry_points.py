@@ -61,7 +61,8 @@ def test_three_node_processes_reach_the_target(tmp_path):
     assert summary["reached"] == 1 and summary["error"] is None
     counts = _distinct_stamps(path)
     steps = summary["outcomes"][0]["steps"]
-    assert counts["/abf/pose"] == counts["/field/command"] == steps
+    # On a mismatch, the nodes' logs (rejected or stale commands, resent poses) say what came between them.
+    assert counts["/abf/pose"] == counts["/field/command"] == steps, (counts, steps, out.stderr[-4000:])
     assert counts["/abf/episode"] == 2
 
 
