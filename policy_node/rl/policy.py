@@ -160,13 +160,13 @@ def initial_weights(config: VRacerConfig, flow: CapillaryFlow) -> dict[str, torc
     if not Path(config.init_policy).is_file():
         raise ConfigError("init_policy", config.init_policy, "an existing learned-policy file (a relative path is "
                           f"taken from the working directory, {Path.cwd()})")
-    saved = load_policy(config.init_policy, flow).config
-    differ = {f: (getattr(saved, f), getattr(config, f)) for f in NETWORK_FIELDS
-              if getattr(saved, f) != getattr(config, f)}
+    policy = load_policy(config.init_policy, flow)
+    differ = {f: (getattr(policy.config, f), getattr(config, f)) for f in NETWORK_FIELDS
+              if getattr(policy.config, f) != getattr(config, f)}
     if differ:
         raise ConfigError("init_policy", config.init_policy, "a policy with this run's network; it differs in "
                           + ", ".join(f"{f} (file {a}, run {b})" for f, (a, b) in differ.items()))
-    return read_policy_file(config.init_policy)["state_dict"]
+    return policy.net.state_dict()
 
 
 def shipped_policy(flow: CapillaryFlow, **options) -> LearnedPolicy:
