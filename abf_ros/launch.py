@@ -43,17 +43,18 @@ def build_parser() -> argparse.ArgumentParser:
                     "field_node turns it into a rotating magnetic field, and the simulator swims the ABF along the "
                     "field's axis, until the target is reached or t_max passes. The run is recorded to MCAP. "
                     "With no arguments: one episode in the default retina network from its inlet, at the blood "
-                    "noise level D_sim, lockstep, recorded under recordings/.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "noise level D_sim, lockstep, recorded under recordings/.")
     parser.add_argument("--processes", action="store_true",
                         help="Run each node as its own process (abf-sim, abf-policy, abf-field, abf-record)")
     parser.add_argument("--executor", choices=("events", "single"), default="events",
                         help="In-process executor: rclpy's experimental EventsExecutor (about 3x faster here; "
-                             "single-threaded use only, which is how we use it) or the SingleThreadedExecutor")
+                             "single-threaded use only, which is how we use it) or the SingleThreadedExecutor "
+                             "(default: events)")
     parser.add_argument("--no-record", dest="record", action="store_false", help="Do not write a recording")
     parser.add_argument("--output", default="", help="Recording file (default: recordings/<time>_<world>_"
                         "<policy>.mcap)")
-    parser.add_argument("--output-dir", default="recordings", help="Folder for automatically named recordings")
+    parser.add_argument("--output-dir", default="recordings",
+                        help="Folder for automatically named recordings (default: recordings)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS domain id (default: $ROS_DOMAIN_ID or 42)")
     parser.add_argument("--quiet", action="store_true", help="Print only the final JSON summary")
     add_arguments(parser, ALL_PARAMS)

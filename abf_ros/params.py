@@ -58,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser, params: Sequence[Param]) -> N
     for p in params:
         flag = "--" + p.name.replace("_", "-")
         extra = p._range_text() if p.range else (f" (one of: {', '.join(p.choices)})" if p.choices else "")
-        help_text = f"{p.description}{extra}. Default: {p.default}."
+        help_text = f"{p.description}{extra}. Default: {p.default if p.default != '' else 'empty'}."
         if isinstance(p.default, bool):
             parser.add_argument(flag, dest=p.name, action=argparse.BooleanOptionalAction, default=None,
                                 help=help_text)

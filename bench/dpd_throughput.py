@@ -1,6 +1,7 @@
-"""DPD engine throughput, particle-steps per second: solvent at number density 10, with walls, with an ABF.
+"""DPD engine throughput, particle-steps per second: solvent at number density 10, with walls, with an ABF, and
+the whole network world as ``abf-sim --world dpd`` builds it (--network).
 
-    python bench/dpd_throughput.py --device cuda:0 --out bench/results/dpd_throughput.json
+    python bench/dpd_throughput.py --device cuda:0 --network retina --out bench/results/dpd_throughput.json
     python bench/dpd_throughput.py --device cpu --small
 
 Results for each device are merged into the JSON file (one entry per device name), with the machine's
@@ -35,7 +36,7 @@ from sim_node.worlds.dpd.simulation import (  # noqa: E402
     VelocityVerlet,
     uniform_positions,
 )
-from sim_node.worlds.dpd.units import PLASMA_VISCOSITY_PA_S, DPDParams, DPDUnitSystem  # noqa: E402
+from sim_node.worlds.dpd.units import PLASMA_VISCOSITY_PA_S, DPDParams, DPDUnitSystem, plasma_reynolds  # noqa: E402
 
 
 def timed(sim: Simulation, steps: int, warm: int) -> float:
@@ -63,9 +64,9 @@ def tube(params: DPDParams, radius: float, length: float, device) -> Simulation:
     dom = Domain.of_grid(grid)
     wall = SDFWall("tube", grid, sdf)
     sim = Simulation(dom, dt=params.dt, device=device, seed=1)
-    pts = uniform_positions(dom, params.number_density, rng)
-    s = sim.register(Solvent("solvent", pts[wall.sdf_at(pts) < 0]))
-    frozen = sim.register(wall.frozen_particles(params.number_density, 1.5, rng, dom))
+    pts, frozen = wall.fill(params.number_density, 1.5, rng, dom)
+    s = sim.register(Solvent("solvent", pts))
+    frozen = sim.register(frozen)
     dpd = DPD("dpd", params)
     sim.set_interaction(dpd, s, s)
     sim.set_interaction(dpd, s, frozen)
@@ -81,7 +82,7 @@ def blood_run_estimate(rate: float, params: DPDParams) -> dict:
     vessel_fraction = 0.3  # share of the box inside vessels plus wall layers (assumed)
     particles = params.number_density * float(np.prod(domain_um)) * vessel_fraction
     t_phys = 0.5  # s: T_max = 500 time units of 1 ms
-    physical_re = 1000.0 * 1e-3 * 20e-6 / PLASMA_VISCOSITY_PA_S
+    physical_re = plasma_reynolds(20e-6, 1e-3)
     out = {"assumptions": {"domain_um": domain_um, "r_c_um": 1.0, "vessel_and_wall_fraction": vessel_fraction,
                            "number_density": params.number_density, "inlet_velocity_m_s": 1e-3,
                            "inlet_diameter_um": 20.0, "physical_time_s": t_phys, "dt": params.dt,
@@ -97,6 +98,47 @@ def blood_run_estimate(rate: float, params: DPDParams) -> dict:
     return out
 
 
+def network_loop(name: str, device, steps: int, warm: int, checkpoint_dir: str) -> dict:
+    """The network world of ``abf-sim --world dpd`` (walls, Stokes body force, the navigating ABF at the inlet,
+    the default inlet Reynolds number): build time, particle-steps/s under a rotating field, what one control
+    step and one episode cost, and a checkpoint's size and save/load times."""
+    from abf_ros.geometry.catalog import get_world
+    from abf_ros.units import UnitSystem
+    from field_node.field import RotatingField
+    from sim_node.worlds.dpd_loop import DPDLoopAdapter
+
+    flow, units = get_world(name), UnitSystem()
+    t = time.perf_counter()
+    world = DPDLoopAdapter(flow, 5.0, 0, str(device), "", DPDParams().number_density, units)
+    world.reset(0, flow.inlet)
+    wp.synchronize_device(device)
+    build_s = time.perf_counter() - t
+    sim = world.world.sim
+    command = RotatingField(axis=(1.0, 0.0, 0.0), frequency_hz=1000.0)
+    step_s = world.dpd_units.to_si_time(world.dpd_units.params.dt)
+    world.advance(command, 0.0, warm * step_s)
+    wp.synchronize_device(device)
+    t = time.perf_counter()
+    world.advance(command, warm * step_s, steps * step_s)
+    wp.synchronize_device(device)
+    seconds = (time.perf_counter() - t) / steps
+    control_s = units.time_s * 0.1  # the paper's control step, dt = 0.1 time units
+    per_control = world.world.steps_for(control_s) * seconds
+    episode_steps = 3370  # the shipped policy's mean episode at D_sim: 337 time units (README main job)
+    t = time.perf_counter()
+    path = world.world.save(Path(checkpoint_dir, "network.ckpt.npz"))
+    save_s = time.perf_counter() - t
+    t = time.perf_counter()
+    world.world.load(path)
+    load_s = time.perf_counter() - t
+    return {"network": name, "description": world.describe(control_s), "particles": sim.n,
+            "particles_by_set": {p.name: p.count for p in sim.sets}, "build_s": build_s, "timed_steps": steps,
+            "particle_steps_per_s": sim.n / seconds, "s_per_dpd_step": seconds,
+            "dpd_steps_per_control_step": world.world.steps_for(control_s), "s_per_control_step": per_control,
+            "hours_per_episode": episode_steps * per_control / 3600.0, "episode_control_steps": episode_steps,
+            "checkpoint_mb": path.stat().st_size / 1e6, "checkpoint_save_s": save_s, "checkpoint_load_s": load_s}
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default=None, help="warp device (default: cuda:0 if present, else cpu)")
@@ -104,6 +146,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--small", action="store_true", help="small boxes and few steps (CPU)")
     ap.add_argument("--steps", type=int, default=None, help="timed steps per case")
     ap.add_argument("--boxes", type=int, nargs="*", default=[32, 64, 96], help="edges of the cubic solvent boxes")
+    ap.add_argument("--network", default=None, help="also time the whole network world of abf-sim --world dpd "
+                    "on this geometry (retina: about 2e7 particles, GPU only)")
     args = ap.parse_args(argv)
     wp.init()
     dev = wp.get_device(args.device)
@@ -129,6 +173,16 @@ def main(argv: list[str] | None = None) -> None:
     rate = timed(sim, steps, warm)
     cases[f"abf_box_{box[0]:g}x{box[1]:g}x{box[2]:g}"] = {"particles": sim.n, "particle_steps_per_s": rate}
     print(f"abf: {sim.n} particles, {rate:.3e} particle-steps/s", flush=True)
+    if args.network:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            net = network_loop(args.network, dev, steps, warm, tmp)
+        cases[f"network_{args.network}"] = net
+        print(f"{net['description']}\nnetwork: {net['particles']} particles built in {net['build_s']:.0f} s, "
+              f"{net['particle_steps_per_s']:.3e} particle-steps/s, {net['s_per_control_step']:.0f} s per control "
+              f"step, {net['hours_per_episode']:.0f} h per episode; checkpoint {net['checkpoint_mb']:.0f} "
+              f"MB", flush=True)
     best = max(v["particle_steps_per_s"] for k, v in cases.items() if k.startswith("solvent"))
     entry = {"machine": describe_machine(args.device), "device": dev.name, "steps": steps, "cases": cases,
              "best_solvent_particle_steps_per_s": best, "goal_h100": 5e8,

@@ -5,7 +5,7 @@ from __future__ import annotations
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.params import Param
 from abf_ros.units import D_SIM, UnitSystem
-from sim_node.loop import SimLoop
+from sim_node.loop import LoopCheckpoint, SimLoop
 from sim_node.worlds.sde import SDEParams
 from sim_node.worlds.stepout import DEFAULT_STEP_OUT_FREQUENCY_HZ, StepOutModel, swim_speed
 
@@ -34,6 +34,12 @@ SIM_PARAMS: tuple[Param, ...] = (
     Param("dpd_box", "24,16,16", "DPD world only: a periodic plasma box 'Lx,Ly,Lz' in um (CPU-sized), or empty for "
           "the capillary network itself with walls and flow (GPU-sized)"),
     Param("dpd_density", 10.0, "DPD world only: number density of DPD particles per um^3 (paper: 10)", (1.0, 30.0)),
+    Param("dpd_reynolds", 0.0, "DPD world only: inlet Reynolds number rho U_in D_in / eta of the DPD flow, which sets "
+          "the DPD time scale in both set-ups (0: the real plasma flow's, about 0.016 on the retina; larger runs "
+          "proportionally fewer DPD steps per control step but is less Stokes-like)", (0.0, 100.0)),
+    Param("checkpoint", "", "File the run is saved to every checkpoint_every control steps and resumed from when "
+          "it exists, for runs longer than one sitting (DPD world); empty: none"),
+    Param("checkpoint_every", 1, "Control steps between checkpoints (one more when the run ends)", (1, 1_000_000)),
     Param("mode", "lockstep", "lockstep: advance only once the answer to the latest pose arrived "
           "(deterministic); free: advance on a wall-clock timer at real_time_factor, hardware-like", None,
           ("lockstep", "free")),
@@ -71,5 +77,7 @@ def build_loop(values: dict, flow: CapillaryFlow | None = None, units: UnitSyste
 
         sampler = StartSampler(flow, params, seed=int(values["seed"]))
         starts = list(sampler.sample(int(values["episodes"])))
+    checkpoint = LoopCheckpoint(str(values["checkpoint"]), int(values["checkpoint_every"])) if values[
+        "checkpoint"] else None
     return SimLoop(world=world, flow=flow, dt=params.dt, t_max=params.t_max, target_radius=params.target_radius,
-                   episodes=int(values["episodes"]), units=units, starts=starts)
+                   episodes=int(values["episodes"]), units=units, starts=starts, checkpoint=checkpoint)

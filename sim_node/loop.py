@@ -9,7 +9,8 @@ SDE world, the DPD world and, later, a hardware bridge are interchangeable.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import os
+from dataclasses import asdict, dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -41,6 +42,37 @@ class LoopWorld(Protocol):
     def reached(self) -> bool:
         """True once the world saw the swimmer within target_radius (during the last advance)."""
         ...
+
+    def describe(self, control_step_s: float) -> str:
+        """One line for the log at start: what is simulated, and what one control step costs."""
+        ...
+
+
+class CheckpointableWorld(LoopWorld, Protocol):
+    """A world whose state can outlive the process (the DPD world: runs longer than one sitting)."""
+
+    def save_state(self, path: str, loop_state: dict) -> None:
+        """Write the world's state and ``loop_state`` (JSON-able) to ``path`` atomically."""
+        ...
+
+    def load_state(self, path: str) -> dict:
+        """Take the state saved at ``path``; returns the ``loop_state`` saved with it."""
+        ...
+
+
+@dataclass(frozen=True)
+class LoopCheckpoint:
+    """Where and how often a ``SimLoop`` saves itself and its world, so a stopped run resumes where it was."""
+
+    path: str
+    every: int = 1
+    """Control steps between checkpoints (and one when the run ends)."""
+
+    def __post_init__(self) -> None:
+        if not self.path:
+            raise ConfigError("checkpoint path", self.path, "a file path")
+        if self.every < 1:
+            raise ConfigError("checkpoint every", self.every, "an integer >= 1 (control steps)")
 
 
 def quaternion_from_x(p: np.ndarray) -> np.ndarray:
@@ -85,6 +117,8 @@ class SimLoop:
     units: UnitSystem = field(default_factory=UnitSystem)
     starts: list[np.ndarray] | None = None
     """Start position per episode (simulation units); default: the flow's inlet."""
+    checkpoint: LoopCheckpoint | None = None
+    """Save the run every so many control steps (the world must be a ``CheckpointableWorld``); ``resume``."""
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -98,6 +132,9 @@ class SimLoop:
         self.episode_start_k = 0
         self.finished = False
         self.outcomes: list[Event] = []
+        if self.checkpoint is not None and not hasattr(self.world, "save_state"):
+            raise ConfigError("checkpoint", self.checkpoint.path, f"a world that can save its state (the DPD world), "
+                                                                  f"not {type(self.world).__name__}")
 
     # -- time ---------------------------------------------------------------------------------------------
     @property
@@ -145,6 +182,12 @@ class SimLoop:
             return []
         self.world.advance(command, self.t_ns / 1e9, self.dt_ns / 1e9)
         self.k += 1
+        events = self._after_step()
+        if self.checkpoint is not None and (self.finished or self.k % self.checkpoint.every == 0):
+            self._save()
+        return events
+
+    def _after_step(self) -> list[Event]:
         if self.world.reached:
             end = self._event("reached")
         elif self.steps_in_episode >= self.max_steps:
@@ -155,6 +198,26 @@ class SimLoop:
             self.finished = True
             return [end]
         return [end, self.start_next()]
+
+    def resume(self) -> bool:
+        """Continue from the checkpoint file if there is one (True), else leave the run unstarted (False)."""
+        if self.checkpoint is None or not os.path.exists(self.checkpoint.path):
+            return False
+        state = self.world.load_state(self.checkpoint.path)
+        if state["finished"]:
+            raise ConfigError("checkpoint", self.checkpoint.path, f"the checkpoint of an unfinished run (this one "
+                                                                  f"ended after {len(state['outcomes'])} episodes; "
+                                                                  f"remove it or name another file to start anew)")
+        if state["dt_ns"] != self.dt_ns:
+            raise ConfigError("checkpoint dt_ns", state["dt_ns"], f"this run's control step, {self.dt_ns} ns")
+        self.k, self.episode, self.episode_start_k = state["k"], state["episode"], state["episode_start_k"]
+        self.outcomes = [Event(**e) for e in state["outcomes"]]
+        return True
+
+    def _save(self) -> None:
+        state = {"k": self.k, "episode": self.episode, "episode_start_k": self.episode_start_k,
+                 "dt_ns": self.dt_ns, "finished": self.finished, "outcomes": [asdict(e) for e in self.outcomes]}
+        self.world.save_state(self.checkpoint.path, state)
 
     def abort(self) -> Event:
         """End the run now (the loop broke, e.g. no answer arrived)."""

@@ -34,6 +34,11 @@ class SimNode(Node):
         super().__init__("sim_node", parameter_overrides=parameter_overrides or [], **node_options)
         self.values = declare(self, SIM_PARAMS)
         self.loop = build_loop(self.values, flow=flow)
+        self.get_logger().info(self.loop.world.describe(self.loop.dt_ns * 1e-9))
+        self._resumed = self.loop.resume()
+        if self._resumed:
+            self.get_logger().info(f"resuming {self.values['checkpoint']} at {self.loop.t_ns} ns, in episode "
+                                   f"{self.loop.episode} after {len(self.loop.outcomes)} finished")
         self.error: str | None = None
         self._clock_pub = self.create_publisher(ClockMsg, contract.CLOCK.name, profile(contract.CLOCK.qos))
         self._pose_pub = self.create_publisher(PoseStamped, contract.POSE.name, profile(contract.POSE.qos))
@@ -83,7 +88,8 @@ class SimNode(Node):
             if self._pose_pub.get_subscription_count() >= int(self.values["min_subscribers"]) and (
                     self.count_publishers(contract.COMMAND.name) >= 1 or self.values["mode"] == "free"):
                 self._started = True
-                self._publish_events([self.loop.start_next()])
+                if not self._resumed:
+                    self._publish_events([self.loop.start_next()])
                 self._publish_state()
             return
         if self.values["mode"] != "lockstep" or self._answered:

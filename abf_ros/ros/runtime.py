@@ -20,7 +20,7 @@ from abf_ros.ros.network import configure_network
 
 def node_parser(prog: str, description: str, params: Sequence[Param]) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        prog=prog, description=description,
         epilog="Every flag is also a ROS parameter (e.g. --ros-args -p name:=value). Discovery stays on "
                "localhost; ROS_DOMAIN_ID or --domain-id picks the domain.")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS domain id (default: $ROS_DOMAIN_ID or 42)")

@@ -64,3 +64,8 @@ class SDELoopWorld:
     @property
     def reached(self) -> bool:
         return self._reached
+
+    def describe(self, control_step_s: float) -> str:
+        p = self.params
+        return (f"SDE world on the {self.flow.name} network: U = {p.swim_speed:g}, D = {p.noise_D:g}, "
+                f"{p.substeps} Euler-Maruyama substeps per control step of {control_step_s * 1e3:.3g} ms")

@@ -250,3 +250,74 @@ def test_abf_surface_dissipation_is_its_own_interaction():
         solvent = next(p for p in sim.sets if p.name == "solvent")
         assert sim.interactions[(solvent.kind, abf.kind)].gamma == expected
         assert sim.interactions[(solvent.kind, solvent.kind)].gamma == SMALL.gamma
+
+
+def test_loop_adapter_takes_its_time_scale_from_the_inlet_reynolds_number():
+    """abf-sim --world dpd: the flow through the inlet has the plasma's Reynolds number in DPD units, the body
+    force drives it at that speed, and the box set-up keeps the same time scale (or the one dpd_reynolds asks)."""
+    from abf_ros.geometry.world import CapillaryFlow
+    from abf_ros.units import UnitSystem
+    from sim_node.worlds.dpd.experiments import tube_grid
+    from sim_node.worlds.dpd.units import plasma_reynolds
+    from sim_node.worlds.dpd_loop import DPDLoopAdapter
+
+    grid, sdf = tube_grid(radius=3.0, length=8.0, thickness=1.5, spacing=0.5)
+    centre = np.array([4.0, 5.0, 5.0])
+    x = grid.lower[0] + grid.spacing * np.arange(grid.shape[0])
+    pressure = np.broadcast_to(-x[:, None, None], grid.shape).copy()
+    flow = CapillaryFlow(grid=grid, sdf=sdf, velocity=np.zeros((*grid.shape, 3)), inlet=centre,
+                         target=centre + [2.0, 0.0, 0.0], pressure=pressure, meta={"name": "test-tube"})
+    units = UnitSystem()
+    net = DPDLoopAdapter(flow, 1.0, 0, "cpu", "", 5.0, units)
+    d = -2 * float(flow.sdf_at(centre))
+    assert net.reynolds == pytest.approx(plasma_reynolds(d * units.length_m, units.velocity_m_s))
+    u_in = net.world.inlet_velocity
+    assert u_in == pytest.approx(net.dpd_units.to_sim_velocity(units.velocity_m_s))
+    assert net.dpd_units.reynolds(u_in, d) == pytest.approx(net.reynolds)
+    assert u_in < 0.01 * net.dpd_units.params.sound_speed
+    steps = net.world.steps_for(1e-4)
+    assert steps == round(1e-4 / net.dpd_units.time_s / SMALL.dt) and steps > 1000
+    assert f"{steps} DPD steps" in net.describe(1e-4) and "test-tube network" in net.describe(1e-4)
+    box = DPDLoopAdapter(flow, 1.0, 0, "cpu", "10,8,8", 5.0, units)
+    assert box.world.inlet_velocity == 0.0 and box.dpd_units.time_s == pytest.approx(net.dpd_units.time_s)
+    fast = DPDLoopAdapter(flow, 1.0, 0, "cpu", "10,8,8", 5.0, units, reynolds=40 * net.reynolds)
+    assert fast.world.steps_for(1e-4) == pytest.approx(steps / 40, abs=1)
+
+
+def test_a_stopped_dpd_loop_resumes_from_its_checkpoint_exactly(tmp_path):
+    """Runs longer than one sitting: a loop stopped after its checkpoint at step 4 (inside its second episode) and
+    resumed in a new process state ends where the uninterrupted run ends, with both episodes in its summary."""
+    from abf_ros.geometry.toy import bifurcation
+    from abf_ros.units import UnitSystem
+    from sim_node.loop import LoopCheckpoint, SimLoop
+    from sim_node.worlds.dpd_loop import DPDLoopAdapter
+
+    flow, units = bifurcation(), UnitSystem()
+
+    def loop(checkpoint=None):
+        world = DPDLoopAdapter(flow, 1.0, 3, "cpu", "24,16,16", 3.0, units, reynolds=40.0)
+        return SimLoop(world=world, flow=flow, dt=0.1, t_max=0.3, target_radius=1.0, episodes=2, units=units,
+                       checkpoint=checkpoint)
+
+    def run(lp, steps):
+        for _ in range(steps):
+            lp.advance(RotatingField(axis=(0.0, 1.0, 0.0), frequency_hz=1000.0))
+        return lp.world.position, lp.world.orientation
+
+    whole = loop()
+    whole.start_next()
+    end = run(whole, 6)
+    assert whole.finished and [o.outcome for o in whole.outcomes] == ["timed_out", "timed_out"]
+    ckpt = LoopCheckpoint(str(tmp_path / "run.npz"), every=2)
+    first = loop(ckpt)
+    assert not first.resume()  # no file yet: a fresh run
+    first.start_next()
+    run(first, 5)  # checkpoints at k = 2 and 4; step 5 is lost with the "crash"
+    second = loop(ckpt)
+    assert second.resume() and (second.k, second.episode, len(second.outcomes)) == (4, 1, 1)
+    again = run(second, 2)
+    assert second.finished and second.summary() == whole.summary()
+    np.testing.assert_array_equal(again[0], end[0])
+    np.testing.assert_array_equal(again[1], end[1])
+    with pytest.raises(ConfigError, match="unfinished"):  # the run's end was checkpointed too
+        loop(ckpt).resume()

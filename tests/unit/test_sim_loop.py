@@ -57,3 +57,12 @@ def test_swimming_towards_the_target_reaches_it_and_starts_the_next_episode():
 def test_episodes_must_be_positive():
     with pytest.raises(ConfigError):
         _loop(episodes=0)
+
+
+def test_a_checkpoint_needs_a_world_that_can_save_itself(tmp_path):
+    from sim_node.loop import LoopCheckpoint
+
+    with pytest.raises(ConfigError, match="SDELoopWorld"):
+        _loop(checkpoint=LoopCheckpoint(str(tmp_path / "run.npz")))
+    with pytest.raises(ConfigError, match="every"):
+        LoopCheckpoint(str(tmp_path / "run.npz"), every=0)

@@ -143,10 +143,9 @@ def tube_poiseuille(params: DPDParams, radius: float = 4.0, length: float = 8.0,
     dom = Domain.of_grid(grid)
     wall = SDFWall("tube", grid, sdf)
     sim = Simulation(dom, dt=params.dt, device=device, seed=seed)
-    pts = uniform_positions(dom, params.number_density, rng)
-    pts = pts[wall.sdf_at(pts) < 0]
+    pts, frozen = wall.fill(params.number_density, thickness, rng, dom)
     s = sim.register(Solvent("solvent", pts, params.mass, params.kBT))
-    frozen = sim.register(wall.frozen_particles(params.number_density, thickness, rng, dom))
+    frozen = sim.register(frozen)
     dpd = DPD("dpd", params)
     sim.set_interaction(dpd, s, s)
     sim.set_interaction(wall_interaction(params), s, frozen)
@@ -200,13 +199,15 @@ def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[flo
     dom = Domain(box) if wall is None else Domain.of_grid(wall.grid)
     com = np.asarray(dom.lower) + 0.5 * np.asarray(dom.box) if com is None else np.asarray(com, dtype=float)
     sim = Simulation(dom, dt=params.dt, device=device, seed=seed)
-    pts = uniform_positions(dom, params.number_density, rng)
-    rot = quat_to_matrix(np.asarray(quat))
+    if wall is None:
+        pts, frozen = uniform_positions(dom, params.number_density, rng), None
+    else:
+        pts, frozen = wall.fill(params.number_density, wall_thickness, rng, dom)
     d = pts - com
     d -= np.asarray(dom.box) * np.round(d / np.asarray(dom.box))
-    keep = shape.grid_sdf_at(d @ rot) > 0
-    if wall is not None:
-        keep &= wall.sdf_at(pts) < 0
+    near = np.flatnonzero(np.einsum("ij,ij->i", d, d) < shape.bounding_radius**2)  # only these can be inside
+    keep = np.ones(len(pts), dtype=bool)
+    keep[near] = shape.grid_sdf_at(d[near] @ quat_to_matrix(np.asarray(quat))) > 0
     s = sim.register(Solvent("solvent", pts[keep], params.mass, params.kBT))
     abf = sim.register(RigidBodies("abf", shape, com[None], np.asarray(quat)[None], params.number_density, rng,
                                    params.mass))
@@ -215,7 +216,7 @@ def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[flo
     sim.set_interaction(dpd, s, s)
     sim.set_interaction(surface, s, abf)
     if wall is not None:
-        frozen = sim.register(wall.frozen_particles(params.number_density, wall_thickness, rng, dom))
+        frozen = sim.register(frozen)
         sim.set_interaction(wall_interaction(params), s, frozen)
         sim.set_interaction(dpd, abf, frozen)
         sim.register_wall(wall, bounce=[s])

@@ -14,8 +14,8 @@ The ROS sim node drives it like this (``--world dpd``):
 at every DPD step from the command (``RotatingField.sample`` semantics, times in seconds on the simulation clock,
 which starts at 0 on ``reset``). With a ``CapillaryFlow`` (its grid must be periodic, as the paper's network
 SDF is), the vessel walls are frozen particles with bounce-back and the flow is driven by its Stokes pressure
-gradient scaled to ``inlet_velocity`` (DPD units; default from ``reynolds``). Without one, the ABF swims in a
-periodic box of quiescent fluid.
+gradient scaled to ``inlet_velocity`` (the mean inlet speed in DPD units; 0: no flow). Without one, the ABF swims
+in a periodic box of quiescent fluid.
 """
 
 from __future__ import annotations
@@ -103,6 +103,8 @@ class DPDLoopWorld:
         if self.flow is not None and com is not None and self.flow.sdf_at(
                 np.array([self.units.to_sde_length(v) for v in com])) >= 0:
             raise ConfigError("position", None if position is None else list(position), "a point inside the vessels")
+        self._reset_args = {"position": None if position is None else [float(v) for v in np.ravel(position)],
+                            "axis": [float(v) for v in np.ravel(axis)], "seed": self.seed}
         self.sim, self._abf, _ = build_abf_simulation(
             self.params, self.units, self.box, self.shape, com=None if com is None else tuple(com),
             quat=tuple(quat_from_x_to(np.asarray(axis))), moment_n_m_per_t=self.moment, device=self.device,
@@ -129,16 +131,22 @@ class DPDLoopWorld:
         if not (duration_s >= 0 and np.isfinite(duration_s)):
             raise ConfigError("duration_s", duration_s, "a finite number >= 0")
         sim.set_field(command)
-        steps = int(round(self.units.to_sim_time(duration_s) / self.params.dt))
-        sim.run(steps)
+        sim.run(self.steps_for(duration_s))
         return self.pose()
 
-    def save(self, path: str | Path) -> Path:
-        """Checkpoint (state + configuration) to ``path`` (.npz); ``load`` on an identically configured world
-        resumes the run exactly on the CPU (to rounding on CUDA, where force sums are reordered)."""
+    def steps_for(self, duration_s: float) -> int:
+        """DPD steps that make ``duration_s`` seconds of simulated time."""
+        return int(round(self.units.to_sim_time(duration_s) / self.params.dt))
+
+    def save(self, path: str | Path, extra: dict | None = None) -> Path:
+        """Checkpoint (state, configuration, how this episode was reset, and the caller's JSON-able ``extra``) to
+        ``path`` (.npz, written aside and renamed, so a kill mid-save keeps the previous one); ``load`` on an
+        identically configured world resumes the run exactly on the CPU (to rounding on CUDA, where force sums
+        are reordered)."""
         sim = self._require()
         d = sim.state_dict()
-        d["config"] = np.frombuffer(json.dumps(self._config).encode(), dtype=np.uint8)
+        for key, value in (("config", self._config), ("reset", self._reset_args), ("extra", extra or {})):
+            d[key] = np.frombuffer(json.dumps(value).encode(), dtype=np.uint8)
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".part")
@@ -148,12 +156,24 @@ class DPDLoopWorld:
         return path
 
     def load(self, path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+        """Rebuild the checkpointed episode (same start, axis and seed, so the same particle sets) and take its
+        state; returns the pose."""
         with np.load(Path(path)) as z:
             d = {k: z[k] for k in z.files}
-        cfg = json.loads(bytes(d.pop("config")).decode())
+        cfg = _json(d.pop("config"))
         if cfg != json.loads(json.dumps(self._config)):
             raise ConfigError("checkpoint config", cfg, f"this world's configuration {self._config}")
-        if self.sim is None:
-            self.reset()
+        reset, _ = _json(d.pop("reset")), d.pop("extra")
+        self.reset(position=reset["position"], axis=reset["axis"], seed=reset["seed"])
         self._require().load_state_dict(d)
         return self.pose()
+
+
+def checkpoint_extra(path: str | Path) -> dict:
+    """The ``extra`` a checkpoint was saved with (read alone: the particle arrays stay on disk)."""
+    with np.load(Path(path)) as z:
+        return _json(z["extra"])
+
+
+def _json(buf: np.ndarray) -> dict:
+    return json.loads(bytes(buf).decode())

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import warp as wp
@@ -193,12 +192,14 @@ class SDFWall:
     def sdf_at(self, x: np.ndarray) -> np.ndarray:
         return trilinear(self.grid, self.sdf, x)
 
-    def frozen_particles(self, number_density: float, thickness: float, rng: np.random.Generator,
-                         domain: Domain) -> FrozenParticles:
-        """A layer of frozen particles where 0 <= sdf < thickness; thickness must exceed the cutoff."""
+    def fill(self, number_density: float, thickness: float, rng: np.random.Generator,
+             domain: Domain) -> tuple[np.ndarray, FrozenParticles]:
+        """Fluid positions (sdf < 0) and a layer of frozen particles (0 <= sdf < thickness) from one uniform draw,
+        so the network's SDF is sampled once for both; thickness must exceed the cutoff."""
+        check_range("thickness", thickness, 1.0, None, lo_open=True)
         pts = uniform_positions(domain, number_density, rng)
         s = self.sdf_at(pts)
-        return FrozenParticles(f"{self.name}_particles", pts[(s >= 0) & (s < thickness)])
+        return pts[s < 0], FrozenParticles(f"{self.name}_particles", pts[(s >= 0) & (s < thickness)])
 
 
 class ConstantForce:
@@ -736,16 +737,3 @@ class Simulation:
         self.step = int(d["step"][0])
         self.t0 = float(d["t0"][0])
         self._step.assign(np.array([self.step], dtype=np.int32))
-
-    def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".part")
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **self.state_dict())
-        tmp.replace(path)
-        return path
-
-    def load(self, path: str | Path) -> None:
-        with np.load(Path(path)) as z:
-            self.load_state_dict({k: z[k] for k in z.files})

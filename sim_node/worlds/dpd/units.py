@@ -45,6 +45,13 @@ WATER_COMPRESSIBILITY = 16.0
 WATER_VISCOSITY_PA_S = 1.0e-3
 #: Blood plasma's dynamic viscosity, Pa s.
 PLASMA_VISCOSITY_PA_S = 1.2e-3
+#: Blood plasma's mass density, kg/m^3.
+PLASMA_DENSITY_KG_M3 = 1025.0
+
+
+def plasma_reynolds(diameter_m: float, velocity_m_s: float) -> float:
+    """rho U D / eta of plasma at ``velocity_m_s`` through ``diameter_m``: about 0.016 at the retina's inlet."""
+    return PLASMA_DENSITY_KG_M3 * velocity_m_s * diameter_m / PLASMA_VISCOSITY_PA_S
 
 
 def _ball_moment(k: float, n: int) -> float:
@@ -147,7 +154,8 @@ class DPDUnitSystem:
     params: DPDParams = field(default_factory=DPDParams)
     """The solvent in DPD units."""
     length_m: float = 1e-6
-    """Metres per r_c (1 um: the Fig. 2 ABF's 1.19 um thin cross-section is then about 12 particles across)."""
+    """Metres per r_c (1 um: the Fig. 2 ABF's 1.19 um thin cross-section is then 2.6 particle spacings across at
+    number density 10)."""
     time_s: float = 5e-3
     """Seconds per DPD time unit."""
     viscosity_pa_s: float = WATER_VISCOSITY_PA_S
