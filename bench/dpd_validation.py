@@ -3,12 +3,15 @@
     python bench/dpd_validation.py --part flow --out bench/results     # viscosity, wall calibration, tube
     python bench/dpd_validation.py --part abf --params-from bench/results/dpd_flow_validation.json
     python bench/dpd_validation.py --part figure --out bench/results   # fit, compare with experiments, plot
+    python bench/dpd_validation.py --part sphere --params-from bench/results/dpd_flow_validation.json
 
 flow: reverse-Poiseuille viscosity, the solvent-wall dissipation that puts no slip at the wall of a tube, and a
 validation tube of another radius. abf: the moment that puts the ABF's step-out at the experiments' (one run
 with a trial moment), the frequency sweep with it, one frequency again at half the DPD rotation rate (Stokes
 check); JSON after every run. figure: step-out fits to the DPD runs and to Mhanna et al. 2014, the comparison
-and the paper's Fig. 2 as a PNG.
+and the paper's Fig. 2 as a PNG. sphere: where the fluid sees a frozen-particle body's surface: the hydrodynamic
+radius of a magnetically turned sphere (rotational drag = 8 pi eta R_h^3) against the solvent-body dissipation,
+and the value that puts it at the geometric radius (the ABF's surface_gamma candidate).
 """
 
 from __future__ import annotations
@@ -26,15 +29,17 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from abf_ros.benchmarking import describe_machine  # noqa: E402
-from sim_node.worlds.dpd.abf import FIG2_ABF  # noqa: E402
+from sim_node.worlds.dpd.abf import FIG2_ABF, SphereShape  # noqa: E402
 from sim_node.worlds.dpd.experiments import (  # noqa: E402
     FIG2_FIELD_T,
     SwimResult,
     abf_swimming,
     calibrate_moment,
     fit_step_out,
+    hydrodynamic_radius,
     reverse_poiseuille,
     rft_rotational_drag,
+    rotational_drag,
     step_out_speed,
     tube_poiseuille,
 )
@@ -185,6 +190,31 @@ def part_abf(args: argparse.Namespace, params: DPDParams) -> dict:
     return out
 
 
+def part_sphere(args: argparse.Namespace, params: DPDParams) -> dict:
+    """A sphere of radius ``--sphere-radius`` turned in step by the field (5 Hz, m = 1e-14 N m/T: lag about 0.4)
+    for each solvent-body dissipation; its rotational drag gives the hydrodynamic radius."""
+    units = DPDUnitSystem(params=params)
+    shape, moment = SphereShape(args.sphere_radius), 1e-14
+    out = {"machine": describe_machine(args.device), "params": params.__dict__, "radius": shape.radius,
+           "moment_n_m_per_t": moment, "field_t": FIG2_FIELD_T, "rows": []}
+    for g in args.surface_gammas:
+        t = time.time()
+        r = abf_swimming(5.0, params, units, box=(24.0, 24.0, 24.0), shape=shape, moment_n_m_per_t=moment,
+                         rotation_rate=args.rotation_rate, periods=3, surface_gamma=g, device=args.device,
+                         seed=int(10 * g))
+        drag = rotational_drag(r, moment)
+        radius = hydrodynamic_radius(drag, units.viscosity_pa_s) / units.length_m
+        out["rows"].append({"surface_gamma": g, "drag_n_m_s": drag, "hydrodynamic_radius": radius,
+                            "lag_sine": r.lag_sine, "rotation_hz": r.rotation_hz, "seconds": time.time() - t})
+        print(f"sphere R = {shape.radius:g}, surface gamma {g:5.1f}: hydrodynamic radius {radius:.3f}, lag sine "
+              f"{r.lag_sine:.3f}, rotation {r.rotation_hz:.3f} Hz, {time.time() - t:.0f} s", flush=True)
+    rows = out["rows"]
+    out["surface_gamma_for_geometric_radius"] = _slip_crossing([r["surface_gamma"] for r in rows],
+                                                               [r["hydrodynamic_radius"] for r in rows], shape.radius)
+    print(f"surface gamma with R_h = R: {out['surface_gamma_for_geometric_radius']:.2f}", flush=True)
+    return out
+
+
 def _sweep(rows: list[dict], kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     sel = sorted((r for r in rows if r["kind"] == kind), key=lambda r: r["frequency_hz"])
     return tuple(np.array([r[k] for r in sel]) for k in ("frequency_hz", "speed_um_s", "speed_sem_um_s"))
@@ -256,9 +286,9 @@ def part_figure(args: argparse.Namespace) -> dict:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--part", choices=["flow", "abf", "figure"], required=True,
+    ap.add_argument("--part", choices=["flow", "abf", "figure", "sphere"], required=True,
                     help="flow: viscosity and tube runs; abf: moment calibration and swimming runs; figure: fit and "
-                         "plot the abf runs (no GPU)")
+                         "plot the abf runs (no GPU); sphere: hydrodynamic radius against surface dissipation")
     ap.add_argument("--device", default=None, help="warp device (default: cuda:0 if present, else cpu)")
     ap.add_argument("--out", default="bench/results", help="folder for JSON and figures")
     ap.add_argument("--flow-steps", type=int, default=6000, help="sampling steps of the flow validations")
@@ -281,6 +311,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--surface-gamma", type=float, default=None,
                     help="solvent-ABF dissipation (default: the solvent's gamma; the wall's no-slip value "
                          "wall_gamma is the candidate for less slip on the filament)")
+    ap.add_argument("--surface-gammas", type=float, nargs="*", default=[0.0, 5.0, 10.0, 17.4],
+                    help="solvent-body dissipation values of --part sphere")
+    ap.add_argument("--sphere-radius", type=float, default=2.5, help="radius of the sphere of --part sphere, um")
     ap.add_argument("--budget-s", type=float, default=1e9, help="wall-clock budget of --part abf, s")
     ap.add_argument("--params-from", default=None,
                     help="a dpd_flow_validation.json whose params (measured viscosity) the abf part uses")
@@ -295,6 +328,9 @@ def main(argv: list[str] | None = None) -> None:
         _plot_flow(out, Path(args.out, "dpd_flow_validation.png"))
     elif args.part == "abf":
         part_abf(args, params)
+    elif args.part == "sphere":
+        out = part_sphere(args, params)
+        Path(args.out, "dpd_sphere_drag.json").write_text(json.dumps(out, indent=1, default=float))
     else:
         out = part_figure(args)
         Path(args.out, "dpd_abf_validation.json").write_text(json.dumps(out, indent=1))

@@ -321,3 +321,17 @@ def test_a_stopped_dpd_loop_resumes_from_its_checkpoint_exactly(tmp_path):
     np.testing.assert_array_equal(again[1], end[1])
     with pytest.raises(ConfigError, match="unfinished"):  # the run's end was checkpointed too
         loop(ckpt).resume()
+
+
+def test_sphere_drag_gives_back_its_radius():
+    """--part sphere reads where the fluid sees a frozen-particle body's surface from a turned sphere's lag."""
+    from sim_node.worlds.dpd.abf import SphereShape
+    from sim_node.worlds.dpd.experiments import SwimResult, hydrodynamic_radius, rotational_drag
+
+    sphere = SphereShape(2.5)
+    assert sphere.volume == pytest.approx(4 / 3 * math.pi * 2.5**3, rel=0.02)
+    assert np.all(np.linalg.norm(sphere.interior_points(10.0, np.random.default_rng(0)), axis=1) < 2.5 + 0.1)
+    eta, radius, f, moment = 1e-3, 2.5e-6, 5.0, 1e-14
+    lag = 8 * math.pi * eta * radius**3 * 2 * math.pi * f / (moment * 3e-3)  # m B sin(lag) = 8 pi eta R^3 omega
+    run = SwimResult(f, 0.0, 0.0, f, lag, 0.1, 1e-3, 100, np.zeros(2), np.zeros(2), np.zeros((2, 3)))
+    assert hydrodynamic_radius(rotational_drag(run, moment, 3e-3), eta) == pytest.approx(radius)

@@ -22,8 +22,93 @@ from abf_ros.errors import ConfigError, check_range
 from abf_ros.geometry.grid import Grid, trilinear
 
 
+class GriddedShape:
+    """What a rigid body needs of its shape, from its ``sdf`` (negative inside) and ``half_extent`` (half-size of a
+    box about the body origin that holds it with a margin), sampled once on a grid of ``sdf_spacing``."""
+
+    sdf_spacing: float
+
+    def sdf(self, p: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    @property
+    def half_extent(self) -> np.ndarray:
+        raise NotImplementedError
+
+    @property
+    def axial_radius(self) -> float:
+        """The radius about the body's x axis that the rotation Reynolds number is quoted with."""
+        raise NotImplementedError
+
+    @cached_property
+    def _grid_sdf(self) -> tuple[Grid, np.ndarray]:
+        h = self.sdf_spacing
+        he = self.half_extent
+        shape = tuple(int(n) for n in np.ceil(2 * he / h).astype(int) + 1)
+        grid = Grid(shape, h, tuple((-he).tolist()), (False, False, False))
+        return grid, self.sdf(grid.points()).astype(np.float32)
+
+    def sdf_grid(self) -> tuple[Grid, np.ndarray]:
+        """The sampled SDF (body frame, non-periodic; positive on the grid's boundary)."""
+        return self._grid_sdf
+
+    def grid_sdf_at(self, p: np.ndarray) -> np.ndarray:
+        grid, sdf = self._grid_sdf
+        return trilinear(grid, sdf, p)
+
+    @property
+    def bounding_radius(self) -> float:
+        """Radius of a ball about the shape's origin that holds the solid."""
+        return float(np.linalg.norm(self.half_extent))
+
+    @property
+    def volume(self) -> float:
+        grid, sdf = self._grid_sdf
+        return float(np.count_nonzero(sdf < 0) * grid.spacing**3)
+
+    def interior_points(self, number_density: float, rng: np.random.Generator) -> np.ndarray:
+        """Uniformly random points inside the (gridded) solid at ``number_density``, shape (n, 3)."""
+        he = self.half_extent
+        n = rng.poisson(number_density * float(np.prod(2 * he)))
+        pts = (rng.random((n, 3)) * 2 - 1) * he
+        return pts[self.grid_sdf_at(pts) < 0]
+
+    def mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        """Triangle mesh (vertices (nv, 3), faces (nf, 3)) of the gridded surface, by marching cubes."""
+        from skimage.measure import marching_cubes
+
+        grid, sdf = self._grid_sdf
+        verts, faces, _, _ = marching_cubes(sdf, level=0.0, spacing=(grid.spacing,) * 3)
+        return verts + grid.lower, faces
+
+
+
 @dataclass(frozen=True)
-class HelixShape:
+class SphereShape(GriddedShape):
+    """A solid sphere about the body origin: the shape whose Stokes drag is known exactly (rotation 8 pi eta R^3),
+    for checking where the DPD surface of a frozen-particle body lies (``experiments.hydrodynamic_radius``)."""
+
+    radius: float = 2.5
+    sdf_spacing: float = 0.1
+
+    def __post_init__(self) -> None:
+        check_range("radius", self.radius, 0.0, 1e3, lo_open=True)
+        check_range("sdf_spacing", self.sdf_spacing, 0.0, self.radius / 2, lo_open=True)
+
+    def sdf(self, p: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(np.asarray(p, dtype=float), axis=-1) - self.radius
+
+    @property
+    def half_extent(self) -> np.ndarray:
+        return np.full(3, self.radius + 2 * self.sdf_spacing)
+
+    @property
+    def axial_radius(self) -> float:
+        return self.radius
+
+
+@dataclass(frozen=True)
+class HelixShape(GriddedShape):
     """Defaults: the ABF of the paper's Fig. 2 (Mhanna et al. 2014), lengths in um = DPD units at 1 um/r_c."""
 
     helix_diameter: float = 5.294
@@ -52,6 +137,11 @@ class HelixShape:
     @property
     def pitch(self) -> float:
         return self.length / self.turns
+
+    @property
+    def axial_radius(self) -> float:
+        """The centreline's radius."""
+        return 0.5 * self.helix_diameter
 
     def sdf(self, p: np.ndarray) -> np.ndarray:
         """Signed distance (approximate off the surface, exact zero level), points (..., 3) -> (...)."""
@@ -108,47 +198,6 @@ class HelixShape:
         hr = 0.5 * self.helix_diameter + 0.5 * w
         hr = max(hr, self.head_radius)
         return np.array([hx, hr, hr]) + 2 * self.sdf_spacing
-
-    @cached_property
-    def _grid_sdf(self) -> tuple[Grid, np.ndarray]:
-        h = self.sdf_spacing
-        he = self.half_extent
-        shape = tuple(int(n) for n in np.ceil(2 * he / h).astype(int) + 1)
-        grid = Grid(shape, h, tuple((-he).tolist()), (False, False, False))
-        return grid, self.sdf(grid.points()).astype(np.float32)
-
-    def sdf_grid(self) -> tuple[Grid, np.ndarray]:
-        """The sampled SDF (body frame, non-periodic; positive on the grid's boundary)."""
-        return self._grid_sdf
-
-    def grid_sdf_at(self, p: np.ndarray) -> np.ndarray:
-        grid, sdf = self._grid_sdf
-        return trilinear(grid, sdf, p)
-
-    @property
-    def bounding_radius(self) -> float:
-        """Radius of a ball about the shape's origin that holds the solid."""
-        return float(np.linalg.norm(self.half_extent))
-
-    @property
-    def volume(self) -> float:
-        grid, sdf = self._grid_sdf
-        return float(np.count_nonzero(sdf < 0) * grid.spacing**3)
-
-    def interior_points(self, number_density: float, rng: np.random.Generator) -> np.ndarray:
-        """Uniformly random points inside the (gridded) solid at ``number_density``, shape (n, 3)."""
-        he = self.half_extent
-        n = rng.poisson(number_density * float(np.prod(2 * he)))
-        pts = (rng.random((n, 3)) * 2 - 1) * he
-        return pts[self.grid_sdf_at(pts) < 0]
-
-    def mesh(self) -> tuple[np.ndarray, np.ndarray]:
-        """Triangle mesh (vertices (nv, 3), faces (nf, 3)) of the gridded surface, by marching cubes."""
-        from skimage.measure import marching_cubes
-
-        grid, sdf = self._grid_sdf
-        verts, faces, _, _ = marching_cubes(sdf, level=0.0, spacing=(grid.spacing,) * 3)
-        return verts + grid.lower, faces
 
 
 #: The ABF of Fig. 2 (Mhanna et al. 2014): helix 5.294 um across, 15.75 um long, 3 turns, 1.192 x 2.231 um.

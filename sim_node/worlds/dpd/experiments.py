@@ -16,7 +16,7 @@ import numpy as np
 
 from abf_ros.geometry.grid import Grid
 from field_node.field import RotatingField
-from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape
+from sim_node.worlds.dpd.abf import FIG2_ABF, GriddedShape, HelixShape
 from sim_node.worlds.dpd.simulation import (
     DPD,
     ConstantForce,
@@ -182,7 +182,7 @@ def wall_interaction(params: DPDParams) -> DPD:
 
 
 def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[float, float, float],
-                         shape: HelixShape = FIG2_ABF, com: tuple[float, float, float] | None = None,
+                         shape: GriddedShape = FIG2_ABF, com: tuple[float, float, float] | None = None,
                          quat: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0),
                          moment_n_m_per_t: float = FIG2_CALIBRATED_MOMENT_N_M_PER_T, device: str | None = None,
                          seed: int = 0, trajectory_every: int = 50, wall: SDFWall | None = None,
@@ -278,7 +278,7 @@ def rotation_angle(quats: np.ndarray) -> np.ndarray:
 
 
 def abf_swimming(frequency_hz: float, params: DPDParams, units: DPDUnitSystem,
-                 box: tuple[float, float, float] = (40.0, 24.0, 24.0), shape: HelixShape = FIG2_ABF,
+                 box: tuple[float, float, float] = (40.0, 24.0, 24.0), shape: GriddedShape = FIG2_ABF,
                  field_t: float = FIG2_FIELD_T, moment_n_m_per_t: float = FIG2_CALIBRATED_MOMENT_N_M_PER_T,
                  rotation_rate: float = 0.2, warmup_periods: int = 1, periods: int = 6, device: str | None = None,
                  seed: int = 0, samples_per_period: int = 16, surface_gamma: float | None = None) -> SwimResult:
@@ -310,9 +310,23 @@ def abf_swimming(frequency_hz: float, params: DPDParams, units: DPDUnitSystem,
     m_world = np.einsum("nij,j->ni", np.array([quat_to_matrix(q) for q in quats]), [0.0, 1.0, 0.0])
     b = np.array([command.sample(ti) for ti in t]) / field_t
     lag = float(np.mean(np.cross(m_world, b)[w, 0]))
-    re = rotation_reynolds(params, rate, 0.5 * shape.helix_diameter)
+    re = rotation_reynolds(params, rate, shape.axial_radius)
     return SwimResult(frequency_hz, float(per_period.mean()), float(per_period.std(ddof=1) / math.sqrt(periods)),
                       float(rot), lag, re, run_units.time_s, steps, per_period, t, com)
+
+
+def rotational_drag(run: SwimResult, moment_n_m_per_t: float, field_t: float = FIG2_FIELD_T) -> float:
+    """Drag torque per unit rotation rate (N m s) of a body turning in step with the field: in step the magnetic
+    torque m B sin(lag) balances the drag zeta omega."""
+    return moment_n_m_per_t * field_t * run.lag_sine / (2 * math.pi * run.rotation_hz)
+
+
+def hydrodynamic_radius(drag_n_m_s: float, viscosity_pa_s: float) -> float:
+    """Radius (m) of the sphere with this rotational drag in a fluid of this viscosity: (zeta / 8 pi eta)^(1/3).
+    For a frozen-particle sphere it says where the DPD fluid sees the body's surface: the geometric radius when
+    the solvent-body interaction neither thickens the body (dissipation drags a fluid layer along) nor lets the
+    fluid slip past it."""
+    return (drag_n_m_s / (8 * math.pi * viscosity_pa_s)) ** (1 / 3)
 
 
 def calibrate_moment(step_out_hz: float, params: DPDParams, units: DPDUnitSystem, trial_moment_n_m_per_t: float,
