@@ -29,7 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from abf_ros.benchmarking import describe_machine  # noqa: E402
-from sim_node.worlds.dpd.abf import FIG2_ABF, SphereShape  # noqa: E402
+from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape, SphereShape  # noqa: E402
 from sim_node.worlds.dpd.experiments import (  # noqa: E402
     FIG2_FIELD_T,
     SwimResult,
@@ -38,12 +38,12 @@ from sim_node.worlds.dpd.experiments import (  # noqa: E402
     fit_step_out,
     hydrodynamic_radius,
     reverse_poiseuille,
-    rft_rotational_drag,
     rotational_drag,
     step_out_speed,
     tube_poiseuille,
 )
 from sim_node.worlds.dpd.experiments import FIG2_MOMENT_N_M_PER_T as FIG2_MOMENT  # noqa: E402
+from sim_node.worlds.dpd.stokeslets import swimmer_reference  # noqa: E402
 from sim_node.worlds.dpd.units import WATER_VISCOSITY_PA_S, DPDParams, DPDUnitSystem  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "sim_node/worlds/dpd/data/mhanna2014_speed_vs_frequency.csv"
@@ -140,10 +140,18 @@ def _row(kind: str, moment: float, r: SwimResult, seconds: float) -> dict:
             "com_x_um": r.com_um[:, 0].tolist()}
 
 
+def _abf_shape(args: argparse.Namespace) -> HelixShape:
+    """FIG2_ABF with ``--cross-section``, in DPD lengths at ``--rc-um`` um per r_c."""
+    shape = FIG2_ABF if args.cross_section is None else replace(FIG2_ABF, cross_section=tuple(args.cross_section))
+    return shape if args.rc_um == 1.0 else shape.scaled(1.0 / args.rc_um)
+
+
 def part_abf(args: argparse.Namespace, params: DPDParams) -> dict:
     """Calibrate the moment (one run with a trial moment), then the frequency sweep with it, then (time allowing)
     one frequency again at half the DPD rotation rate, to check that the result does not depend on it."""
-    units = DPDUnitSystem(params=params)
+    units = DPDUnitSystem(params=params, length_m=args.rc_um * 1e-6)
+    shape = _abf_shape(args)
+    args.box = [b / args.rc_um for b in args.box]
     exp = np.loadtxt(DATA, delimiter=",", skiprows=1)
     _, wc_exp = fit_step_out(exp[:, 0], exp[:, 1])
     fc_exp = wc_exp / (2 * math.pi)
@@ -151,8 +159,9 @@ def part_abf(args: argparse.Namespace, params: DPDParams) -> dict:
     path = Path(args.out, "dpd_abf_runs.json")
     out = {"machine": describe_machine(args.device), "params": params.__dict__, "field_t": FIG2_FIELD_T,
            "paper_moment_n_m_per_t": FIG2_MOMENT, "experiment_step_out_hz": fc_exp,
-           "rotation_rate": args.rotation_rate, "box": list(args.box),
-           "surface_gamma": params.gamma if args.surface_gamma is None else args.surface_gamma, "rows": []}
+           "rotation_rate": args.rotation_rate, "box": list(args.box), "rc_um": args.rc_um,
+           "cross_section": [d * args.rc_um for d in shape.cross_section],
+           "surface_gamma": params.wall_gamma if args.surface_gamma is None else args.surface_gamma, "rows": []}
 
     def record(kind: str, moment: float, r: SwimResult, seconds: float) -> None:
         out["rows"].append(_row(kind, moment, r, seconds))
@@ -164,13 +173,13 @@ def part_abf(args: argparse.Namespace, params: DPDParams) -> dict:
     def swim(kind: str, f: float, moment: float, periods: int, rate: float) -> None:
         t = time.time()
         r = abf_swimming(f, params, units, moment_n_m_per_t=moment, rotation_rate=rate, periods=periods,
-                         box=tuple(args.box), surface_gamma=args.surface_gamma,
+                         box=tuple(args.box), shape=shape, surface_gamma=args.surface_gamma,
                          device=args.device, seed=int(f * 100) + len(out["rows"]))
         record(kind, moment, r, time.time() - t)
 
     moment, cal = calibrate_moment(fc_exp, params, units, args.trial_moment, args.calibration_hz,
                                    rotation_rate=args.rotation_rate, periods=args.calibration_periods,
-                                   box=tuple(args.box), surface_gamma=args.surface_gamma,
+                                   box=tuple(args.box), shape=shape, surface_gamma=args.surface_gamma,
                                    device=args.device, seed=int(args.calibration_hz * 100))
     record("calibration", args.trial_moment, cal, time.time() - start)
     out["calibrated_moment_n_m_per_t"] = moment
@@ -196,23 +205,32 @@ def part_sphere(args: argparse.Namespace, params: DPDParams) -> dict:
     units = DPDUnitSystem(params=params)
     shape, moment = SphereShape(args.sphere_radius), 1e-14
     out = {"machine": describe_machine(args.device), "params": params.__dict__, "radius": shape.radius,
-           "moment_n_m_per_t": moment, "field_t": FIG2_FIELD_T, "rows": []}
+           "box": args.sphere_box, "rotation_rate": args.rotation_rate, "moment_n_m_per_t": moment,
+           "field_t": FIG2_FIELD_T, "rows": []}
     for g in args.surface_gammas:
         t = time.time()
-        r = abf_swimming(5.0, params, units, box=(24.0, 24.0, 24.0), shape=shape, moment_n_m_per_t=moment,
-                         rotation_rate=args.rotation_rate, periods=3, surface_gamma=g, device=args.device,
-                         seed=int(10 * g))
+        r = abf_swimming(5.0, params, units, box=(args.sphere_box,) * 3, shape=shape, moment_n_m_per_t=moment,
+                         rotation_rate=args.rotation_rate, periods=args.sphere_periods, surface_gamma=g,
+                         device=args.device, seed=int(10 * g))
         drag = rotational_drag(r, moment)
         radius = hydrodynamic_radius(drag, units.viscosity_pa_s) / units.length_m
         out["rows"].append({"surface_gamma": g, "drag_n_m_s": drag, "hydrodynamic_radius": radius,
                             "lag_sine": r.lag_sine, "rotation_hz": r.rotation_hz, "seconds": time.time() - t})
         print(f"sphere R = {shape.radius:g}, surface gamma {g:5.1f}: hydrodynamic radius {radius:.3f}, lag sine "
               f"{r.lag_sine:.3f}, rotation {r.rotation_hz:.3f} Hz, {time.time() - t:.0f} s", flush=True)
-    rows = out["rows"]
-    out["surface_gamma_for_geometric_radius"] = _slip_crossing([r["surface_gamma"] for r in rows],
-                                                               [r["hydrodynamic_radius"] for r in rows], shape.radius)
-    print(f"surface gamma with R_h = R: {out['surface_gamma_for_geometric_radius']:.2f}", flush=True)
+    _sphere_crossing(out)
     return out
+
+
+def _sphere_crossing(out: dict) -> None:
+    """The dissipation whose hydrodynamic radius is the geometric one, where the runs bracket it (else null)."""
+    g = [r["surface_gamma"] for r in out["rows"]]
+    rh = np.array([r["hydrodynamic_radius"] for r in out["rows"]]) - out["radius"]
+    bracketed = bool(rh.min() <= 0 <= rh.max())
+    out["surface_gamma_for_geometric_radius"] = _slip_crossing(g, rh + out["radius"], out["radius"]) if bracketed \
+        else None
+    print("surface gamma with R_h = R: " + (f"{out['surface_gamma_for_geometric_radius']:.2f}" if bracketed else
+          f"not bracketed (R_h - R from {rh.min():+.3f} to {rh.max():+.3f})"), flush=True)
 
 
 def _sweep(rows: list[dict], kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -237,16 +255,25 @@ def part_figure(args: argparse.Namespace) -> dict:
     v_exp_at = step_out_speed(2 * math.pi * f_dpd, a_exp, wc_exp)
     rel = np.abs(v_dpd - v_exp_at) / v_exp_at
     params = DPDParams(**{k: v for k, v in runs["params"].items()})
-    rft = rft_rotational_drag(FIG2_ABF, WATER_VISCOSITY_PA_S)
-    rft_hz = FIG2_MOMENT * FIG2_FIELD_T / rft / (2 * math.pi)
+    shape = replace(FIG2_ABF, cross_section=tuple(runs.get("cross_section", FIG2_ABF.cross_section)))
+    t = time.time()
+    stokes = swimmer_reference(shape, tuple(args.stokes_spacings))
+    print(f"continuum Stokes reference: {time.time() - t:.0f} s", flush=True)
+    stokes_drag = stokes.rotational_drag * WATER_VISCOSITY_PA_S * 1e-18  # N m s
+    stokes_hz = FIG2_MOMENT * FIG2_FIELD_T / stokes_drag / (2 * math.pi)
     moment = runs["calibrated_moment_n_m_per_t"]
     in_step = [r for r in rows if r["kind"] == "sweep" and r["rotation_hz"] > 0.97 * r["frequency_hz"]]
-    out = {"machine": runs["machine"], "experiment_fit": {"a_um_per_rad": a_exp, "step_out_hz": wc_exp / (2 * math.pi)},
+    out = {"machine": runs["machine"], "cross_section": list(shape.cross_section),
+           "surface_gamma": runs.get("surface_gamma"),
+           "experiment_fit": {"a_um_per_rad": a_exp, "step_out_hz": wc_exp / (2 * math.pi)},
            "dpd_fit": {"a_um_per_rad": a_dpd, "step_out_hz": wc_dpd / (2 * math.pi)},
+           "stokes": {"a_um_per_rad": stokes.speed_per_radian, "rotational_drag_water_n_m_s": stokes_drag,
+                      "runs": [r.__dict__ for r in stokes.runs]},
+           "dpd_over_stokes": {"a": a_dpd / stokes.speed_per_radian,
+                               "rotational_drag": moment * FIG2_FIELD_T / wc_exp / stokes_drag},
            "moment_n_m_per_t": {"paper": FIG2_MOMENT, "calibrated": moment,
-                                "rft_for_experiment_step_out": FIG2_MOMENT * (wc_exp / (2 * math.pi)) / rft_hz},
-           "step_out_hz_at_paper_moment": {"dpd": runs["step_out_hz_at_paper_moment"], "rft_water": rft_hz},
-           "rft_rotational_drag_n_m_s": rft,
+                                "stokes_for_experiment_step_out": stokes_drag * wc_exp / FIG2_FIELD_T},
+           "step_out_hz_at_paper_moment": {"dpd": runs["step_out_hz_at_paper_moment"], "stokes_water": stokes_hz},
            "step_out_hz_from_in_step_lags": [r["step_out_hz"] for r in in_step],
            "relative_error_below_step_out": dict(zip(map(float, f_dpd[below]), map(float, rel[below]), strict=True)),
            "max_relative_error_below_step_out": float(rel[below].max()) if below.any() else None,
@@ -270,13 +297,18 @@ def part_figure(args: argparse.Namespace) -> dict:
     ax.errorbar(f_dpd, v_dpd, yerr=e_dpd, fmt="o", color="C0", capsize=3, label=f"DPD (m = {moment:.3g} N m/T)")
     ax.plot(ff, step_out_speed(2 * math.pi * ff, a_dpd, wc_dpd), "C0-", lw=1,
             label=f"step-out model fit to DPD, f_c = {wc_dpd / (2 * math.pi):.2f} Hz")
+    ax.plot(ff, step_out_speed(2 * math.pi * ff, stokes.speed_per_radian, wc_exp), "C2:", lw=1.5,
+            label=f"same shape in continuum Stokes, no slip (a = {stokes.speed_per_radian:.3f} um/rad), same f_c")
     for r in re_rows:
         ax.errorbar([r["frequency_hz"]], [r["speed_um_s"]], yerr=[r["speed_sem_um_s"]], fmt="^", color="C1",
                     capsize=3, label=f"DPD at half the rotation rate (Re = {r['reynolds']:.2f})")
     res = sorted(out["reynolds"])
     re_text = f"{res[0]:.2f}" if len(res) == 1 else f"{res[0]:.2f}-{res[-1]:.2f}"
-    ax.set(xlabel="field frequency (Hz)", ylabel="speed (um/s)",
-           title=f"Fig. 2: ABF at B = 3 mT in water; DPD at Re = {re_text} ({runs['machine'].get('gpu')})")
+    cs = shape.cross_section
+    ax.set(xlabel="field frequency (Hz)", ylabel="speed (um/s)")
+    ax.set_title(f"Fig. 2: ABF at B = 3 mT in water; DPD at Re = {re_text} ({runs['machine'].get('gpu')})\n"
+                 f"cross-section {cs[0]:g} um radial x {cs[1]:g} um axial, ABF surface gamma "
+                 f"{runs.get('surface_gamma')}", fontsize=10)
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(Path(args.out, "dpd_abf_speed_vs_frequency.png"), dpi=130)
@@ -307,13 +339,23 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--reynolds-check-hz", type=float, default=6.0,
                     help="frequency rerun at half the rotation rate (0: none)")
     ap.add_argument("--box", type=float, nargs=3, default=[40.0, 24.0, 24.0],
-                    help="periodic box of the ABF runs, r_c (um); the helix is 15.75 x 5.3")
+                    help="periodic box of the ABF runs, um (r_c at --rc-um 1); the helix is 15.75 x 5.3")
     ap.add_argument("--surface-gamma", type=float, default=None,
-                    help="solvent-ABF dissipation (default: the solvent's gamma; the wall's no-slip value "
-                         "wall_gamma is the candidate for less slip on the filament)")
+                    help="solvent-ABF dissipation (default: the wall's no-slip value wall_gamma; --part sphere "
+                         "shows where a frozen-particle body's surface lies against it)")
+    ap.add_argument("--cross-section", type=float, nargs=2, default=None, metavar=("NORMAL", "BINORMAL"),
+                    help="the Fig. 2 ABF's cross-section diameters along the centreline's normal and binormal, um "
+                         "(default: FIG2_ABF's)")
+    ap.add_argument("--rc-um", type=float, default=1.0,
+                    help="um per DPD length of --part abf (resolution study: 0.7 has 2.9x the particles; keep Re "
+                         "with --rotation-rate times rc_um^2)")
     ap.add_argument("--surface-gammas", type=float, nargs="*", default=[0.0, 5.0, 10.0, 17.4],
                     help="solvent-body dissipation values of --part sphere")
     ap.add_argument("--sphere-radius", type=float, default=2.5, help="radius of the sphere of --part sphere, um")
+    ap.add_argument("--sphere-box", type=float, default=24.0, help="edge of the cubic box of --part sphere, um")
+    ap.add_argument("--sphere-periods", type=int, default=3, help="measured field periods of each sphere run")
+    ap.add_argument("--stokes-spacings", type=float, nargs="+", default=[0.3, 0.25, 0.2],
+                    help="point spacings (um, coarse to fine) of the continuum Stokes reference of --part figure")
     ap.add_argument("--budget-s", type=float, default=1e9, help="wall-clock budget of --part abf, s")
     ap.add_argument("--params-from", default=None,
                     help="a dpd_flow_validation.json whose params (measured viscosity) the abf part uses")

@@ -16,7 +16,6 @@ from sim_node.worlds.dpd.experiments import (
     build_abf_simulation,
     fit_step_out,
     reverse_poiseuille,
-    rft_rotational_drag,
     step_out_speed,
     stokes_units,
     tube_poiseuille,
@@ -162,6 +161,9 @@ def test_helix_sdf_and_volume():
     contour = 2.0 * math.hypot(2 * math.pi * 2.0, 4.0)
     tube = math.pi * 0.5 * 0.8 * contour
     assert shape.volume == pytest.approx(tube, rel=0.08)
+    big = shape.scaled(2.0)  # the same body at half the r_c
+    p = np.random.default_rng(1).uniform(-4, 4, (200, 3))
+    np.testing.assert_allclose(big.sdf(2 * p), 2 * shape.sdf(p), rtol=1e-9, atol=1e-9)
 
 
 def test_stokes_units_keep_frequency_over_step_out_and_physical_speed():
@@ -175,14 +177,6 @@ def test_stokes_units_keep_frequency_over_step_out_and_physical_speed():
         speeds.append(u.to_si_velocity(0.3 * rate))
     assert ratios[0] == pytest.approx(ratios[1], rel=1e-12)
     assert speeds[0] == pytest.approx(speeds[1], rel=1e-12)
-
-
-def test_rft_drag_of_a_slender_helix_approaches_the_tangential_limit():
-    # a tight, thin helix moves along its own filament when turned: drag -> C_t R^2 L_c
-    h = HelixShape(helix_diameter=4.0, length=2.0, turns=10.0, cross_section=(0.01, 0.01), sdf_spacing=0.004)
-    r, lc = 2e-6, math.hypot(2 * math.pi * 2.0 * 10.0, 2.0) * 1e-6
-    log = math.log(2 * 0.09 * lc / 10.0 / 0.005e-6)
-    assert rft_rotational_drag(h, 1e-3) == pytest.approx(2 * math.pi * 1e-3 / (log - 0.5) * r**2 * lc, rel=0.02)
 
 
 def test_step_out_fit_recovers_parameters():
@@ -244,7 +238,7 @@ def test_loop_world_in_vessel_walls_reports_sde_positions():
 def test_abf_surface_dissipation_is_its_own_interaction():
     """The solvent-ABF pairs carry their own gamma (the knob for slip on the filament), solvent pairs keep theirs."""
     units = DPDUnitSystem(params=SMALL)
-    for surface_gamma, expected in ((None, SMALL.gamma), (SMALL.wall_gamma, SMALL.wall_gamma)):
+    for surface_gamma, expected in ((None, SMALL.wall_gamma), (SMALL.gamma, SMALL.gamma)):
         sim, abf, _ = build_abf_simulation(SMALL, units, (10.0, 10.0, 10.0), TINY_ABF, device="cpu",
                                            surface_gamma=surface_gamma)
         solvent = next(p for p in sim.sets if p.name == "solvent")

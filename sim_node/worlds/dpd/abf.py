@@ -13,7 +13,7 @@ and the frozen particles use, and ``mesh()`` extracts its zero level.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -139,6 +139,29 @@ class HelixShape(GriddedShape):
         return self.length / self.turns
 
     @property
+    def rise_per_radian(self) -> float:
+        """c: the centreline is (c theta, R cos theta, R sin theta); negative for a left-handed helix."""
+        return self.pitch / (2 * math.pi) * (1.0 if self.right_handed else -1.0)
+
+    def centreline_frame(self, th: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Centre, unit tangent, normal (towards the axis) and binormal of the centreline at parameters ``th`` (n,),
+        each (n, 3): the frame the cross-section's diameters are given in."""
+        R, c = 0.5 * self.helix_diameter, self.rise_per_radian
+        centre = np.stack([c * th, R * np.cos(th), R * np.sin(th)], axis=-1)
+        tangent = np.stack([np.full_like(th, c), -R * np.sin(th), R * np.cos(th)], axis=-1)
+        tangent /= np.linalg.norm(tangent, axis=-1, keepdims=True)
+        normal = np.stack([np.zeros_like(th), -np.cos(th), -np.sin(th)], axis=-1)
+        return centre, tangent, normal, np.cross(tangent, normal)
+
+    def scaled(self, factor: float) -> HelixShape:
+        """The same body in lengths ``factor`` times larger: in DPD units, the shape at a finer r_c (factor = old
+        r_c / new r_c) with the SDF as finely sampled as before."""
+        check_range("factor", factor, 0.0, 100.0, lo_open=True)
+        return replace(self, helix_diameter=self.helix_diameter * factor, length=self.length * factor,
+                       cross_section=(self.cross_section[0] * factor, self.cross_section[1] * factor),
+                       head_radius=self.head_radius * factor)
+
+    @property
     def axial_radius(self) -> float:
         """The centreline's radius."""
         return 0.5 * self.helix_diameter
@@ -149,7 +172,7 @@ class HelixShape(GriddedShape):
         lead = p.shape[:-1]
         p = p.reshape(-1, 3)
         R = 0.5 * self.helix_diameter
-        c = self.pitch / (2 * math.pi) * (1.0 if self.right_handed else -1.0)
+        c = self.rise_per_radian
         th_a, th_b = sorted((-0.5 * self.length / c, 0.5 * self.length / c))
         x, y, z = p[:, 0], p[:, 1], p[:, 2]
         r = np.hypot(y, z)
@@ -173,12 +196,7 @@ class HelixShape(GriddedShape):
             better = d2 < best_d2
             best_d2 = np.where(better, d2, best_d2)
             best_th = np.where(better, th_end, best_th)
-        th = best_th
-        centre = np.stack([c * th, R * np.cos(th), R * np.sin(th)], axis=1)
-        tangent = np.stack([np.full_like(th, c), -R * np.sin(th), R * np.cos(th)], axis=1)
-        tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
-        normal = np.stack([np.zeros_like(th), -np.cos(th), -np.sin(th)], axis=1)
-        binormal = np.cross(tangent, normal)
+        centre, tangent, normal, binormal = self.centreline_frame(best_th)
         o = p - centre
         semi = np.array([0.5 * self.cross_section[0], 0.5 * self.cross_section[1], 0.5 * min(self.cross_section)])
         q = np.stack([np.sum(o * normal, 1), np.sum(o * binormal, 1), np.sum(o * tangent, 1)], axis=1)

@@ -16,7 +16,7 @@ import numpy as np
 
 from abf_ros.geometry.grid import Grid
 from field_node.field import RotatingField
-from sim_node.worlds.dpd.abf import FIG2_ABF, GriddedShape, HelixShape
+from sim_node.worlds.dpd.abf import FIG2_ABF, GriddedShape
 from sim_node.worlds.dpd.simulation import (
     DPD,
     ConstantForce,
@@ -42,12 +42,13 @@ FIG2_MOMENT_N_M_PER_T = 1e-14
 FIG2_FIELD_T = 3e-3
 #: The moment our Fig. 2 ABF needs for the experiments' step-out (9.26 Hz, the step-out model fitted to Mhanna et
 #: al. 2014) at 3 mT in water (1 mPa s). The paper set 1e-14 N m/T "tuned to match the experimental data", a tuning
-#: done in its own unit mapping: with our DPD drag 1e-14 gives a step-out of 3.06 Hz, and an independent
-#: resistive-force-theory drag (``rft_rotational_drag``) 1.8 Hz, so 1e-14 cannot give 9-10 Hz in water. We repeat
-#: the paper's procedure with our own drag instead: ``calibrate_moment`` (one run with a trial moment; omega_c is
-#: linear in m) gave this value, and the lags of the in-step runs of the sweep at 2-8 Hz give 9.17-9.37 Hz with
-#: it (``bench/results/dpd_abf_validation.json``). RFT would need 5.2e-14.
-FIG2_CALIBRATED_MOMENT_N_M_PER_T = 3.03e-14
+#: done in its own unit mapping: with our DPD drag 1e-14 gives a step-out of 2.7 Hz, and the continuum Stokes drag
+#: of this shape (``stokeslets``, 1.86e-18 N m s) 2.6 Hz, so 1e-14 cannot give 9-10 Hz in water. We repeat the
+#: paper's procedure with our own drag instead: ``calibrate_moment`` (one run with a trial moment; omega_c is linear
+#: in m) gave this value at the default no-slip ABF surface (surface_gamma 17.4, H100), and the lags of the in-step
+#: runs at 2, 4 and 6 Hz give 9.13-9.22 Hz with it (``bench/results/dpd_abf_surface_gamma.json``). Continuum Stokes
+#: would need 3.6e-14; with the solvent's gamma on the ABF (slip) the same calibration gave 3.03e-14.
+FIG2_CALIBRATED_MOMENT_N_M_PER_T = 3.47e-14
 
 
 @dataclass
@@ -191,10 +192,11 @@ def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[flo
     """Solvent + one rigid ABF (moment along body e_y, perpendicular to the helix axis e_x), optionally in a
     wall with a body force. Solvent particles inside the ABF or the wall are removed.
 
-    ``surface_gamma`` is the dissipation of solvent-ABF pairs; the default, the solvent's own gamma, is what the
-    Fig. 2 results in bench/results were measured with. The ABF is frozen particles like a wall, whose calibrated
-    no-slip value is ``params.wall_gamma``; whether it also removes the slip that may make our speeds low on the
-    thin filament (1.2 x 2.2 r_c) is for a GPU run of ``bench/dpd_validation.py --surface-gamma`` to show."""
+    ``surface_gamma`` is the dissipation of solvent-ABF pairs; the default is the wall's calibrated no-slip value
+    ``params.wall_gamma``, since the ABF is frozen particles like a wall. With the solvent's own gamma (10) the
+    fluid slips on it: a frozen-particle sphere turns with the drag of one 0.91 times its radius (0.97 at 17.4,
+    ``bench/results/dpd_sphere_drag.json``), and the Fig. 2 ABF with 0.84 of its continuum Stokes drag (0.96 at
+    17.4; ``stokeslets``)."""
     rng = np.random.default_rng(seed)
     dom = Domain(box) if wall is None else Domain.of_grid(wall.grid)
     com = np.asarray(dom.lower) + 0.5 * np.asarray(dom.box) if com is None else np.asarray(com, dtype=float)
@@ -212,7 +214,7 @@ def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[flo
     abf = sim.register(RigidBodies("abf", shape, com[None], np.asarray(quat)[None], params.number_density, rng,
                                    params.mass))
     dpd = DPD("dpd", params)
-    surface = DPD("surface", params, gamma=params.gamma if surface_gamma is None else surface_gamma)
+    surface = DPD("surface", params, gamma=params.wall_gamma if surface_gamma is None else surface_gamma)
     sim.set_interaction(dpd, s, s)
     sim.set_interaction(surface, s, abf)
     if wall is not None:
@@ -335,30 +337,6 @@ def calibrate_moment(step_out_hz: float, params: DPDParams, units: DPDUnitSystem
     trial moment gives omega_c (``SwimResult.step_out_hz``), and omega_c = M m B is linear in m."""
     run = abf_swimming(frequency_hz, params, units, moment_n_m_per_t=trial_moment_n_m_per_t, **swim)
     return trial_moment_n_m_per_t * step_out_hz / run.step_out_hz, run
-
-
-def rft_rotational_drag(shape: HelixShape, viscosity_pa_s: float, length_m: float = 1e-6) -> float:
-    """Resistive-force-theory drag torque per unit rotation rate (N m s) of a free-swimming helix about its axis.
-
-    Gray & Hancock (1955) coefficients C_t = 2 pi mu / (ln(2q/a) - 1/2), C_n = 4 pi mu / (ln(2q/a) + 1/2) with
-    q = 0.09 Lambda; here Lambda is the filament length of one turn and a the geometric mean of the cross-section's
-    semi-axes (with Lambda = the pitch the logarithm is negative: the filament is too thick for slender-body
-    theory, so this is an order-of-magnitude check). With pitch angle psi (tan psi = 2 pi R / P) and filament
-    length L_c, the propulsion matrix entries are A = L_c (C_t cos^2 + C_n sin^2), B = L_c R (C_n - C_t) sin cos,
-    D = L_c R^2 (C_t sin^2 + C_n cos^2); swimming force-free leaves D - B^2 / A."""
-    r = 0.5 * shape.helix_diameter * length_m
-    pitch = shape.pitch * length_m
-    psi = math.atan(2 * math.pi * r / pitch)
-    lc = shape.length * length_m / math.cos(psi)
-    a = 0.5 * math.sqrt(shape.cross_section[0] * shape.cross_section[1]) * length_m
-    log = math.log(2 * 0.09 * (lc / shape.turns) / a)
-    ct = 2 * math.pi * viscosity_pa_s / (log - 0.5)
-    cn = 4 * math.pi * viscosity_pa_s / (log + 0.5)
-    s, c = math.sin(psi), math.cos(psi)
-    drag_a = lc * (ct * c * c + cn * s * s)
-    drag_b = lc * r * (cn - ct) * s * c
-    drag_d = lc * r * r * (ct * s * s + cn * c * c)
-    return drag_d - drag_b**2 / drag_a
 
 
 def step_out_speed(omega: np.ndarray, a: float, omega_c: float) -> np.ndarray:

@@ -1,0 +1,63 @@
+"""The continuum Stokes reference: exact sphere drags, no swimming without chirality, and the DPD's sign convention."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from abf_ros.errors import ConfigError
+from sim_node.worlds.dpd.abf import HelixShape, SphereShape
+from sim_node.worlds.dpd.stokeslets import (
+    EPS_PER_SPACING,
+    resistance_matrix,
+    surface_points,
+    swimmer,
+    swimmer_reference,
+)
+
+
+def test_sphere_drags_are_stokes_laws():
+    pts = surface_points(SphereShape(1.5), 0.4)
+    r = resistance_matrix(pts, EPS_PER_SPACING * 0.4)
+    assert r[0, 0] == pytest.approx(6 * math.pi * 1.5, rel=0.03)
+    assert r[4, 4] == pytest.approx(8 * math.pi * 1.5**3, rel=0.03)
+    assert np.abs(r - r.T).max() < 1e-9 * np.abs(r).max()  # reciprocity
+    # no coupling without chirality (but for the Fibonacci points' own slight twist)
+    assert abs(r[0, 3]) < 0.01 * 1.5 * r[0, 0]
+    assert abs(swimmer(SphereShape(1.5), 0.4).speed_per_radian) < 0.01 * 1.5
+
+
+@pytest.mark.parametrize("right_handed", [True, False])
+def test_helix_swims_the_way_the_dpd_convention_says(right_handed):
+    """HelixShape: a right-handed helix turned about +e_x swims towards +e_x; its mirror image the other way."""
+    s = swimmer(HelixShape(right_handed=right_handed), 0.6)
+    assert math.copysign(1.0, s.speed_per_radian) == (1.0 if right_handed else -1.0)
+    assert 0.02 < abs(s.speed_per_radian) < 0.5 and s.rotational_drag > 0
+
+
+@pytest.mark.parametrize("right_handed", [True, False])
+def test_helix_points_lie_on_the_gridded_surface(right_handed):
+    shape = HelixShape(right_handed=right_handed)
+    assert np.abs(shape.sdf(surface_points(shape, 0.4))).max() < 0.02
+
+
+def test_head_points_lie_on_the_union_surface():
+    shape = HelixShape(helix_diameter=2.8, length=14.37, cross_section=(0.8, 1.2), head_radius=2.0)
+    pts = surface_points(shape, 0.3)
+    assert np.all(shape.sdf(pts) > -0.1)
+    assert np.any(np.linalg.norm(pts - [-0.5 * shape.length, 0, 0], axis=1) < 2.05)  # the head is there
+
+
+def test_too_many_points_is_refused_with_the_count():
+    with pytest.raises(ConfigError, match="points"):
+        resistance_matrix(np.zeros((20000, 3)), 0.1)
+
+
+def test_reference_extrapolates_linearly_to_zero_spacing():
+    ref = swimmer_reference(SphereShape(1.0), (0.5, 0.4))
+    a, b = ref.runs
+    assert ref.rotational_drag == pytest.approx(b.rotational_drag + (b.rotational_drag - a.rotational_drag) * 4)
+    with pytest.raises(ConfigError, match="spacings"):
+        swimmer_reference(SphereShape(1.0), (0.4, 0.5))
