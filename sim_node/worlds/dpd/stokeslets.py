@@ -46,7 +46,6 @@ def _helix_points(shape: HelixShape, spacing: float) -> np.ndarray:
     n_around = max(8, int(round(perimeter / spacing)))
     n_along = int(2 * th_end * math.hypot(R, c) / spacing) + 1
     frame = shape.centreline_frame
-
     around = np.arange(n_around) * 2 * math.pi / n_around
     centre, _, normal, binormal = frame(np.linspace(-th_end, th_end, n_along))
     pts = [(centre[:, None] + an * np.cos(around)[None, :, None] * normal[:, None]
@@ -104,15 +103,8 @@ def resistance_matrix(points: np.ndarray, eps: float) -> np.ndarray:
         rhs[:, 3 + k] = np.cross(e, x).ravel()
     f = scipy.linalg.solve(a, rhs, assume_a="sym", overwrite_a=True, check_finite=False).reshape(n, 3, 6)
     force = f.sum(axis=0)
-    torque = np.einsum("ijk,nj,nkm->im", _levi_civita(), x, f)
+    torque = np.cross(x[:, :, None], f, axisa=1, axisb=1, axisc=1).sum(axis=0)
     return np.vstack([force, torque])
-
-
-def _levi_civita() -> np.ndarray:
-    e = np.zeros((3, 3, 3))
-    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-        e[i, j, k], e[i, k, j] = 1.0, -1.0
-    return e
 
 
 @dataclass(frozen=True)
