@@ -4,6 +4,7 @@
     python bench/dpd_validation.py --part abf --params-from bench/results/dpd_flow_validation.json
     python bench/dpd_validation.py --part figure --out bench/results   # fit, compare with experiments, plot
     python bench/dpd_validation.py --part sphere --params-from bench/results/dpd_flow_validation.json
+    python bench/dpd_validation.py --part stokes --out bench/results   # continuum ABF per reading of the geometry
 
 flow: reverse-Poiseuille viscosity, the solvent-wall dissipation that puts no slip at the wall of a tube, and a
 validation tube of another radius. abf: the moment that puts the ABF's step-out at the experiments' (one run
@@ -11,7 +12,10 @@ with a trial moment), the frequency sweep with it, one frequency again at half t
 check); JSON after every run. figure: step-out fits to the DPD runs and to Mhanna et al. 2014, the comparison
 and the paper's Fig. 2 as a PNG. sphere: where the fluid sees a frozen-particle body's surface: the hydrodynamic
 radius of a magnetically turned sphere (rotational drag = 8 pi eta R_h^3) against the solvent-body dissipation,
-and the value that puts it at the geometric radius (the ABF's surface_gamma candidate).
+and the value that puts it at the geometric radius (the ABF's surface_gamma candidate). stokes: the continuum
+(regularized-Stokeslet) ABF for the four readings of the paper's geometry (which diameter of the cross-section is
+radial; whether 5.294 x 15.75 um is the centreline's or the outer envelope's), against the experiments' slope and
+the drag that the paper's moment implies.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from abf_ros.benchmarking import describe_machine  # noqa: E402
-from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape, SphereShape  # noqa: E402
+from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape, SphereShape, fig2_abf  # noqa: E402
 from sim_node.worlds.dpd.experiments import (  # noqa: E402
     FIG2_FIELD_T,
     SwimResult,
@@ -141,8 +145,9 @@ def _row(kind: str, moment: float, r: SwimResult, seconds: float) -> dict:
 
 
 def _abf_shape(args: argparse.Namespace) -> HelixShape:
-    """FIG2_ABF with ``--cross-section``, in DPD lengths at ``--rc-um`` um per r_c."""
-    shape = FIG2_ABF if args.cross_section is None else replace(FIG2_ABF, cross_section=tuple(args.cross_section))
+    """The Fig. 2 ABF read with ``--cross-section`` and ``--dimensions``, in DPD lengths at ``--rc-um`` um per r_c."""
+    shape = fig2_abf(FIG2_ABF.cross_section if args.cross_section is None else tuple(args.cross_section),
+                       args.dimensions)
     return shape if args.rc_um == 1.0 else shape.scaled(1.0 / args.rc_um)
 
 
@@ -161,6 +166,8 @@ def part_abf(args: argparse.Namespace, params: DPDParams) -> dict:
            "paper_moment_n_m_per_t": FIG2_MOMENT, "experiment_step_out_hz": fc_exp,
            "rotation_rate": args.rotation_rate, "box": list(args.box), "rc_um": args.rc_um,
            "cross_section": [d * args.rc_um for d in shape.cross_section],
+           "dimensions": args.dimensions,
+           "centreline": [shape.helix_diameter * args.rc_um, shape.length * args.rc_um],
            "surface_gamma": params.wall_gamma if args.surface_gamma is None else args.surface_gamma, "rows": []}
 
     def record(kind: str, moment: float, r: SwimResult, seconds: float) -> None:
@@ -233,6 +240,38 @@ def _sphere_crossing(out: dict) -> None:
           f"not bracketed (R_h - R from {rh.min():+.3f} to {rh.max():+.3f})"), flush=True)
 
 
+def part_stokes(args: argparse.Namespace) -> dict:
+    """The continuum Stokes ABF (no slip, held aligned) for each reading of the paper's Fig. 2 geometry: the two
+    orientations of the cross-section and the two meanings of its diameter and length. The experiments' slope a
+    and the paper's moment (1e-14 N m/T, which with B = 3 mT puts the step-out at omega_c = m B / zeta) test each:
+    a reading is consistent with the paper when its a matches the experiments' and its drag the paper's moment."""
+    exp = np.loadtxt(DATA, delimiter=",", skiprows=1)
+    a_exp, wc_exp = fit_step_out(exp[:, 0], exp[:, 1])
+    paper_drag = FIG2_MOMENT * FIG2_FIELD_T / wc_exp
+    out = {"machine": describe_machine("cpu"), "spacings_um": args.stokes_spacings,
+           "experiment_fit": {"a_um_per_rad": a_exp, "step_out_hz": wc_exp / (2 * math.pi)},
+           "drag_for_paper_moment_n_m_s": paper_drag, "readings": []}
+    cross_sections = [FIG2_ABF.cross_section, FIG2_ABF.cross_section[::-1]]
+    for dimensions in ("centreline", "envelope"):
+        for cs in cross_sections:
+            t = time.time()
+            shape = fig2_abf(cs, dimensions)
+            ref = swimmer_reference(shape, tuple(args.stokes_spacings))
+            drag = ref.rotational_drag * WATER_VISCOSITY_PA_S * 1e-18
+            out["readings"].append({
+                "dimensions": dimensions, "cross_section": list(cs), "centreline": [shape.helix_diameter,
+                                                                                     shape.length],
+                "envelope": list(shape.envelope), "a_um_per_rad": ref.speed_per_radian,
+                "a_over_experiments": ref.speed_per_radian / a_exp, "rotational_drag_water_n_m_s": drag,
+                "drag_over_paper_moment_drag": drag / paper_drag,
+                "step_out_hz_at_paper_moment": FIG2_MOMENT * FIG2_FIELD_T / drag / (2 * math.pi),
+                "runs": [r.__dict__ for r in ref.runs], "seconds": time.time() - t})
+            print(f"{dimensions:>10} {cs[0]:g} radial x {cs[1]:g} axial: a = {ref.speed_per_radian:.4f} um/rad "
+                  f"({ref.speed_per_radian / a_exp:.2f} of the experiments), drag {drag:.3e} N m s "
+                  f"({drag / paper_drag:.2f} of the paper moment's), {time.time() - t:.0f} s", flush=True)
+    return out
+
+
 def _sweep(rows: list[dict], kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     sel = sorted((r for r in rows if r["kind"] == kind), key=lambda r: r["frequency_hz"])
     return tuple(np.array([r[k] for r in sel]) for k in ("frequency_hz", "speed_um_s", "speed_sem_um_s"))
@@ -255,7 +294,8 @@ def part_figure(args: argparse.Namespace) -> dict:
     v_exp_at = step_out_speed(2 * math.pi * f_dpd, a_exp, wc_exp)
     rel = np.abs(v_dpd - v_exp_at) / v_exp_at
     params = DPDParams(**{k: v for k, v in runs["params"].items()})
-    shape = replace(FIG2_ABF, cross_section=tuple(runs.get("cross_section", FIG2_ABF.cross_section)))
+    shape = fig2_abf(tuple(runs.get("cross_section", FIG2_ABF.cross_section)),
+                       runs.get("dimensions", "centreline"))
     t = time.time()
     stokes = swimmer_reference(shape, tuple(args.stokes_spacings))
     print(f"continuum Stokes reference: {time.time() - t:.0f} s", flush=True)
@@ -264,6 +304,7 @@ def part_figure(args: argparse.Namespace) -> dict:
     moment = runs["calibrated_moment_n_m_per_t"]
     in_step = [r for r in rows if r["kind"] == "sweep" and r["rotation_hz"] > 0.97 * r["frequency_hz"]]
     out = {"machine": runs["machine"], "cross_section": list(shape.cross_section),
+           "dimensions": runs.get("dimensions", "centreline"),
            "surface_gamma": runs.get("surface_gamma"),
            "experiment_fit": {"a_um_per_rad": a_exp, "step_out_hz": wc_exp / (2 * math.pi)},
            "dpd_fit": {"a_um_per_rad": a_dpd, "step_out_hz": wc_dpd / (2 * math.pi)},
@@ -307,8 +348,9 @@ def part_figure(args: argparse.Namespace) -> dict:
     cs = shape.cross_section
     ax.set(xlabel="field frequency (Hz)", ylabel="speed (um/s)")
     ax.set_title(f"Fig. 2: ABF at B = 3 mT in water; DPD at Re = {re_text} ({runs['machine'].get('gpu')})\n"
-                 f"cross-section {cs[0]:g} um radial x {cs[1]:g} um axial, ABF surface gamma "
-                 f"{runs.get('surface_gamma')}", fontsize=10)
+                 f"cross-section {cs[0]:g} um radial x {cs[1]:g} um axial, 5.294 x 15.75 um as the "
+                 f"{runs.get('dimensions', 'centreline')}'s, ABF surface gamma {runs.get('surface_gamma')}",
+                 fontsize=10)
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(Path(args.out, "dpd_abf_speed_vs_frequency.png"), dpi=130)
@@ -318,9 +360,10 @@ def part_figure(args: argparse.Namespace) -> dict:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--part", choices=["flow", "abf", "figure", "sphere"], required=True,
+    ap.add_argument("--part", choices=["flow", "abf", "figure", "sphere", "stokes"], required=True,
                     help="flow: viscosity and tube runs; abf: moment calibration and swimming runs; figure: fit and "
-                         "plot the abf runs (no GPU); sphere: hydrodynamic radius against surface dissipation")
+                         "plot the abf runs (no GPU); sphere: hydrodynamic radius against surface dissipation; "
+                         "stokes: the continuum ABF for each reading of the paper's geometry (no GPU)")
     ap.add_argument("--device", default=None, help="warp device (default: cuda:0 if present, else cpu)")
     ap.add_argument("--out", default="bench/results", help="folder for JSON and figures")
     ap.add_argument("--flow-steps", type=int, default=6000, help="sampling steps of the flow validations")
@@ -346,6 +389,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--cross-section", type=float, nargs=2, default=None, metavar=("NORMAL", "BINORMAL"),
                     help="the Fig. 2 ABF's cross-section diameters along the centreline's normal and binormal, um "
                          "(default: FIG2_ABF's)")
+    ap.add_argument("--dimensions", choices=["centreline", "envelope"], default="centreline",
+                    help="what the paper's 5.294 um diameter and 15.75 um length of the Fig. 2 ABF measure: its "
+                         "centreline helix (FIG2_ABF) or the body's outer envelope")
     ap.add_argument("--rc-um", type=float, default=1.0,
                     help="um per DPD length of --part abf (resolution study: 0.7 has 2.9x the particles; keep Re "
                          "with --rotation-rate times rc_um^2)")
@@ -370,6 +416,9 @@ def main(argv: list[str] | None = None) -> None:
         _plot_flow(out, Path(args.out, "dpd_flow_validation.png"))
     elif args.part == "abf":
         part_abf(args, params)
+    elif args.part == "stokes":
+        out = part_stokes(args)
+        Path(args.out, "dpd_abf_stokes_readings.json").write_text(json.dumps(out, indent=1, default=float))
     elif args.part == "sphere":
         out = part_sphere(args, params)
         Path(args.out, "dpd_sphere_drag.json").write_text(json.dumps(out, indent=1, default=float))

@@ -166,6 +166,19 @@ def test_helix_sdf_and_volume():
     np.testing.assert_allclose(big.sdf(2 * p), 2 * shape.sdf(p), rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize("cross_section", [(1.0, 1.6), (1.6, 1.0)])
+def test_helix_envelope_is_the_solid_s_extent_and_from_envelope_inverts_it(cross_section):
+    shape = HelixShape(helix_diameter=4.0, length=8.0, turns=2.0, cross_section=cross_section, sdf_spacing=0.05)
+    grid, sdf = shape.sdf_grid()
+    inside = grid.points()[sdf < 0]
+    measured = (2 * np.hypot(inside[:, 1], inside[:, 2]).max(), np.ptp(inside[:, 0]))
+    np.testing.assert_allclose(shape.envelope, measured, atol=2 * shape.sdf_spacing)
+    outer = HelixShape.from_envelope(*shape.envelope, turns=2.0, cross_section=cross_section)
+    assert (outer.helix_diameter, outer.length) == (pytest.approx(4.0), pytest.approx(8.0))
+    with pytest.raises(ConfigError, match="diameter"):
+        HelixShape.from_envelope(cross_section[0], 8.0, cross_section=cross_section)
+
+
 def test_stokes_units_keep_frequency_over_step_out_and_physical_speed():
     # one field frequency at two DPD rotation rates: omega / omega_c and the physical speed of V = a Omega must agree
     base = DPDUnitSystem(params=SMALL)

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -61,3 +65,24 @@ def test_reference_extrapolates_linearly_to_zero_spacing():
     assert ref.rotational_drag == pytest.approx(b.rotational_drag + (b.rotational_drag - a.rotational_drag) * 4)
     with pytest.raises(ConfigError, match="spacings"):
         swimmer_reference(SphereShape(1.0), (0.4, 0.5))
+
+
+def test_bench_reports_every_reading_of_the_fig2_geometry(tmp_path):
+    # the --part stokes command at coarse points (seconds): the four readings and what tells them apart
+    bench = Path(__file__).resolve().parents[2] / "bench/dpd_validation.py"
+    subprocess.run([sys.executable, str(bench), "--part", "stokes", "--stokes-spacings", "0.6", "0.5", "--out",
+                    str(tmp_path)], check=True, capture_output=True)
+    out = json.loads((tmp_path / "dpd_abf_stokes_readings.json").read_text())
+    rows = {(r["dimensions"], r["cross_section"][0] > r["cross_section"][1]): r for r in out["readings"]}
+    assert len(rows) == 4
+    for (dimensions, _), r in rows.items():
+        assert r[dimensions] == pytest.approx([5.294, 15.75]) and r["a_um_per_rad"] > 0
+    # the long diameter radial swims faster; the outer-envelope body (thinner helix, shorter pitch) drags less
+    for dimensions in ("centreline", "envelope"):
+        assert rows[dimensions, True]["a_um_per_rad"] > 1.3 * rows[dimensions, False]["a_um_per_rad"]
+    for radial in (False, True):
+        assert rows["envelope", radial]["rotational_drag_water_n_m_s"] < \
+            0.7 * rows["centreline", radial]["rotational_drag_water_n_m_s"]
+    paper = out["drag_for_paper_moment_n_m_s"]
+    assert all(r["drag_over_paper_moment_drag"] == pytest.approx(r["rotational_drag_water_n_m_s"] / paper)
+               for r in rows.values())

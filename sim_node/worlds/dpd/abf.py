@@ -162,6 +162,35 @@ class HelixShape(GriddedShape):
                        head_radius=self.head_radius * factor)
 
     @property
+    def envelope(self) -> tuple[float, float]:
+        """Outer diameter and axial length of the tail: what an image of the body measures. The normal is radial,
+        so the outer radius is R plus the normal semi-axis; each end reaches past the centreline's end by the
+        support along e_x of the cross-section's end ellipsoid (binormal semi-axis along b, cap semi-axis along t)."""
+        R, c = 0.5 * self.helix_diameter, abs(self.rise_per_radian)
+        s = math.hypot(R, c)
+        overhang = math.hypot(0.5 * self.cross_section[1] * R / s, 0.5 * min(self.cross_section) * c / s)
+        return self.helix_diameter + self.cross_section[0], self.length + 2 * overhang
+
+    @classmethod
+    def from_envelope(cls, diameter: float, length: float, **fields) -> HelixShape:
+        """The tail whose ``envelope`` is (``diameter``, ``length``), the other fields as given: a body known from
+        its measured outer dimensions. The centreline's length solves length = L + 2 overhang(L) by fixed point
+        (the overhang changes by less than its cross-section per unit of L, so it contracts)."""
+        cross_section = fields.get("cross_section", cls.cross_section)
+        helix_diameter = diameter - cross_section[0]
+        if helix_diameter <= 0:
+            raise ConfigError("diameter", diameter, f"> the cross-section's normal diameter {cross_section[0]}")
+        shape = cls(helix_diameter=helix_diameter, length=length, **fields)
+        for _ in range(100):
+            centreline = length - (shape.envelope[1] - shape.length)
+            if centreline <= 0:
+                raise ConfigError("length", length, "longer than the tail's two end overhangs")
+            if abs(centreline - shape.length) < 1e-12 * length:
+                break
+            shape = replace(shape, length=centreline)
+        return shape
+
+    @property
     def axial_radius(self) -> float:
         """The centreline's radius."""
         return 0.5 * self.helix_diameter
@@ -220,5 +249,20 @@ class HelixShape(GriddedShape):
 
 #: The ABF of Fig. 2 (Mhanna et al. 2014): helix 5.294 um across, 15.75 um long, 3 turns, 1.192 x 2.231 um.
 FIG2_ABF = HelixShape()
+
+
+def fig2_abf(cross_section: tuple[float, float] = FIG2_ABF.cross_section, dimensions: str = "centreline") -> HelixShape:
+    """The Fig. 2 ABF under one reading of the paper, which gives its diameter (5.294 um) and length (15.75 um)
+    without saying whether they are the centreline's (``"centreline"``, FIG2_ABF) or the body's outer envelope
+    (``"envelope"``, what images of the experiments' ABFs measure), and its cross-section's two diameters without
+    saying which is radial (first: along the centreline's normal)."""
+    if dimensions == "centreline":
+        return replace(FIG2_ABF, cross_section=tuple(cross_section))
+    if dimensions == "envelope":
+        return HelixShape.from_envelope(FIG2_ABF.helix_diameter, FIG2_ABF.length, turns=FIG2_ABF.turns,
+                                        cross_section=tuple(cross_section))
+    raise ConfigError("dimensions", dimensions, "'centreline' or 'envelope'")
+
+
 #: The paper's network ABF: radius 2 um and length 18.37 um with a spherical head (tail sized to fit).
 NETWORK_ABF = HelixShape(helix_diameter=2.8, length=14.37, turns=3.0, cross_section=(0.8, 1.2), head_radius=2.0)
