@@ -191,6 +191,7 @@ def part_abf(args: argparse.Namespace, params: DPDParams) -> dict:
     record("calibration", args.trial_moment, cal, time.time() - start)
     out["calibrated_moment_n_m_per_t"] = moment
     out["step_out_hz_at_paper_moment"] = cal.step_out_hz * FIG2_MOMENT / args.trial_moment
+    path.write_text(json.dumps(out, default=float))
     print(f"calibrated moment {moment:.4e} N m/T (step-out {fc_exp:.2f} Hz); the paper's 1e-14 gives "
           f"{out['step_out_hz_at_paper_moment']:.2f} Hz", flush=True)
     per_period = (time.time() - start) / (args.calibration_periods + 1)
@@ -389,9 +390,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--cross-section", type=float, nargs=2, default=None, metavar=("NORMAL", "BINORMAL"),
                     help="the Fig. 2 ABF's cross-section diameters along the centreline's normal and binormal, um "
                          "(default: FIG2_ABF's)")
-    ap.add_argument("--dimensions", choices=["centreline", "envelope"], default="centreline",
-                    help="what the paper's 5.294 um diameter and 15.75 um length of the Fig. 2 ABF measure: its "
-                         "centreline helix (FIG2_ABF) or the body's outer envelope")
+    ap.add_argument("--dimensions", choices=["centreline", "envelope"], default="envelope",
+                    help="what the paper's 5.294 um diameter and 15.75 um length of the Fig. 2 ABF measure: the "
+                         "body's outer envelope (FIG2_ABF's reading) or its centreline helix")
     ap.add_argument("--rc-um", type=float, default=1.0,
                     help="um per DPD length of --part abf (resolution study: 0.7 has 2.9x the particles; keep Re "
                          "with --rotation-rate times rc_um^2)")

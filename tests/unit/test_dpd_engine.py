@@ -11,7 +11,7 @@ import warp as wp
 from abf_ros.errors import ConfigError
 from field_node.field import RotatingField
 from sim_node.worlds.dpd import kernels as K
-from sim_node.worlds.dpd.abf import HelixShape
+from sim_node.worlds.dpd.abf import HelixShape, fig2_abf
 from sim_node.worlds.dpd.experiments import (
     build_abf_simulation,
     fit_step_out,
@@ -177,6 +177,8 @@ def test_helix_envelope_is_the_solid_s_extent_and_from_envelope_inverts_it(cross
     assert (outer.helix_diameter, outer.length) == (pytest.approx(4.0), pytest.approx(8.0))
     with pytest.raises(ConfigError, match="diameter"):
         HelixShape.from_envelope(cross_section[0], 8.0, cross_section=cross_section)
+    with pytest.raises(ConfigError, match="dimensions"):
+        fig2_abf(cross_section, "outer")
 
 
 def test_stokes_units_keep_frequency_over_step_out_and_physical_speed():

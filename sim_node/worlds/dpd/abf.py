@@ -109,7 +109,8 @@ class SphereShape(GriddedShape):
 
 @dataclass(frozen=True)
 class HelixShape(GriddedShape):
-    """Defaults: the ABF of the paper's Fig. 2 (Mhanna et al. 2014), lengths in um = DPD units at 1 um/r_c."""
+    """Defaults: the paper's Fig. 2 numbers taken as the centreline's (``fig2_abf`` gives each reading of them;
+    FIG2_ABF is another), lengths in um = DPD units at 1 um/r_c."""
 
     helix_diameter: float = 5.294
     """Diameter of the centreline's helix."""
@@ -247,22 +248,24 @@ class HelixShape(GriddedShape):
         return np.array([hx, hr, hr]) + 2 * self.sdf_spacing
 
 
-#: The ABF of Fig. 2 (Mhanna et al. 2014): helix 5.294 um across, 15.75 um long, 3 turns, 1.192 x 2.231 um.
-FIG2_ABF = HelixShape()
-
-
-def fig2_abf(cross_section: tuple[float, float] = FIG2_ABF.cross_section, dimensions: str = "centreline") -> HelixShape:
-    """The Fig. 2 ABF under one reading of the paper, which gives its diameter (5.294 um) and length (15.75 um)
-    without saying whether they are the centreline's (``"centreline"``, FIG2_ABF) or the body's outer envelope
-    (``"envelope"``, what images of the experiments' ABFs measure), and its cross-section's two diameters without
-    saying which is radial (first: along the centreline's normal)."""
+def fig2_abf(cross_section: tuple[float, float] = (2.231, 1.192), dimensions: str = "envelope") -> HelixShape:
+    """The Fig. 2 ABF (Mhanna et al. 2014) under one reading of the paper, which gives its diameter (5.294 um),
+    length (15.75 um, 3 turns) and cross-section (1.192 x 2.231 um) without saying whether the first two are the
+    centreline's (``"centreline"``) or the body's outer envelope (``"envelope"``, what images of the experiments'
+    ABFs measure), nor which diameter of the cross-section is radial (the first: along the centreline's normal).
+    The default is FIG2_ABF's reading: the one of the four whose continuum speed (1.12 of the experiments' slope)
+    and DPD speed (0.99 at 4 Hz) match the experiments and whose drag is nearest to what the paper's moment implies
+    (1.7 times it; the others 2.1-4.2: ``bench/dpd_validation.py --part stokes``)."""
     if dimensions == "centreline":
-        return replace(FIG2_ABF, cross_section=tuple(cross_section))
+        return HelixShape(cross_section=tuple(cross_section))
     if dimensions == "envelope":
-        return HelixShape.from_envelope(FIG2_ABF.helix_diameter, FIG2_ABF.length, turns=FIG2_ABF.turns,
+        paper = HelixShape()
+        return HelixShape.from_envelope(paper.helix_diameter, paper.length, turns=paper.turns,
                                         cross_section=tuple(cross_section))
     raise ConfigError("dimensions", dimensions, "'centreline' or 'envelope'")
 
 
+#: The ABF of Fig. 2: 5.294 um across and 15.75 um long outside, 3 turns, the cross-section's 2.231 um radial.
+FIG2_ABF = fig2_abf()
 #: The paper's network ABF: radius 2 um and length 18.37 um with a spherical head (tail sized to fit).
 NETWORK_ABF = HelixShape(helix_diameter=2.8, length=14.37, turns=3.0, cross_section=(0.8, 1.2), head_radius=2.0)

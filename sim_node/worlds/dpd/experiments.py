@@ -40,15 +40,15 @@ from sim_node.worlds.stepout import rotation_rate
 #: Magnetic moment and field of the paper's Fig. 2 validation, as the paper states them.
 FIG2_MOMENT_N_M_PER_T = 1e-14
 FIG2_FIELD_T = 3e-3
-#: The moment our Fig. 2 ABF needs for the experiments' step-out (9.26 Hz, the step-out model fitted to Mhanna et
-#: al. 2014) at 3 mT in water (1 mPa s). The paper set 1e-14 N m/T "tuned to match the experimental data", a tuning
-#: done in its own unit mapping: with our DPD drag 1e-14 gives a step-out of 2.7 Hz, and the continuum Stokes drag
-#: of this shape (``stokeslets``, 1.86e-18 N m s) 2.6 Hz, so 1e-14 cannot give 9-10 Hz in water. We repeat the
-#: paper's procedure with our own drag instead: ``calibrate_moment`` (one run with a trial moment; omega_c is linear
-#: in m) gave this value at the default no-slip ABF surface (surface_gamma 17.4, H100), and the lags of the in-step
-#: runs at 2, 4 and 6 Hz give 9.13-9.22 Hz with it (``bench/results/dpd_abf_surface_gamma.json``). Continuum Stokes
-#: would need 3.6e-14; with the solvent's gamma on the ABF (slip) the same calibration gave 3.03e-14.
-FIG2_CALIBRATED_MOMENT_N_M_PER_T = 3.47e-14
+#: The moment FIG2_ABF needs for the experiments' step-out (9.26 Hz, the step-out model fitted to Mhanna et al.
+#: 2014) at 3 mT in water (1 mPa s). The paper set 1e-14 N m/T "tuned to match the experimental data", a tuning done
+#: in its own unit mapping: with the continuum Stokes drag of this shape (``stokeslets``, 8.7e-19 N m s) 1e-14 gives
+#: a step-out of 5.5 Hz, and with our DPD drag 5.9 Hz, so 1e-14 cannot give 9-10 Hz in water. We repeat the paper's
+#: procedure with our own drag instead: ``calibrate_moment`` (one run with a trial moment; omega_c is linear in m)
+#: at the default no-slip ABF surface gave 1.56e-14 and 1.58e-14 from in-step runs at 4 and 8 Hz (CPU,
+#: ``bench/results/dpd_abf_envelope_cpu.json``); continuum Stokes would need 1.7e-14. (The centreline reading of the
+#: paper's numbers needed 3.47e-14 in DPD and 3.6e-14 in Stokes.)
+FIG2_CALIBRATED_MOMENT_N_M_PER_T = 1.57e-14
 
 
 @dataclass
