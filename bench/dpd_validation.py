@@ -47,7 +47,7 @@ from sim_node.worlds.dpd.experiments import (  # noqa: E402
     tube_poiseuille,
 )
 from sim_node.worlds.dpd.experiments import FIG2_MOMENT_N_M_PER_T as FIG2_MOMENT  # noqa: E402
-from sim_node.worlds.dpd.stokeslets import swimmer_reference  # noqa: E402
+from sim_node.worlds.dpd.stokeslets import StokesReference, swimmer_reference  # noqa: E402
 from sim_node.worlds.dpd.units import WATER_VISCOSITY_PA_S, DPDParams, DPDUnitSystem  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "sim_node/worlds/dpd/data/mhanna2014_speed_vs_frequency.csv"
@@ -241,6 +241,13 @@ def _sphere_crossing(out: dict) -> None:
           f"not bracketed (R_h - R from {rh.min():+.3f} to {rh.max():+.3f})"), flush=True)
 
 
+def _in_water(ref: StokesReference) -> tuple[float, float]:
+    """Rotational drag (N m s) of a continuum reference in water, and the step-out (Hz) the paper's moment gives it
+    at the paper's field."""
+    drag = ref.rotational_drag * WATER_VISCOSITY_PA_S * 1e-18
+    return drag, FIG2_MOMENT * FIG2_FIELD_T / drag / (2 * math.pi)
+
+
 def part_stokes(args: argparse.Namespace) -> dict:
     """The continuum Stokes ABF (no slip, held aligned) for each reading of the paper's Fig. 2 geometry: the two
     orientations of the cross-section and the two meanings of its diameter and length. The experiments' slope a
@@ -258,14 +265,14 @@ def part_stokes(args: argparse.Namespace) -> dict:
             t = time.time()
             shape = fig2_abf(cs, dimensions)
             ref = swimmer_reference(shape, tuple(args.stokes_spacings))
-            drag = ref.rotational_drag * WATER_VISCOSITY_PA_S * 1e-18
+            drag, step_out_hz = _in_water(ref)
             out["readings"].append({
                 "dimensions": dimensions, "cross_section": list(cs), "centreline": [shape.helix_diameter,
                                                                                      shape.length],
                 "envelope": list(shape.envelope), "a_um_per_rad": ref.speed_per_radian,
                 "a_over_experiments": ref.speed_per_radian / a_exp, "rotational_drag_water_n_m_s": drag,
                 "drag_over_paper_moment_drag": drag / paper_drag,
-                "step_out_hz_at_paper_moment": FIG2_MOMENT * FIG2_FIELD_T / drag / (2 * math.pi),
+                "step_out_hz_at_paper_moment": step_out_hz,
                 "runs": [r.__dict__ for r in ref.runs], "seconds": time.time() - t})
             print(f"{dimensions:>10} {cs[0]:g} radial x {cs[1]:g} axial: a = {ref.speed_per_radian:.4f} um/rad "
                   f"({ref.speed_per_radian / a_exp:.2f} of the experiments), drag {drag:.3e} N m s "
@@ -295,17 +302,16 @@ def part_figure(args: argparse.Namespace) -> dict:
     v_exp_at = step_out_speed(2 * math.pi * f_dpd, a_exp, wc_exp)
     rel = np.abs(v_dpd - v_exp_at) / v_exp_at
     params = DPDParams(**{k: v for k, v in runs["params"].items()})
-    shape = fig2_abf(tuple(runs.get("cross_section", FIG2_ABF.cross_section)),
-                       runs.get("dimensions", "centreline"))
+    dimensions = runs.get("dimensions", "centreline")  # runs from before --dimensions read it so
+    shape = fig2_abf(tuple(runs.get("cross_section", FIG2_ABF.cross_section)), dimensions)
     t = time.time()
     stokes = swimmer_reference(shape, tuple(args.stokes_spacings))
     print(f"continuum Stokes reference: {time.time() - t:.0f} s", flush=True)
-    stokes_drag = stokes.rotational_drag * WATER_VISCOSITY_PA_S * 1e-18  # N m s
-    stokes_hz = FIG2_MOMENT * FIG2_FIELD_T / stokes_drag / (2 * math.pi)
+    stokes_drag, stokes_hz = _in_water(stokes)
     moment = runs["calibrated_moment_n_m_per_t"]
     in_step = [r for r in rows if r["kind"] == "sweep" and r["rotation_hz"] > 0.97 * r["frequency_hz"]]
     out = {"machine": runs["machine"], "cross_section": list(shape.cross_section),
-           "dimensions": runs.get("dimensions", "centreline"),
+           "dimensions": dimensions,
            "surface_gamma": runs.get("surface_gamma"),
            "experiment_fit": {"a_um_per_rad": a_exp, "step_out_hz": wc_exp / (2 * math.pi)},
            "dpd_fit": {"a_um_per_rad": a_dpd, "step_out_hz": wc_dpd / (2 * math.pi)},
@@ -350,7 +356,7 @@ def part_figure(args: argparse.Namespace) -> dict:
     ax.set(xlabel="field frequency (Hz)", ylabel="speed (um/s)")
     ax.set_title(f"Fig. 2: ABF at B = 3 mT in water; DPD at Re = {re_text} ({runs['machine'].get('gpu')})\n"
                  f"cross-section {cs[0]:g} um radial x {cs[1]:g} um axial, 5.294 x 15.75 um as the "
-                 f"{runs.get('dimensions', 'centreline')}'s, ABF surface gamma {runs.get('surface_gamma')}",
+                 f"{dimensions}'s, ABF surface gamma {runs.get('surface_gamma')}",
                  fontsize=10)
     ax.legend(fontsize=7)
     fig.tight_layout()
