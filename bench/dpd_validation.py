@@ -8,9 +8,10 @@
 
 flow: reverse-Poiseuille viscosity, the solvent-wall dissipation that puts no slip at the wall of a tube, and a
 validation tube of another radius. abf: the moment that puts the ABF's step-out at the experiments' (one run
-with a trial moment), the frequency sweep with it, one frequency again at half the DPD rotation rate (Stokes
-check); JSON after every run. figure: step-out fits to the DPD runs and to Mhanna et al. 2014, the comparison
-and the paper's Fig. 2 as a PNG. sphere: where the fluid sees a frozen-particle body's surface: the hydrodynamic
+with a trial moment; --moment skips it and sweeps at a given moment), the frequency sweep with it, one frequency
+again at half the DPD rotation rate (Stokes check); JSON after every run. figure: step-out fits to the DPD runs
+and to Mhanna et al. 2014, the comparison and the paper's Fig. 2 as a PNG; --runs combines abf files of one
+setup (points run on different machines or sittings). sphere: where the fluid sees a frozen-particle body's surface: the hydrodynamic
 radius of a magnetically turned sphere (rotational drag = 8 pi eta R_h^3) against the solvent-body dissipation,
 and the value that puts it at the geometric radius (the ABF's surface_gamma candidate). stokes: the continuum
 (regularized-Stokeslet) ABF for the four readings of the paper's geometry (which diameter of the cross-section is
@@ -152,8 +153,9 @@ def _abf_shape(args: argparse.Namespace) -> HelixShape:
 
 
 def part_abf(args: argparse.Namespace, params: DPDParams) -> dict:
-    """Calibrate the moment (one run with a trial moment), then the frequency sweep with it, then (time allowing)
-    one frequency again at half the DPD rotation rate, to check that the result does not depend on it."""
+    """Calibrate the moment (one run with a trial moment; ``--moment`` skips it), then the frequency sweep with it,
+    then (time allowing) one frequency again at half the DPD rotation rate, to check that the result does not
+    depend on it."""
     units = DPDUnitSystem(params=params, length_m=args.rc_um * 1e-6)
     shape = _abf_shape(args)
     args.box = [b / args.rc_um for b in args.box]
@@ -184,23 +186,29 @@ def part_abf(args: argparse.Namespace, params: DPDParams) -> dict:
                          device=args.device, seed=int(f * 100) + len(out["rows"]))
         record(kind, moment, r, time.time() - t)
 
-    moment, cal = calibrate_moment(fc_exp, params, units, args.trial_moment, args.calibration_hz,
-                                   rotation_rate=args.rotation_rate, periods=args.calibration_periods,
-                                   box=tuple(args.box), shape=shape, surface_gamma=args.surface_gamma,
-                                   device=args.device, seed=int(args.calibration_hz * 100))
-    record("calibration", args.trial_moment, cal, time.time() - start)
-    out["calibrated_moment_n_m_per_t"] = moment
-    out["step_out_hz_at_paper_moment"] = cal.step_out_hz * FIG2_MOMENT / args.trial_moment
-    path.write_text(json.dumps(out, default=float))
-    print(f"calibrated moment {moment:.4e} N m/T (step-out {fc_exp:.2f} Hz); the paper's 1e-14 gives "
-          f"{out['step_out_hz_at_paper_moment']:.2f} Hz", flush=True)
-    per_period = (time.time() - start) / (args.calibration_periods + 1)
+    if args.moment is None:
+        moment, cal = calibrate_moment(fc_exp, params, units, args.trial_moment, args.calibration_hz,
+                                       rotation_rate=args.rotation_rate, periods=args.calibration_periods,
+                                       box=tuple(args.box), shape=shape, surface_gamma=args.surface_gamma,
+                                       device=args.device, seed=int(args.calibration_hz * 100))
+        record("calibration", args.trial_moment, cal, time.time() - start)
+        out["calibrated_moment_n_m_per_t"] = moment
+        out["step_out_hz_at_paper_moment"] = cal.step_out_hz * FIG2_MOMENT / args.trial_moment
+        path.write_text(json.dumps(out, default=float))
+        print(f"calibrated moment {moment:.4e} N m/T (step-out {fc_exp:.2f} Hz); the paper's 1e-14 gives "
+              f"{out['step_out_hz_at_paper_moment']:.2f} Hz", flush=True)
+        per_period = (time.time() - start) / (args.calibration_periods + 1)
+    else:
+        moment = out["given_moment_n_m_per_t"] = args.moment
+        per_period = 0.0  # no run to time yet: the budget is checked from the second run on
     for f in args.frequencies:
         periods = args.periods if f < fc_exp else args.periods_above
         if time.time() - start + (periods + 1) * per_period > args.budget_s:
             print(f"skipping {f} Hz: over the time budget", flush=True)
             continue
+        t = time.time()
         swim("sweep", f, moment, periods, args.rotation_rate)
+        per_period = per_period or (time.time() - t) / (periods + 1)
     f = args.reynolds_check_hz
     if f > 0 and time.time() - start + 2 * (args.periods + 1) * per_period < args.budget_s:
         swim("reynolds", f, moment, args.periods, 0.5 * args.rotation_rate)
@@ -280,21 +288,49 @@ def part_stokes(args: argparse.Namespace) -> dict:
     return out
 
 
-def _sweep(rows: list[dict], kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    sel = sorted((r for r in rows if r["kind"] == kind), key=lambda r: r["frequency_hz"])
+_SAME_SETUP = ("params", "field_t", "rotation_rate", "box", "rc_um", "cross_section", "dimensions", "surface_gamma")
+
+
+def _merge_runs(paths: list[Path]) -> dict:
+    """One runs record from several ``--part abf`` files of the same DPD setup and ABF (points run on different
+    machines or sittings); a file that differs in any of ``_SAME_SETUP`` is refused with the differing values."""
+    records = [json.loads(Path(p).read_text()) for p in paths]
+    first = records[0]
+    for path, rec in zip(paths[1:], records[1:], strict=True):
+        for key in _SAME_SETUP:
+            if rec.get(key) != first.get(key):
+                raise ValueError(f"{path} differs from {paths[0]} in {key}: {rec.get(key)!r} against "
+                                 f"{first.get(key)!r}; --runs combines runs of one setup only")
+    merged = {k: first.get(k) for k in _SAME_SETUP}
+    merged["machines"] = list(dict.fromkeys(r["machine"].get("gpu") or r["machine"]["cpu"] for r in records))
+    merged["calibrated_moments_n_m_per_t"] = [r["calibrated_moment_n_m_per_t"] for r in records
+                                              if "calibrated_moment_n_m_per_t" in r]
+    merged["rows"] = [row for r in records for row in r["rows"]]
+    return merged
+
+
+def _in_step(row: dict) -> bool:
+    return row["rotation_hz"] > 0.97 * row["frequency_hz"]
+
+
+def _sweep(rows: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The speed points of the step-out fit: the sweep, and the calibration runs (in step by construction, and in
+    step the speed a w does not depend on the moment)."""
+    sel = sorted((r for r in rows if r["kind"] == "sweep" or (r["kind"] == "calibration" and _in_step(r))),
+                 key=lambda r: r["frequency_hz"])
     return tuple(np.array([r[k] for r in sel]) for k in ("frequency_hz", "speed_um_s", "speed_sem_um_s"))
 
 
 def part_figure(args: argparse.Namespace) -> dict:
-    """Fit the step-out model to the DPD sweep and to the experiments, compare and plot (no GPU)."""
+    """Fit the step-out model to the DPD runs and to the experiments, compare and plot (no GPU)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = json.loads(Path(args.out, "dpd_abf_runs.json").read_text())
+    runs = _merge_runs(args.runs or [Path(args.out, "dpd_abf_runs.json")])
     rows = runs["rows"]
-    f_dpd, v_dpd, e_dpd = _sweep(rows, "sweep")
+    f_dpd, v_dpd, e_dpd = _sweep(rows)
     exp = np.loadtxt(DATA, delimiter=",", skiprows=1)
     a_exp, wc_exp = fit_step_out(exp[:, 0], exp[:, 1])
     a_dpd, wc_dpd = fit_step_out(f_dpd, v_dpd)
@@ -302,27 +338,34 @@ def part_figure(args: argparse.Namespace) -> dict:
     v_exp_at = step_out_speed(2 * math.pi * f_dpd, a_exp, wc_exp)
     rel = np.abs(v_dpd - v_exp_at) / v_exp_at
     params = DPDParams(**{k: v for k, v in runs["params"].items()})
-    dimensions = runs.get("dimensions", "centreline")  # runs from before --dimensions read it so
-    shape = fig2_abf(tuple(runs.get("cross_section", FIG2_ABF.cross_section)), dimensions)
+    dimensions = runs["dimensions"] or "centreline"  # runs from before --dimensions read it so
+    shape = fig2_abf(tuple(runs["cross_section"] or FIG2_ABF.cross_section), dimensions)
     t = time.time()
     stokes = swimmer_reference(shape, tuple(args.stokes_spacings))
     print(f"continuum Stokes reference: {time.time() - t:.0f} s", flush=True)
     stokes_drag, stokes_hz = _in_water(stokes)
-    moment = runs["calibrated_moment_n_m_per_t"]
-    in_step = [r for r in rows if r["kind"] == "sweep" and r["rotation_hz"] > 0.97 * r["frequency_hz"]]
-    out = {"machine": runs["machine"], "cross_section": list(shape.cross_section),
+    in_step = [r for r in rows if r["kind"] in ("sweep", "calibration") and _in_step(r)]
+    # in step m B sin(lag) = zeta w, so each in-step run gives zeta, and with it the step-out at any moment
+    drag = float(np.mean([r["moment_n_m_per_t"] * FIG2_FIELD_T / (2 * math.pi * r["step_out_hz"]) for r in in_step]))
+    sweep_moments = sorted({r["moment_n_m_per_t"] for r in rows if r["kind"] == "sweep"})
+    out = {"machines": runs["machines"], "cross_section": list(shape.cross_section),
            "dimensions": dimensions,
            "surface_gamma": runs.get("surface_gamma"),
            "experiment_fit": {"a_um_per_rad": a_exp, "step_out_hz": wc_exp / (2 * math.pi)},
            "dpd_fit": {"a_um_per_rad": a_dpd, "step_out_hz": wc_dpd / (2 * math.pi)},
            "stokes": {"a_um_per_rad": stokes.speed_per_radian, "rotational_drag_water_n_m_s": stokes_drag,
                       "runs": [r.__dict__ for r in stokes.runs]},
-           "dpd_over_stokes": {"a": a_dpd / stokes.speed_per_radian,
-                               "rotational_drag": moment * FIG2_FIELD_T / wc_exp / stokes_drag},
-           "moment_n_m_per_t": {"paper": FIG2_MOMENT, "calibrated": moment,
+           "dpd_rotational_drag_n_m_s": drag,
+           "dpd_over_stokes": {"a": a_dpd / stokes.speed_per_radian, "rotational_drag": drag / stokes_drag},
+           "moment_n_m_per_t": {"paper": FIG2_MOMENT, "calibrated": runs["calibrated_moments_n_m_per_t"],
+                                "sweep": sweep_moments,
+                                "dpd_for_experiment_step_out": drag * wc_exp / FIG2_FIELD_T,
                                 "stokes_for_experiment_step_out": stokes_drag * wc_exp / FIG2_FIELD_T},
-           "step_out_hz_at_paper_moment": {"dpd": runs["step_out_hz_at_paper_moment"], "stokes_water": stokes_hz},
-           "step_out_hz_from_in_step_lags": [r["step_out_hz"] for r in in_step],
+           "step_out_hz_at_paper_moment": {"dpd": FIG2_MOMENT * FIG2_FIELD_T / drag / (2 * math.pi),
+                                           "stokes_water": stokes_hz},
+           "step_out_hz_at_sweep_moment_from_in_step_lags": {
+               r["frequency_hz"]: r["step_out_hz"] * sweep_moments[-1] / r["moment_n_m_per_t"] for r in in_step}
+           if len(sweep_moments) == 1 else None,
            "relative_error_below_step_out": dict(zip(map(float, f_dpd[below]), map(float, rel[below]), strict=True)),
            "max_relative_error_below_step_out": float(rel[below].max()) if below.any() else None,
            "reynolds": sorted({round(r["reynolds"], 4) for r in rows}),
@@ -342,7 +385,13 @@ def part_figure(args: argparse.Namespace) -> dict:
     ax.plot(exp[:, 0], exp[:, 1], "ks", ms=5, label="experiments (Mhanna et al. 2014)")
     ax.plot(ff, step_out_speed(2 * math.pi * ff, a_exp, wc_exp), "k--", lw=1,
             label=f"step-out model fit to experiments, f_c = {wc_exp / (2 * math.pi):.2f} Hz")
-    ax.errorbar(f_dpd, v_dpd, yerr=e_dpd, fmt="o", color="C0", capsize=3, label=f"DPD (m = {moment:.3g} N m/T)")
+    for kind, marker in (("sweep", "o"), ("calibration", "D")):
+        sel = [r for r in rows if r["kind"] == kind and (kind == "sweep" or _in_step(r))]
+        for m in sorted({r["moment_n_m_per_t"] for r in sel}):
+            pts = [r for r in sel if r["moment_n_m_per_t"] == m]
+            ax.errorbar([r["frequency_hz"] for r in pts], [r["speed_um_s"] for r in pts],
+                        yerr=[r["speed_sem_um_s"] for r in pts], fmt=marker, color="C0", capsize=3,
+                        label=f"DPD {kind}{' run, in step' if kind == 'calibration' else ''} (m = {m:.3g} N m/T)")
     ax.plot(ff, step_out_speed(2 * math.pi * ff, a_dpd, wc_dpd), "C0-", lw=1,
             label=f"step-out model fit to DPD, f_c = {wc_dpd / (2 * math.pi):.2f} Hz")
     ax.plot(ff, step_out_speed(2 * math.pi * ff, stokes.speed_per_radian, wc_exp), "C2:", lw=1.5,
@@ -354,7 +403,7 @@ def part_figure(args: argparse.Namespace) -> dict:
     re_text = f"{res[0]:.2f}" if len(res) == 1 else f"{res[0]:.2f}-{res[-1]:.2f}"
     cs = shape.cross_section
     ax.set(xlabel="field frequency (Hz)", ylabel="speed (um/s)")
-    ax.set_title(f"Fig. 2: ABF at B = 3 mT in water; DPD at Re = {re_text} ({runs['machine'].get('gpu')})\n"
+    ax.set_title(f"Fig. 2: ABF at B = 3 mT in water; DPD at Re = {re_text} ({', '.join(runs['machines'])})\n"
                  f"cross-section {cs[0]:g} um radial x {cs[1]:g} um axial, 5.294 x 15.75 um as the "
                  f"{dimensions}'s, ABF surface gamma {runs.get('surface_gamma')}",
                  fontsize=10)
@@ -383,6 +432,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="DPD rotation rate of the field, rad per DPD time (sets each run's time unit and Re)")
     ap.add_argument("--periods", type=int, default=6, help="measured field periods below step-out")
     ap.add_argument("--periods-above", type=int, default=9, help="measured field periods above step-out")
+    ap.add_argument("--moment", type=float, default=None,
+                    help="magnetic moment of the sweep, N m/T: skips the calibration run (default: calibrate)")
     ap.add_argument("--trial-moment", type=float, default=3e-14, help="moment of the calibration run, N m/T")
     ap.add_argument("--calibration-hz", type=float, default=5.0, help="field frequency of the calibration run")
     ap.add_argument("--calibration-periods", type=int, default=4, help="measured periods of the calibration run")
@@ -407,6 +458,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--sphere-radius", type=float, default=2.5, help="radius of the sphere of --part sphere, um")
     ap.add_argument("--sphere-box", type=float, default=24.0, help="edge of the cubic box of --part sphere, um")
     ap.add_argument("--sphere-periods", type=int, default=3, help="measured field periods of each sphere run")
+    ap.add_argument("--runs", type=Path, nargs="+", default=None,
+                    help="--part abf JSON files that --part figure combines (one DPD setup and ABF; default: "
+                         "OUT/dpd_abf_runs.json)")
     ap.add_argument("--stokes-spacings", type=float, nargs="+", default=[0.3, 0.25, 0.2],
                     help="point spacings (um, coarse to fine) of the continuum Stokes reference of --part figure")
     ap.add_argument("--budget-s", type=float, default=1e9, help="wall-clock budget of --part abf, s")

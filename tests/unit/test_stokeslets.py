@@ -86,3 +86,44 @@ def test_bench_reports_every_reading_of_the_fig2_geometry(tmp_path):
     paper = out["drag_for_paper_moment_n_m_s"]
     assert all(r["drag_over_paper_moment_drag"] == pytest.approx(r["rotational_drag_water_n_m_s"] / paper)
                for r in rows.values())
+
+
+def _runs_file(path: Path, rows: list[dict], box: list[float]) -> Path:
+    from sim_node.worlds.dpd.abf import FIG2_ABF
+    from sim_node.worlds.dpd.units import DPDParams
+
+    path.write_text(json.dumps({
+        "machine": {"gpu": None, "cpu": "test"}, "params": DPDParams().__dict__, "field_t": 3e-3,
+        "rotation_rate": 0.2, "box": box, "rc_um": 1.0, "cross_section": list(FIG2_ABF.cross_section),
+        "dimensions": "envelope", "surface_gamma": 17.4, "rows": rows}))
+    return path
+
+
+def test_bench_figure_combines_runs_of_one_setup(tmp_path):
+    # --part figure --runs on runs made from the step-out model itself: the fit gives its a and f_c back, an
+    # in-step calibration run at another moment counts as a speed point, and another setup is refused
+    a, fc, m, trial = 0.14, 9.5, 1.6e-14, 3e-14
+
+    def row(kind: str, f: float, moment: float) -> dict:
+        fc_m = fc * moment / m
+        rot = f if f <= fc_m else f - math.sqrt(f * f - fc_m * fc_m)
+        return {"kind": kind, "frequency_hz": f, "moment_n_m_per_t": moment, "speed_um_s": a * 2 * math.pi * rot,
+                "speed_sem_um_s": 0.1, "rotation_hz": rot, "lag_sine": min(1.0, f / fc_m), "step_out_hz": fc_m,
+                "reynolds": 0.1}
+
+    first = _runs_file(tmp_path / "a.json", [row("calibration", 4.0, trial)], [32.0, 16.0, 16.0])
+    second = _runs_file(tmp_path / "b.json", [row("sweep", f, m) for f in (8.0, 10.7, 12.43)], [32.0, 16.0, 16.0])
+    bench = Path(__file__).resolve().parents[2] / "bench/dpd_validation.py"
+    cmd = [sys.executable, str(bench), "--part", "figure", "--stokes-spacings", "0.6", "0.5", "--out", str(tmp_path),
+           "--runs"]
+    subprocess.run([*cmd, str(first), str(second)], check=True, capture_output=True)
+    out = json.loads((tmp_path / "dpd_abf_validation.json").read_text())
+    assert out["dpd_fit"]["a_um_per_rad"] == pytest.approx(a, rel=1e-3)
+    assert out["dpd_fit"]["step_out_hz"] == pytest.approx(fc, rel=1e-3)
+    assert out["moment_n_m_per_t"]["sweep"] == [m]
+    assert out["step_out_hz_at_paper_moment"]["dpd"] == pytest.approx(fc * 1e-14 / m)
+    assert out["acceptance"]["dpd_step_out_between_9_and_10_hz"]
+    assert (tmp_path / "dpd_abf_speed_vs_frequency.png").stat().st_size > 0
+    other = _runs_file(tmp_path / "c.json", [row("sweep", 6.0, m)], [40.0, 24.0, 24.0])
+    bad = subprocess.run([*cmd, str(first), str(other)], capture_output=True, text=True)
+    assert bad.returncode != 0 and "differs" in bad.stderr and "box" in bad.stderr
