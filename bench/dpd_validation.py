@@ -7,16 +7,16 @@
     python bench/dpd_validation.py --part stokes --out bench/results   # continuum ABF per reading of the geometry
 
 flow: reverse-Poiseuille viscosity, the solvent-wall dissipation that puts no slip at the wall of a tube, and a
-validation tube of another radius. abf: the moment that puts the ABF's step-out at the experiments' (one run
-with a trial moment; --moment skips it and sweeps at a given moment), the frequency sweep with it, one frequency
-again at half the DPD rotation rate (Stokes check); JSON after every run. figure: step-out fits to the DPD runs
-and to Mhanna et al. 2014, the comparison and the paper's Fig. 2 as a PNG; --runs combines abf files of one
-setup (points run on different machines or sittings). sphere: where the fluid sees a frozen-particle body's surface: the hydrodynamic
-radius of a magnetically turned sphere (rotational drag = 8 pi eta R_h^3) against the solvent-body dissipation,
-and the value that puts it at the geometric radius (the ABF's surface_gamma candidate). stokes: the continuum
-(regularized-Stokeslet) ABF for the four readings of the paper's geometry (which diameter of the cross-section is
-radial; whether 5.294 x 15.75 um is the centreline's or the outer envelope's), against the experiments' slope and
-the drag that the paper's moment implies.
+validation tube of another radius. abf: the moment that puts the ABF's step-out at the experiments' (one run with
+a trial moment; --moment skips it and sweeps at a given moment), the frequency sweep with it, one frequency again
+at half the DPD rotation rate (Stokes check); JSON after every run. figure: step-out fits to the DPD runs and to
+Mhanna et al. 2014, the comparison and the paper's Fig. 2 as a PNG; --runs combines abf files of one setup
+(points run on different machines or sittings). sphere: where the fluid sees a frozen-particle body's surface:
+the hydrodynamic radius of a magnetically turned sphere (rotational drag = 8 pi eta R_h^3) against the solvent-
+body dissipation, and the value that puts it at the geometric radius (the ABF's surface_gamma candidate). stokes:
+the continuum (regularized-Stokeslet) ABF for the four readings of the paper's geometry (which diameter of the
+cross-section is radial; whether 5.294 x 15.75 um is the centreline's or the outer envelope's), against the
+experiments' slope and the drag that the paper's moment implies.
 """
 
 from __future__ import annotations
@@ -302,7 +302,7 @@ def _merge_runs(paths: list[Path]) -> dict:
                 raise ValueError(f"{path} differs from {paths[0]} in {key}: {rec.get(key)!r} against "
                                  f"{first.get(key)!r}; --runs combines runs of one setup only")
     merged = {k: first.get(k) for k in _SAME_SETUP}
-    merged["machines"] = list(dict.fromkeys(r["machine"].get("gpu") or r["machine"]["cpu"] for r in records))
+    merged["machines"] = [json.loads(m) for m in dict.fromkeys(json.dumps(r["machine"]) for r in records)]
     merged["calibrated_moments_n_m_per_t"] = [r["calibrated_moment_n_m_per_t"] for r in records
                                               if "calibrated_moment_n_m_per_t" in r]
     merged["rows"] = [row for r in records for row in r["rows"]]
@@ -333,7 +333,7 @@ def part_figure(args: argparse.Namespace) -> dict:
     f_dpd, v_dpd, e_dpd = _sweep(rows)
     exp = np.loadtxt(DATA, delimiter=",", skiprows=1)
     a_exp, wc_exp = fit_step_out(exp[:, 0], exp[:, 1])
-    a_dpd, wc_dpd = fit_step_out(f_dpd, v_dpd)
+    a_dpd, wc_dpd = fit_step_out(f_dpd, v_dpd, e_dpd)
     below = f_dpd < wc_exp / (2 * math.pi)
     v_exp_at = step_out_speed(2 * math.pi * f_dpd, a_exp, wc_exp)
     rel = np.abs(v_dpd - v_exp_at) / v_exp_at
@@ -363,9 +363,10 @@ def part_figure(args: argparse.Namespace) -> dict:
                                 "stokes_for_experiment_step_out": stokes_drag * wc_exp / FIG2_FIELD_T},
            "step_out_hz_at_paper_moment": {"dpd": FIG2_MOMENT * FIG2_FIELD_T / drag / (2 * math.pi),
                                            "stokes_water": stokes_hz},
-           "step_out_hz_at_sweep_moment_from_in_step_lags": {
-               r["frequency_hz"]: r["step_out_hz"] * sweep_moments[-1] / r["moment_n_m_per_t"] for r in in_step}
-           if len(sweep_moments) == 1 else None,
+           # each run's own omega_c: from its lag in step, from its slip rate past step-out (SwimResult.step_out_hz)
+           "step_out_hz_at_sweep_moment_per_run": {
+               r["frequency_hz"]: r["step_out_hz"] * (sweep_moments[-1] / r["moment_n_m_per_t"] if _in_step(r) else 1)
+               for r in rows if r["kind"] in ("sweep", "calibration")} if len(sweep_moments) == 1 else None,
            "relative_error_below_step_out": dict(zip(map(float, f_dpd[below]), map(float, rel[below]), strict=True)),
            "max_relative_error_below_step_out": float(rel[below].max()) if below.any() else None,
            "reynolds": sorted({round(r["reynolds"], 4) for r in rows}),
@@ -380,7 +381,9 @@ def part_figure(args: argparse.Namespace) -> dict:
                                  ([r1["reynolds"]] if r1 else []), "speed_um_s": [r2["speed_um_s"]] +
                                  ([r1["speed_um_s"]] if r1 else []), "speed_sem_um_s": [r2["speed_sem_um_s"]] +
                                  ([r1["speed_sem_um_s"]] if r1 else [])}
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    slipping = [r["step_out_hz"] for r in rows if r["kind"] == "sweep" and not _in_step(r)]
+    slip = f" (slip rate past step-out: {np.mean(slipping):.2f} Hz)" if slipping else ""
+    fig, ax = plt.subplots(figsize=(7.5, 4.6))
     ff = np.linspace(0.0, max(14.0, f_dpd.max() + 1), 400)
     ax.plot(exp[:, 0], exp[:, 1], "ks", ms=5, label="experiments (Mhanna et al. 2014)")
     ax.plot(ff, step_out_speed(2 * math.pi * ff, a_exp, wc_exp), "k--", lw=1,
@@ -393,7 +396,7 @@ def part_figure(args: argparse.Namespace) -> dict:
                         yerr=[r["speed_sem_um_s"] for r in pts], fmt=marker, color="C0", capsize=3,
                         label=f"DPD {kind}{' run, in step' if kind == 'calibration' else ''} (m = {m:.3g} N m/T)")
     ax.plot(ff, step_out_speed(2 * math.pi * ff, a_dpd, wc_dpd), "C0-", lw=1,
-            label=f"step-out model fit to DPD, f_c = {wc_dpd / (2 * math.pi):.2f} Hz")
+            label=f"step-out model fit to DPD, f_c = {wc_dpd / (2 * math.pi):.2f} Hz" + slip)
     ax.plot(ff, step_out_speed(2 * math.pi * ff, stokes.speed_per_radian, wc_exp), "C2:", lw=1.5,
             label=f"same shape in continuum Stokes, no slip (a = {stokes.speed_per_radian:.3f} um/rad), same f_c")
     for r in re_rows:
@@ -403,10 +406,11 @@ def part_figure(args: argparse.Namespace) -> dict:
     re_text = f"{res[0]:.2f}" if len(res) == 1 else f"{res[0]:.2f}-{res[-1]:.2f}"
     cs = shape.cross_section
     ax.set(xlabel="field frequency (Hz)", ylabel="speed (um/s)")
-    ax.set_title(f"Fig. 2: ABF at B = 3 mT in water; DPD at Re = {re_text} ({', '.join(runs['machines'])})\n"
-                 f"cross-section {cs[0]:g} um radial x {cs[1]:g} um axial, 5.294 x 15.75 um as the "
-                 f"{dimensions}'s, ABF surface gamma {runs.get('surface_gamma')}",
-                 fontsize=10)
+    where = ", ".join(dict.fromkeys(m.get("gpu") or "CPU" for m in runs["machines"]))
+    gamma = runs.get("surface_gamma")
+    ax.set_title(f"Fig. 2: ABF at B = 3 mT in water; DPD at Re = {re_text} ({where})\n"
+                 f"cross-section {cs[0]:g} um radial x {cs[1]:g} um axial; 5.294 x 15.75 um = the {dimensions}; "
+                 f"ABF surface gamma {'default' if gamma is None else f'{gamma:.3g}'}", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(Path(args.out, "dpd_abf_speed_vs_frequency.png"), dpi=130)

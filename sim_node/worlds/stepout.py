@@ -87,11 +87,13 @@ def swim_speed(command: RotatingField | None, model: StepOutModel) -> float:
     return float(model.speed(command.frequency_hz, command.magnitude_t))
 
 
-def fit_step_out(frequency_hz: np.ndarray, speed: np.ndarray) -> tuple[float, float]:
+def fit_step_out(frequency_hz: np.ndarray, speed: np.ndarray,
+                 speed_sem: np.ndarray | None = None) -> tuple[float, float]:
     """Least-squares (a per Hz, f_c in Hz) of V = a f (f <= f_c), a (f - sqrt(f^2 - f_c^2)) (f > f_c).
 
     For calibrating the model on a lab's own speed-against-frequency sweep at fixed B; the speed unit is the
-    data's. The fastest sample starts f_c and its slope starts a.
+    data's. With ``speed_sem`` each sample counts by its standard error, as simulated speeds past step-out are
+    several times noisier than in step. The fastest sample starts f_c and its slope starts a.
     """
     from scipy.optimize import curve_fit
 
@@ -99,10 +101,13 @@ def fit_step_out(frequency_hz: np.ndarray, speed: np.ndarray) -> tuple[float, fl
     v = np.asarray(speed, dtype=float)
     if f.ndim != 1 or f.shape != v.shape or f.size < 3 or not (np.all(np.isfinite(f)) and np.all(np.isfinite(v))):
         raise ConfigError("frequency_hz, speed", (f.shape, v.shape), "two finite 1-D arrays of equal length >= 3")
+    sigma = None if speed_sem is None else np.asarray(speed_sem, dtype=float)
+    if sigma is not None and (sigma.shape != f.shape or not np.all(np.isfinite(sigma) & (sigma > 0))):
+        raise ConfigError("speed_sem", speed_sem, f"finite values > 0, one per sample ({f.size})")
     k = int(np.argmax(v))
 
     def model(f: np.ndarray, a: float, fc: float) -> np.ndarray:
         return a * rotation_rate(f, fc)
 
-    (a, fc), _ = curve_fit(model, f, v, p0=(v[k] / f[k], f[k]))
+    (a, fc), _ = curve_fit(model, f, v, p0=(v[k] / f[k], f[k]), sigma=sigma)
     return float(a), float(fc)

@@ -70,6 +70,12 @@ def test_fit_recovers_synthetic_parameters_and_the_mhanna_step_out():
     f = np.linspace(1.0, 20.0, 40)
     a, fc = fit_step_out(f, 0.9 * rotation_rate(f, 11.0))
     assert (a, fc) == (pytest.approx(0.9, rel=1e-6), pytest.approx(11.0, rel=1e-6))
+    # a wild sample past step-out moves the unweighted fit; given its large error it barely moves the weighted one
+    v, sem = 0.9 * rotation_rate(f, 11.0), np.full(f.size, 0.01)
+    v[-1], sem[-1] = 0.5 * v[-1], 1.0
+    assert abs(fit_step_out(f, v, sem)[1] - 11.0) < 0.1 * abs(fit_step_out(f, v)[1] - 11.0)
+    with pytest.raises(ConfigError, match="speed_sem"):
+        fit_step_out(f, v, np.zeros(f.size))
     if not MHANNA.is_file():
         pytest.skip("reference data not present")
     data = np.loadtxt(MHANNA, delimiter=",", skiprows=1)

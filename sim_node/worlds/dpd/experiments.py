@@ -344,7 +344,9 @@ def step_out_speed(omega: np.ndarray, a: float, omega_c: float) -> np.ndarray:
     return a * rotation_rate(omega, omega_c)
 
 
-def fit_step_out(frequency_hz: np.ndarray, speed: np.ndarray) -> tuple[float, float]:
-    """Least-squares (a, w_c) of the step-out model to speeds at frequencies (Hz): a in speed units per rad/s."""
-    a_per_hz, f_c = stepout_fit(frequency_hz, speed)
+def fit_step_out(frequency_hz: np.ndarray, speed: np.ndarray,
+                 speed_sem: np.ndarray | None = None) -> tuple[float, float]:
+    """Least-squares (a, w_c) of the step-out model to speeds at frequencies (Hz), weighted by ``speed_sem``
+    where given: a in speed units per rad/s."""
+    a_per_hz, f_c = stepout_fit(frequency_hz, speed, speed_sem)
     return a_per_hz / (2 * math.pi), 2 * math.pi * f_c
