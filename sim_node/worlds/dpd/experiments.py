@@ -46,7 +46,7 @@ FIG2_FIELD_T = 3e-3
 #: a step-out of 5.5 Hz, and with our DPD drag 5.9 Hz, so 1e-14 cannot give 9-10 Hz in water. We repeat the paper's
 #: procedure with our own drag instead: ``calibrate_moment`` (one run with a trial moment; omega_c is linear in m)
 #: at the default no-slip ABF surface gave 1.56e-14 and 1.58e-14 from in-step runs at 4 and 8 Hz (CPU,
-#: ``bench/results/dpd_abf_envelope_cpu.json``); continuum Stokes would need 1.7e-14. (The centreline reading of the
+#: ``bench/results/fig2_envelope_cpu/``); continuum Stokes would need 1.7e-14. (The centreline reading of the
 #: paper's numbers needed 3.47e-14 in DPD and 3.6e-14 in Stokes.)
 FIG2_CALIBRATED_MOMENT_N_M_PER_T = 1.57e-14
 
