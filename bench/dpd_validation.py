@@ -34,6 +34,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from abf_ros.benchmarking import describe_machine  # noqa: E402
+from abf_ros.errors import ConfigError  # noqa: E402
 from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape, SphereShape, fig2_abf  # noqa: E402
 from sim_node.worlds.dpd.experiments import (  # noqa: E402
     FIG2_FIELD_T,
@@ -299,8 +300,8 @@ def _merge_runs(paths: list[Path]) -> dict:
     for path, rec in zip(paths[1:], records[1:], strict=True):
         for key in _SAME_SETUP:
             if rec.get(key) != first.get(key):
-                raise ValueError(f"{path} differs from {paths[0]} in {key}: {rec.get(key)!r} against "
-                                 f"{first.get(key)!r}; --runs combines runs of one setup only")
+                raise ConfigError(f"--runs {path}: {key}", rec.get(key),
+                                  f"the same as in {paths[0]}, {first.get(key)!r} (one setup per figure)")
     merged = {k: first.get(k) for k in _SAME_SETUP}
     merged["machines"] = [json.loads(m) for m in dict.fromkeys(json.dumps(r["machine"]) for r in records)]
     merged["calibrated_moments_n_m_per_t"] = [r["calibrated_moment_n_m_per_t"] for r in records
@@ -365,7 +366,8 @@ def part_figure(args: argparse.Namespace) -> dict:
                                            "stokes_water": stokes_hz},
            # each run's own omega_c: from its lag in step, from its slip rate past step-out (SwimResult.step_out_hz)
            "step_out_hz_at_sweep_moment_per_run": {
-               r["frequency_hz"]: r["step_out_hz"] * (sweep_moments[-1] / r["moment_n_m_per_t"] if _in_step(r) else 1)
+               f"{r['kind']} {r['frequency_hz']:g} Hz":
+                   r["step_out_hz"] * (sweep_moments[-1] / r["moment_n_m_per_t"] if _in_step(r) else 1)
                for r in rows if r["kind"] in ("sweep", "calibration")} if len(sweep_moments) == 1 else None,
            "relative_error_below_step_out": dict(zip(map(float, f_dpd[below]), map(float, rel[below]), strict=True)),
            "max_relative_error_below_step_out": float(rel[below].max()) if below.any() else None,
@@ -471,6 +473,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--params-from", default=None,
                     help="a dpd_flow_validation.json whose params (measured viscosity) the abf part uses")
     args = ap.parse_args(argv)
+    if args.moment is not None and not args.moment > 0:
+        ap.error(f"--moment={args.moment} is not allowed: expected a magnetic moment > 0 N m/T")
     Path(args.out).mkdir(parents=True, exist_ok=True)
     params = DPDParams()
     if args.params_from:
@@ -488,7 +492,10 @@ def main(argv: list[str] | None = None) -> None:
         out = part_sphere(args, params)
         Path(args.out, "dpd_sphere_drag.json").write_text(json.dumps(out, indent=1, default=float))
     else:
-        out = part_figure(args)
+        try:
+            out = part_figure(args)
+        except ConfigError as e:
+            ap.error(str(e))
         Path(args.out, "dpd_abf_validation.json").write_text(json.dumps(out, indent=1))
 
 

@@ -126,4 +126,5 @@ def test_bench_figure_combines_runs_of_one_setup(tmp_path):
     assert (tmp_path / "dpd_abf_speed_vs_frequency.png").stat().st_size > 0
     other = _runs_file(tmp_path / "c.json", [row("sweep", 6.0, m)], [40.0, 24.0, 24.0])
     bad = subprocess.run([*cmd, str(first), str(other)], capture_output=True, text=True)
-    assert bad.returncode != 0 and "differs" in bad.stderr and "box" in bad.stderr
+    assert bad.returncode == 2 and "box=[40.0, 24.0, 24.0] is not allowed" in bad.stderr and "32.0" in bad.stderr
+    assert "Traceback" not in bad.stderr
