@@ -314,12 +314,11 @@ def _in_step(row: dict) -> bool:
     return row["rotation_hz"] > 0.97 * row["frequency_hz"]
 
 
-def _sweep(rows: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The speed points of the step-out fit: the sweep, and the calibration runs (in step by construction, and in
-    step the speed a w does not depend on the moment)."""
-    sel = sorted((r for r in rows if r["kind"] == "sweep" or (r["kind"] == "calibration" and _in_step(r))),
-                 key=lambda r: r["frequency_hz"])
-    return tuple(np.array([r[k] for r in sel]) for k in ("frequency_hz", "speed_um_s", "speed_sem_um_s"))
+def _speed_points(rows: list[dict]) -> list[dict]:
+    """The runs of the step-out fit, by frequency: the sweep, and the calibration runs in step (as they are by
+    construction; in step the speed a w does not depend on the moment)."""
+    return sorted((r for r in rows if r["kind"] == "sweep" or (r["kind"] == "calibration" and _in_step(r))),
+                  key=lambda r: r["frequency_hz"])
 
 
 def part_figure(args: argparse.Namespace) -> dict:
@@ -331,7 +330,8 @@ def part_figure(args: argparse.Namespace) -> dict:
 
     runs = _merge_runs(args.runs or [Path(args.out, "dpd_abf_runs.json")])
     rows = runs["rows"]
-    f_dpd, v_dpd, e_dpd = _sweep(rows)
+    points = _speed_points(rows)
+    f_dpd, v_dpd, e_dpd = (np.array([r[k] for r in points]) for k in ("frequency_hz", "speed_um_s", "speed_sem_um_s"))
     exp = np.loadtxt(DATA, delimiter=",", skiprows=1)
     a_exp, wc_exp = fit_step_out(exp[:, 0], exp[:, 1])
     a_dpd, wc_dpd = fit_step_out(f_dpd, v_dpd, e_dpd)
@@ -345,7 +345,7 @@ def part_figure(args: argparse.Namespace) -> dict:
     stokes = swimmer_reference(shape, tuple(args.stokes_spacings))
     print(f"continuum Stokes reference: {time.time() - t:.0f} s", flush=True)
     stokes_drag, stokes_hz = _in_water(stokes)
-    in_step = [r for r in rows if r["kind"] in ("sweep", "calibration") and _in_step(r)]
+    in_step = [r for r in points if _in_step(r)]
     # in step m B sin(lag) = zeta w, so each in-step run gives zeta, and with it the step-out at any moment
     drag = float(np.mean([r["moment_n_m_per_t"] * FIG2_FIELD_T / (2 * math.pi * r["step_out_hz"]) for r in in_step]))
     sweep_moments = sorted({r["moment_n_m_per_t"] for r in rows if r["kind"] == "sweep"})
@@ -368,7 +368,7 @@ def part_figure(args: argparse.Namespace) -> dict:
            "step_out_hz_at_sweep_moment_per_run": {
                f"{r['kind']} {r['frequency_hz']:g} Hz":
                    r["step_out_hz"] * (sweep_moments[-1] / r["moment_n_m_per_t"] if _in_step(r) else 1)
-               for r in rows if r["kind"] in ("sweep", "calibration")} if len(sweep_moments) == 1 else None,
+               for r in points} if len(sweep_moments) == 1 else None,
            "relative_error_below_step_out": dict(zip(map(float, f_dpd[below]), map(float, rel[below]), strict=True)),
            "max_relative_error_below_step_out": float(rel[below].max()) if below.any() else None,
            "reynolds": sorted({round(r["reynolds"], 4) for r in rows}),
@@ -383,7 +383,7 @@ def part_figure(args: argparse.Namespace) -> dict:
                                  ([r1["reynolds"]] if r1 else []), "speed_um_s": [r2["speed_um_s"]] +
                                  ([r1["speed_um_s"]] if r1 else []), "speed_sem_um_s": [r2["speed_sem_um_s"]] +
                                  ([r1["speed_sem_um_s"]] if r1 else [])}
-    slipping = [r["step_out_hz"] for r in rows if r["kind"] == "sweep" and not _in_step(r)]
+    slipping = [r["step_out_hz"] for r in points if not _in_step(r)]
     slip = f" (slip rate past step-out: {np.mean(slipping):.2f} Hz)" if slipping else ""
     fig, ax = plt.subplots(figsize=(7.5, 4.6))
     ff = np.linspace(0.0, max(14.0, f_dpd.max() + 1), 400)
@@ -391,7 +391,7 @@ def part_figure(args: argparse.Namespace) -> dict:
     ax.plot(ff, step_out_speed(2 * math.pi * ff, a_exp, wc_exp), "k--", lw=1,
             label=f"step-out model fit to experiments, f_c = {wc_exp / (2 * math.pi):.2f} Hz")
     for kind, marker in (("sweep", "o"), ("calibration", "D")):
-        sel = [r for r in rows if r["kind"] == kind and (kind == "sweep" or _in_step(r))]
+        sel = [r for r in points if r["kind"] == kind]
         for m in sorted({r["moment_n_m_per_t"] for r in sel}):
             pts = [r for r in sel if r["moment_n_m_per_t"] == m]
             ax.errorbar([r["frequency_hz"] for r in pts], [r["speed_um_s"] for r in pts],
