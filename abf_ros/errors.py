@@ -28,7 +28,12 @@ class FlowError(AbfError):
 
 
 class MessageRejected(AbfError):
-    """A ROS message failed validation; nodes log it and keep running."""
+    """A ROS message failed validation; nodes count it by ``reason``, log it (throttled) and keep running."""
+
+    def __init__(self, detail: str, reason: str = "invalid") -> None:
+        self.reason = reason
+        """A short, fixed key (non-finite, frame, stale, ahead, order, ...): rejections are counted per reason."""
+        super().__init__(detail)
 
 
 class RecordingError(AbfError):
@@ -37,6 +42,10 @@ class RecordingError(AbfError):
 
 class LoopError(AbfError):
     """The closed loop cannot proceed (for example, an answer never arrived in lockstep mode)."""
+
+
+class Interrupted(AbfError):
+    """Ctrl-C or SIGTERM asked the run to stop; raised between steps of long work (``abf_ros.interrupt``)."""
 
 
 def check_range(field: str, value: float, lo: float | None = None, hi: float | None = None,

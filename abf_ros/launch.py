@@ -16,9 +16,12 @@ import sys
 import time
 from pathlib import Path
 
+from abf_ros import interrupt
 from abf_ros.errors import AbfError
 from abf_ros.params import add_arguments, overrides_from_args, resolve
-from abf_ros.recording.mcap_ros2 import recording_path
+from abf_ros.recording.mcap_ros2 import close_as_aborted, recording_path
+from abf_ros.ros.domain import claim_domain
+from abf_ros.ros.network import configure_network
 from field_node.config import FIELD_PARAMS
 from policy_node.config import POLICY_PARAMS
 from sim_node.config import SIM_PARAMS
@@ -69,12 +72,15 @@ def _split(values: dict) -> tuple[dict, dict, dict]:
 
 
 def run_in_process(values: dict, output: Path | None, executor_kind: str = "events", flow=None) -> dict:
-    """The loop in this process; returns the summary. Assumes configure_network() already ran."""
+    """The loop in this process; returns the summary. Assumes configure_network() already ran.
+
+    The recorder is made last, so a run refused on its arguments (a bad policy file, say) leaves no recording.
+    """
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from abf_ros.ros.recorder_node import RecorderNode
-    from abf_ros.ros.runtime import parameter_overrides, stop_requested
+    from abf_ros.ros.runtime import init_context, parameter_overrides
     from field_node.node import FieldNode
     from policy_node.node import PolicyNode
     from sim_node.node import SimNode
@@ -85,20 +91,23 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
 
         flow = get_world(str(values["geometry"]))
     context = rclpy.Context()
-    rclpy.init(context=context)
+    init_context(context)
     nodes = []
-    summary: dict = {}
+    rec = None
     try:
+        field = FieldNode(parameter_overrides(fld_v), context=context)
+        nodes.append(field)
+        policy = PolicyNode(parameter_overrides(pol_v), flow=flow, context=context)
+        nodes.append(policy)
+        if output is not None:
+            sim_v = {**sim_v, "min_subscribers": max(RECORDED_POSE_SUBSCRIBERS, int(sim_v["min_subscribers"]))}
+        sim = SimNode(parameter_overrides(sim_v), flow=flow, context=context)
+        nodes.append(sim)
         if output is not None:
             rec = RecorderNode(parameter_overrides({"output": str(output), "world": sim_v["world"],
                                                     "policy": pol_v["policy"], "config_json": json.dumps(values)}),
                                context=context)
             nodes.append(rec)
-            sim_v = {**sim_v, "min_subscribers": max(RECORDED_POSE_SUBSCRIBERS, int(sim_v["min_subscribers"]))}
-        nodes.append(FieldNode(parameter_overrides(fld_v), context=context))
-        nodes.append(PolicyNode(parameter_overrides(pol_v), flow=flow, context=context))
-        sim = SimNode(parameter_overrides(sim_v), flow=flow, context=context)
-        nodes.append(sim)
         if executor_kind == "events":
             from rclpy.experimental import EventsExecutor
 
@@ -108,21 +117,27 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
         for n in nodes:
             executor.add_node(n)
         try:
-            with stop_requested() as stop:
-                while context.ok() and not sim.finished and not stop.is_set():
-                    executor.spin_once(timeout_sec=0.1)
-            if stop.is_set():
-                sim.error = sim.error or "interrupted"
-            _drain(executor, rec if output is not None else None, len(sim.loop.outcomes))
+            with interrupt.deferred() as stop:
+                while context.ok() and not sim.finished:
+                    if stop.is_set():
+                        sim.abort(f"interrupted by {interrupt.signal_name()}")
+                    elif rec is not None and rec.error is not None:
+                        sim.abort(rec.error)
+                    else:
+                        executor.spin_once(timeout_sec=0.1)
+                _drain(executor, rec, len(sim.loop.outcomes))
         except (KeyboardInterrupt, ExternalShutdownException):
-            sim.error = sim.error or "interrupted"
-        summary = {**sim.loop.summary(), "error": sim.error}
+            sim.abort("interrupted")
+        summary = {**sim.loop.summary(), "error": sim.error,
+                   "rejected": {n.get_name(): n.guard.rejections.counts for n in (field, policy, sim)}}
     finally:
         for n in reversed(nodes):
-            n.destroy_node()  # the recorder closes its file here, after everything it heard
+            n.destroy_node()  # the recorder first: it closes its file here, after everything it heard
         context.try_shutdown()
-    if output is not None:
+    if rec is not None:
         summary["recording"] = str(output)
+        if rec.error is not None:
+            summary["error"] = rec.error
     return summary
 
 
@@ -149,79 +164,146 @@ def _flags(values: dict, names) -> list[str]:
     return out
 
 
+def _die_with_parent() -> None:
+    """In a child, before exec: SIGTERM it when the launcher dies, however (SIGKILL included)."""
+    import ctypes
+
+    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+_PR_SET_PDEATHSIG = 1
+CHILD_POLL_S = 0.05
+
+
+def _start(name: str, argv: list[str], **kwargs) -> subprocess.Popen:
+    """A node process in a session of its own (a terminal's Ctrl-C reaches only the launcher, which passes it on
+    once) that dies with the launcher."""
+    return subprocess.Popen([sys.executable, "-m", *argv], start_new_session=True, preexec_fn=_die_with_parent,
+                            **kwargs)
+
+
 def run_processes(values: dict, output: Path | None) -> dict:
-    """Each node as its own process, started from its module's entry point; returns the sim's summary."""
+    """Each node as its own process, started from its module's entry point; returns the sim's summary.
+
+    The launcher watches all of them: the first that exits before the simulator is done stops the run, and the
+    summary names it. The recording is then closed as aborted with that reason (or removed, when a node refused
+    its arguments before anything ran)."""
     sim_v, pol_v, fld_v = _split(values)
-    py = sys.executable
-    procs: list[subprocess.Popen] = []
-    rec = None
-    if output is not None:
-        rec = subprocess.Popen([py, "-m", "abf_ros.ros.recorder_node", "--output", str(output), "--world",
-                                str(sim_v["world"]), "--policy", str(pol_v["policy"]), "--config-json",
-                                json.dumps(values), "--await-publishers-s", str(RECORDER_AWAIT_PUBLISHERS_S)],
-                               stdout=subprocess.PIPE, text=True)
-        sim_v = {**sim_v, "min_subscribers": max(RECORDED_POSE_SUBSCRIBERS, int(sim_v["min_subscribers"]))}
-    procs.append(subprocess.Popen([py, "-m", "field_node.node", *_flags(fld_v, fld_v)]))
-    procs.append(subprocess.Popen([py, "-m", "policy_node.node", *_flags(pol_v, pol_v)]))
-    sim = subprocess.Popen([py, "-m", "sim_node.node", *_flags(sim_v, sim_v)], stdout=subprocess.PIPE, text=True)
+    procs: dict[str, subprocess.Popen] = {}
     try:
-        out, _ = sim.communicate()
-    except KeyboardInterrupt:
-        sim.send_signal(signal.SIGINT)
-        out, _ = sim.communicate()
+        if output is not None:
+            procs["abf-record"] = _start("abf-record", [
+                "abf_ros.ros.recorder_node", "--output", str(output), "--world", str(sim_v["world"]), "--policy",
+                str(pol_v["policy"]), "--config-json", json.dumps(values), "--await-publishers-s",
+                str(RECORDER_AWAIT_PUBLISHERS_S)], stdout=subprocess.PIPE, text=True)
+            sim_v = {**sim_v, "min_subscribers": max(RECORDED_POSE_SUBSCRIBERS, int(sim_v["min_subscribers"]))}
+        procs["abf-field"] = _start("abf-field", ["field_node.node", *_flags(fld_v, fld_v)])
+        procs["abf-policy"] = _start("abf-policy", ["policy_node.node", *_flags(pol_v, pol_v)])
+        sim = procs["abf-sim"] = _start("abf-sim", ["sim_node.node", *_flags(sim_v, sim_v)], stdout=subprocess.PIPE,
+                                        text=True)
+        failed, signalled = _watch(procs)
+        out = sim.communicate()[0] if sim.stdout else ""
     finally:
-        for p in procs + ([rec] if rec else []):
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + 10
-        for p in procs + ([rec] if rec else []):
-            try:
-                p.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
+        _stop_all(procs)
     lines = [ln for ln in (out or "").splitlines() if ln.startswith("{")]
-    if not lines:
-        raise AbfError(f"abf-sim exited with code {sim.returncode} and no summary")
-    result = json.loads(lines[-1])
+    result = json.loads(lines[-1]) if lines else {"summary": {"episodes": 0, "reached": 0, "outcomes": []},
+                                                  "error": f"abf-sim exited with code {sim.returncode} and no summary"}
     summary = {**result["summary"], "error": result["error"]}
-    if rec is not None:
-        summary["recording"] = str(output)
+    reason = None
+    if failed is not None:
+        reason = summary["error"] = f"{failed} exited first (code {procs[failed].returncode})"
+    elif signalled:
+        reason = f"interrupted by {interrupt.signal_name()}"
+    if output is not None and output.exists():
+        if failed is not None and procs[failed].returncode == 2 and not summary["outcomes"]:
+            output.unlink()  # refused on its arguments before anything ran: nothing worth keeping
+        else:
+            summary["recording"] = str(output)
+            if reason is not None:
+                close_as_aborted(output, reason)
     return summary
 
 
+def _watch(procs: dict[str, subprocess.Popen]) -> tuple[str | None, bool]:
+    """Wait for the simulator; (the child that exited first, if another did; whether a signal stopped us)."""
+    sim = procs["abf-sim"]
+    with interrupt.deferred() as stop:
+        while sim.poll() is None:
+            if stop.is_set():
+                for p in procs.values():
+                    if p.poll() is None:
+                        p.send_signal(interrupt.signum())
+                sim.wait()
+                return None, True
+            for name, p in procs.items():
+                if name != "abf-sim" and p.poll() is not None:
+                    sim.terminate()
+                    sim.wait()
+                    return name, False
+            time.sleep(CHILD_POLL_S)
+    return None, False
+
+
+def _stop_all(procs: dict[str, subprocess.Popen], timeout_s: float = 10.0) -> None:
+    """SIGINT to every child still running (they close their files), then SIGKILL to any left after timeout_s."""
+    for p in procs.values():
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + timeout_s
+    for p in procs.values():
+        try:
+            p.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
 def main(argv: list[str] | None = None) -> int:
+    interrupt.install()  # from the first instant: Ctrl-C during the world's build stops it too
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         values = resolve(ALL_PARAMS, overrides_from_args(args, ALL_PARAMS))
+        requested = args.domain_id if args.domain_id is not None else (os.environ.get("ROS_DOMAIN_ID", "").strip()
+                                                                        or None)
+        claim = claim_domain(requested)
+        configure_network(claim.domain_id)
     except AbfError as e:
         parser.error(str(e))
-    from abf_ros.ros.network import configure_network
-
-    configure_network(args.domain_id)
     output = None
     if args.record:
         output = Path(args.output) if args.output else recording_path(args.output_dir, str(values["world"]),
                                                                       str(values["policy"]))
     if not args.quiet:
         print(f"abf-run: {values['world']} world in {values['geometry']}, policy {values['policy']}, "
-              f"{values['episodes']} episode(s), {values['mode']}, ROS domain {os.environ['ROS_DOMAIN_ID']} "
-              f"(localhost only)", file=sys.stderr)
+              f"{values['episodes']} episode(s), {values['mode']}, ROS domain {claim.domain_id} (localhost only"
+              f"{', claimed for this run' if requested is None else ''})", file=sys.stderr)
     t0 = time.perf_counter()
     try:
         summary = run_processes(values, output) if args.processes else run_in_process(values, output, args.executor)
+    except KeyboardInterrupt:  # before the loop ran (world build, start-up): nothing was recorded yet
+        print(f"abf-run: interrupted by {interrupt.signal_name() or 'SIGINT'} before the loop started",
+              file=sys.stderr)
+        return interrupt.exit_code()
     except AbfError as e:
         print(f"abf-run: error: {e}", file=sys.stderr)
         return 2
+    finally:
+        claim.release()
     summary["wall_time_s"] = round(time.perf_counter() - t0, 3)
+    summary["ros_domain_id"] = claim.domain_id
     if not args.quiet:
         for o in summary["outcomes"]:
             print(f"episode {o['episode']}: {o['outcome']} after {o['elapsed_s'] * 1e3:.1f} ms of simulated time "
                   f"({o['steps']} control steps), {o['distance_to_target']:.1f} um from the target",
                   file=sys.stderr)
-        if output is not None:
-            print(f"recording: {output}", file=sys.stderr)
+        if summary.get("recording"):
+            print(f"recording: {summary['recording']}", file=sys.stderr)
+    if summary.get("error"):
+        print(f"abf-run: error: {summary['error']}", file=sys.stderr)
     print(json.dumps(summary))
+    if interrupt.requested():
+        return interrupt.exit_code()
     return 3 if summary.get("error") else 0
 
 

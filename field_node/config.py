@@ -14,8 +14,14 @@ def _params() -> tuple[Param, ...]:
                  for f in dataclasses.fields(FieldDriverConfig))
 
 
-FIELD_PARAMS: tuple[Param, ...] = _params()
+DRIVER_PARAMS: tuple[Param, ...] = _params()
+
+FIELD_PARAMS: tuple[Param, ...] = DRIVER_PARAMS + (
+    Param("time_source", "sim", "The clock that direction stamps are checked against (msgs_schema.contract."
+          "TIME_RULE): sim, the simulator's /clock; wall, the system clock that a lab's tracker stamps with", None,
+          ("sim", "wall")),
+)
 
 
 def driver_config(values: dict) -> FieldDriverConfig:
-    return FieldDriverConfig(**{p.name: values[p.name] for p in FIELD_PARAMS})
+    return FieldDriverConfig(**{p.name: values[p.name] for p in DRIVER_PARAMS})

@@ -23,7 +23,7 @@ import numpy as np
 from abf_ros.errors import ConfigError, MessageRejected
 from field_node.coils import BUILTIN_MODELS, CoilModel, CurrentAllocator, coil_model
 from field_node.field import PAPER_FREQUENCY_HZ, PAPER_MAGNITUDE_T, RotatingField
-from field_node.safety import FieldState, Safety, SafetyEvent, checked_direction, checked_time
+from field_node.safety import FieldState, Safety, SafetyEvent, SilenceWatchdog, checked_direction, checked_time
 from field_node.synthesis import FieldSynthesizer
 
 
@@ -108,6 +108,8 @@ class FieldDriver:
         self.synthesizer = FieldSynthesizer(c.magnitude_t, c.frequency_hz, c.max_axis_rate_rad_s)
         self.allocator = CurrentAllocator(self.coils)
         self.safety = Safety(c.watchdog_timeout_s, c.ramp_time_s, enabled=c.start_enabled)
+        self.silence = SilenceWatchdog()
+        """The wall-clock watchdog: holds whatever the stamps' clock does (a stopped simulation, a dead node)."""
         self._command: RotatingField | None = None  # the synthesised command at its feasible magnitude
         self._clamping = {"axis": False, "magnitude": False}  # so a lasting clamp is reported once, not per step
 
@@ -120,11 +122,11 @@ class FieldDriver:
         """The current command at full envelope (None before the first accepted direction)."""
         return self._command
 
-    def on_direction(self, p: object, t_s: object) -> RotatingField | None:
+    def on_direction(self, p: object, t_s: object, wall_s: float | None = None) -> RotatingField | None:
         """The command answering direction p stamped t_s, or None (and an event) if the input was rejected.
 
         The answer always exists for an accepted direction, even when the field is off (magnitude 0), so a
-        lockstep simulator always gets its reply.
+        lockstep simulator always gets its reply. ``wall_s``: steady time of arrival, feeding ``silence``.
         """
         try:
             t = checked_time(t_s)
@@ -136,6 +138,8 @@ class FieldDriver:
             self.safety.record("rejected", str(e))
             return None
         self.safety.on_direction(t)
+        if wall_s is not None:
+            self.silence.feed(wall_s)
         cmd = self.synthesizer.update(unit, t)
         turned_short = self.config.max_axis_rate_rad_s > 0.0 and float(np.dot(cmd.axis, unit)) < 1.0 - 1e-12
         self._report("axis", turned_short, f"axis turn limited to {self.config.max_axis_rate_rad_s:g} rad/s")
@@ -164,13 +168,32 @@ class FieldDriver:
             return
         self.safety.on_pose(t)
 
-    def sample(self, t_s: float) -> FieldSample:
+    def envelope(self, t_s: float, wall_s: float | None = None) -> tuple[float, FieldState]:
+        """Share of the command allowed at stamp time t_s and steady time wall_s, and the state it puts the field
+        in (a tripped wall-clock watchdog shows as RAMPING_DOWN, then IDLE, whatever the stamps' clock says)."""
+        state = self.safety.update(t_s)
+        g = self.safety.envelope(t_s)
+        if wall_s is not None and state is FieldState.ACTIVE and self.silence.tripped(wall_s):
+            g = self.silence.envelope(wall_s)
+            state = FieldState.RAMPING_DOWN if g > 0.0 else FieldState.IDLE
+        return g, state
+
+    def command_at(self, t_s: float, wall_s: float | None = None) -> RotatingField | None:
+        """The command as the coils should follow it now: the synthesised one times the safety envelopes (None
+        before the first direction)."""
+        if self._command is None:
+            return None
+        g, _ = self.envelope(t_s, wall_s)
+        if g == 1.0:
+            return self._command
+        return dataclasses.replace(self._command, magnitude_t=self._command.magnitude_t * g)
+
+    def sample(self, t_s: float, wall_s: float | None = None) -> FieldSample:
         """B(t), the coil currents that make it and the field they actually produce, at t_s (monotone)."""
         t = checked_time(t_s)
-        state = self.safety.update(t)
+        g, state = self.envelope(t, wall_s)
         if state is FieldState.ESTOP:
             self.allocator.reset(t)
-        g = self.safety.envelope(t)
         b = g * self._command.sample(t) if self._command is not None and g > 0.0 else np.zeros(3)
         a = self.allocator.allocate(b, t)
         return FieldSample(t_s=t, b_commanded=b, currents=a.currents_a, b_actual=a.b_actual_t, scale=a.scale,

@@ -64,7 +64,8 @@ class RotatingField:
     magnitude_t: float = PAPER_MAGNITUDE_T
     """Field magnitude B, tesla."""
     reference_time_s: float = 0.0
-    """t0, seconds on the simulation clock, at which the phase is ``phase_rad``."""
+    """t0, seconds on the driver's clock (simulation time, or wall time on hardware), at which the phase is
+    ``phase_rad``."""
     phase_rad: float = 0.0
     """Rotation phase at t0, radians; lets a new axis continue the old phase."""
 
@@ -73,7 +74,7 @@ class RotatingField:
         object.__setattr__(self, "axis", tuple(axis.tolist()))
         check_range("frequency_hz", self.frequency_hz, 0.0, 1e6)
         check_range("magnitude_t", self.magnitude_t, 0.0, 1.0)
-        check_range("reference_time_s", self.reference_time_s, -1e9, 1e9)
+        check_range("reference_time_s", self.reference_time_s, -(2.0**31), 2.0**31)  # Time.sec: int32 s
         check_range("phase_rad", self.phase_rad, -1e9, 1e9)
         object.__setattr__(self, "_rotation", rotation_from_x(axis))  # sampled at kHz: rotate once, not per sample
 

@@ -204,3 +204,42 @@ class Safety:
         if state is not self.state:
             self.record("state", f"{self.state.value} -> {state.value} ({why})")
             self.state = state
+
+
+class SilenceWatchdog:
+    """The safe state that needs no simulation time and no other node: on the steady wall clock, the field falls to
+    zero within max(2 control periods, 2 ``min_timeout_s``) of the last fresh direction, in any mode.
+
+    It trips once the controller has been silent for max(the control period, ``min_timeout_s``), the period
+    estimated from the gaps between directions (so a slow world, whose control steps take minutes, is not
+    mistaken for a dead controller), and then ramps the field linearly to zero over the same time. A fresh
+    direction restores full field at once. Times are the caller's steady seconds.
+    """
+
+    def __init__(self, min_timeout_s: float = 0.025, smoothing: float = 0.2) -> None:
+        self.min_timeout_s = check_range("min_timeout_s", min_timeout_s, 0.0, None, lo_open=True)
+        self.smoothing = check_range("smoothing", smoothing, 0.0, 1.0, lo_open=True)
+        self.period_s = 0.0
+        """Smoothed gap between fresh directions, seconds (0 until two have arrived)."""
+        self.last_s: float | None = None
+
+    def feed(self, now_s: float) -> None:
+        """A fresh direction arrived at steady time ``now_s``."""
+        if self.last_s is not None:
+            gap = max(0.0, now_s - self.last_s)
+            self.period_s = gap if self.period_s == 0.0 else self.period_s + self.smoothing * (gap - self.period_s)
+        self.last_s = now_s
+
+    @property
+    def timeout_s(self) -> float:
+        return max(self.period_s, self.min_timeout_s)
+
+    def envelope(self, now_s: float) -> float:
+        """Share of the field allowed at ``now_s``: 1 until the trip, then down to 0 over ``timeout_s``."""
+        if self.last_s is None:
+            return 1.0
+        silent = now_s - self.last_s - self.timeout_s
+        return float(np.clip(1.0 - silent / self.timeout_s, 0.0, 1.0))
+
+    def tripped(self, now_s: float) -> bool:
+        return self.last_s is not None and now_s - self.last_s >= self.timeout_s

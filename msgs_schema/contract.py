@@ -81,9 +81,32 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/abf/episode", "abf_interfaces/msg/EpisodeEvent", Qos.LATCHED, "sim_node", ("launcher", "recorder"),
           "at each episode start and end", WORLD_FRAME, "s, m",
           "Episode outcome: started, reached (within target_radius), timed_out (t_max), aborted."),
+    Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", Qos.LATCHED, "every node", ("recorder", "operator"),
+          "once a second while its counts change", "-", "counts",
+          "Rejected messages per topic and reason, and the safety state, one status per node."),
 )
 
 BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
+
+#: How far a stamp may be ahead of the receiver's clock: none on simulation time (the simulator publishes /clock
+#: before the pose, so every honest stamp is at or behind the clock; a direction that overtakes the clock is
+#: refused and answered when the simulator re-sends the pose), 50 ms on wall time (clock offsets between a
+#: camera computer and ours).
+MAX_LEAD_SIM_NS = 0
+MAX_LEAD_WALL_NS = 50_000_000
+#: How old a stamp may be against the receiver's clock: a direction computed from a pose older than this is stale.
+MAX_AGE_NS = 1_000_000_000
+
+TIME_RULE = f"""A node accepts a stamped message when (1) the stamp is a valid time (sec >= 0, nanosec < 1e9);
+(2) it lies within [now - {MAX_AGE_NS / 1e9:g} s, now + lead] of the receiver's own clock, where now is the newest
+/clock on simulation time and the system clock on wall time, and lead is {MAX_LEAD_SIM_NS / 1e9:g} s on simulation time
+and {MAX_LEAD_WALL_NS / 1e6:g} ms on wall time (before the first /clock only (1) and (3) apply); and (3) it is not
+older than the last message accepted on that topic (equal stamps are accepted: answers are idempotent). A refused
+message changes nothing, so a message stamped in the future is refused instead of raising the floor, and one
+stamped within the lead can hold back good messages only until the clock passes it. The simulator takes a field
+command as the answer to its pose only when the command answers a direction (answer = true) and is stamped
+exactly like the pose; /clock itself is accepted when it does not go backwards. Every refusal is counted per
+topic and reason on /diagnostics and in the run's summary."""
 
 CLOCK = BY_NAME["/clock"]
 POSE = BY_NAME["/abf/pose"]
@@ -93,6 +116,7 @@ COMMAND = BY_NAME["/field/command"]
 FIELD_SAMPLE = BY_NAME["/field/sample"]
 COILS = BY_NAME["/field/coils"]
 EPISODE = BY_NAME["/abf/episode"]
+DIAGNOSTICS = BY_NAME["/diagnostics"]
 
 
 def markdown_table() -> str:

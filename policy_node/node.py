@@ -2,7 +2,8 @@
 
 Wiring only: policies live in ``policy_node.policies`` (``load_policy``). A policy that returns a zero direction
 ("do not swim") has no axis to send; the node then repeats its last direction and says so once. Switching the
-field off is the field node's business (its ``enabled`` parameter).
+field off is the field node's business (its ``enabled`` parameter). Every valid pose is answered, a re-sent or
+older one too (answers are idempotent): the field node, which acts on directions, applies the time rule.
 """
 
 from __future__ import annotations
@@ -13,8 +14,8 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.node import Node
 
-from abf_ros.errors import MessageRejected
 from abf_ros.ros import convert
+from abf_ros.ros.guard import Guard
 from abf_ros.ros.params import declare
 from abf_ros.ros.qos import profile
 from abf_ros.ros.runtime import run_node
@@ -34,19 +35,16 @@ class PolicyNode(Node):
             flow = get_world(str(self.values["geometry"]))
         self.policy = load_policy(str(self.values["policy"]), flow)
         self.units = UnitSystem()
-        self._order = convert.StampOrder("pose", strict=False)  # a re-sent pose is answered again
         self._last = np.array([1.0, 0.0, 0.0])
         self._warned_zero = False
+        self._stamp_ns = 0  # the latest pose answered: the time base of this node's diagnostics
         self._pub = self.create_publisher(Vector3Stamped, contract.DIRECTION.name, profile(contract.DIRECTION.qos))
-        self.create_subscription(PoseStamped, contract.POSE.name, self._on_pose, profile(contract.POSE.qos))
+        self.guard = Guard(self, stamp_ns=lambda: self._stamp_ns)
+        self.guard.subscribe(PoseStamped, contract.POSE, self._on_pose)
 
     def _on_pose(self, msg: PoseStamped) -> None:
-        try:
-            stamp, position_m, _ = convert.pose_from_msg(msg)
-            self._order.check(stamp)
-        except MessageRejected as e:
-            self.get_logger().warning(f"rejected pose: {e}")
-            return
+        stamp, position_m, _ = convert.pose_from_msg(msg)
+        self._stamp_ns = max(self._stamp_ns, stamp)
         p = np.asarray(self.policy(position_m[None] / self.units.length_m), dtype=float)[0]
         n = float(np.linalg.norm(p))
         if np.isfinite(n) and n > 1e-12:

@@ -102,6 +102,8 @@ class Event:
     distance: float
     """Distance to the target, simulation length units."""
     steps: int
+    reason: str = ""
+    """Why the run stopped, for an aborted one."""
 
 
 @dataclass
@@ -169,9 +171,9 @@ class SimLoop:
         self.world.reset(self.episode, np.asarray(start, dtype=float))
         return self._event("started")
 
-    def _event(self, outcome: str) -> Event:
+    def _event(self, outcome: str, reason: str = "") -> Event:
         ev = Event(self.episode, outcome, self.t_ns, self.steps_in_episode * self.dt * self.units.time_s,
-                   self.distance(), self.steps_in_episode)
+                   self.distance(), self.steps_in_episode, reason)
         if outcome != "started":
             self.outcomes.append(ev)
         return ev
@@ -219,10 +221,10 @@ class SimLoop:
                  "dt_ns": self.dt_ns, "finished": self.finished, "outcomes": [asdict(e) for e in self.outcomes]}
         self.world.save_state(self.checkpoint.path, state)
 
-    def abort(self) -> Event:
-        """End the run now (the loop broke, e.g. no answer arrived)."""
+    def abort(self, reason: str) -> Event:
+        """End the run now for ``reason`` (the loop broke: no answer arrived, Ctrl-C, ...)."""
         self.finished = True
-        return self._event("aborted")
+        return self._event("aborted", reason)
 
     def summary(self) -> dict:
         """The run's outcome, as printed by abf-run and stored in the recording's metadata."""
@@ -233,5 +235,6 @@ class SimLoop:
             "success_rate": len(reached) / max(1, len(self.outcomes)),
             "time_to_target_s": [e.elapsed_s for e in reached],
             "outcomes": [{"episode": e.episode, "outcome": e.outcome, "elapsed_s": e.elapsed_s,
-                          "distance_to_target": e.distance, "steps": e.steps} for e in self.outcomes],
+                          "distance_to_target": e.distance, "steps": e.steps, **({"reason": e.reason} if e.reason
+                                                                                  else {})} for e in self.outcomes],
         }

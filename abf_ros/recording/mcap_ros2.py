@@ -222,3 +222,46 @@ def iter_recovered(path: str | Path):
             elif isinstance(record, Message) and record.channel_id in channels:
                 channel = channels[record.channel_id]
                 yield schemas.get(channel.schema_id), channel, record
+
+
+def close_as_aborted(path: str | Path, reason: str) -> Path:
+    """Rewrite a recording, closed or cut, as a closed file whose 'outcome' says it was aborted for ``reason``.
+
+    For a run whose recorder could not say so itself (it was killed, or another process failed first): every
+    message up to the last complete chunk is kept, with its channel, schema and metadata; the outcome the file
+    had, if any, is kept too, with status and reason set. Written aside and renamed, so a failure keeps the
+    original."""
+    from mcap.records import Channel, Message, Metadata, Schema
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".part")
+    schemas: dict[int, Schema] = {}
+    channel_ids: dict[int, int] = {}
+    schema_ids: dict[int, int] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    with open(path, "rb") as f, open(tmp, "wb") as out:
+        writer = Writer(out, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
+        writer.start(profile="ros2", library="abf-ros")
+        for record in RecordStream(f):
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel) and record.id not in channel_ids:  # the summary repeats them
+                s = schemas.get(record.schema_id)
+                if s is not None and s.id not in schema_ids:
+                    schema_ids[s.id] = writer.register_schema(name=s.name, encoding=s.encoding, data=s.data)
+                channel_ids[record.id] = writer.register_channel(
+                    topic=record.topic, message_encoding=record.message_encoding,
+                    schema_id=schema_ids.get(record.schema_id, 0), metadata=record.metadata)
+            elif isinstance(record, Message) and record.channel_id in channel_ids:
+                writer.add_message(channel_id=channel_ids[record.channel_id], log_time=record.log_time,
+                                   data=record.data, publish_time=record.publish_time, sequence=record.sequence)
+            elif isinstance(record, Metadata):
+                metadata[record.name] = dict(record.metadata)
+        outcome = metadata.pop("outcome", {})
+        outcome.update(status="aborted", reason=reason)
+        for name, data in metadata.items():
+            writer.add_metadata(name, data)
+        writer.add_metadata("outcome", outcome)
+        writer.finish()
+    tmp.replace(path)
+    return path

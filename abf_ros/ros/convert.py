@@ -22,6 +22,8 @@ from field_node.field import RotatingField
 from msgs_schema.contract import WORLD_FRAME
 
 NS = 1_000_000_000
+#: No capillary workspace is a metre across: a pose beyond this is a unit or frame mistake, not a position.
+MAX_POSITION_M = 1.0
 
 
 def time_msg(t_ns: int) -> Time:
@@ -37,16 +39,25 @@ def clock_msg(t_ns: int) -> Clock:
     return Clock(clock=time_msg(t_ns))
 
 
+def checked_time_ns(msg: Time, name: str = "stamp") -> int:
+    """A builtin_interfaces/Time as integer nanoseconds, or MessageRejected if it is no valid time."""
+    sec, nanosec = int(msg.sec), int(msg.nanosec)
+    if sec < 0 or not 0 <= nanosec < NS:
+        raise MessageRejected(f"{name} {sec} s + {nanosec} ns is not a valid time (sec >= 0, nanosec < 1e9)",
+                              "invalid stamp")
+    return sec * NS + nanosec
+
+
 def _finite(name: str, values: list[float]) -> np.ndarray:
     a = np.asarray(values, dtype=float)
     if not np.all(np.isfinite(a)):
-        raise MessageRejected(f"{name} has a non-finite component: {a.tolist()}")
+        raise MessageRejected(f"{name} has a non-finite component: {a.tolist()}", "non-finite")
     return a
 
 
 def _frame(name: str, frame_id: str, expected: str) -> None:
     if frame_id != expected:
-        raise MessageRejected(f"{name} is in frame {frame_id!r}, expected {expected!r}")
+        raise MessageRejected(f"{name} is in frame {frame_id!r}, expected {expected!r}", "wrong frame")
 
 
 def pose_msg(position_m: np.ndarray, quaternion_xyzw: np.ndarray, t_ns: int, frame: str = WORLD_FRAME) -> PoseStamped:
@@ -64,10 +75,14 @@ def pose_from_msg(m: PoseStamped, frame: str = WORLD_FRAME) -> tuple[int, np.nda
     _frame("pose", m.header.frame_id, frame)
     p, o = m.pose.position, m.pose.orientation
     x = _finite("pose.position", [p.x, p.y, p.z])
+    if np.max(np.abs(x)) > MAX_POSITION_M:
+        raise MessageRejected(f"pose.position {x.tolist()} m is farther than {MAX_POSITION_M:g} m from the origin",
+                              "out of range")
     q = _finite("pose.orientation", [o.x, o.y, o.z, o.w])
     if abs(np.linalg.norm(q) - 1.0) > 1e-3:
-        raise MessageRejected(f"pose.orientation is not a unit quaternion (|q| = {np.linalg.norm(q):.6g})")
-    return time_ns(m.header.stamp), x, q
+        raise MessageRejected(f"pose.orientation is not a unit quaternion (|q| = {np.linalg.norm(q):.6g})",
+                              "not a unit quaternion")
+    return checked_time_ns(m.header.stamp, "pose stamp"), x, q
 
 
 def target_msg(position_m: np.ndarray, t_ns: int, frame: str = WORLD_FRAME) -> PointStamped:
@@ -90,18 +105,21 @@ def direction_from_msg(m: Vector3Stamped, frame: str = WORLD_FRAME) -> tuple[int
     """(stamp ns, unit direction (3,)); a zero-length or non-finite direction has no axis and is rejected."""
     _frame("direction", m.header.frame_id, frame)
     v = _finite("direction", [m.vector.x, m.vector.y, m.vector.z])
-    n = float(np.linalg.norm(v))
-    if n < 1e-9:
-        raise MessageRejected(f"direction has zero length ({v.tolist()}): no swimming axis")
-    return time_ns(m.header.stamp), v / n
+    big = float(np.max(np.abs(v)))
+    if big < 1e-9:
+        raise MessageRejected(f"direction has zero length ({v.tolist()}): no swimming axis", "zero direction")
+    v = v / big  # first to order one, so that 1e308 components do not overflow the norm
+    return checked_time_ns(m.header.stamp, "direction stamp"), v / np.linalg.norm(v)
 
 
 def rotating_field_msg(cmd: RotatingField | None, t_ns: int, frame: str = WORLD_FRAME,
-                       axis_if_off: np.ndarray | None = None) -> RotatingFieldMsg:
-    """A command message; ``cmd=None`` (or a zero magnitude) is the field held off: enabled false, magnitude 0."""
+                       axis_if_off: np.ndarray | None = None, answer: bool = True) -> RotatingFieldMsg:
+    """A command message; ``cmd=None`` (or a zero magnitude) is the field held off: enabled false, magnitude 0.
+    ``answer``: it answers the direction stamped ``t_ns`` (false for the driver's own updates: ramps, states)."""
     m = RotatingFieldMsg()
     m.header.stamp = time_msg(t_ns)
     m.header.frame_id = frame
+    m.answer = bool(answer)
     if cmd is not None and cmd.magnitude_t == 0.0:
         axis_if_off, cmd = np.asarray(cmd.axis), None
     if cmd is None:
@@ -122,15 +140,16 @@ def rotating_field_msg(cmd: RotatingField | None, t_ns: int, frame: str = WORLD_
 def rotating_field_from_msg(m: RotatingFieldMsg, frame: str = WORLD_FRAME) -> tuple[int, RotatingField | None]:
     """(stamp ns, the command, or None when the field is off); rejects what no coil should be asked to do."""
     _frame("command", m.header.frame_id, frame)
-    t = time_ns(m.header.stamp)
+    t = checked_time_ns(m.header.stamp, "command stamp")
     _finite("command", [m.axis.x, m.axis.y, m.axis.z, m.frequency, m.magnitude, m.phase])
     if not m.enabled or m.magnitude == 0.0:
         return t, None
     try:
         cmd = RotatingField(axis=(m.axis.x, m.axis.y, m.axis.z), frequency_hz=m.frequency, magnitude_t=m.magnitude,
-                            reference_time_s=time_ns(m.reference_time) / NS, phase_rad=m.phase)
+                            reference_time_s=checked_time_ns(m.reference_time, "command reference_time") / NS,
+                            phase_rad=m.phase)
     except ConfigError as e:
-        raise MessageRejected(f"command: {e}") from None
+        raise MessageRejected(f"command: {e}", "out of range") from None
     return t, cmd
 
 
@@ -158,27 +177,10 @@ def coil_state_msg(coil_names: tuple[str, ...], currents_a: np.ndarray, limits_a
 
 
 def episode_msg(episode: int, outcome: str, t_ns: int, elapsed_s: float, distance_m: float, steps: int,
-                frame: str = WORLD_FRAME) -> EpisodeEvent:
+                frame: str = WORLD_FRAME, reason: str = "") -> EpisodeEvent:
     m = EpisodeEvent()
     m.header.stamp = time_msg(t_ns)
     m.header.frame_id = frame
-    m.episode, m.outcome, m.elapsed, m.distance_to_target, m.steps = (
-        int(episode), outcome, float(elapsed_s), float(distance_m), int(steps))
+    m.episode, m.outcome, m.elapsed, m.distance_to_target, m.steps, m.reason = (
+        int(episode), outcome, float(elapsed_s), float(distance_m), int(steps), reason)
     return m
-
-
-class StampOrder:
-    """Rejects stamps that go backwards (and, if ``strict``, repeats) per stream."""
-
-    def __init__(self, name: str, strict: bool = True) -> None:
-        self.name = name
-        self.strict = strict
-        self.last: int | None = None
-
-    def check(self, t_ns: int) -> None:
-        if self.last is not None and (t_ns < self.last or (self.strict and t_ns == self.last)):
-            raise MessageRejected(f"{self.name} stamp {t_ns} ns is not after the previous {self.last} ns")
-        self.last = t_ns
-
-    def reset(self) -> None:
-        self.last = None

@@ -27,13 +27,13 @@ def configure_network(domain_id: int | None = None) -> int:
     os.environ.pop("ROS_LOCALHOST_ONLY", None)  # deprecated on Jazzy; the range above replaces it
     if domain_id is None:
         raw = os.environ.get("ROS_DOMAIN_ID", "").strip()
-        domain_id = DEFAULT_DOMAIN_ID if raw == "" else _parse_domain(raw)
-    domain_id = _parse_domain(domain_id)
+        domain_id = DEFAULT_DOMAIN_ID if raw == "" else parse_domain(raw)
+    domain_id = parse_domain(domain_id)
     os.environ["ROS_DOMAIN_ID"] = str(domain_id)
     return domain_id
 
 
-def _parse_domain(value: object) -> int:
+def parse_domain(value: object) -> int:
     lo, hi = DOMAIN_ID_RANGE
     try:
         d = int(str(value))

@@ -2,8 +2,11 @@
 
 Messages are stamped in the file with their own header time (every contract type begins with a
 builtin_interfaces/Time: the header stamp, or the clock value), so the file's timeline is simulation time and
-identical between runs with the same seed. Episode events are also decoded to write the run's outcome as MCAP
-metadata when the file is closed.
+identical between runs with the same seed. Every message is recorded: one whose stamp cannot be a log time
+(negative, or too short to hold one) is logged at the time it was received on the file's timeline (the newest log
+time so far), counted per topic and noted in the metadata. Episode events are also decoded to write the run's
+outcome as MCAP metadata when the file is closed. A write that fails (a full disk) stops the recording and sets
+``error``, which ends the run: no recording is silently short.
 """
 
 from __future__ import annotations
@@ -76,6 +79,11 @@ class RecorderNode(Node):
                         "policy": self.values["policy"], "python": sys.version.split()[0]},
                 "config": config, **(extra_metadata or {})}
         self.recorder = McapRecorder(path, meta)
+        self.error: str | None = None
+        """Why the recording stopped (a write failed); the launcher stops the run on it."""
+        self.receive_time_logged: dict[str, int] = {}
+        """Messages per topic whose own stamp could not be the log time."""
+        self._newest_ns = 0
         self.events: list[dict] = []
         for topic in contract.TOPICS:
             self.recorder.add_channel(topic.name, topic.type, qos_yaml(topic))
@@ -107,25 +115,72 @@ class RecorderNode(Node):
     def path(self) -> Path:
         return self.recorder.path
 
+    def _log_time(self, name: str, cdr: bytes) -> int:
+        try:
+            t = stamp_ns(cdr)
+        except (IndexError, struct.error):
+            t = -1
+        if t >= 0:
+            self._newest_ns = max(self._newest_ns, t)
+            return t
+        n = self.receive_time_logged.get(name, 0)
+        self.receive_time_logged[name] = n + 1
+        if n == 0:
+            self.get_logger().warning(f"{name}: a message whose stamp cannot be a log time is recorded at its "
+                                      f"receive time ({self._newest_ns} ns on this file's timeline); counted in "
+                                      "the metadata 'outcome'")
+        return self._newest_ns
+
     def _writer_for(self, name: str):
         def write(cdr: bytes) -> None:
-            t = stamp_ns(cdr)
-            self.recorder.write(name, cdr, t)
+            if self.error is not None:
+                return
+            try:
+                self.recorder.write(name, cdr, self._log_time(name, cdr))
+            except OSError as e:
+                self._failed(e)
+                return
             if name == contract.EPISODE.name:
-                ev = deserialize_message(cdr, EpisodeEvent)
+                try:
+                    ev = deserialize_message(cdr, EpisodeEvent)
+                except Exception:  # noqa: BLE001 -- a foreign, malformed event is recorded, not understood
+                    return
                 self.events.append({"episode": ev.episode, "outcome": ev.outcome, "elapsed_s": ev.elapsed,
-                                    "distance_to_target_m": ev.distance_to_target, "steps": ev.steps})
+                                    "distance_to_target_m": ev.distance_to_target, "steps": ev.steps,
+                                    **({"reason": ev.reason} if ev.reason else {})})
 
         return write
+
+    def _failed(self, e: OSError) -> None:
+        self.error = (f"cannot write the recording {self.path}: {e.strerror or e}; it is cut at its last complete "
+                      "chunk (abf_ros.recording.iter_recovered reads it)")
+        self.get_logger().error(self.error)
 
     def outcome(self) -> dict:
         ends = [e for e in self.events if e["outcome"] != "started"]
         reached = [e for e in ends if e["outcome"] == "reached"]
-        return {"episodes": len(ends), "reached": len(reached),
-                "time_to_target_s": [e["elapsed_s"] for e in reached], "events": ends}
+        aborted = [e for e in ends if e["outcome"] == "aborted"]
+        out = {"status": "aborted" if aborted else "completed", "episodes": len(ends), "reached": len(reached),
+               "time_to_target_s": [e["elapsed_s"] for e in reached], "events": ends}
+        if aborted:
+            out["reason"] = aborted[-1].get("reason", "")
+        if self.receive_time_logged:
+            out["logged_at_receive_time"] = dict(self.receive_time_logged)
+        return out
 
-    def close(self) -> Path:
-        return self.recorder.close({"outcome": self.outcome()})
+    def close(self, reason: str | None = None) -> Path:
+        """Close the file with its outcome; ``reason``: the run was aborted for it (when the simulator could not
+        say so itself). A close that cannot write sets ``error``."""
+        outcome = self.outcome()
+        if reason and outcome["status"] != "aborted":
+            outcome.update(status="aborted", reason=reason)
+        if self.error is None or not self.recorder.closed:
+            try:
+                self.recorder.close({"outcome": outcome})
+            except OSError as e:
+                if self.error is None:
+                    self._failed(e)
+        return self.path
 
     def destroy_node(self) -> None:
         self.close()
@@ -134,14 +189,18 @@ class RecorderNode(Node):
 
 def _report(node: RecorderNode) -> int:
     node.close()
-    print(json.dumps({"recording": str(node.path), "counts": node.recorder.counts}), flush=True)
+    print(json.dumps({"recording": str(node.path), "counts": node.recorder.counts, "error": node.error}), flush=True)
+    if node.error is not None:
+        print(f"abf-record: error: {node.error}", file=sys.stderr)
+        return 4
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     return run_node("abf-record", "Record every topic of the abf-ros contract to an MCAP file (ros2 profile, CDR) "
                     "until interrupted; Ctrl-C or SIGTERM closes the file properly, and a killed run stays readable "
-                    "up to its last chunk.", RECORD_PARAMS, lambda overrides: RecorderNode(overrides), argv,
+                    "up to its last chunk. Exits 4 if the file cannot be written (a full disk).", RECORD_PARAMS,
+                    lambda overrides: RecorderNode(overrides), argv, until=lambda n: n.error is not None,
                     on_exit=_report)
 
 

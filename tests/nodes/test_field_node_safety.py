@@ -56,8 +56,9 @@ def test_estop_zeroes_the_currents_and_latches():
         node, probe, clock, direction, commands, coils = _setup(ros)
         client = probe.create_client(Trigger, "/field_node/estop")
         assert client.wait_for_service(timeout_sec=5.0)
-        clock.publish(convert.clock_msg(0))
         for k in range(3):  # currents slew up from zero over the first samples
+            clock.publish(convert.clock_msg(k * 100_000))  # the time rule: no direction ahead of the clock
+            ros.spin_until(lambda: False, 0.05)
             direction.publish(convert.direction_msg(np.array([1.0, 0, 0]), k * 100_000))
         assert ros.spin_until(lambda: len(coils) >= 3)
         assert np.abs(coils[-1].currents).max() > 0
@@ -65,8 +66,10 @@ def test_estop_zeroes_the_currents_and_latches():
         assert ros.spin_until(future.done, 5.0) and future.result().success
         assert ros.spin_until(lambda: coils[-1].state == "ESTOP")
         assert np.allclose(coils[-1].currents, 0.0)
+        clock.publish(convert.clock_msg(300_000))
+        ros.spin_until(lambda: False, 0.05)
         direction.publish(convert.direction_msg(np.array([0, 0, 1.0]), 300_000))
-        assert ros.spin_until(lambda: convert.time_ns(commands[-1].header.stamp) == 300_000)
+        assert ros.spin_until(lambda: convert.time_ns(commands[-1].header.stamp) == 300_000 and commands[-1].answer)
         assert not commands[-1].enabled  # latched: a new direction gets an answer, but the field stays off
     finally:
         ros.close()

@@ -60,7 +60,8 @@ def test_recording_metadata_holds_config_and_outcome(run):
         assert reader.get_header().profile == "ros2"
     assert json.loads(meta["config"]["seed"]) == values["seed"]
     assert meta["run"]["version"]
-    outcome = {k: json.loads(v) for k, v in meta["outcome"].items()}
+    assert meta["outcome"]["status"] == "completed"
+    outcome = {k: json.loads(v) for k, v in meta["outcome"].items() if k != "status"}
     assert outcome["reached"] == 2
     assert outcome["time_to_target_s"] == pytest.approx(summary["time_to_target_s"])
 

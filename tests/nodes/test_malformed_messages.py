@@ -42,15 +42,18 @@ def test_field_node_rejects_bad_directions_and_survives(ros, capfd):
     backwards = _direction([0, 1, 0], 4500)
     for m in [*bad, good, backwards]:
         pub.publish(m)
-    assert ros.spin_until(lambda: len(got) >= 1, 5.0)
+    answers = lambda: [m for m in got if m.answer]  # noqa: E731 (the watchdog's own updates are no answers)
+    assert ros.spin_until(lambda: len(answers()) >= 1, 5.0)
     ros.spin_until(lambda: False, 0.3)
-    assert [convert.time_ns(m.header.stamp) for m in got] == [5000]
+    assert [convert.time_ns(m.header.stamp) for m in answers()] == [5000]
     assert (got[0].axis.x, got[0].axis.y, got[0].axis.z) == pytest.approx((0, 0, 1))
     err = capfd.readouterr().err
-    assert err.count("rejected direction") == 4 and err.count("rejected: direction stamped") == 1
-    assert "non-finite" in err and "zero length" in err and "frame 'map'" in err and "older than" in err
+    assert err.count("rejected /abf/direction") == 4  # two non-finite ones: one line within a second
+    for reason in ("(non-finite)", "(zero direction)", "(wrong frame)", "(out of order)"):
+        assert reason in err
+    assert node.guard.rejections.total == 5
     pub.publish(_direction([1, 0, 0], 6000))  # still alive
-    assert ros.spin_until(lambda: len(got) == 2, 5.0)
+    assert ros.spin_until(lambda: len(answers()) == 2, 5.0)
 
 
 def test_policy_node_rejects_bad_poses_and_survives(ros, capfd):
@@ -67,11 +70,11 @@ def test_policy_node_rejects_bad_poses_and_survives(ros, capfd):
             convert.pose_msg(x, q, 3000), convert.pose_msg(x, q, 2500)]
     for m in msgs:
         pub.publish(m)
-    assert ros.spin_until(lambda: len(got) >= 1, 5.0)
+    assert ros.spin_until(lambda: len(got) >= 2, 5.0)
     ros.spin_until(lambda: False, 0.3)
-    assert [convert.time_ns(m.header.stamp) for m in got] == [3000]
+    assert [convert.time_ns(m.header.stamp) for m in got] == [3000, 2500]  # an older pose is answered too
     err = capfd.readouterr().err
-    assert err.count("rejected pose") == 4
+    assert err.count("rejected /abf/pose") == 3
 
 
 def test_sim_node_rejects_bad_commands(ros, capfd):
@@ -92,7 +95,7 @@ def test_sim_node_rejects_bad_commands(ros, capfd):
         pub.publish(msg)
     ros.spin_until(lambda: False, 0.5)
     assert sim.loop.k == 0  # nothing advanced the world
-    assert capfd.readouterr().err.count("rejected field command") == 3
+    assert capfd.readouterr().err.count("rejected /field/command") == 3
     good = convert.rotating_field_msg(None, 0)
     pub.publish(good)
     assert ros.spin_until(lambda: sim.loop.k == 1, 5.0)

@@ -28,11 +28,14 @@ def _env() -> dict:
 
 
 def _distinct_stamps(path: Path) -> dict[str, int]:
-    """Messages per topic, counting a re-sent pose (and its repeated answer) once."""
+    """Messages per topic, counting a re-sent pose (and its repeated answer) once, and of the field commands only
+    the answers (not the watchdog's own updates)."""
     from mcap_ros2.reader import read_ros2_messages
 
     stamps: dict[str, set] = {}
     for m in read_ros2_messages(str(path)):
+        if m.channel.topic == "/field/command" and not m.ros_msg.answer:
+            continue
         h = getattr(m.ros_msg, "header", None)
         key = (h.stamp.sec, h.stamp.nanosec, getattr(m.ros_msg, "outcome", "")) if h is not None else m.log_time_ns
         stamps.setdefault(m.channel.topic, set()).add(key)

@@ -57,7 +57,7 @@ def test_rrd_entities_and_rows_match_the_recording(recording, world, tmp_path):
     n_pose = rec.counts[contract.POSE.name]
     # Rerun's own import keeps every message under its topic
     for topic in contract.TOPICS:
-        assert rows[topic.name] == rec.counts[topic.name], topic.name
+        assert rows[topic.name] == rec.counts.get(topic.name, 0), topic.name
     # ours: one row per message they come from
     for key in ("abf", "trajectory", "distance"):
         assert rows[ENTITIES[key]] == n_pose, key

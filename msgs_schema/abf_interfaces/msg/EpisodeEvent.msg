@@ -11,3 +11,5 @@ float64 elapsed
 float64 distance_to_target
 # Number of control steps taken.
 uint32 steps
+# Why the run stopped, when outcome is "aborted" (a silent node, Ctrl-C, a recording that cannot be written).
+string reason

@@ -16,3 +16,6 @@ builtin_interfaces/Time reference_time
 float64 phase
 # False when the driver holds the field off (disabled, watchdog, emergency stop).
 bool enabled
+# True when this command answers the direction stamped like it; false for the driver's own updates (watchdog
+# ramps, state changes), which a lockstep simulator must not take as the answer to its pose.
+bool answer

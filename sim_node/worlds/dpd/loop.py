@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from abf_ros import interrupt
 from abf_ros.errors import ConfigError, GeometryError
 from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.world import CapillaryFlow
@@ -131,7 +132,10 @@ class DPDLoopWorld:
         if not (duration_s >= 0 and np.isfinite(duration_s)):
             raise ConfigError("duration_s", duration_s, "a finite number >= 0")
         sim.set_field(command)
-        sim.run(self.steps_for(duration_s))
+        steps = self.steps_for(duration_s)
+        for start in range(0, steps, sim.graph_steps):  # a stop asked for (Ctrl-C) is heard between chunks
+            interrupt.check()
+            sim.run(min(sim.graph_steps, steps - start))
         return self.pose()
 
     def steps_for(self, duration_s: float) -> int:

@@ -1,0 +1,81 @@
+"""What a node accepts from its topics (the contract's time rule) and how it tells about what it refuses.
+
+A node must survive anything on its topics: a bad message is refused, counted per topic and reason, and logged,
+but throttled (the first of each reason at once, then one line a second saying how many followed) and truncated,
+so that a flood of bad messages costs counting, not console I/O. Pure: no rclpy, times are the caller's.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+from abf_ros.errors import MessageRejected
+from msgs_schema.contract import MAX_AGE_NS
+
+#: Longest detail a log line repeats from a message (a frame_id or error text can be megabytes).
+MAX_DETAIL_CHARS = 200
+
+
+def truncated(text: str, limit: int = MAX_DETAIL_CHARS) -> str:
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text) - limit} more characters)"
+
+
+class RejectionLog:
+    """Counts refusals per 'topic: reason' and hands at most one log line per key and ``interval_s``."""
+
+    def __init__(self, log: Callable[[str], None], interval_s: float = 1.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._log = log
+        self._interval_s = interval_s
+        self._clock = clock
+        self.counts: dict[str, int] = {}
+        """'topic: reason' -> refusals so far (reasons are fixed keys, so this stays small)."""
+        self._logged: dict[str, tuple[float, int]] = {}  # key -> (time of its last line, count then)
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def reject(self, topic: str, reason: str, detail: str) -> None:
+        key = f"{topic}: {reason}"
+        n = self.counts.get(key, 0) + 1
+        self.counts[key] = n
+        now = self._clock()
+        last = self._logged.get(key)
+        if last is not None and now - last[0] < self._interval_s:
+            return
+        since = "" if last is None or n - last[1] <= 1 else f" ({n - last[1] - 1} more refused since the last line)"
+        self._logged[key] = (now, n)
+        self._log(f"rejected {topic} ({reason}): {truncated(detail)}{since}")
+
+    def refuse(self, topic: str, error: MessageRejected) -> None:
+        self.reject(topic, error.reason, str(error))
+
+
+class StampWindow:
+    """The contract's time rule for one topic: valid, within [now - max_age, now + max_lead], not older than the
+    last accepted stamp. ``accept`` raises MessageRejected and changes nothing when a stamp is refused."""
+
+    def __init__(self, topic: str, max_lead_ns: int, max_age_ns: int = MAX_AGE_NS) -> None:
+        self.topic = topic
+        self.max_lead_ns = int(max_lead_ns)
+        self.max_age_ns = int(max_age_ns)
+        self.last_ns: int | None = None
+
+    def accept(self, stamp_ns: int, now_ns: int | None) -> int:
+        """``stamp_ns`` if the rule admits it against the receiver's clock ``now_ns`` (None: no clock yet)."""
+        if now_ns is not None:
+            if stamp_ns > now_ns + self.max_lead_ns:
+                raise MessageRejected(f"{self.topic} stamped {stamp_ns} ns is {(stamp_ns - now_ns) / 1e9:.6g} s ahead "
+                                      f"of this node's clock ({now_ns} ns; allowed lead {self.max_lead_ns / 1e9:g} s)",
+                                      "ahead of the clock")
+            if stamp_ns < now_ns - self.max_age_ns:
+                raise MessageRejected(f"{self.topic} stamped {stamp_ns} ns is {(now_ns - stamp_ns) / 1e9:.6g} s behind "
+                                      f"this node's clock ({now_ns} ns; allowed age {self.max_age_ns / 1e9:g} s)",
+                                      "stale")
+        if self.last_ns is not None and stamp_ns < self.last_ns:
+            raise MessageRejected(f"{self.topic} stamped {stamp_ns} ns is older than the last accepted one "
+                                  f"({self.last_ns} ns)", "out of order")
+        self.last_ns = stamp_ns
+        return stamp_ns

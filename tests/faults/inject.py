@@ -1,0 +1,171 @@
+"""Fault injector: a separate process that publishes what a careless script, a broken tracker or an attacker would.
+
+Run it beside a loop to try the stack yourself (it stays on loopback, on the domain you name):
+
+    python -m tests.faults.inject flood --domain-id 42 --seconds 10 --rate 10000
+    python -m tests.faults.inject bad-directions --domain-id 42
+
+``bad-directions``: every kind of broken /abf/direction (non-finite, 1e308, denormal, zero, Unix-time, far-future
+and negative stamps, megabyte frame ids, a burst), then one good one. ``negative-stamps``: poses whose stamp no log
+time can hold. ``flood``: bad messages on every topic a node subscribes to, at ``--rate`` per second per topic.
+It prints one JSON line (what it sent) and exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+from abf_ros.ros.network import configure_network
+
+UNIX_NS = 1_797_000_000 * 10**9  # a wall-clock stamp of late 2026
+
+
+def _node(domain_id: int):
+    configure_network(domain_id)
+    import rclpy
+
+    rclpy.init(domain_id=domain_id)
+    return rclpy, rclpy.create_node("fault_injector")
+
+
+def _wait_for_subscribers(pub, n: int = 1, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while pub.get_subscription_count() < n and time.monotonic() < deadline:
+        time.sleep(0.02)
+
+
+def _vector(frame: str, stamp_ns: int, v) -> object:
+    from geometry_msgs.msg import Vector3Stamped
+
+    m = Vector3Stamped()
+    m.header.frame_id = frame
+    m.header.stamp.sec, m.header.stamp.nanosec = _sec_nsec(stamp_ns)
+    m.vector.x, m.vector.y, m.vector.z = (float(c) for c in v)
+    return m
+
+
+def _sec_nsec(stamp_ns: int) -> tuple[int, int]:
+    sec = max(-(2**31), min(2**31 - 1, stamp_ns // 10**9))
+    return int(sec), int(stamp_ns % 10**9)
+
+
+def bad_directions(domain_id: int, good_stamp_ns: int, burst: int) -> dict:
+    from geometry_msgs.msg import Vector3Stamped
+
+    from abf_ros.ros.qos import profile
+    from msgs_schema import contract
+
+    rclpy, node = _node(domain_id)
+    pub = node.create_publisher(Vector3Stamped, contract.DIRECTION.name, profile(contract.DIRECTION.qos))
+    _wait_for_subscribers(pub)
+    f = contract.WORLD_FRAME
+    bad = [
+        _vector(f, good_stamp_ns, [math.nan, 0, 1]), _vector(f, good_stamp_ns, [math.inf, 0, 0]),
+        _vector(f, good_stamp_ns, [1e308, 1e308, 0]), _vector(f, good_stamp_ns, [5e-324, 0, 0]),
+        _vector(f, good_stamp_ns, [0, 0, 0]), _vector("x" * 1_000_000, good_stamp_ns, [1, 0, 0]),
+        _vector(f, UNIX_NS, [0, 1, 0]), _vector(f, 2**31 * 10**9 - 1, [0, 1, 0]), _vector(f, -5 * 10**9, [0, 1, 0]),
+    ]
+    broken_nsec = _vector(f, good_stamp_ns, [0, 0, 1])
+    broken_nsec.header.stamp.nanosec = 4_000_000_000
+    bad.append(broken_nsec)
+    for m in bad:
+        pub.publish(m)
+    for k in range(burst):
+        pub.publish(_vector(f, UNIX_NS + k, [0, 1, 0]))
+    pub.publish(_vector(f, good_stamp_ns, [0, 0, 1]))  # the good one, last
+    time.sleep(0.5)
+    node.destroy_node()
+    rclpy.shutdown()
+    return {"bad": len(bad) + burst, "good": 1}
+
+
+def negative_stamps(domain_id: int, count: int) -> dict:
+    from geometry_msgs.msg import PoseStamped
+
+    from abf_ros.ros.qos import profile
+    from msgs_schema import contract
+
+    rclpy, node = _node(domain_id)
+    pub = node.create_publisher(PoseStamped, contract.POSE.name, profile(contract.POSE.qos))
+    _wait_for_subscribers(pub)
+    for k in range(count):
+        m = PoseStamped()
+        m.header.frame_id = contract.WORLD_FRAME
+        m.header.stamp.sec = -1 - k if k % 2 == 0 else k
+        m.pose.orientation.w = 1.0
+        pub.publish(m)
+    time.sleep(0.5)
+    node.destroy_node()
+    rclpy.shutdown()
+    return {"sent": count}
+
+
+def flood(domain_id: int, seconds: float, rate: float) -> dict:
+    """Bad messages on every subscribed topic, ``rate`` per second per topic, for ``seconds``."""
+    from abf_interfaces.msg import RotatingField
+    from geometry_msgs.msg import PoseStamped, Vector3Stamped
+    from rosgraph_msgs.msg import Clock
+
+    from abf_ros.ros.qos import profile
+    from msgs_schema import contract
+
+    rclpy, node = _node(domain_id)
+    pose = PoseStamped()
+    pose.header.frame_id = contract.WORLD_FRAME
+    pose.header.stamp.sec = 2**31 - 1  # far future
+    pose.pose.position.x = math.nan
+    pose.pose.orientation.w = 1.0
+    direction = _vector(contract.WORLD_FRAME, UNIX_NS, [math.nan, 0, 0])
+    command = RotatingField()
+    command.header.frame_id = "flood"
+    command.answer = True
+    clock = Clock()
+    clock.clock.sec = -7
+    messages = [(node.create_publisher(PoseStamped, contract.POSE.name, profile(contract.POSE.qos)), pose),
+                (node.create_publisher(Vector3Stamped, contract.DIRECTION.name, profile(contract.DIRECTION.qos)),
+                 direction),
+                (node.create_publisher(RotatingField, contract.COMMAND.name, profile(contract.COMMAND.qos)), command),
+                (node.create_publisher(Clock, contract.CLOCK.name, profile(contract.CLOCK.qos)), clock)]
+    sent = 0
+    start = time.monotonic()
+    period = 1.0 / rate
+    while (now := time.monotonic()) - start < seconds:
+        due = int((now - start) / period) - sent // len(messages)
+        for _ in range(max(0, min(due, 1000))):
+            for pub, msg in messages:
+                pub.publish(msg)
+                sent += 1
+        time.sleep(0.001)
+    node.destroy_node()
+    rclpy.shutdown()
+    return {"sent": sent, "seconds": round(time.monotonic() - start, 3), "topics": len(messages)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m tests.faults.inject", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog="\n\n".join(__doc__.split("\n\n")[1:]))
+    parser.add_argument("fault", choices=("bad-directions", "negative-stamps", "flood"))
+    parser.add_argument("--domain-id", type=int, required=True, help="ROS domain of the loop to disturb")
+    parser.add_argument("--good-stamp-ns", type=int, default=0, help="bad-directions: stamp of the good direction")
+    parser.add_argument("--burst", type=int, default=2000, help="bad-directions: Unix-time directions in one burst")
+    parser.add_argument("--count", type=int, default=20, help="negative-stamps: poses to send")
+    parser.add_argument("--seconds", type=float, default=5.0, help="flood: how long")
+    parser.add_argument("--rate", type=float, default=10_000.0, help="flood: messages per second per topic")
+    args = parser.parse_args(argv)
+    if args.fault == "bad-directions":
+        out = bad_directions(args.domain_id, args.good_stamp_ns, args.burst)
+    elif args.fault == "negative-stamps":
+        out = negative_stamps(args.domain_id, args.count)
+    else:
+        out = flood(args.domain_id, args.seconds, args.rate)
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
