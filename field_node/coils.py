@@ -179,9 +179,15 @@ def load_coil_model(path: str | Path) -> CoilModel:
     if path.suffix.lower() in (".yaml", ".yml"):
         import yaml  # only needed for YAML calibrations
 
-        doc = yaml.safe_load(text)
+        try:
+            doc = yaml.safe_load(text)  # plain YAML only: no tags that construct Python objects
+        except yaml.YAMLError as e:
+            raise ConfigError("coil_model", str(path), f"a YAML calibration file ({str(e).splitlines()[0]})") from None
     else:
-        doc = json.loads(text)
+        try:
+            doc = json.loads(text)
+        except ValueError as e:
+            raise ConfigError("coil_model", str(path), f"a JSON calibration file ({e})") from None
     try:
         coils = doc["coils"]
         return CoilModel(

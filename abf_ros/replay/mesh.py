@@ -55,7 +55,7 @@ def vessel_mesh(world: CapillaryFlow, units: UnitSystem = PAPER_UNITS, cache: bo
     step = 2 if world.sdf.size > COARSEN_ABOVE else 1
     path = _cache_dir() / f"{world.name}-{mesh_key(world, step, units)}.npz"
     if cache and path.is_file():
-        with np.load(path) as z:
+        with np.load(path, allow_pickle=False) as z:
             return VesselMesh(z["vertices"], z["triangles"], z["normals"])
     if not (world.sdf.min() < 0.0 < world.sdf.max()):
         raise GeometryError(f"world {world.name!r} has no vessel wall: sdf spans [{world.sdf.min():.3g}, "

@@ -370,7 +370,7 @@ def solve_travel_time(flow: CapillaryFlow, swim_speed: float, target: np.ndarray
         key.update(flow.velocity.tobytes())
     path = cache_dir() / f"travel-time-{key.hexdigest()[:24]}.npz"
     if cache and path.is_file():
-        with np.load(path) as z:
+        with np.load(path, allow_pickle=False) as z:
             return TravelTime(flow, z["time"], z["control"], float(swim_speed), with_flow, target,
                               float(target_radius), float(reach), int(z["sweeps"]))
 

@@ -241,7 +241,7 @@ def solve_success(flow: CapillaryFlow, problem: SuccessProblem | None = None, de
     key.update(flow.velocity.tobytes())
     path = cache_dir() / f"success-{key.hexdigest()[:24]}.npz"
     if cache and path.is_file():
-        with np.load(path) as z:
+        with np.load(path, allow_pickle=False) as z:
             return SuccessField(flow, pr, z["value"], z["spread"])
 
     # Explicit heat steps of variance D dt per axis: a = D dt / (2 n h^2) per substep, stable for 6 a <= 1.

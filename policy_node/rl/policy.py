@@ -14,6 +14,8 @@ Acting is deterministic: the direction is the policy mean mu(s); the environment
 from __future__ import annotations
 
 import hashlib
+import pickle
+import re
 from pathlib import Path
 
 import numpy as np
@@ -113,15 +115,34 @@ class LearnedPolicy:
         return mu.numpy().astype(float), sigma.numpy().astype(float)
 
 
+WEIGHTS_ONLY = "tensors, numbers, strings, None and dicts, lists and tuples of them"
+"""What a file must hold for torch.load(weights_only=True), the only way this project reads torch files."""
+
+
+def load_weights_only(path: Path, field: str, what: str) -> object:
+    """``torch.load(path, weights_only=True)`` on the CPU; ConfigError (one line) for a file it cannot read.
+
+    Why our own message: torch's answer to a file that needs pickle advises loading it with weights_only=False,
+    which runs whatever code the file names. Ours says what is allowed and which global the file asked for."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types for a corrupt or foreign file
+        text = str(e)
+        if isinstance(e, pickle.UnpicklingError) or "weights_only" in text:
+            wants = re.search(r"GLOBAL (\S+)", text)
+            asks = f" (it asks pickle for {wants.group(1)})" if wants else ""
+            raise ConfigError(field, str(path), f"{what} holding only {WEIGHTS_ONLY}; refused, because loading "
+                                                f"it would run code{asks}") from None
+        first = text.strip().splitlines()[0] if text.strip() else type(e).__name__
+        raise ConfigError(field, str(path), f"{what} that torch can read ({first})") from None
+
+
 def read_policy_file(path: str | Path) -> dict:
     """The raw contents of a learned-policy file, validated."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError("policy", str(path), "an existing learned-policy file")
-    try:
-        d = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises many types for a corrupt or foreign file
-        raise ConfigError("policy", str(path), f"a readable {FORMAT} file ({e})") from e
+    d = load_weights_only(path, "policy", f"an {FORMAT} file")
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         raise ConfigError("policy", str(path), f"a {FORMAT} file")
     if d.get("format_version") != FORMAT_VERSION:

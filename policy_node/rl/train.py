@@ -4,7 +4,8 @@ Many walkers run in parallel, each an independent stream of episodes; after ever
 enter the replay memory and the learner owes ``updates_per_experience`` gradient steps per new experience. A run
 writes into its output folder:
   metrics.jsonl     one JSON object per log line (charts/..., losses/..., eval/...), keyed by global_step
-  checkpoint.pt     everything needed to resume bit-for-bit (network, Adam, beta, replay, RNGs, walkers)
+  checkpoint.pt     everything needed to resume bit-for-bit (network, Adam, beta, replay, RNGs, walkers), as
+                    tensors and plain containers only: --resume reads it with weights_only=True, never pickle
   best.pt, final.pt learned-policy files (see policy_node.rl.policy), best by deterministic evaluation
   config.json       the VRacerConfig
   training.png      the training curves
@@ -30,7 +31,7 @@ from tqdm import tqdm
 from abf_ros.errors import AbfError, ConfigError
 from abf_ros.geometry.world import CapillaryFlow
 from policy_node.rl.config import SHAPINGS, TIME_LIMITS, VRacerConfig, field_docs
-from policy_node.rl.policy import initial_weights, read_policy_file, save_policy, world_identity
+from policy_node.rl.policy import initial_weights, load_weights_only, read_policy_file, save_policy, world_identity
 from policy_node.rl.vracer import CONTINUES, TERMINAL, TRUNCATED, VRacer
 from sim_node.worlds.sde import SDEParams, SDEWorld
 from sim_node.worlds.starts import StartSampler
@@ -208,7 +209,7 @@ class Trainer:
     def save_checkpoint(self) -> Path:
         path = self.out / "checkpoint.pt"
         tmp = path.with_name(path.name + ".part")
-        torch.save(self.state_dict(), tmp)
+        torch.save(_to_tensors(self.state_dict()), tmp)
         tmp.replace(path)
         return path
 
@@ -216,7 +217,7 @@ class Trainer:
         path = self.out / "checkpoint.pt"
         if not path.is_file():
             raise ConfigError("resume", str(path), "an existing checkpoint in the output folder")
-        d = torch.load(path, map_location="cpu", weights_only=False)
+        d = _from_tensors(load_weights_only(path, "resume", "an abf-train checkpoint"))
         saved = VRacerConfig.from_dict(d["config"])
         diff = {f.name for f in fields(saved) if getattr(saved, f.name) != getattr(self.config, f.name)}
         if diff - RESUMABLE_CHANGES:
@@ -293,6 +294,42 @@ class Trainer:
         row.update({f"losses/{k}": v for k, v in a.losses().items()})
         row.update({f"eval/{k}": v for k, v in self.last_eval.items()})
         return row
+
+
+_ARRAY, _SCALAR = "__numpy_array__", "__numpy_scalar__"
+"""Keys that mark a numpy array or scalar stored as a tensor in a checkpoint."""
+
+
+def _to_tensors(obj, where: str = "checkpoint"):
+    """The checkpoint with every numpy array and scalar as a CPU tensor under a marker key, recursively.
+
+    Why: torch pickles numpy objects by reference to numpy's reconstructors, which weights_only=True refuses;
+    a tensor of the same dtype and bytes round-trips exactly, so resume stays bit-for-bit."""
+    if isinstance(obj, np.ndarray | np.generic):
+        a = np.asarray(obj)
+        if a.dtype.kind not in "biufc":
+            raise TypeError(f"{where}: a numpy {a.dtype} cannot be saved without pickle")
+        return {_SCALAR if isinstance(obj, np.generic) else _ARRAY: torch.from_numpy(np.array(a, order="C"))}
+    if isinstance(obj, dict):
+        return {k: _to_tensors(v, f"{where}.{k}") for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return type(obj)(_to_tensors(v, f"{where}[{i}]") for i, v in enumerate(obj))
+    if obj is None or isinstance(obj, str | int | float | torch.Tensor):
+        return obj
+    raise TypeError(f"{where}: a {type(obj).__name__} cannot be saved without pickle")
+
+
+def _from_tensors(obj):
+    """Undo ``_to_tensors``: marked tensors back to numpy arrays and scalars of their dtype."""
+    if isinstance(obj, dict):
+        if len(obj) == 1 and _ARRAY in obj:
+            return obj[_ARRAY].numpy()
+        if len(obj) == 1 and _SCALAR in obj:
+            return obj[_SCALAR].numpy()[()]
+        return {k: _from_tensors(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return type(obj)(_from_tensors(v) for v in obj)
+    return obj
 
 
 def _strict(obj):

@@ -158,7 +158,7 @@ class DPDLoopWorld:
     def load(self, path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         """Rebuild the checkpointed episode (same start, axis and seed, so the same particle sets) and take its
         state; returns the pose."""
-        with np.load(Path(path)) as z:
+        with np.load(Path(path), allow_pickle=False) as z:
             d = {k: z[k] for k in z.files}
         cfg = _json(d.pop("config"))
         if cfg != json.loads(json.dumps(self._config)):
@@ -171,7 +171,7 @@ class DPDLoopWorld:
 
 def checkpoint_extra(path: str | Path) -> dict:
     """The ``extra`` a checkpoint was saved with (read alone: the particle arrays stay on disk)."""
-    with np.load(Path(path)) as z:
+    with np.load(Path(path), allow_pickle=False) as z:
         return _json(z["extra"])
 
 
