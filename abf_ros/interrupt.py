@@ -74,7 +74,3 @@ def reset() -> None:
     _event.clear()
     _state["signum"] = 0
 
-
-def signum() -> int:
-    """The signal that asked for the stop (SIGINT when none did)."""
-    return _state["signum"] or signal.SIGINT

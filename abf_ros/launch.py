@@ -131,6 +131,8 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
         summary = {**sim.loop.summary(), "error": sim.error,
                    "rejected": {n.get_name(): n.guard.rejections.counts for n in (field, policy, sim)}}
     finally:
+        if rec is not None and sim.error:
+            rec.close(sim.error)  # aborted, also where no episode had started to say so
         for n in reversed(nodes):
             n.destroy_node()  # the recorder first: it closes its file here, after everything it heard
         context.try_shutdown()
@@ -213,7 +215,7 @@ def run_processes(values: dict, output: Path | None) -> dict:
     if failed is not None:
         reason = summary["error"] = f"{failed} exited first (code {procs[failed].returncode})"
     elif signalled:
-        reason = f"interrupted by {interrupt.signal_name()}"
+        reason = summary["error"] = f"interrupted by {interrupt.signal_name()}"
     if output is not None and output.exists():
         if failed is not None and procs[failed].returncode == 2 and not summary["outcomes"]:
             output.unlink()  # refused on its arguments before anything ran: nothing worth keeping
@@ -230,10 +232,7 @@ def _watch(procs: dict[str, subprocess.Popen]) -> tuple[str | None, bool]:
     with interrupt.deferred() as stop:
         while sim.poll() is None:
             if stop.is_set():
-                for p in procs.values():
-                    if p.poll() is None:
-                        p.send_signal(interrupt.signum())
-                sim.wait()
+                _stop_all(procs)
                 return None, True
             for name, p in procs.items():
                 if name != "abf-sim" and p.poll() is not None:
@@ -245,10 +244,11 @@ def _watch(procs: dict[str, subprocess.Popen]) -> tuple[str | None, bool]:
 
 
 def _stop_all(procs: dict[str, subprocess.Popen], timeout_s: float = 10.0) -> None:
-    """SIGINT to every child still running (they close their files), then SIGKILL to any left after timeout_s."""
+    """SIGTERM to every child still running (they close their files; one still starting up ends without a
+    traceback, as SIGINT would give it), then SIGKILL to any left after timeout_s."""
     for p in procs.values():
         if p.poll() is None:
-            p.send_signal(signal.SIGINT)
+            p.send_signal(signal.SIGTERM)
     deadline = time.monotonic() + timeout_s
     for p in procs.values():
         try:

@@ -110,6 +110,8 @@ class FieldDriver:
         self.safety = Safety(c.watchdog_timeout_s, c.ramp_time_s, enabled=c.start_enabled)
         self.silence = SilenceWatchdog()
         """The wall-clock watchdog: holds whatever the stamps' clock does (a stopped simulation, a dead node)."""
+        self._coil_lag_s = 0.0  # wall time the coils lived through while the stamps' clock stood still (tripped)
+        self._last_wall_s: float | None = None
         self._command: RotatingField | None = None  # the synthesised command at its feasible magnitude
         self._clamping = {"axis": False, "magnitude": False}  # so a lasting clamp is reported once, not per step
 
@@ -192,10 +194,15 @@ class FieldDriver:
         """B(t), the coil currents that make it and the field they actually produce, at t_s (monotone)."""
         t = checked_time(t_s)
         g, state = self.envelope(t, wall_s)
+        if wall_s is not None:
+            if self._last_wall_s is not None and self.silence.tripped(wall_s):
+                self._coil_lag_s += max(0.0, wall_s - self._last_wall_s)  # currents slew in real time
+            self._last_wall_s = wall_s
+        t_coils = t + self._coil_lag_s
         if state is FieldState.ESTOP:
-            self.allocator.reset(t)
+            self.allocator.reset(t_coils)
         b = g * self._command.sample(t) if self._command is not None and g > 0.0 else np.zeros(3)
-        a = self.allocator.allocate(b, t)
+        a = self.allocator.allocate(b, t_coils)
         return FieldSample(t_s=t, b_commanded=b, currents=a.currents_a, b_actual=a.b_actual_t, scale=a.scale,
                            state=state)
 

@@ -77,8 +77,8 @@ class FieldNode(Node):
     def _now_ns(self) -> int:
         return max(self._t_ns, self.clock.now_ns() or 0)
 
-    def _on_direction(self, msg: Vector3Stamped) -> None:
-        stamp, p = convert.direction_from_msg(msg)
+    def _on_direction(self, cdr: bytes) -> None:
+        stamp, p = convert.direction_from_cdr(cdr)
         self._directions.accept(stamp, self.clock.now_ns())
         cmd = self.driver.on_direction(p, stamp / convert.NS, wall_s=time.monotonic())
         self._log_events()
@@ -87,8 +87,8 @@ class FieldNode(Node):
         self._cmd_pub.publish(convert.rotating_field_msg(cmd, stamp, axis_if_off=p))
         self._sample(stamp)
 
-    def _on_pose(self, msg: PoseStamped) -> None:
-        stamp, _, _ = convert.pose_from_msg(msg)
+    def _on_pose(self, cdr: bytes) -> None:
+        stamp, _, _ = convert.pose_from_cdr(cdr)
         self.driver.on_pose(self._poses.accept(stamp, self.clock.now_ns()) / convert.NS)
 
     def _sample(self, t_ns: int) -> None:
@@ -109,6 +109,12 @@ class FieldNode(Node):
         if cmd is not None:
             self._cmd_pub.publish(convert.rotating_field_msg(cmd, now, answer=False))
         self._sample(now)
+
+    def destroy_node(self) -> None:
+        """A field node that stops leaves the coils at zero: an emergency stop, published once more."""
+        self.driver.estop()
+        self._publish_now()
+        super().destroy_node()
 
     def _on_watchdog_tick(self) -> None:
         _, state = self.driver.envelope(self._now_ns() / convert.NS, time.monotonic())

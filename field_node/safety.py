@@ -208,7 +208,8 @@ class Safety:
 
 class SilenceWatchdog:
     """The safe state that needs no simulation time and no other node: on the steady wall clock, the field falls to
-    zero within max(2 control periods, 2 ``min_timeout_s``) of the last fresh direction, in any mode.
+    zero within max(2 control periods, 2 ``min_timeout_s``) of the last fresh direction, in any mode (20 ms: so
+    that with the node's 5 ms tick and the message's way out it is at zero within max(2 periods, 50 ms)).
 
     It trips once the controller has been silent for max(the control period, ``min_timeout_s``), the period
     estimated from the gaps between directions (so a slow world, whose control steps take minutes, is not
@@ -216,7 +217,7 @@ class SilenceWatchdog:
     direction restores full field at once. Times are the caller's steady seconds.
     """
 
-    def __init__(self, min_timeout_s: float = 0.025, smoothing: float = 0.2) -> None:
+    def __init__(self, min_timeout_s: float = 0.02, smoothing: float = 0.2) -> None:
         self.min_timeout_s = check_range("min_timeout_s", min_timeout_s, 0.0, None, lo_open=True)
         self.smoothing = check_range("smoothing", smoothing, 0.0, 1.0, lo_open=True)
         self.period_s = 0.0

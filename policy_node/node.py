@@ -42,8 +42,8 @@ class PolicyNode(Node):
         self.guard = Guard(self, stamp_ns=lambda: self._stamp_ns)
         self.guard.subscribe(PoseStamped, contract.POSE, self._on_pose)
 
-    def _on_pose(self, msg: PoseStamped) -> None:
-        stamp, position_m, _ = convert.pose_from_msg(msg)
+    def _on_pose(self, cdr: bytes) -> None:
+        stamp, position_m, _ = convert.pose_from_cdr(cdr)
         self._stamp_ns = max(self._stamp_ns, stamp)
         p = np.asarray(self.policy(position_m[None] / self.units.length_m), dtype=float)[0]
         n = float(np.linalg.norm(p))

@@ -221,10 +221,11 @@ class SimLoop:
                  "dt_ns": self.dt_ns, "finished": self.finished, "outcomes": [asdict(e) for e in self.outcomes]}
         self.world.save_state(self.checkpoint.path, state)
 
-    def abort(self, reason: str) -> Event:
-        """End the run now for ``reason`` (the loop broke: no answer arrived, Ctrl-C, ...)."""
+    def abort(self, reason: str) -> Event | None:
+        """End the run now for ``reason`` (the loop broke: no answer arrived, Ctrl-C, ...); None if no episode had
+        started (nothing to end)."""
         self.finished = True
-        return self._event("aborted", reason)
+        return self._event("aborted", reason) if self.episode >= 0 else None
 
     def summary(self) -> dict:
         """The run's outcome, as printed by abf-run and stored in the recording's metadata."""

@@ -32,10 +32,14 @@ from abf_ros.ros.runtime import run_node
 from msgs_schema import contract
 from sim_node.config import SIM_PARAMS, build_loop
 
-#: Wall-clock wait before a pose that got no answer is sent again (a lost message, or one refused by the time rule).
-RESEND_AFTER_S = 0.05
+#: A pose that got no answer within max(this, 4 round trips) of wall time is sent again (a lost message, or one
+#: refused by the time rule): each loss costs that wait, so under a flood it sets the loop's rate.
+RESEND_AFTER_S = 0.02
 #: Free mode: a command this much older (wall clock) than max(2 control periods, this) drives the swimmer no more.
 STALE_COMMAND_S = 0.05
+#: Wall-clock wait between every reader matching our pose and the first pose: a reader whose side of discovery is
+#: a little late would miss the first poses (they leave the writer's history of 10 within 10 steps).
+START_SETTLE_S = 0.1
 #: Wall-clock period of the check for a second simulator on the domain (a graph query).
 FOREIGN_CHECK_S = 0.5
 
@@ -66,7 +70,10 @@ class SimNode(Node):
         self._direction_stamp: int | None = None  # the latest direction heard: who went silent, policy or field?
         self._answered = True  # no pose is waiting for an answer until the loop starts
         self._started = False
+        self._ready_at: float | None = None
         self._sent_at = self._first_sent_at = self._foreign_checked = 0.0
+        self._refused_at_send = 0
+        self._round_trip_s = 0.0  # smoothed wall time from a pose to its answer
         self._period_s = float(self.values["dt"]) * self.loop.units.time_s / float(self.values["real_time_factor"])
         self._stale_warned = False
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -86,6 +93,7 @@ class SimNode(Node):
         self._pose_pub.publish(convert.pose_msg(position, quaternion, t))
         self._answered = False
         self._sent_at = self._first_sent_at = time.monotonic()
+        self._refused_at_send = self.guard.rejections.total
 
     def _publish_events(self, events) -> None:
         for ev in events:
@@ -109,8 +117,13 @@ class SimNode(Node):
             if self.loop.finished:
                 return
         if not self._started:
-            if self._pose_pub.get_subscription_count() >= int(self.values["min_subscribers"]) and (
-                    self.count_publishers(contract.COMMAND.name) >= 1 or self._free):
+            ready = self._pose_pub.get_subscription_count() >= int(self.values["min_subscribers"]) and (
+                self.count_publishers(contract.COMMAND.name) >= 1 or self._free)
+            if not ready:
+                self._ready_at = None
+            elif self._ready_at is None:
+                self._ready_at = now  # matched on our side; the readers' side of discovery may lag behind
+            elif now - self._ready_at >= START_SETTLE_S:
                 self._started = True
                 if not self._resumed:
                     self._publish_events([self.loop.start_next()])
@@ -122,9 +135,14 @@ class SimNode(Node):
         if self._answered:
             return
         if now - self._first_sent_at > float(self.values["answer_timeout"]):
+            refused = self.guard.rejections.total - self._refused_at_send
+            flood = (f"; meanwhile this node refused {refused} bad messages, which can push the loop's own out "
+                     "of the readers' queues (see /diagnostics)") if refused > 100 else ""
             self._fail(LoopError(f"{self._silent_node()} went silent: no field command answered the pose stamped "
-                                 f"{self.loop.t_ns} ns within answer_timeout={self.values['answer_timeout']} s"))
-        elif now - self._sent_at > RESEND_AFTER_S:
+                                 f"{self.loop.t_ns} ns within answer_timeout={self.values['answer_timeout']} s{flood}"))
+        elif now - self._sent_at > max(RESEND_AFTER_S, 4.0 * self._round_trip_s):
+            # The clock too: a node whose /clock was lost (a flood) refuses the pose as ahead of its clock.
+            self._clock_pub.publish(convert.clock_msg(self.loop.t_ns))
             position, quaternion = self.loop.pose_si()
             self._pose_pub.publish(convert.pose_msg(position, quaternion, self.loop.t_ns))
             self._sent_at = now
@@ -161,19 +179,19 @@ class SimNode(Node):
                                      "so that abf-run picks a free one)"))
                 return
 
-    def _on_direction(self, msg: Vector3Stamped) -> None:
-        stamp, _ = convert.direction_from_msg(msg)
+    def _on_direction(self, cdr: bytes) -> None:
+        stamp, _ = convert.direction_from_cdr(cdr)
         self._direction_stamp = stamp if self._direction_stamp is None else max(self._direction_stamp, stamp)
 
-    def _on_command(self, msg: RotatingFieldMsg) -> None:
-        stamp, command = convert.rotating_field_from_msg(msg)
+    def _on_command(self, cdr: bytes) -> None:
+        stamp, command, answer = convert.rotating_field_from_cdr(cdr)
         if not self._started or self.loop.finished:
             return
         if self._free:
             self._commands.accept(stamp, self.loop.t_ns)
             self._command, self._command_at, self._stale_warned = command, time.monotonic(), False
             return
-        if self._answered or not msg.answer:
+        if self._answered or not answer:
             return  # not an answer (a watchdog ramp), or nothing is waiting for one
         if stamp != self.loop.t_ns:
             if stamp > self.loop.t_ns:
@@ -181,6 +199,7 @@ class SimNode(Node):
                                               "ns)", "ahead of the clock")
             return  # an answer to an older pose (a resend's duplicate): nothing to do
         self._command = command
+        self._round_trip_s += 0.1 * (time.monotonic() - self._first_sent_at - self._round_trip_s)
         self._step()
 
     def _free_step(self) -> None:
@@ -211,7 +230,8 @@ class SimNode(Node):
     def _fail(self, error: Exception) -> None:
         self.error = str(error)
         self.get_logger().error(self.error)
-        self._publish_events([self.loop.abort(self.error)])
+        ended = self.loop.abort(self.error)
+        self._publish_events([ended] if ended is not None else [])
 
 
 def _report(node: SimNode) -> int:

@@ -190,6 +190,8 @@ def read_recording(path: str | Path, progress: bool | None = None) -> Recording:
                 msg = decode(record.data)
                 topic = ch.topic
                 if topic == contract.POSE.name:
+                    if pose_t and _stamp_s(msg.header) == pose_t[-1]:
+                        continue  # a pose re-sent for a lost answer: the same state again
                     p, q = msg.pose.position, msg.pose.orientation
                     pose_t.append(_stamp_s(msg.header))
                     pos.append((p.x, p.y, p.z))

@@ -1,13 +1,17 @@
 """Message <-> numpy conversion and validation, in one place.
 
-Every inbound message passes through a ``*_from_msg`` function that either returns clean numbers or raises
-``MessageRejected`` with the reason, so a node can log it and carry on instead of dying. Stamps travel as
-integer nanoseconds so that lockstep matching (answer stamp == pose stamp) is exact.
+Every inbound message passes through a ``*_from_cdr`` function that either returns clean numbers or raises
+``MessageRejected`` with the reason, so a node can log it and carry on instead of dying. Inbound messages are
+read straight from their CDR bytes (raw subscriptions): rclpy's deserialisation costs about 18 us a message,
+three times the rest of a refusal, and under a flood of bad messages that is what decides whether the loop's own
+messages are taken before newer ones push them out of the reader's history. Stamps travel as integer
+nanoseconds so that lockstep matching (answer stamp == pose stamp) is exact.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 from abf_interfaces.msg import CoilState, EpisodeEvent
@@ -39,25 +43,55 @@ def clock_msg(t_ns: int) -> Clock:
     return Clock(clock=time_msg(t_ns))
 
 
-def checked_time_ns(msg: Time, name: str = "stamp") -> int:
-    """A builtin_interfaces/Time as integer nanoseconds, or MessageRejected if it is no valid time."""
-    sec, nanosec = int(msg.sec), int(msg.nanosec)
-    if sec < 0 or not 0 <= nanosec < NS:
-        raise MessageRejected(f"{name} {sec} s + {nanosec} ns is not a valid time (sec >= 0, nanosec < 1e9)",
-                              "invalid stamp")
-    return sec * NS + nanosec
+class _Cdr:
+    """A CDR (XCDR1) buffer as rmw_fastrtps writes it, read field by field; anything cut short is refused."""
+
+    def __init__(self, data: bytes, name: str) -> None:
+        if len(data) < 4 or data[0] != 0 or data[1] not in (0, 1):
+            raise MessageRejected(f"{name} is not a CDR message ({len(data)} bytes)", "malformed")
+        self.data, self.name, self.pos = data, name, 4
+        self.order = "<" if data[1] == 1 else ">"
+
+    def _take(self, size: int, align: int) -> int:
+        self.pos += -(self.pos - 4) % align  # alignment counts from the end of the 4-byte encapsulation header
+        start, self.pos = self.pos, self.pos + size
+        if self.pos > len(self.data):
+            raise MessageRejected(f"{self.name} ends after {len(self.data)} bytes, inside a field", "malformed")
+        return start
+
+    def unpack(self, fmt: str, size: int, align: int) -> tuple:
+        return struct.unpack_from(self.order + fmt, self.data, self._take(size, align))
+
+    def doubles(self, n: int) -> tuple[float, ...]:
+        return self.unpack(f"{n}d", 8 * n, 8)
+
+    def time_ns(self, what: str) -> int:
+        sec, nanosec = self.unpack("iI", 8, 4)
+        if sec < 0 or nanosec >= NS:
+            raise MessageRejected(f"{what} {sec} s + {nanosec} ns is not a valid time (sec >= 0, nanosec < 1e9)",
+                                  "invalid stamp")
+        return sec * NS + nanosec
+
+    def header(self, frame: str) -> int:
+        """The header's stamp, once its frame_id is ``frame``."""
+        t = self.time_ns(f"{self.name} stamp")
+        (n,) = self.unpack("I", 4, 4)
+        start = self._take(n, 1)
+        got = self.data[start:start + n - 1] if n else b""
+        if got != frame.encode():
+            raise MessageRejected(f"{self.name} is in frame {got.decode(errors='replace')!r}, expected {frame!r}",
+                                  "wrong frame")
+        return t
 
 
-def _finite(name: str, values: list[float]) -> np.ndarray:
-    a = np.asarray(values, dtype=float)
-    if not np.all(np.isfinite(a)):
-        raise MessageRejected(f"{name} has a non-finite component: {a.tolist()}", "non-finite")
-    return a
+def clock_from_cdr(data: bytes) -> int:
+    """The simulation time a rosgraph_msgs/Clock carries, ns."""
+    return _Cdr(data, "clock").time_ns("clock")
 
 
-def _frame(name: str, frame_id: str, expected: str) -> None:
-    if frame_id != expected:
-        raise MessageRejected(f"{name} is in frame {frame_id!r}, expected {expected!r}", "wrong frame")
+def _finite(name: str, values) -> None:
+    if not all(map(math.isfinite, values)):  # math on a tuple: a refusal under a flood should cost microseconds
+        raise MessageRejected(f"{name} has a non-finite component: {list(values)}", "non-finite")
 
 
 def pose_msg(position_m: np.ndarray, quaternion_xyzw: np.ndarray, t_ns: int, frame: str = WORLD_FRAME) -> PoseStamped:
@@ -70,19 +104,21 @@ def pose_msg(position_m: np.ndarray, quaternion_xyzw: np.ndarray, t_ns: int, fra
     return m
 
 
-def pose_from_msg(m: PoseStamped, frame: str = WORLD_FRAME) -> tuple[int, np.ndarray, np.ndarray]:
-    """(stamp ns, position m (3,), quaternion xyzw (4,)); rejects non-finite values, wrong frames, bad quaternions."""
-    _frame("pose", m.header.frame_id, frame)
-    p, o = m.pose.position, m.pose.orientation
-    x = _finite("pose.position", [p.x, p.y, p.z])
-    if np.max(np.abs(x)) > MAX_POSITION_M:
-        raise MessageRejected(f"pose.position {x.tolist()} m is farther than {MAX_POSITION_M:g} m from the origin",
+def pose_from_cdr(data: bytes, frame: str = WORLD_FRAME) -> tuple[int, np.ndarray, np.ndarray]:
+    """(stamp ns, position m (3,), quaternion xyzw (4,)) of a geometry_msgs/PoseStamped; rejects non-finite or
+    far-off positions, wrong frames, bad quaternions."""
+    r = _Cdr(data, "pose")
+    t = r.header(frame)
+    v = r.doubles(7)
+    _finite("pose.position", v[:3])
+    _finite("pose.orientation", v[3:])
+    if max(map(abs, v[:3])) > MAX_POSITION_M:
+        raise MessageRejected(f"pose.position {list(v[:3])} m is farther than {MAX_POSITION_M:g} m from the origin",
                               "out of range")
-    q = _finite("pose.orientation", [o.x, o.y, o.z, o.w])
-    if abs(np.linalg.norm(q) - 1.0) > 1e-3:
-        raise MessageRejected(f"pose.orientation is not a unit quaternion (|q| = {np.linalg.norm(q):.6g})",
-                              "not a unit quaternion")
-    return checked_time_ns(m.header.stamp, "pose stamp"), x, q
+    norm = math.hypot(*v[3:])
+    if abs(norm - 1.0) > 1e-3:
+        raise MessageRejected(f"pose.orientation is not a unit quaternion (|q| = {norm:.6g})", "not a unit quaternion")
+    return t, np.array(v[:3]), np.array(v[3:])
 
 
 def target_msg(position_m: np.ndarray, t_ns: int, frame: str = WORLD_FRAME) -> PointStamped:
@@ -101,15 +137,18 @@ def direction_msg(p: np.ndarray, t_ns: int, frame: str = WORLD_FRAME) -> Vector3
     return m
 
 
-def direction_from_msg(m: Vector3Stamped, frame: str = WORLD_FRAME) -> tuple[int, np.ndarray]:
-    """(stamp ns, unit direction (3,)); a zero-length or non-finite direction has no axis and is rejected."""
-    _frame("direction", m.header.frame_id, frame)
-    v = _finite("direction", [m.vector.x, m.vector.y, m.vector.z])
-    big = float(np.max(np.abs(v)))
+def direction_from_cdr(data: bytes, frame: str = WORLD_FRAME) -> tuple[int, np.ndarray]:
+    """(stamp ns, unit direction (3,)) of a geometry_msgs/Vector3Stamped; a zero-length or non-finite direction
+    has no axis and is rejected."""
+    r = _Cdr(data, "direction")
+    t = r.header(frame)
+    v = r.doubles(3)
+    _finite("direction", v)
+    big = max(map(abs, v))
     if big < 1e-9:
-        raise MessageRejected(f"direction has zero length ({v.tolist()}): no swimming axis", "zero direction")
-    v = v / big  # first to order one, so that 1e308 components do not overflow the norm
-    return checked_time_ns(m.header.stamp, "direction stamp"), v / np.linalg.norm(v)
+        raise MessageRejected(f"direction has zero length ({list(v)}): no swimming axis", "zero direction")
+    p = np.array(v) / big  # first to order one, so that 1e308 components do not overflow the norm
+    return t, p / np.linalg.norm(p)
 
 
 def rotating_field_msg(cmd: RotatingField | None, t_ns: int, frame: str = WORLD_FRAME,
@@ -137,20 +176,26 @@ def rotating_field_msg(cmd: RotatingField | None, t_ns: int, frame: str = WORLD_
     return m
 
 
-def rotating_field_from_msg(m: RotatingFieldMsg, frame: str = WORLD_FRAME) -> tuple[int, RotatingField | None]:
-    """(stamp ns, the command, or None when the field is off); rejects what no coil should be asked to do."""
-    _frame("command", m.header.frame_id, frame)
-    t = checked_time_ns(m.header.stamp, "command stamp")
-    _finite("command", [m.axis.x, m.axis.y, m.axis.z, m.frequency, m.magnitude, m.phase])
-    if not m.enabled or m.magnitude == 0.0:
-        return t, None
+def rotating_field_from_cdr(data: bytes, frame: str = WORLD_FRAME) -> tuple[int, RotatingField | None, bool]:
+    """(stamp ns, the command or None when the field is off, whether it answers a direction) of an
+    abf_interfaces/RotatingField; rejects what no coil should be asked to do."""
+    r = _Cdr(data, "command")
+    t = r.header(frame)
+    axis_freq_mag = r.doubles(5)
+    _finite("command", axis_freq_mag)
+    reference_ns = r.time_ns("command reference_time")
+    (phase,) = r.unpack("d", 8, 8)
+    enabled, answer = r.unpack("??", 2, 1)
+    _finite("command phase", (phase,))
+    magnitude = axis_freq_mag[4]
+    if not enabled or magnitude == 0.0:
+        return t, None, answer
     try:
-        cmd = RotatingField(axis=(m.axis.x, m.axis.y, m.axis.z), frequency_hz=m.frequency, magnitude_t=m.magnitude,
-                            reference_time_s=checked_time_ns(m.reference_time, "command reference_time") / NS,
-                            phase_rad=m.phase)
+        cmd = RotatingField(axis=axis_freq_mag[:3], frequency_hz=axis_freq_mag[3], magnitude_t=magnitude,
+                            reference_time_s=reference_ns / NS, phase_rad=phase)
     except ConfigError as e:
         raise MessageRejected(f"command: {e}", "out of range") from None
-    return t, cmd
+    return t, cmd, answer
 
 
 def magnetic_field_msg(b_t: np.ndarray, t_ns: int, frame: str = WORLD_FRAME) -> MagneticField:

@@ -40,10 +40,11 @@ class Guard:
                                           profile(contract.DIAGNOSTICS.qos))
         node.create_timer(DIAGNOSTICS_PERIOD_S, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
-    def subscribe(self, msg_type, topic: contract.Topic, callback: Callable) -> None:
-        def total(msg) -> None:
+    def subscribe(self, msg_type, topic: contract.Topic, callback: Callable[[bytes], None]) -> None:
+        """``callback`` gets the message's CDR bytes (``abf_ros.ros.convert.*_from_cdr`` read them)."""
+        def total(cdr: bytes) -> None:
             try:
-                callback(msg)
+                callback(cdr)
             except MessageRejected as e:
                 self.rejections.refuse(topic.name, e)
             except Exception as e:  # noqa: BLE001 -- the node must outlive any message; counted and logged loudly
@@ -51,7 +52,7 @@ class Guard:
                 self._node.get_logger().error(f"internal error handling {topic.name}: {truncated(repr(e))}",
                                               throttle_duration_sec=1.0)
 
-        self._node.create_subscription(msg_type, topic.name, total, profile(topic.qos))
+        self._node.create_subscription(msg_type, topic.name, total, profile(topic.qos), raw=True)
 
     def publish(self) -> None:
         """The node's counts on /diagnostics, when they (or the state) changed since the last time."""
@@ -82,8 +83,8 @@ class NodeClock:
         if source == "sim":
             guard.subscribe(ClockMsg, contract.CLOCK, self._on_clock)
 
-    def _on_clock(self, msg: ClockMsg) -> None:
-        t = convert.checked_time_ns(msg.clock, "clock")
+    def _on_clock(self, cdr: bytes) -> None:
+        t = convert.clock_from_cdr(cdr)
         if self._sim_ns is not None and t < self._sim_ns:
             raise MessageRejected(f"clock {t} ns goes back from {self._sim_ns} ns", "clock went backwards")
         self._sim_ns = t

@@ -18,5 +18,16 @@ PROFILES: dict[Qos, QoSProfile] = {
 }
 
 
+#: The recorder's queue per topic: it must keep every message while its process waits for a core (a loaded
+#: 2-core machine stalls a process for tens of ms; at 1,000 control steps/s a queue of 10 lost 5 steps in 4 runs).
+RECORDER_DEPTH = 2000
+
+
 def profile(q: Qos) -> QoSProfile:
     return PROFILES[q]
+
+
+def recorder_profile(q: Qos) -> QoSProfile:
+    """The topic's profile with the recorder's deep queue (depth does not change which publishers match)."""
+    p = PROFILES[q]
+    return QoSProfile(history=p.history, depth=RECORDER_DEPTH, reliability=p.reliability, durability=p.durability)

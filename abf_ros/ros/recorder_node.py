@@ -27,7 +27,7 @@ from abf_ros import __version__
 from abf_ros.params import Param
 from abf_ros.recording.mcap_ros2 import McapRecorder, recording_path
 from abf_ros.ros.params import declare
-from abf_ros.ros.qos import profile
+from abf_ros.ros.qos import profile, recorder_profile
 from abf_ros.ros.runtime import run_node
 from msgs_schema import contract
 
@@ -100,7 +100,7 @@ class RecorderNode(Node):
 
     def _subscribe(self, topic) -> None:
         self.create_subscription(message_class(topic.type), topic.name, self._writer_for(topic.name),
-                                 profile(topic.qos), raw=True)
+                                 recorder_profile(topic.qos), raw=True)
 
     def _subscribe_pose_when_heard(self) -> None:
         silent = [t.name for t in contract.TOPICS if t.name != contract.POSE.name and not self.count_publishers(t.name)]

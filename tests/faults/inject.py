@@ -19,6 +19,7 @@ import math
 import sys
 import time
 
+from abf_ros import interrupt
 from abf_ros.ros.network import configure_network
 
 UNIX_NS = 1_797_000_000 * 10**9  # a wall-clock stamp of late 2026
@@ -28,14 +29,18 @@ def _node(domain_id: int):
     configure_network(domain_id)
     import rclpy
 
-    rclpy.init(domain_id=domain_id)
+    from abf_ros.ros.runtime import init_context
+
+    init_context(domain_id=domain_id)  # our signal handling: SIGTERM ends a flood between two rounds
     return rclpy, rclpy.create_node("fault_injector")
 
 
 def _wait_for_subscribers(pub, n: int = 1, timeout_s: float = 20.0) -> None:
+    """Until ``n`` readers match, and a little longer: a reader drops samples of a writer it has not matched yet."""
     deadline = time.monotonic() + timeout_s
     while pub.get_subscription_count() < n and time.monotonic() < deadline:
         time.sleep(0.02)
+    time.sleep(0.5)
 
 
 def _vector(frame: str, stamp_ns: int, v) -> object:
@@ -74,8 +79,10 @@ def bad_directions(domain_id: int, good_stamp_ns: int, burst: int) -> dict:
     bad.append(broken_nsec)
     for m in bad:
         pub.publish(m)
+        time.sleep(0.01)  # each one on its own: a burst would push the earlier ones out of the reader's history
     for k in range(burst):
         pub.publish(_vector(f, UNIX_NS + k, [0, 1, 0]))
+    time.sleep(0.2)
     pub.publish(_vector(f, good_stamp_ns, [0, 0, 1]))  # the good one, last
     time.sleep(0.5)
     node.destroy_node()
@@ -98,6 +105,7 @@ def negative_stamps(domain_id: int, count: int) -> dict:
         m.header.stamp.sec = -1 - k if k % 2 == 0 else k
         m.pose.orientation.w = 1.0
         pub.publish(m)
+        time.sleep(0.005)  # within the reader's history depth (KEEP_LAST 10), whatever its executor does
     time.sleep(0.5)
     node.destroy_node()
     rclpy.shutdown()
@@ -132,14 +140,14 @@ def flood(domain_id: int, seconds: float, rate: float) -> dict:
                 (node.create_publisher(Clock, contract.CLOCK.name, profile(contract.CLOCK.qos)), clock)]
     sent = 0
     start = time.monotonic()
-    period = 1.0 / rate
-    while (now := time.monotonic()) - start < seconds:
-        due = int((now - start) / period) - sent // len(messages)
-        for _ in range(max(0, min(due, 1000))):
-            for pub, msg in messages:
-                pub.publish(msg)
-                sent += 1
-        time.sleep(0.001)
+    with interrupt.deferred() as stop:
+        while (now := time.monotonic()) - start < seconds and not stop.is_set():  # rounds of <= 10 per topic
+            due = int((now - start) * rate) - sent // len(messages)
+            for _ in range(max(0, min(due, 10))):
+                for pub, msg in messages:
+                    pub.publish(msg)
+                    sent += 1
+            time.sleep(0.001)
     node.destroy_node()
     rclpy.shutdown()
     return {"sent": sent, "seconds": round(time.monotonic() - start, 3), "topics": len(messages)}

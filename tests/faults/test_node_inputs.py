@@ -53,12 +53,14 @@ def test_field_node_process_outlives_every_bad_direction_and_answers_the_good_on
         answers = []
         probe.create_subscription(RotatingFieldMsg, contract.COMMAND.name, answers.append,
                                   profile(contract.COMMAND.qos))
-        assert ros.spin_until(lambda: clock.get_subscription_count() > 0, 30.0)
+        assert ros.spin_until(lambda: clock.get_subscription_count() > 0 and probe.count_publishers(
+            contract.COMMAND.name) > 0, 30.0)
         good = 2_000_000_000  # the field node's clock: 2 s of simulation time
         clock.publish(convert.clock_msg(good))
         ros.spin_until(lambda: False, 0.3)
-        out = _inject("bad-directions", domain, "--good-stamp-ns", str(good))
-        assert out.returncode == 0, out.stderr[-2000:]
+        injector = subprocess.Popen([sys.executable, "-m", "tests.faults.inject", "bad-directions", "--domain-id",
+                                     str(domain), "--good-stamp-ns", str(good)], cwd=ROOT)
+        assert ros.spin_until(lambda: injector.poll() is not None, 60.0) and injector.returncode == 0
         assert ros.spin_until(lambda: sum(m.answer for m in answers) >= 2, 10.0)
         ros.spin_until(lambda: False, 0.3)
         assert field.poll() is None, "the field node died"
@@ -123,3 +125,39 @@ def test_a_future_pose_does_not_stop_the_policy_answering():
     finally:
         ros.close()
         _stop(policy)
+
+
+def test_field_node_process_zeroes_the_coils_when_directions_stop_and_sim_time_stops_with_them():
+    """Lockstep with a dead policy: no direction and no /clock either. The wall-clock watchdog still ramps the
+    field to zero (within max(2 control periods, 50 ms); measured in bench/fault_tolerance.py)."""
+    import rclpy
+    from abf_interfaces.msg import CoilState
+    from geometry_msgs.msg import Vector3Stamped
+
+    domain = _domain(14)
+    field = _node("field_node.node", domain)
+    ros = RosHarness(domain)
+    try:
+        probe = ros.add(rclpy.create_node("probe", context=ros.context))
+        clock = probe.create_publisher(Clock, contract.CLOCK.name, profile(contract.CLOCK.qos))
+        direction = probe.create_publisher(Vector3Stamped, contract.DIRECTION.name, profile(contract.DIRECTION.qos))
+        coils = []
+        probe.create_subscription(CoilState, contract.COILS.name, coils.append, profile(contract.COILS.qos))
+        assert ros.spin_until(lambda: direction.get_subscription_count() > 0 and probe.count_publishers(
+            contract.COILS.name) > 0, 30.0)
+        ros.spin_until(lambda: False, 0.3)
+        for k in range(200):  # a 1 kHz loop of 0.1 ms control steps, for 0.2 s of wall time
+            clock.publish(convert.clock_msg(k * 100_000))
+            direction.publish(convert.direction_msg(np.array([0.0, 1.0, 0.0]), k * 100_000))
+            ros.spin_until(lambda: False, 0.001)
+        assert ros.spin_until(lambda: coils and max(abs(c) for c in coils[-1].currents) > 0, 5.0)
+        peak = max(max(abs(c) for c in m.currents) for m in coils)
+        n = len(coils)
+        assert ros.spin_until(lambda: coils[-1].state == "IDLE", 5.0)  # nothing sent since, sim time frozen
+        assert max(abs(c) for c in coils[-1].currents) == 0.0
+        ramp = [max(abs(c) for c in m.currents) for m in coils[n:]]
+        assert any(0 < a < peak for a in ramp)  # it ramped rather than cut
+        assert field.poll() is None
+    finally:
+        ros.close()
+        _stop(field)

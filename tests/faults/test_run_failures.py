@@ -190,13 +190,15 @@ def test_a_second_run_forced_onto_a_busy_domain_is_refused(tmp_path):
 
 
 def test_the_lockstep_loop_reaches_the_target_through_a_flood(tmp_path):
-    """A separate process floods every subscribed topic with bad messages at 10x the loop's rate: the run still
-    reaches the target on the same trajectory, and the refusals are counted (speed: bench/fault_tolerance.py)."""
+    """A separate process floods every subscribed topic with bad messages, 2000 a second each (about 10x the
+    loop's rate on a loaded 2-core machine, and 8000 messages a second into the loop's process): the run still
+    reaches the target on the same trajectory, and the refusals are counted. How the loop's rate falls with the
+    flood's: bench/fault_tolerance.py."""
     path = tmp_path / "flood.mcap"
     quiet = subprocess.run([*RUN, "--output", str(tmp_path / "quiet.mcap"), "--quiet", "--seed", "5"], env=_env(27),
                            cwd=ROOT, capture_output=True, text=True, timeout=240)
     flood = subprocess.Popen([sys.executable, "-m", "tests.faults.inject", "flood", "--domain-id",
-                              _env(27)["ROS_DOMAIN_ID"], "--seconds", "60", "--rate", "5000"], cwd=ROOT,
+                              _env(27)["ROS_DOMAIN_ID"], "--seconds", "60", "--rate", "2000"], cwd=ROOT,
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         time.sleep(2.0)

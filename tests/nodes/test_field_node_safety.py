@@ -58,8 +58,9 @@ def test_estop_zeroes_the_currents_and_latches():
         assert client.wait_for_service(timeout_sec=5.0)
         for k in range(3):  # currents slew up from zero over the first samples
             clock.publish(convert.clock_msg(k * 100_000))  # the time rule: no direction ahead of the clock
-            ros.spin_until(lambda: False, 0.05)
+            ros.spin_until(lambda: False, 0.005)  # well within the wall-clock watchdog's 20 ms
             direction.publish(convert.direction_msg(np.array([1.0, 0, 0]), k * 100_000))
+            ros.spin_until(lambda: False, 0.005)
         assert ros.spin_until(lambda: len(coils) >= 3)
         assert np.abs(coils[-1].currents).max() > 0
         future = client.call_async(Trigger.Request())

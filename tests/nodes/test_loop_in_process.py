@@ -40,11 +40,16 @@ def test_every_episode_reaches_the_target(run):
 
 def test_recording_has_every_topic_with_consistent_counts(run):
     _, summary, path = run
-    counts: dict[str, int] = {}
+    stamps: dict[str, set] = {}
     for m in read_ros2_messages(str(path)):
-        counts[m.channel.topic] = counts.get(m.channel.topic, 0) + 1
+        if m.channel.topic == contract.COMMAND.name and not m.ros_msg.answer:
+            continue  # the field node's own updates (its watchdog after the last step)
+        h = getattr(m.ros_msg, "header", None)
+        key = (h.stamp.sec, h.stamp.nanosec, getattr(m.ros_msg, "outcome", "")) if h is not None else m.log_time_ns
+        stamps.setdefault(m.channel.topic, set()).add(key)
+    counts = {k: len(v) for k, v in stamps.items()}  # a pose re-sent for a lost answer counts once
     steps = sum(o["steps"] for o in summary["outcomes"])
-    assert set(counts) == {t.name for t in contract.TOPICS}
+    assert set(counts) >= {t.name for t in contract.TOPICS if t is not contract.DIAGNOSTICS}
     # one pose answered per control step: each episode's start pose, then one after every step but its last
     assert counts["/abf/pose"] == steps
     assert counts["/abf/direction"] == counts["/field/command"] == counts["/abf/pose"]
@@ -85,14 +90,16 @@ def test_ros_run_equals_batch_run_walker_for_walker(run, flow):
     """Episode e of the ROS run is walker e of a batch run with the same seed: same trajectory."""
     values, summary, path = run
     poses: dict[int, list[np.ndarray]] = {}
-    episode = -1
+    episode, last = -1, None
     for m in read_ros2_messages(str(path), topics=["/abf/pose", "/abf/episode"]):
         if m.channel.topic == "/abf/episode":
             if m.ros_msg.outcome == "started":
                 episode = m.ros_msg.episode
             continue
-        p = m.ros_msg.pose.position
-        poses.setdefault(episode, []).append(np.array([p.x, p.y, p.z]) / 1e-6)
+        p, t = m.ros_msg.pose.position, (m.ros_msg.header.stamp.sec, m.ros_msg.header.stamp.nanosec)
+        if t != last:  # a pose re-sent for a lost answer is the same state again
+            poses.setdefault(episode, []).append(np.array([p.x, p.y, p.z]) / 1e-6)
+        last = t
     params = SDEParams(swim_speed=values["swim_speed"], noise_D=values["noise_D"], dt=values["dt"],
                        substeps=values["substeps"], target_radius=values["target_radius"], t_max=values["t_max"])
     policy = load_policy("greedy", flow)

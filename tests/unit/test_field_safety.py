@@ -145,3 +145,36 @@ def test_bad_settings_name_the_field(kwargs, field):
     with pytest.raises(ConfigError) as e:
         Safety(**args)
     assert e.value.field == field
+
+
+def test_the_wall_clock_watchdog_takes_the_field_to_zero_while_the_stamps_clock_stands_still():
+    """A lockstep loop whose policy died: no direction and no new stamp. On the steady clock the field falls to zero
+    within max(2 control periods, 50 ms), and the currents follow in real time."""
+    from field_node.driver import FieldDriver
+
+    d = FieldDriver()
+    for k in range(100):  # directions every 1 ms of wall time, 0.1 ms of simulated time
+        d.on_direction([0.0, 1.0, 0.0], k * 1e-4, wall_s=k * 1e-3)
+        d.sample(k * 1e-4, wall_s=k * 1e-3)
+    frozen, last = 99e-4, 99e-3
+    assert d.silence.period_s == pytest.approx(1e-3) and d.silence.timeout_s == pytest.approx(0.02)
+    assert d.envelope(frozen, last + 0.019)[0] == 1.0
+    g, state = d.envelope(frozen, last + 0.03)
+    assert g == pytest.approx(0.5) and state.value == "RAMPING_DOWN"
+    assert d.command_at(frozen, last + 0.03).magnitude_t == pytest.approx(0.5 * d.command.magnitude_t)
+    peak = np.abs(d.sample(frozen, last).currents).max()
+    for w in np.arange(last, last + 0.06, 0.005):
+        s = d.sample(frozen, w)
+    assert s.state.value == "IDLE" and np.abs(s.currents).max() == 0.0 < peak
+    cmd = d.on_direction([0.0, 0.0, 1.0], frozen + 1e-4, wall_s=last + 0.1)  # the policy is back: at once
+    assert cmd.magnitude_t == d.command.magnitude_t and d.envelope(frozen + 1e-4, last + 0.1)[1].value == "ACTIVE"
+
+
+def test_a_slow_world_is_not_a_dead_controller():
+    """Control steps minutes apart (a DPD world on a CPU): the watchdog's timeout follows the control period."""
+    from field_node.safety import SilenceWatchdog
+
+    w = SilenceWatchdog()
+    for k in range(10):
+        w.feed(k * 120.0)
+    assert w.timeout_s == pytest.approx(120.0) and not w.tripped(9 * 120.0 + 100.0) and w.tripped(9 * 120.0 + 121)

@@ -32,5 +32,6 @@ def test_no_library_module_imports_rclpy():
     assert out.returncode == 0, out.stderr[-2000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert {"sim_node.worlds.sde", "abf_ros.recording.mcap_ros2", "field_node.field", "msgs_schema.contract",
+            "abf_ros.acceptance", "abf_ros.interrupt",
             "policy_node.policies.base"} <= set(result["checked"])
     assert result["offenders"] == [], f"{result['offenders'][0]} imports rclpy"

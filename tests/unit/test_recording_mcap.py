@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import struct
+
 import pytest
 from mcap.reader import make_reader
 from rclpy.serialization import serialize_message  # serialisation only: no node, no context
@@ -71,3 +73,24 @@ def test_recording_names_are_safe_and_unique(tmp_path):
     a.write_bytes(b"")
     b = recording_path(tmp_path, "sde", "policy_node/data/retina vracer.pt", when=0)
     assert a.name.endswith("_sde_retina-vracer.mcap") and a != b
+
+
+def test_a_cut_recording_is_closed_as_aborted_with_every_message_it_held(tmp_path):
+    from abf_ros.recording.mcap_ros2 import close_as_aborted
+
+    path = tmp_path / "cut.mcap"
+    rec = McapRecorder(path, {"run": {"world": "sde"}}, chunk_size=256)
+    rec.add_channel("/clock", "rosgraph_msgs/msg/Clock")
+    for k in range(200):
+        rec.write("/clock", b"\x00\x01\x00\x00" + struct.pack("<iI", 0, k), k)
+    kept = len(list(iter_recovered(path)))  # what a killed recorder left: up to its last complete chunk
+    assert 0 < kept < 200
+    close_as_aborted(path, "abf-record exited first (code -9)")
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is not None  # closed properly now
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        logs = [m.log_time for _s, _c, m in reader.iter_messages()]
+    assert logs == list(range(kept))
+    assert meta["run"]["world"] == "sde"
+    assert meta["outcome"] == {"status": "aborted", "reason": "abf-record exited first (code -9)"}

@@ -54,7 +54,7 @@ def test_rrd_entities_and_rows_match_the_recording(recording, world, tmp_path):
     assert rec.complete and rec.counts[contract.POSE.name] > 100
     out = write_rrd(rec, tmp_path / "run.rrd", world)
     rows, static, timelines = temporal_rows(out)
-    n_pose = rec.counts[contract.POSE.name]
+    n_pose = len(rec.pose_t)  # re-sent poses once
     # Rerun's own import keeps every message under its topic
     for topic in contract.TOPICS:
         assert rows[topic.name] == rec.counts.get(topic.name, 0), topic.name
