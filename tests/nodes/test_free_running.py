@@ -30,3 +30,43 @@ def test_free_mode_advances_without_answers_at_the_real_time_factor():
         assert xs[-1] > xs[0]  # the flow carries the ABF even with the field off
     finally:
         ros.close()
+
+
+def test_a_silent_field_node_turns_the_field_off_and_stops_the_run():
+    """Free mode, like hardware: once the field node goes quiet the command stops driving the swimmer (after
+    max(2 control periods, 50 ms)), and after answer_timeout the run stops naming the node that went silent."""
+    from field_node.node import FieldNode
+    from policy_node.node import PolicyNode
+
+    flow = bifurcation()
+    ros = RosHarness()
+    try:
+        field = ros.add(FieldNode(parameter_overrides({}), context=ros.context))
+        ros.add(PolicyNode(parameter_overrides({"policy": "greedy", "geometry": "toy-bifurcation"}), flow=flow,
+                           context=ros.context))
+        sim = ros.add(SimNode(parameter_overrides({"geometry": "toy-bifurcation", "mode": "free", "min_subscribers": 2,
+                                                   "real_time_factor": 0.01, "answer_timeout": 1.0,
+                                                   "episodes": 1000}), flow=flow, context=ros.context))
+        assert ros.spin_until(lambda: sim._command is not None, 20.0)  # the field is on and drives the swimmer
+        ros.executor.remove_node(field)  # the field node hangs: alive, silent (its stop would send an e-stop)
+        assert ros.spin_until(lambda: sim._command is None, 2.0)
+        assert ros.spin_until(lambda: sim.finished, 5.0)
+        assert sim.error.startswith("field_node went silent")
+    finally:
+        ros.executor.add_node(field)
+        ros.close()
+
+
+def test_a_second_simulator_on_the_domain_stops_the_run_loudly():
+    flow = bifurcation()
+    ros = RosHarness()
+    try:
+        params = {"geometry": "toy-bifurcation", "mode": "free", "min_subscribers": 0, "episodes": 1000}
+        first = ros.add(SimNode(parameter_overrides(params), flow=flow, context=ros.context))
+        assert ros.spin_until(lambda: first._started, 10.0)
+        ros.add(SimNode(parameter_overrides(params), flow=flow, context=ros.context))
+        assert ros.spin_until(lambda: first.finished, 10.0)
+        assert "another simulator publishes /abf/pose" in first.error
+        assert first.loop.outcomes[-1].outcome == "aborted"
+    finally:
+        ros.close()
