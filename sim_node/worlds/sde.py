@@ -24,9 +24,7 @@ is the same whatever the chunking, so results do not depend on it.
 
 from __future__ import annotations
 
-import os
 import weakref
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,6 +33,7 @@ import warp as wp
 
 from abf_ros.errors import ConfigError, check_range
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.parallel import LaunchPool, resolve_threads, split_range
 
 wp.config.log_level = wp.LOG_WARNING  # no banner or module-load lines on stdout (Warp >= 1.19 ignores .quiet)
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -389,21 +388,16 @@ class SDEWorld:
         self._use_potential = int(potential is not None)
         self._potential = wp.array(np.zeros((1, 1, 1)) if potential is None else np.asarray(potential), dtype=float,
                                    device=dev)
-        if threads is None:
-            avail = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-            threads = max(1, min(avail, self.n // MIN_WALKERS_PER_THREAD))
-        if not isinstance(threads, (int, np.integer)) or threads < 1:
-            raise ConfigError("threads", threads, "an integer >= 1")
-        self.threads = int(threads) if dev.is_cpu else 1
+        threads = resolve_threads(threads, self.n, MIN_WALKERS_PER_THREAD)
+        self.threads = threads if dev.is_cpu else 1
         self._launches = self._record_launches()
-        self._pool = ThreadPoolExecutor(self.threads - 1) if self.threads > 1 else None
+        self._pool = LaunchPool(self.threads)
 
     def _record_launches(self) -> list:
         m, prm = self.model, self.params
-        bounds = np.linspace(0, self.n, self.threads + 1).astype(int)
         launches = []
-        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-            launches.append(wp.launch(integrate_sde, dim=int(b - a), device=self.device, record_cmd=True, inputs=[
+        for a, b in split_range(self.n, self.threads):
+            launches.append(wp.launch(integrate_sde, dim=b - a, device=self.device, record_cmd=True, inputs=[
                 int(a), self._x, self._p, self._speed, self._seeds, self._step, self._done_flags, self._distance,
                 self._reward, self._reached, self._truncated, m.field, m.lower, m.length, m.spacing, m.shape,
                 m.periodic, wp.vec3(*self.flow.target), self._potential, self._use_potential,
@@ -411,10 +405,6 @@ class SDEWorld:
                 float(np.sqrt(prm.noise_D * prm.dt / prm.substeps)), int(prm.max_steps),
                 float(prm.time_penalty * prm.dt)]))
         return launches
-
-    def __del__(self) -> None:
-        if getattr(self, "_pool", None) is not None:
-            self._pool.shutdown(wait=False)
 
     # -- queries -------------------------------------------------------------------------------------------
     @property
@@ -477,14 +467,7 @@ class SDEWorld:
             arr.assign(np.ascontiguousarray(state[key], dtype=dtype))
 
     def _launch(self) -> None:
-        if self._pool is None:
-            for launch in self._launches:
-                launch.launch()
-            return
-        futures = [self._pool.submit(launch.launch) for launch in self._launches[1:]]
-        self._launches[0].launch()
-        for f in futures:
-            f.result()
+        self._pool.run([launch.launch for launch in self._launches])
 
     def step_device(self, direction: wp.array | None = None,
                     swim_speed: wp.array | None = None) -> DeviceStepResult:

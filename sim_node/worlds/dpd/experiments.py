@@ -170,7 +170,7 @@ def tube_poiseuille(params: DPDParams, radius: float = 4.0, length: float = 8.0,
     edges = np.linspace(0.0, radius, nbins + 1)
     samples = len(range(equilibrate, equilibrate + steps + 1, 10)) - (equilibrate % 10 != 0)
     density = cnt / (samples * math.pi * (edges[1:] ** 2 - edges[:-1] ** 2) * dom.box[0])
-    return TubeResult(r, u, analytic, eta, slip, err, inside, (len(pts), len(x)), int(sim.bounces.numpy()[0]),
+    return TubeResult(r, u, analytic, eta, slip, err, inside, (len(pts), len(x)), sim.bounce_counts()[0],
                       density)
 
 
@@ -188,7 +188,8 @@ def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[flo
                          moment_n_m_per_t: float = FIG2_CALIBRATED_MOMENT_N_M_PER_T, device: str | None = None,
                          seed: int = 0, trajectory_every: int = 50, wall: SDFWall | None = None,
                          forcing=None, wall_thickness: float = 1.5,
-                         surface_gamma: float | None = None) -> tuple[Simulation, RigidBodies, Trajectory]:
+                         surface_gamma: float | None = None,
+                         threads: int | None = None) -> tuple[Simulation, RigidBodies, Trajectory]:
     """Solvent + one rigid ABF (moment along body e_y, perpendicular to the helix axis e_x), optionally in a
     wall with a body force. Solvent particles inside the ABF or the wall are removed.
 
@@ -196,11 +197,11 @@ def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[flo
     ``params.wall_gamma``, since the ABF is frozen particles like a wall. With the solvent's own gamma (10) the
     fluid slips on it: a frozen-particle sphere turns with the drag of one 0.91 times its radius (0.97 at 17.4,
     ``bench/results/dpd_sphere_drag.json``), and the Fig. 2 ABF with 0.84 of its continuum Stokes drag (0.96 at
-    17.4; ``stokeslets``)."""
+    17.4; ``stokeslets``). ``threads``: see ``Simulation``."""
     rng = np.random.default_rng(seed)
     dom = Domain(box) if wall is None else Domain.of_grid(wall.grid)
     com = np.asarray(dom.lower) + 0.5 * np.asarray(dom.box) if com is None else np.asarray(com, dtype=float)
-    sim = Simulation(dom, dt=params.dt, device=device, seed=seed)
+    sim = Simulation(dom, dt=params.dt, device=device, seed=seed, threads=threads)
     if wall is None:
         pts, frozen = uniform_positions(dom, params.number_density, rng), None
     else:

@@ -132,19 +132,19 @@ def row_run(cx: int, nx: int, length: float, half: int) -> wp.vec3:
 
 
 @wp.kernel
-def eval_cell_keys(x: wp.array(dtype=wp.vec3), lower: wp.vec3, cell: wp.vec3, ncell: wp.vec3i,
+def eval_cell_keys(start: int, x: wp.array(dtype=wp.vec3), lower: wp.vec3, cell: wp.vec3, ncell: wp.vec3i,
                    keys: wp.array(dtype=wp.int32), order: wp.array(dtype=wp.int32)):
-    i = wp.tid()
+    i = start + wp.tid()
     c = cell_coords(x[i], lower, cell, ncell)
     keys[i] = (c[2] * ncell[1] + c[1]) * ncell[0] + c[0]
     order[i] = i
 
 
 @wp.kernel
-def eval_cell_starts(keys: wp.array(dtype=wp.int32), n: int, cell_start: wp.array(dtype=wp.int32)):
+def eval_cell_starts(start: int, keys: wp.array(dtype=wp.int32), n: int, cell_start: wp.array(dtype=wp.int32)):
     """cell_start[c] = first sorted slot with key >= c (binary search), for c in [0, ncells]: cell c holds the
     slots [cell_start[c], cell_start[c + 1]), and a row of consecutive cells is one contiguous range."""
-    c = wp.tid()
+    c = start + wp.tid()
     lo = wp.int32(0)
     hi = n
     while lo < hi:
@@ -157,12 +157,12 @@ def eval_cell_starts(keys: wp.array(dtype=wp.int32), n: int, cell_start: wp.arra
 
 
 @wp.kernel
-def eval_gather(order: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
+def eval_gather(start: int, order: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
                 kind: wp.array(dtype=wp.int32), pid: wp.array(dtype=wp.int32), xs: wp.array(dtype=wp.vec4),
                 vs: wp.array(dtype=wp.vec3), ps: wp.array(dtype=wp.int32)):
     """Copies in cell order; xs packs the kind (exact in float32) as the 4th component so that the pair loop
     reads each candidate neighbour with one 16-byte load."""
-    s = wp.tid()
+    s = start + wp.tid()
     i = order[s]
     xi = x[i]
     xs[s] = wp.vec4(xi[0], xi[1], xi[2], float(kind[i]))
@@ -171,7 +171,7 @@ def eval_gather(order: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3), vt:
 
 
 @wp.kernel
-def eval_pair_forces(xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype=wp.vec3), ps: wp.array(dtype=wp.int32),
+def eval_pair_forces(start: int, xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype=wp.vec3), ps: wp.array(dtype=wp.int32),
                      order: wp.array(dtype=wp.int32), cell_start: wp.array(dtype=wp.int32), lower: wp.vec3,
                      box: wp.vec3, cell: wp.vec3, ncell: wp.vec3i, nkinds: int, pair: wp.array(dtype=wp.vec4),
                      kind_flags: wp.array(dtype=wp.int32), rc: float, step: wp.array(dtype=wp.int32), seed: int,
@@ -184,7 +184,7 @@ def eval_pair_forces(xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype=wp.vec3), p
     27 inlined copies of the pair force overflow the GPU's instruction cache. Pairs beyond r_c (about 5 in 6 of
     the candidates) are rejected before any table lookup; pair = (a, gamma, sigma, s) per kind pair, s = 0 where
     the kinds do not interact."""
-    s = wp.tid()
+    s = start + wp.tid()
     xi4 = xs[s]
     ki = int(xi4[3])
     if (kind_flags[ki] & FLAG_NEEDS_FORCE) == 0:
@@ -233,13 +233,13 @@ def body_force(x: wp.vec3, mode: int, g: wp.vec3, axis: int, lower: wp.vec3, box
 
 
 @wp.kernel
-def eval_body_forces(x: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32),
+def eval_body_forces(start: int, x: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32),
                      kind_flags: wp.array(dtype=wp.int32), kind_mass: wp.array(dtype=float), mode: int, g: wp.vec3,
                      axis: int, lower: wp.vec3, box: wp.vec3, field: wp.array3d(dtype=wp.vec3),
                      field_lower: wp.vec3, field_h: float, field_shape: wp.vec3i, field_periodic: wp.vec3i,
                      field_scale: float, f: wp.array(dtype=wp.vec3)):
     """Adds m g(x) (analytic modes) or m * field_scale * field(x) (mode 3: a gridded acceleration field)."""
-    i = wp.tid()
+    i = start + wp.tid()
     k = kind[i]
     if (kind_flags[k] & FLAG_DRIVEN) == 0:
         return
@@ -280,15 +280,16 @@ def crossing_fraction(sdf: wp.array3d(dtype=float), x0: wp.vec3, x1: wp.vec3, lo
 
 
 @wp.kernel
-def integrate_particles(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
+def integrate_particles(start: int, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
                         f: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32),
                         kind_flags: wp.array(dtype=wp.int32), kind_mass: wp.array(dtype=float), dt: float,
                         lam: float, lower: wp.vec3, box: wp.vec3, has_wall: int, wall_sdf: wp.array3d(dtype=float),
                         wall_lower: wp.vec3, wall_h: float, wall_shape: wp.vec3i, wall_periodic: wp.vec3i,
-                        bounces: wp.array(dtype=wp.int32)):
+                        bounces: wp.array(dtype=wp.int32), bounce_slot: int):
     """Leapfrog velocity-Verlet (v holds v(t - dt/2)) with Groot-Warren's predicted velocity
-    vt = v(t) + lam dt f/m, then bounce-back from the wall (solid where wall_sdf >= 0)."""
-    i = wp.tid()
+    vt = v(t) + lam dt f/m, then bounce-back from the wall (solid where wall_sdf >= 0), counted in
+    bounces[bounce_slot] (a slot per concurrent piece: CPU atomics are not atomic across threads)."""
+    i = start + wp.tid()
     k = kind[i]
     if (kind_flags[k] & FLAG_INTEGRATED) == 0:
         return
@@ -307,7 +308,7 @@ def integrate_particles(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), 
             x1 = xc + (1.0 - alpha) * dt * vh
             if sample_scalar(wall_sdf, x1, wall_lower, wall_h, wall_shape, wall_periodic) >= 0.0:
                 x1 = x0
-            wp.atomic_add(bounces, 0, 1)
+            wp.atomic_add(bounces, bounce_slot, 1)
     x[i] = wrap_box(x1, lower, box)
     v[i] = vh
     vt[i] = vpred
@@ -328,7 +329,8 @@ def advance_step(step: wp.array(dtype=wp.int32)):
 def eval_rigid_reduce(f: wp.array(dtype=wp.vec3), body_of: wp.array(dtype=wp.int32),
                       local: wp.array(dtype=wp.vec3), quat: wp.array(dtype=wp.quatd),
                       force: wp.array(dtype=wp.vec3d), torque: wp.array(dtype=wp.vec3d)):
-    """Sum the pair and body forces on a body's frozen particles into its force and torque about the com."""
+    """Sum the pair and body forces on a body's frozen particles into its force and torque about the com (one
+    launch, so the float64 sums keep the particle order whatever the number of threads)."""
     i = wp.tid()
     b = body_of[i]
     if b < 0:
@@ -383,12 +385,13 @@ def integrate_rigid(com: wp.array(dtype=wp.vec3d), quat: wp.array(dtype=wp.quatd
 
 
 @wp.kernel
-def integrate_rigid_particles(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
-                              body_of: wp.array(dtype=wp.int32), local: wp.array(dtype=wp.vec3),
+def integrate_rigid_particles(start: int, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
+                              vt: wp.array(dtype=wp.vec3), body_of: wp.array(dtype=wp.int32),
+                              local: wp.array(dtype=wp.vec3),
                               com: wp.array(dtype=wp.vec3d), quat: wp.array(dtype=wp.quatd),
                               vel: wp.array(dtype=wp.vec3d), omega: wp.array(dtype=wp.vec3d), lower: wp.vec3,
                               box: wp.vec3):
-    i = wp.tid()
+    i = start + wp.tid()
     b = body_of[i]
     if b < 0:
         return
@@ -423,7 +426,7 @@ def bounce_rigid(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.
                  torque: wp.array(dtype=wp.vec3d), bounces: wp.array(dtype=wp.int32)):
     """Bounce particles back from rigid surfaces (solid where the body-frame sdf < 0), at the body's new pose.
     The momentum a particle loses goes to the body, as force and torque for its next step. All bodies share
-    one shape (one body-frame sdf grid)."""
+    one shape (one body-frame sdf grid). Stays one launch: its force, torque and count sums are shared."""
     i = wp.tid()
     k = kind[i]
     if (kind_flags[k] & FLAG_BOUNCED_RIGID) == 0:
@@ -466,7 +469,7 @@ def bounce_rigid(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.
                 x[i] = wrap_box(c + xn, lower, box)
                 v[i] = vnew
                 vt[i] = vnew
-                wp.atomic_add(bounces, 1, 1)
+                wp.atomic_add(bounces, 0, 1)
 
 
 # ---------------------------------------------------------------------------------------------------------------

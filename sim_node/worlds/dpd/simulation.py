@@ -17,12 +17,16 @@ optional body force), per-step actuators (``MagneticTorque`` on rigid bodies) an
 per-particle tag that bounce-back on the membrane maintains; the kind tables below already let each pair of sets
 have its own DPD parameters (cytosol-plasma, plasma-membrane, ...).
 
-On CUDA the steps between plugin calls run as one captured graph, so the host launches nothing per step.
+On CUDA the steps between plugin calls run as one captured graph, so the host launches nothing per step. On the
+CPU, where Warp runs a launch on one thread, each per-particle launch is cut into ``threads`` particle ranges run
+concurrently (``abf_ros.parallel``); those kernels only gather, so a step's result is bitwise the same for any
+number of threads, and the kernels that sum into shared entries (rigid-body force and torque) stay one launch.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,11 +35,15 @@ import warp as wp
 from abf_ros.errors import ConfigError, FlowError, GeometryError, check_range
 from abf_ros.geometry.grid import Grid, trilinear
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.parallel import LaunchPool, resolve_threads, split_range
 from field_node.field import RotatingField, rotation_from_x
 from sim_node.worlds.dpd import kernels as K
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem
 
 wp.config.quiet = True
+
+#: Below this many particles per thread, splitting a CPU launch costs more than it saves.
+MIN_PARTICLES_PER_THREAD = 2048
 
 
 @dataclass(frozen=True)
@@ -372,15 +380,21 @@ class Stats(Plugin):
 
 
 class Simulation:
-    """Holds the parts, builds the device arrays on the first ``run`` and advances them."""
+    """Holds the parts, builds the device arrays on the first ``run`` and advances them.
+
+    ``threads`` (CPU only): how many threads share each launch; by default as many as this process has CPUs, but
+    no more than one per MIN_PARTICLES_PER_THREAD particles.
+    """
 
     def __init__(self, domain: Domain, dt: float, device: str | None = None, seed: int = 0,
-                 graph_steps: int = 50) -> None:
+                 graph_steps: int = 50, threads: int | None = None) -> None:
         self.domain = domain
         self.dt = check_range("dt", dt, 0.0, 0.1, lo_open=True)
         self.device = wp.get_device(device)
         self.seed = int(seed) & 0x7FFFFFFF
         self.graph_steps = int(graph_steps)
+        self._threads_arg = None if threads is None else resolve_threads(threads, 0, 1)
+        self.threads = 1
         self.sets: list[ParticleSet] = []
         self.interactions: dict[tuple[int, int], DPD] = {}
         self.integrators: dict[int, VelocityVerlet] = {}
@@ -512,10 +526,14 @@ class Simulation:
         self._vs = wp.zeros(n, dtype=wp.vec3, device=dev)
         self._ps = wp.zeros(n, dtype=wp.int32, device=dev)
         self._step = wp.zeros(1, dtype=wp.int32, device=dev)
-        self.bounces = wp.zeros(2, dtype=wp.int32, device=dev)  # [wall, rigid] bounce counts
+        self.threads = resolve_threads(self._threads_arg, n, MIN_PARTICLES_PER_THREAD) if dev.is_cpu else 1
+        self._pool = LaunchPool(self.threads)
+        # bounce counts: [rigid, wall (one slot per particle range)]
+        self._bounces = wp.zeros(1 + self.threads, dtype=wp.int32, device=dev)
         self._build_tables()
         self._build_forcing()
         self._build_rigid()
+        self._stages = self._record_step()
         self._built = True
         for p in self.plugins:
             p.setup(self)
@@ -606,45 +624,63 @@ class Simulation:
                                                  + 0.5), dtype=float, device=dev)
 
     # -- stepping ---------------------------------------------------------------------------------------------
-    def _launch_step(self) -> None:
-        dev = self.device
+    def _pieces(self, kernel, dim: int, inputs: list, extra: Callable[[int], list] | None = None
+                ) -> list[Callable[[], None]]:
+        """Recorded launches of ``kernel`` over [0, dim) cut into ``threads`` ranges (the kernel's first argument
+        is its range's start); ``extra(piece)`` appends per-piece arguments."""
+        return [wp.launch(kernel, dim=b - a, device=self.device, record_cmd=True,
+                          inputs=[a, *inputs, *(extra(p) if extra else [])]).launch
+                for p, (a, b) in enumerate(split_range(dim, self.threads)) if b > a]
+
+    def _whole(self, kernel, dim: int, inputs: list) -> list[Callable[[], None]]:
+        return [wp.launch(kernel, dim=dim, device=self.device, inputs=inputs, record_cmd=True).launch]
+
+    def _record_step(self) -> list[list[Callable[[], None]]]:
+        """One step as groups of launches run in sequence, a group's launches concurrently. Recorded once: what
+        changes between steps lives in device arrays (the step counter, the field command); ``t0`` re-records."""
         n = self.n
-        wp.launch(K.eval_cell_keys, dim=n, device=dev, inputs=[self.x, self._lower, self._cell, self._ncell,
-                                                                self._keys, self._order])
-        wp.utils.radix_sort_pairs(self._keys, self._order, n)
-        wp.launch(K.eval_cell_starts, dim=self._ncells + 1, device=dev, inputs=[self._keys, n, self._cell_start])
-        wp.launch(K.eval_gather, dim=n, device=dev, inputs=[self._order, self.x, self.vt, self.kind, self.pid,
-                                                             self._xs, self._vs, self._ps])
-        wp.launch(K.eval_pair_forces, dim=n, device=dev, inputs=[
-            self._xs, self._vs, self._ps, self._order, self._cell_start, self._lower, self._box, self._cell,
-            self._ncell, self._nkinds, self._pair, self._kind_flags, 1.0, self._step, self.seed,
-            1.0 / math.sqrt(self.dt), 9, self.f])
+        pieces, whole = self._pieces, self._whole
+        stages = [
+            pieces(K.eval_cell_keys, n, [self.x, self._lower, self._cell, self._ncell, self._keys, self._order]),
+            [lambda: wp.utils.radix_sort_pairs(self._keys, self._order, n)],
+            pieces(K.eval_cell_starts, self._ncells + 1, [self._keys, n, self._cell_start]),
+            pieces(K.eval_gather, n, [self._order, self.x, self.vt, self.kind, self.pid, self._xs, self._vs,
+                                      self._ps]),
+            pieces(K.eval_pair_forces, n, [
+                self._xs, self._vs, self._ps, self._order, self._cell_start, self._lower, self._box, self._cell,
+                self._ncell, self._nkinds, self._pair, self._kind_flags, 1.0, self._step, self.seed,
+                1.0 / math.sqrt(self.dt), 9, self.f])]
         fz = self.forcing
         if fz is not None:
-            axis = getattr(fz, "axis", 0)
-            wp.launch(K.eval_body_forces, dim=n, device=dev, inputs=[
-                self.x, self.kind, self._kind_flags, self._kind_mass, fz.mode, wp.vec3(*fz.g), axis, self._lower,
-                self._box, self._field, *self._field_args, self.f])
+            stages.append(pieces(K.eval_body_forces, n, [
+                self.x, self.kind, self._kind_flags, self._kind_mass, fz.mode, wp.vec3(*fz.g), getattr(fz, "axis", 0),
+                self._lower, self._box, self._field, *self._field_args, self.f]))
         if self.rigid is not None:
-            wp.launch(K.eval_rigid_reduce, dim=n, device=dev, inputs=[
-                self.f, self.body_of, self.local, self.body_quat, self.body_force, self.body_torque])
-            wp.launch(K.integrate_rigid, dim=self.num_bodies, device=dev, inputs=[
+            stages.append(whole(K.eval_rigid_reduce, n, [self.f, self.body_of, self.local, self.body_quat,
+                                                         self.body_force, self.body_torque]))
+            stages.append(whole(K.integrate_rigid, self.num_bodies, [
                 self.body_com, self.body_quat, self.body_vel, self.body_angmom, self.body_force, self.body_torque,
                 self.body_omega, self.body_inv_inertia, self.body_mass, self.body_moment, self._field_cmd,
-                self._step, self.t0, self.dt, self.body_magnetic_torque])
-        wp.launch(K.integrate_particles, dim=n, device=dev, inputs=[
+                self._step, self.t0, self.dt, self.body_magnetic_torque]))
+        stages.append(pieces(K.integrate_particles, n, [
             self.x, self.v, self.vt, self.f, self.kind, self._kind_flags, self._kind_mass, self.dt, self._lam,
-            self._lower, self._box, int(self.wall is not None), self._wall_sdf, *self._wall_args, self.bounces])
+            self._lower, self._box, int(self.wall is not None), self._wall_sdf, *self._wall_args, self._bounces],
+            extra=lambda p: [1 + p]))
         if self.rigid is not None:
-            wp.launch(K.integrate_rigid_particles, dim=n, device=dev, inputs=[
+            stages.append(pieces(K.integrate_rigid_particles, n, [
                 self.x, self.v, self.vt, self.body_of, self.local, self.body_com, self.body_quat, self.body_vel,
-                self.body_omega, self._lower, self._box])
-            wp.launch(K.bounce_rigid, dim=n, device=dev, inputs=[
+                self.body_omega, self._lower, self._box]))
+            stages.append(whole(K.bounce_rigid, n, [
                 self.x, self.v, self.vt, self.kind, self._kind_flags, self._kind_mass, self.num_bodies,
                 self.body_com, self.body_quat, self.body_vel, self.body_omega, self._body_radius, self._body_sdf,
                 *self._body_sdf_args, self.dt, self._lower, self._box, self.body_force, self.body_torque,
-                self.bounces])
-        wp.launch(K.advance_step, dim=1, device=dev, inputs=[self._step])
+                self._bounces]))
+        stages.append(whole(K.advance_step, 1, [self._step]))
+        return stages
+
+    def _launch_step(self) -> None:
+        for group in self._stages:
+            self._pool.run(group)
 
     def _run_chunk(self, k: int) -> None:
         if self.device.is_cuda and k == self.graph_steps and not self._capture_failed:
@@ -713,6 +749,12 @@ class Simulation:
         self.magnetic.command = command
         self._field_cmd.assign(self.magnetic.packed(command))
 
+    def bounce_counts(self) -> tuple[int, int]:
+        """(wall, rigid-surface) bounce-backs since the build."""
+        self.build()
+        b = self._bounces.numpy()
+        return int(b[1:].sum()), int(b[0])
+
     def body_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """(com (nb, 3) unwrapped, quaternion xyzw (nb, 4)) of the rigid bodies."""
         return self.body_com.numpy()[: self.num_bodies].copy(), self.body_quat.numpy()[: self.num_bodies].copy()
@@ -737,3 +779,5 @@ class Simulation:
         self.step = int(d["step"][0])
         self.t0 = float(d["t0"][0])
         self._step.assign(np.array([self.step], dtype=np.int32))
+        self._stages = self._record_step()  # t0 is a launch argument
+        self._graph = None
