@@ -1,4 +1,5 @@
-"""The threaded CPU step of the DPD engine computes exactly what the one-thread step does."""
+"""The CPU step of the DPD engine: threaded it computes exactly what one thread does, and its Verlet list gives
+the cell walk's forces and resumes from a checkpoint exactly."""
 
 from __future__ import annotations
 
@@ -10,27 +11,48 @@ from abf_ros.parallel import LaunchPool, resolve_threads, split_range
 from field_node.field import RotatingField
 from sim_node.worlds.dpd.abf import HelixShape
 from sim_node.worlds.dpd.experiments import build_abf_simulation, tube_grid
-from sim_node.worlds.dpd.simulation import ConstantForce, SDFWall, Simulation
+from sim_node.worlds.dpd.simulation import (
+    DPD,
+    ConstantForce,
+    Domain,
+    SDFWall,
+    Simulation,
+    Solvent,
+    VelocityVerlet,
+    uniform_positions,
+)
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem
 
 SMALL = DPDParams(number_density=5.0)
 TINY_ABF = HelixShape(helix_diameter=2.0, length=4.0, turns=1.0, cross_section=(0.8, 1.2))
 
 
-def _abf_in_tube(threads: int) -> Simulation:
+def _abf_in_tube(threads: int, skin: float | None = None) -> Simulation:
     """Every kind of launch at once: solvent, frozen wall particles with bounce-back, a body force and a rigid ABF
     turned by a field."""
     grid, sdf = tube_grid(radius=3.0, length=8.0, thickness=1.5, spacing=0.5)
     sim, _, _ = build_abf_simulation(SMALL, DPDUnitSystem(params=SMALL), (0.0, 0.0, 0.0), TINY_ABF, device="cpu",
                                      seed=2, wall=SDFWall("tube", grid, sdf), forcing=ConstantForce((0.2, 0, 0)),
                                      threads=threads)
+    if skin is not None:
+        sim.skin = skin
     sim.set_field(RotatingField(axis=(1.0, 0.0, 0.0), frequency_hz=2e4, magnitude_t=5e-3))
     return sim
 
 
-@pytest.mark.parametrize("threads", [2, 3])
-def test_threaded_step_is_bitwise_the_one_thread_step(threads):
-    one, many = _abf_in_tube(1), _abf_in_tube(threads)
+def _solvent(skin: float, threads: int = 1) -> Simulation:
+    params = DPDParams()
+    sim = Simulation(Domain((6.0, 6.0, 7.0)), dt=params.dt, device="cpu", seed=4, threads=threads, skin=skin)
+    s = sim.register(Solvent("solvent", uniform_positions(sim.domain, params.number_density,
+                                                          np.random.default_rng(1))))
+    sim.set_interaction(DPD("dpd", params), s, s)
+    sim.set_integrator(VelocityVerlet("vv"), s)
+    return sim
+
+
+@pytest.mark.parametrize(("threads", "skin"), [(2, None), (3, None), (2, 0.0)])
+def test_threaded_step_is_bitwise_the_one_thread_step(threads, skin):
+    one, many = _abf_in_tube(1, skin), _abf_in_tube(threads, skin)
     one.run(40)
     many.run(40)
     assert (one.threads, many.threads) == (1, threads)
@@ -39,6 +61,36 @@ def test_threaded_step_is_bitwise_the_one_thread_step(threads):
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     assert one.bounce_counts() == many.bounce_counts()
     assert one.bounce_counts()[0] > 0
+
+
+def test_verlet_list_sums_the_cell_walks_pairs_in_its_order():
+    """At a build step the list holds the walk's pairs in the walk's order: the same forces bit for bit, also after
+    a list overflowed and grew."""
+    walk, listed = _solvent(0.0), _solvent(0.3)
+    listed.build()
+    listed._cap = 8  # far below the ~90 neighbours within r_c + skin at density 10
+    listed._neighbors = listed._neighbors[: listed.n * 8]
+    listed._stages = listed._record_step()
+    walk.run(1)
+    listed.run(1)
+    assert listed._cap > 90
+    np.testing.assert_array_equal(walk.f.numpy(), listed.f.numpy())
+    np.testing.assert_array_equal(walk.x.numpy(), listed.x.numpy())
+
+
+def test_verlet_list_resumes_from_a_checkpoint_exactly():
+    """The list is rebuilt from the positions of its build, which the state carries: a resumed run continues the
+    uninterrupted one bit for bit across rebuilds."""
+    ref = _solvent(0.3, threads=2)
+    ref.run(13)
+    saved = {k: v.copy() for k, v in ref.state_dict().items()}
+    ref.run(40)
+    resumed = _solvent(0.3)
+    resumed.load_state_dict(saved)
+    resumed.run(40)
+    assert not np.array_equal(saved["x_build"], saved["x"])  # saved between two builds
+    for key in ("x", "v", "f"):
+        np.testing.assert_array_equal(ref.state_dict()[key], resumed.state_dict()[key], err_msg=key)
 
 
 def test_default_threads_follow_the_cpus_but_not_below_a_minimum_share():

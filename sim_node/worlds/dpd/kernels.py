@@ -10,6 +10,13 @@ sorted slot is found by binary search, and copies of x with the kind packed as a
 gathered in cell order so that the pair kernel reads neighbours contiguously; forces are scattered back to the
 fixed order. Per step: keys, sort, cell starts, gather, pair forces, body force, integration (+ rigid-body kernels
 with an ABF), all captured in one CUDA graph per chunk of steps.
+
+On the CPU the cell walk is instead done only now and then, into a Verlet list: every pair within r_c + skin of
+the walk, in the walk's order, with its periodic image (``eval_neighbor_list``). Until some particle has moved
+skin/2 from where the list was built, each step only gathers (positions unwrapped relative to the build, so the
+stored images stay right) and sums the listed pairs within r_c (``eval_pair_forces_listed``): about 1/3 of the
+27-cell candidates, in one loop per particle instead of 9 short ones. At the build step it sums the same pairs in
+the same order as the cell walk, so the two agree bit for bit there.
 """
 
 from __future__ import annotations
@@ -131,6 +138,32 @@ def row_run(cx: int, nx: int, length: float, half: int) -> wp.vec3:
     return wp.vec3(1.0, 0.0, 0.0)
 
 
+@wp.func
+def stencil_row(k: int, c: wp.vec3i, ncell: wp.vec3i, box: wp.vec3, cell_start: wp.array(dtype=wp.int32)):
+    """Part k in [0, 18) of the 27 cells around cell c, walked as 9 rows along x of one or two runs of consecutive
+    cells: (first slot, end slot, periodic shift to add to the positions of its particles)."""
+    row9 = k // 2
+    wz = wrapped_cell(c[2] + row9 // 3 - 1, ncell[2], box[2])
+    wy = wrapped_cell(c[1] + row9 % 3 - 1, ncell[1], box[1])
+    base = (int(wz[0]) * ncell[1] + int(wy[0])) * ncell[0]
+    run = row_run(c[0], ncell[0], box[0], k % 2)
+    return cell_start[base + int(run[0])], cell_start[base + int(run[1]) + 1], wp.vec3(run[2], wy[1], wz[1])
+
+
+@wp.func
+def image_code(shift: wp.vec3, box: wp.vec3) -> int:
+    """The periodic image (-1, 0, 1 per axis) of a row shift as 0..26, the index into ``image_shifts``."""
+    return (int(wp.round(shift[0] / box[0])) + 1) + 3 * (int(wp.round(shift[1] / box[1])) + 1) \
+        + 9 * (int(wp.round(shift[2] / box[2])) + 1)
+
+
+#: A Verlet-list entry packs the neighbour's slot and its image code: slot * IMAGE_CODES + code.
+IMAGE_CODES = wp.constant(32)
+#: Verlet-list entries tested per pass before the pairs within r_c are summed (``eval_pair_forces_listed``).
+LIST_CHUNK = wp.constant(32)
+_ListChunk = wp.types.vector(length=32, dtype=wp.int32)
+
+
 @wp.kernel
 def eval_cell_keys(start: int, x: wp.array(dtype=wp.vec3), lower: wp.vec3, cell: wp.vec3, ncell: wp.vec3i,
                    keys: wp.array(dtype=wp.int32), order: wp.array(dtype=wp.int32)):
@@ -157,14 +190,22 @@ def eval_cell_starts(start: int, keys: wp.array(dtype=wp.int32), n: int, cell_st
 
 
 @wp.kernel
-def eval_gather(start: int, order: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
-                kind: wp.array(dtype=wp.int32), pid: wp.array(dtype=wp.int32), xs: wp.array(dtype=wp.vec4),
-                vs: wp.array(dtype=wp.vec3), ps: wp.array(dtype=wp.int32)):
+def eval_gather(start: int, order: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3),
+                x_ref: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32),
+                pid: wp.array(dtype=wp.int32), box: wp.vec3, moved2: float, xs: wp.array(dtype=wp.vec4),
+                vs: wp.array(dtype=wp.vec3), ps: wp.array(dtype=wp.int32), moved: wp.array(dtype=wp.int32),
+                moved_slot: int):
     """Copies in cell order; xs packs the kind (exact in float32) as the 4th component so that the pair loop
-    reads each candidate neighbour with one 16-byte load."""
+    reads each candidate neighbour with one 16-byte load. Positions are x_ref + minimum image of x - x_ref: x
+    itself where x_ref is x (the cell walk), the unwrapped position since the Verlet list's build where x_ref holds
+    the build's positions; moved[moved_slot] = 1 where that displacement exceeds sqrt(moved2)."""
     s = start + wp.tid()
     i = order[s]
-    xi = x[i]
+    xr = x_ref[i]
+    dx = min_image(x[i] - xr, box)
+    xi = xr + dx
+    if wp.dot(dx, dx) > moved2:
+        moved[moved_slot] = 1
     xs[s] = wp.vec4(xi[0], xi[1], xi[2], float(kind[i]))
     vs[s] = vt[i]
     ps[s] = pid[i]
@@ -195,19 +236,10 @@ def eval_pair_forces(start: int, xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype
     h_step = step_seed(step[0], seed)
     rc2 = rc * rc
     c = cell_coords(xi, lower, cell, ncell)
-    nx = ncell[0]
     fi = wp.vec3(0.0, 0.0, 0.0)
     for k in range(stencil_rows * 2):
-        row9 = k // 2
-        wz = wrapped_cell(c[2] + row9 // 3 - 1, ncell[2], box[2])
-        wy = wrapped_cell(c[1] + row9 % 3 - 1, ncell[1], box[1])
-        base = (int(wz[0]) * ncell[1] + int(wy[0])) * nx
-        run = row_run(c[0], nx, box[0], k % 2)
-        first = int(run[0])
-        last = int(run[1])
-        sx = run[2]
-        shift = wp.vec3(sx, wy[1], wz[1])
-        for t in range(cell_start[base + first], cell_start[base + last + 1]):
+        first, end, shift = stencil_row(k, c, ncell, box, cell_start)
+        for t in range(first, end):
             xj4 = xs[t]
             d = xi - (wp.vec3(xj4[0], xj4[1], xj4[2]) + shift)
             r2 = wp.dot(d, d)
@@ -216,6 +248,89 @@ def eval_pair_forces(start: int, xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype
                 if p[3] > 0.0 and r2 > 1.0e-12:
                     xi_r = pair_random(pi, ps[t], h_step)
                     fi += dpd_pair_force(d, r2, vi - vs[t], p, rc, xi_r, inv_sqrt_dt)
+    f[order[s]] = fi
+
+
+@wp.kernel
+def eval_neighbor_list(start: int, xs: wp.array(dtype=wp.vec4), cell_start: wp.array(dtype=wp.int32),
+                       lower: wp.vec3, box: wp.vec3, cell: wp.vec3, ncell: wp.vec3i, nkinds: int,
+                       pair: wp.array(dtype=wp.vec4), kind_flags: wp.array(dtype=wp.int32), reach: float,
+                       stencil_rows: int, cap: int, count: wp.array(dtype=wp.int32),
+                       neighbors: wp.array(dtype=wp.int32)):
+    """The Verlet list of slot s: the interacting slots within ``reach`` (r_c + skin) in the cell walk's order,
+    packed with their image codes into neighbors[s * cap ...]; count[s] is their number (the caller grows cap
+    and rebuilds where it exceeds cap)."""
+    s = start + wp.tid()
+    xi4 = xs[s]
+    ki = int(xi4[3])
+    m = wp.int32(0)
+    if (kind_flags[ki] & FLAG_NEEDS_FORCE) != 0:
+        xi = wp.vec3(xi4[0], xi4[1], xi4[2])
+        reach2 = reach * reach
+        row = s * cap
+        c = cell_coords(xi, lower, cell, ncell)
+        for k in range(stencil_rows * 2):
+            first, end, shift = stencil_row(k, c, ncell, box, cell_start)
+            code = image_code(shift, box)
+            for t in range(first, end):
+                # written without a branch on the (random) outcome, as in eval_pair_forces_listed
+                xj4 = xs[t]
+                d = xi - (wp.vec3(xj4[0], xj4[1], xj4[2]) + shift)
+                if m < cap:
+                    neighbors[row + m] = t * IMAGE_CODES + code
+                m += wp.where(wp.dot(d, d) < reach2, 1, 0) * wp.where(t != s, 1, 0) \
+                    * wp.where(pair[ki * nkinds + int(xj4[3])][3] > 0.0, 1, 0)
+    count[s] = m
+
+
+@wp.func
+def listed_position(xs: wp.array(dtype=wp.vec4), e: int, image_shifts: wp.array(dtype=wp.vec3)) -> wp.vec3:
+    """The position of a Verlet-list entry's neighbour in the image the list saw it in."""
+    t = e // IMAGE_CODES
+    xj4 = xs[t]
+    return wp.vec3(xj4[0], xj4[1], xj4[2]) + image_shifts[e - t * IMAGE_CODES]
+
+
+@wp.kernel
+def eval_pair_forces_listed(start: int, xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype=wp.vec3),
+                            ps: wp.array(dtype=wp.int32), order: wp.array(dtype=wp.int32),
+                            count: wp.array(dtype=wp.int32), neighbors: wp.array(dtype=wp.int32), cap: int,
+                            image_shifts: wp.array(dtype=wp.vec3), nkinds: int, pair: wp.array(dtype=wp.vec4),
+                            kind_flags: wp.array(dtype=wp.int32), rc: float, step: wp.array(dtype=wp.int32),
+                            seed: int, inv_sqrt_dt: float, f: wp.array(dtype=wp.vec3)):
+    """f_i = sum_j F_ij over slot s's Verlet list (``eval_neighbor_list``), the pairs now within r_c; writes f in
+    the fixed order. image_shifts[code] is the periodic shift of an image code."""
+    s = start + wp.tid()
+    xi4 = xs[s]
+    ki = int(xi4[3])
+    if (kind_flags[ki] & FLAG_NEEDS_FORCE) == 0:
+        return
+    xi = wp.vec3(xi4[0], xi4[1], xi4[2])
+    vi = vs[s]
+    pi = ps[s]
+    h_step = step_seed(step[0], seed)
+    rc2 = rc * rc
+    fi = wp.vec3(0.0, 0.0, 0.0)
+    row = s * cap
+    listed = count[s]
+    within = _ListChunk()
+    for u0 in range(0, listed, LIST_CHUNK):
+        # about half the entries are within r_c, at random: a branch on it mispredicts every other entry, so the
+        # entries within are first compacted without one, then summed in the same order
+        m = wp.int32(0)
+        for u in range(u0, wp.min(u0 + LIST_CHUNK, listed)):
+            e = neighbors[row + u]
+            d = xi - listed_position(xs, e, image_shifts)
+            r2 = wp.dot(d, d)
+            within[m] = e
+            m += wp.where(r2 < rc2, 1, 0) * wp.where(r2 > 1.0e-12, 1, 0)
+        for w in range(m):
+            e = within[w]
+            t = e // IMAGE_CODES
+            d = xi - listed_position(xs, e, image_shifts)
+            xi_r = pair_random(pi, ps[t], h_step)
+            fi += dpd_pair_force(d, wp.dot(d, d), vi - vs[t], pair[ki * nkinds + int(xs[t][3])], rc, xi_r,
+                                 inv_sqrt_dt)
     f[order[s]] = fi
 
 

@@ -21,6 +21,9 @@ On CUDA the steps between plugin calls run as one captured graph, so the host la
 CPU, where Warp runs a launch on one thread, each per-particle launch is cut into ``threads`` particle ranges run
 concurrently (``abf_ros.parallel``); those kernels only gather, so a step's result is bitwise the same for any
 number of threads, and the kernels that sum into shared entries (rigid-body force and torque) stay one launch.
+The CPU also walks the cells only when a Verlet list of skin ``skin`` needs rebuilding (``kernels``), the way LAMMPS
+does; the list is a function of the positions at its build, which checkpoints carry, so a resumed run continues
+bit for bit.
 """
 
 from __future__ import annotations
@@ -44,6 +47,8 @@ wp.config.quiet = True
 
 #: Below this many particles per thread, splitting a CPU launch costs more than it saves.
 MIN_PARTICLES_PER_THREAD = 2048
+#: Verlet-list skin on the CPU (DPD length units): about 1/3 of the 27-cell candidates, a rebuild every ~10 steps.
+CPU_SKIN = 0.3
 
 
 @dataclass(frozen=True)
@@ -383,11 +388,12 @@ class Simulation:
     """Holds the parts, builds the device arrays on the first ``run`` and advances them.
 
     ``threads`` (CPU only): how many threads share each launch; by default as many as this process has CPUs, but
-    no more than one per MIN_PARTICLES_PER_THREAD particles.
+    no more than one per MIN_PARTICLES_PER_THREAD particles. ``skin`` (CPU only): the Verlet list's skin, default
+    CPU_SKIN; 0 walks the cells every step as CUDA does (its list would need a host decision inside the graph).
     """
 
     def __init__(self, domain: Domain, dt: float, device: str | None = None, seed: int = 0,
-                 graph_steps: int = 50, threads: int | None = None) -> None:
+                 graph_steps: int = 50, threads: int | None = None, skin: float | None = None) -> None:
         self.domain = domain
         self.dt = check_range("dt", dt, 0.0, 0.1, lo_open=True)
         self.device = wp.get_device(device)
@@ -395,6 +401,11 @@ class Simulation:
         self.graph_steps = int(graph_steps)
         self._threads_arg = None if threads is None else resolve_threads(threads, 0, 1)
         self.threads = 1
+        if skin is not None and self.device.is_cuda and skin != 0:
+            raise ConfigError("skin", skin, "0 on CUDA (the cells are walked every step)")
+        if skin is None:
+            skin = CPU_SKIN if self.device.is_cpu else 0.0
+        self.skin = check_range("skin", skin, 0.0, 1.0)
         self.sets: list[ParticleSet] = []
         self.interactions: dict[tuple[int, int], DPD] = {}
         self.integrators: dict[int, VelocityVerlet] = {}
@@ -530,6 +541,19 @@ class Simulation:
         self._pool = LaunchPool(self.threads)
         # bounce counts: [rigid, wall (one slot per particle range)]
         self._bounces = wp.zeros(1 + self.threads, dtype=wp.int32, device=dev)
+        self._moved = wp.zeros(self.threads, dtype=wp.int32, device=dev)  # a flag per range: rebuild the list
+        if self.skin > 0:
+            if n >= 2**31 // K.IMAGE_CODES:
+                raise ConfigError("particles", n, f"< {2**31 // K.IMAGE_CODES} with a Verlet list (skin 0 for more)")
+            self._x_build = wp.clone(self.x)
+            self._count = wp.zeros(n, dtype=wp.int32, device=dev)
+            self._cap = int(1.5 * n / dom.volume * 4.0 / 3.0 * math.pi * (1.0 + self.skin) ** 3) + 16
+            self._neighbors = wp.zeros(n * self._cap, dtype=wp.int32, device=dev)
+            codes = np.arange(27)
+            images = np.stack([codes % 3 - 1, codes // 3 % 3 - 1, codes // 9 - 1], axis=1) * np.asarray(dom.box)
+            self._image_shifts = wp.array(np.concatenate([images, np.zeros((5, 3))]).astype(np.float32),
+                                          dtype=wp.vec3, device=dev)
+            self._needs_build = True
         self._build_tables()
         self._build_forcing()
         self._build_rigid()
@@ -637,19 +661,35 @@ class Simulation:
 
     def _record_step(self) -> list[list[Callable[[], None]]]:
         """One step as groups of launches run in sequence, a group's launches concurrently. Recorded once: what
-        changes between steps lives in device arrays (the step counter, the field command); ``t0`` re-records."""
+        changes between steps lives in device arrays (the step counter, the field command); ``t0`` re-records.
+        With a Verlet list, the step's gather and the list's build are ``_gather`` and ``_build_list`` (run by
+        ``_launch_step``) and the returned groups start at the pair forces."""
         n = self.n
         pieces, whole = self._pieces, self._whole
-        stages = [
-            pieces(K.eval_cell_keys, n, [self.x, self._lower, self._cell, self._ncell, self._keys, self._order]),
+        listed = self.skin > 0
+        x_ref = self._x_build if listed else self.x
+        bin_cells = [
+            pieces(K.eval_cell_keys, n, [x_ref, self._lower, self._cell, self._ncell, self._keys, self._order]),
             [lambda: wp.utils.radix_sort_pairs(self._keys, self._order, n)],
-            pieces(K.eval_cell_starts, self._ncells + 1, [self._keys, n, self._cell_start]),
-            pieces(K.eval_gather, n, [self._order, self.x, self.vt, self.kind, self.pid, self._xs, self._vs,
-                                      self._ps]),
-            pieces(K.eval_pair_forces, n, [
-                self._xs, self._vs, self._ps, self._order, self._cell_start, self._lower, self._box, self._cell,
-                self._ncell, self._nkinds, self._pair, self._kind_flags, 1.0, self._step, self.seed,
-                1.0 / math.sqrt(self.dt), 9, self.f])]
+            pieces(K.eval_cell_starts, self._ncells + 1, [self._keys, n, self._cell_start])]
+        moved2 = (0.5 * self.skin) ** 2 if listed else math.inf
+
+        def gather(x: wp.array) -> list[Callable[[], None]]:
+            return pieces(K.eval_gather, n, [self._order, x, x_ref, self.vt, self.kind, self.pid, self._box, moved2,
+                                             self._xs, self._vs, self._ps, self._moved], extra=lambda p: [p])
+
+        forces = [self._xs, self._vs, self._ps, self._order]
+        tables = [self._nkinds, self._pair, self._kind_flags, 1.0, self._step, self.seed, 1.0 / math.sqrt(self.dt)]
+        if listed:  # the list from the build's positions (as saved in checkpoints), the forces from the current
+            self._gather = [gather(self.x)]
+            self._build_list = [*bin_cells, gather(x_ref), pieces(K.eval_neighbor_list, n, [
+                self._xs, self._cell_start, self._lower, self._box, self._cell, self._ncell, *tables[:3],
+                1.0 + self.skin, 9, self._cap, self._count, self._neighbors])]
+            stages = [pieces(K.eval_pair_forces_listed, n, [
+                *forces, self._count, self._neighbors, self._cap, self._image_shifts, *tables, self.f])]
+        else:
+            stages = [*bin_cells, gather(self.x), pieces(K.eval_pair_forces, n, [
+                *forces, self._cell_start, self._lower, self._box, self._cell, self._ncell, *tables, 9, self.f])]
         fz = self.forcing
         if fz is not None:
             stages.append(pieces(K.eval_body_forces, n, [
@@ -678,9 +718,33 @@ class Simulation:
         stages.append(whole(K.advance_step, 1, [self._step]))
         return stages
 
-    def _launch_step(self) -> None:
-        for group in self._stages:
+    def _run(self, groups: list[list[Callable[[], None]]]) -> None:
+        for group in groups:
             self._pool.run(group)
+
+    def _launch_step(self) -> None:
+        if self.skin > 0:
+            if self._needs_build:
+                self._rebuild_list()
+            self._run(self._gather)
+            moved = self._moved.numpy()  # a view on the CPU
+            if moved.any():
+                moved[:] = 0
+                wp.copy(self._x_build, self.x)
+                self._rebuild_list()
+                self._run(self._gather)
+        self._run(self._stages)
+
+    def _rebuild_list(self) -> None:
+        """Bin and gather the build positions and list them; where a list overflows, grow all and list again."""
+        self._run(self._build_list)
+        most = int(self._count.numpy().max(initial=0))
+        if most > self._cap:
+            self._cap = int(1.2 * most) + 8
+            self._neighbors = wp.zeros(self.n * self._cap, dtype=wp.int32, device=self.device)
+            self._stages = self._record_step()
+            self._run(self._build_list)
+        self._needs_build = False
 
     def _run_chunk(self, k: int) -> None:
         if self.device.is_cuda and k == self.graph_steps and not self._capture_failed:
@@ -763,8 +827,11 @@ class Simulation:
               "body_force", "body_torque")
 
     def state_dict(self) -> dict[str, np.ndarray]:
+        """The state, with a Verlet list's build positions (``x_build``) from which the list is rebuilt."""
         self.build()
         d = {k: getattr(self, k).numpy() for k in self._STATE}
+        if self.skin > 0:
+            d["x_build"] = self._x_build.numpy()
         d["step"] = np.array([self.step], dtype=np.int64)
         d["t0"] = np.array([self.t0])
         d["n"] = np.array([self.n], dtype=np.int64)
@@ -779,5 +846,9 @@ class Simulation:
         self.step = int(d["step"][0])
         self.t0 = float(d["t0"][0])
         self._step.assign(np.array([self.step], dtype=np.int32))
+        if self.skin > 0:  # the same list as the saved run's; a checkpoint without one lists from x
+            self._x_build.assign(d["x_build"] if "x_build" in d else d["x"])
+            self._moved.zero_()
+            self._needs_build = True
         self._stages = self._record_step()  # t0 is a launch argument
         self._graph = None
