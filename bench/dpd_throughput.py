@@ -2,18 +2,37 @@
 the whole network world as ``abf-sim --world dpd`` builds it (--network).
 
     python bench/dpd_throughput.py --device cuda:0 --network retina --out bench/results/dpd_throughput.json
-    python bench/dpd_throughput.py --device cpu --small
+    python bench/dpd_throughput.py --device cpu --small --network retina-small --lammps /tmp/lammps-venv/bin/lmp
 
 Results for each device are merged into the JSON file (one entry per device name), with the machine's
 description, and an estimate of the GPU-hours the paper's full-network blood run would take at the measured
 solvent rate (assumptions listed in the output) against the paper's 64 P100 GPUs x 24 h.
+
+On the CPU it also runs LAMMPS (``--lammps``: an ``lmp`` with the OPENMP package, e.g. ``pip install lammps
+mpich`` in a venv of its own) side by side with ours in the same run: the same cubic solvent box, density,
+particle count, r_c, a, gamma, kT, mass and dt, velocity-Verlet (LAMMPS ``fix nve``: its dissipative force sees
+v(t) + dt/2 a(t), our Groot-Warren prediction at lambda = 1/2), at 1 and 2 threads (ours: the launch split over
+threads; LAMMPS: OpenMP threads in one MPI rank), in interleaved rounds so that a load from other processes
+hits both alike. Two pairings: ``pair_style dpd/ext`` with s = 0.125 and gamma_perp = 0 is our physics exactly
+(it draws four Gaussians per pair for its perpendicular terms), ``pair_style dpd`` is standard Groot-Warren DPD
+(w = 1 - r/r_c), against ours at power 1. Differences that remain: LAMMPS computes in float64 and each pair
+once (Newton's third law, a half list), with Gaussian random numbers from a per-thread generator; we compute in
+float32, each pair from both sides (gathers, so threads never write the same particle) with a hashed uniform
+number; both keep a Verlet list of skin 0.3 rebuilt when a particle has moved skin/2 (ours from cells of edge
+r_c, LAMMPS from bins).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
+import shutil
+import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -49,9 +68,9 @@ def timed(sim: Simulation, steps: int, warm: int) -> float:
     return sim.n * steps / (time.perf_counter() - t)
 
 
-def solvent(params: DPDParams, box, device) -> Simulation:
+def solvent(params: DPDParams, box, device, threads: int | None = None) -> Simulation:
     rng = np.random.default_rng(0)
-    sim = Simulation(Domain(box), dt=params.dt, device=device, seed=1)
+    sim = Simulation(Domain(box), dt=params.dt, device=device, seed=1, threads=threads)
     s = sim.register(Solvent("solvent", uniform_positions(sim.domain, params.number_density, rng)))
     sim.set_interaction(DPD("dpd", params), s, s)
     sim.set_integrator(VelocityVerlet("vv"), s)
@@ -75,6 +94,95 @@ def tube(params: DPDParams, radius: float, length: float, device) -> Simulation:
     return sim
 
 
+LAMMPS_INPUT = """# the solvent box of bench/dpd_throughput.py's side-by-side
+units lj
+atom_style atomic
+comm_modify vel yes
+region box block 0 {edge} 0 {edge} 0 {edge}
+create_box 1 box
+create_atoms 1 random {n} 12345 box
+mass 1 {mass}
+pair_style {style} {kbt} {rc} 34387
+pair_coeff 1 1 {coeff}
+neighbor {skin} bin
+neigh_modify every 1 delay 0 check yes
+velocity all create {kbt} 4928459 mom yes
+timestep {dt}
+fix 1 all nve
+thermo 1000000
+run {warm}
+run {steps}
+"""
+
+#: The two pairings of the side-by-side: (our kernel power, LAMMPS pair style, its pair_coeff after "1 1").
+PAIRINGS = {"s0.125": (0.125, "dpd/ext", "{a} {gamma} 0.0 0.125 0.125 {rc}"),
+            "s1": (1.0, "dpd", "{a} {gamma} {rc}")}
+
+
+def lammps_rate(lmp: list[str], params: DPDParams, style: str, coeff: str, edge: int, n: int, threads: int,
+                steps: int, warm: int) -> tuple[float, dict]:
+    """LAMMPS's particle-steps/s over ``steps`` after ``warm``, with what its output says of itself."""
+    with tempfile.TemporaryDirectory() as tmp:
+        script = Path(tmp, "in.dpd")
+        script.write_text(LAMMPS_INPUT.format(
+            edge=edge, n=n, mass=params.mass, style=style, kbt=params.kBT, rc=params.rc, skin=0.3, dt=params.dt,
+            warm=warm, steps=steps, coeff=coeff.format(a=params.a, gamma=params.gamma, rc=params.rc)))
+        screen = Path(tmp, "screen.txt")
+        env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
+        subprocess.run([*lmp, "-sf", "omp", "-pk", "omp", str(threads), "-in", str(script), "-log", "none",
+                        "-screen", str(screen)], check=True, env=env, capture_output=True, timeout=3600)
+        text = screen.read_text()
+    loops = re.findall(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms", text)
+    seconds, _, nsteps, atoms = loops[-1]
+    builds = re.findall(r"Neighbor list builds = (\d+)", text)
+    info = {"version": text.splitlines()[0].strip(), "atoms": int(atoms), "neighbor_list_builds": int(builds[-1]),
+            "openmp": " ".join(sorted(set(re.findall(r"using \d+ OpenMP thread\(s\) per MPI task", text))))}
+    return int(atoms) * int(nsteps) / float(seconds), info
+
+
+def side_by_side(lmp: list[str] | None, edge: int, threads: list[int], rounds: int, steps: int,
+                 warm: int) -> dict:
+    """Ours and LAMMPS on the same solvent box, both pairings, at each thread count, in ``rounds`` interleaved
+    rounds; medians, every round's rate and load, and the ratios ours / LAMMPS."""
+    n = int(round(DPDParams().number_density * edge**3))
+    runs: dict[str, list[float]] = {}
+    lammps_info: dict = {}
+    loads = []
+    for r in range(rounds):
+        loads.append({"round": r, "load_average_before": list(os.getloadavg())})
+        for name, (power, style, coeff) in PAIRINGS.items():
+            params = DPDParams(power=power)
+            for t in threads:
+                sim = solvent(params, (edge, edge, edge), "cpu", threads=t)
+                sim.build()
+                assert sim.n == n and sim.skin == 0.3
+                runs.setdefault(f"ours_{name}_{t}t", []).append(timed(sim, steps, warm))
+                if lmp is not None:
+                    rate, lammps_info = lammps_rate(lmp, params, style, coeff, edge, n, t, steps, warm)
+                    runs.setdefault(f"lammps_{name}_{t}t", []).append(rate)
+                print(f"round {r} {name} {t} thread(s): ours {runs[f'ours_{name}_{t}t'][-1]:.3e}"
+                      + (f", LAMMPS {style} {runs[f'lammps_{name}_{t}t'][-1]:.3e}" if lmp else "")
+                      + " particle-steps/s", flush=True)
+        loads[-1]["load_average_after"] = list(os.getloadavg())
+    median = {k: statistics.median(v) for k, v in runs.items()}
+    ratios = {}
+    for name in PAIRINGS:
+        t0 = threads[0]
+        for t in threads:
+            if lmp is not None:
+                ratios[f"ours_over_lammps_{name}_{t}t"] = median[f"ours_{name}_{t}t"] / median[f"lammps_{name}_{t}t"]
+            if t != t0:
+                ratios[f"ours_{name}_{t}t_over_{t0}t"] = median[f"ours_{name}_{t}t"] / median[f"ours_{name}_{t0}t"]
+                if lmp is not None:
+                    ratios[f"lammps_{name}_{t}t_over_{t0}t"] = (median[f"lammps_{name}_{t}t"]
+                                                               / median[f"lammps_{name}_{t0}t"])
+    return {"box": [edge] * 3, "particles": n, "number_density": DPDParams().number_density, "steps": steps,
+            "warm_steps": warm, "threads": threads, "rounds": rounds,
+            "lammps": lammps_info if lmp is not None else "not run: no lmp found (--lammps)",
+            "pairings": {k: {"our_power": v[0], "lammps_pair_style": v[1]} for k, v in PAIRINGS.items()},
+            "median_particle_steps_per_s": median, "ratios": ratios, "runs": runs, "load": loads}
+
+
 def blood_run_estimate(rate: float, params: DPDParams) -> dict:
     """GPU-hours for the paper's network run at ``rate`` particle-steps/s, under stated assumptions, for the
     inlet Reynolds number of the real flow (plasma, 1 mm/s, 20 um) and for a 6x larger one (faster DPD time)."""
@@ -88,12 +196,12 @@ def blood_run_estimate(rate: float, params: DPDParams) -> dict:
                            "inlet_diameter_um": 20.0, "physical_time_s": t_phys, "dt": params.dt,
                            "rbc_cost": "not included (membranes add bonded forces; Ht 25% adds no particles)"},
            "particles": particles, "paper_gpu_hours": 64 * 24, "by_reynolds": []}
-    for re in (physical_re, 0.1):
-        units = DPDUnitSystem.for_reynolds(params, reynolds=re, diameter_m=20e-6, velocity_m_s=1e-3,
+    for reynolds in (physical_re, 0.1):
+        units = DPDUnitSystem.for_reynolds(params, reynolds=reynolds, diameter_m=20e-6, velocity_m_s=1e-3,
                                            viscosity_pa_s=PLASMA_VISCOSITY_PA_S)
         steps = t_phys / (units.time_s * params.dt)
         hours = particles * steps / rate / 3600.0
-        out["by_reynolds"].append({"inlet_reynolds": re, "steps": steps, "gpu_hours": hours,
+        out["by_reynolds"].append({"inlet_reynolds": reynolds, "steps": steps, "gpu_hours": hours,
                                    "ratio_to_paper": hours / (64 * 24)})
     return out
 
@@ -131,7 +239,7 @@ def network_loop(name: str, device, steps: int, warm: int, checkpoint_dir: str) 
     t = time.perf_counter()
     world.world.load(path)
     load_s = time.perf_counter() - t
-    return {"network": name, "description": world.describe(control_s), "particles": sim.n,
+    return {"network": name, "description": world.describe(control_s), "particles": sim.n, "threads": sim.threads,
             "particles_by_set": {p.name: p.count for p in sim.sets}, "build_s": build_s, "timed_steps": steps,
             "particle_steps_per_s": sim.n / seconds, "s_per_dpd_step": seconds,
             "dpd_steps_per_control_step": world.world.steps_for(control_s), "s_per_control_step": per_control,
@@ -148,6 +256,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--boxes", type=int, nargs="*", default=[32, 64, 96], help="edges of the cubic solvent boxes")
     ap.add_argument("--network", default=None, help="also time the whole network world of abf-sim --world dpd "
                     "on this geometry (retina: about 2e7 particles, GPU only)")
+    ap.add_argument("--lammps", default="lmp", help="LAMMPS executable for the CPU side-by-side (skipped, and "
+                    "said so, if absent)")
+    ap.add_argument("--compare-box", type=int, default=16, help="edge of the side-by-side's solvent box (0: none)")
+    ap.add_argument("--compare-threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--compare-rounds", type=int, default=3)
+    ap.add_argument("--compare-steps", type=int, default=200)
     args = ap.parse_args(argv)
     wp.init()
     dev = wp.get_device(args.device)
@@ -159,23 +273,24 @@ def main(argv: list[str] | None = None) -> None:
     for box in boxes:
         sim = solvent(params, box, dev)
         rate = timed(sim, steps, warm)
-        cases[f"solvent_rho10_{box[0]}x{box[1]}x{box[2]}"] = {"particles": sim.n, "particle_steps_per_s": rate}
+        cases[f"solvent_rho10_{box[0]}x{box[1]}x{box[2]}"] = {"particles": sim.n, "threads": sim.threads,
+                                                              "particle_steps_per_s": rate}
         print(f"solvent {box}: {sim.n} particles, {rate:.3e} particle-steps/s", flush=True)
     r, length = (3.0, 8.0) if args.small else (12.0, 64.0)
     sim = tube(params, r, length, dev)
     rate = timed(sim, steps, warm)
-    cases[f"tube_walls_R{r:g}_L{length:g}"] = {"particles": sim.n, "particle_steps_per_s": rate}
+    cases[f"tube_walls_R{r:g}_L{length:g}"] = {"particles": sim.n, "threads": sim.threads,
+                                               "particle_steps_per_s": rate}
     print(f"tube walls: {sim.n} particles, {rate:.3e} particle-steps/s", flush=True)
     shape, box = (HelixShape(2.0, 4.0, 1.0, (0.8, 1.2)), (10.0, 8.0, 8.0)) if args.small else (FIG2_ABF,
                                                                                                 (40.0, 24.0, 24.0))
     sim, _, _ = build_abf_simulation(params, DPDUnitSystem(params=params), box, shape, device=dev,
                                      trajectory_every=10**9)
     rate = timed(sim, steps, warm)
-    cases[f"abf_box_{box[0]:g}x{box[1]:g}x{box[2]:g}"] = {"particles": sim.n, "particle_steps_per_s": rate}
+    cases[f"abf_box_{box[0]:g}x{box[1]:g}x{box[2]:g}"] = {"particles": sim.n, "threads": sim.threads,
+                                                          "particle_steps_per_s": rate}
     print(f"abf: {sim.n} particles, {rate:.3e} particle-steps/s", flush=True)
     if args.network:
-        import tempfile
-
         with tempfile.TemporaryDirectory() as tmp:
             net = network_loop(args.network, dev, steps, warm, tmp)
         cases[f"network_{args.network}"] = net
@@ -187,6 +302,14 @@ def main(argv: list[str] | None = None) -> None:
     entry = {"machine": describe_machine(args.device), "device": dev.name, "steps": steps, "cases": cases,
              "best_solvent_particle_steps_per_s": best, "goal_h100": 5e8,
              "blood_run_estimate": blood_run_estimate(best, params)}
+    if dev.is_cpu:
+        if args.compare_box:
+            found = shutil.which(args.lammps)
+            if found is None:
+                print(f"LAMMPS: {args.lammps!r} not found, side-by-side without it", flush=True)
+            entry["lammps_side_by_side"] = side_by_side(
+                [found] if found else None, args.compare_box, args.compare_threads, args.compare_rounds,
+                args.compare_steps, 20)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     data = json.loads(out.read_text()) if out.is_file() else {}

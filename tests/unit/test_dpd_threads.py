@@ -63,19 +63,26 @@ def test_threaded_step_is_bitwise_the_one_thread_step(threads, skin):
     assert one.bounce_counts()[0] > 0
 
 
-def test_verlet_list_sums_the_cell_walks_pairs_in_its_order():
-    """At a build step the list holds the walk's pairs in the walk's order: the same forces bit for bit, also after
-    a list overflowed and grew."""
-    walk, listed = _solvent(0.0), _solvent(0.3)
-    listed.build()
-    listed._cap = 8  # far below the ~90 neighbours within r_c + skin at density 10
-    listed._neighbors = listed._neighbors[: listed.n * 8]
-    listed._stages = listed._record_step()
-    walk.run(1)
+@pytest.mark.parametrize("cap", [None, 8])
+def test_verlet_list_forces_are_the_cell_walks_between_builds(cap):
+    """From the same state between two builds (x moved from where the list was built), the listed pairs give the
+    cell walk's forces to float32 rounding: none is missing. With cap 8 every list overflows first and grows."""
+    listed = _abf_in_tube(1)
+    if cap is not None:
+        listed.build()
+        listed._cap = cap  # far below the ~90 neighbours within r_c + skin at density 10
+        listed._neighbors = listed._neighbors[: listed.n * cap]
+        listed._stages = listed._record_step()
+    listed.run(57)
+    state = listed.state_dict()
+    assert not np.array_equal(state["x"], state["x_build"])
+    walk = _abf_in_tube(1, skin=0.0)
+    walk.load_state_dict(state)
     listed.run(1)
-    assert listed._cap > 90
-    np.testing.assert_array_equal(walk.f.numpy(), listed.f.numpy())
-    np.testing.assert_array_equal(walk.x.numpy(), listed.x.numpy())
+    walk.run(1)
+    assert listed._cap > 40
+    f = walk.f.numpy()
+    np.testing.assert_allclose(listed.f.numpy(), f, rtol=0, atol=1e-5 * np.abs(f).max())
 
 
 def test_verlet_list_resumes_from_a_checkpoint_exactly():

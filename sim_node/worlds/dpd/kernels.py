@@ -92,7 +92,7 @@ def dpd_pair_force(d: wp.vec3, r2: float, dv: wp.vec3, pair: wp.vec4, rc: float,
     """Conservative + dissipative + random force on i from j at d = x_i - x_j (r2 = |d|^2 < rc^2), dv = v_i - v_j;
     pair = (a, gamma, sigma, s)."""
     r = wp.sqrt(r2)
-    e = d / r
+    e = d * (1.0 / r)  # one division, not three
     q = 1.0 - r / rc
     w_r = kernel_weight(q, pair[3])
     return (pair[0] * q - (pair[1] * w_r * wp.dot(e, dv) - pair[2] * xi * inv_sqrt_dt) * w_r) * e
@@ -253,13 +253,12 @@ def eval_pair_forces(start: int, xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype
 
 @wp.kernel
 def eval_neighbor_list(start: int, xs: wp.array(dtype=wp.vec4), cell_start: wp.array(dtype=wp.int32),
-                       lower: wp.vec3, box: wp.vec3, cell: wp.vec3, ncell: wp.vec3i, nkinds: int,
-                       pair: wp.array(dtype=wp.vec4), kind_flags: wp.array(dtype=wp.int32), reach: float,
-                       stencil_rows: int, cap: int, count: wp.array(dtype=wp.int32),
-                       neighbors: wp.array(dtype=wp.int32)):
-    """The Verlet list of slot s: the interacting slots within ``reach`` (r_c + skin) in the cell walk's order,
-    packed with their image codes into neighbors[s * cap ...]; count[s] is their number (the caller grows cap
-    and rebuilds where it exceeds cap)."""
+                       lower: wp.vec3, box: wp.vec3, cell: wp.vec3, ncell: wp.vec3i,
+                       kind_flags: wp.array(dtype=wp.int32), reach: float, stencil_rows: int, cap: int,
+                       count: wp.array(dtype=wp.int32), neighbors: wp.array(dtype=wp.int32)):
+    """The Verlet list of slot s: the slots within ``reach`` (r_c + skin; cells of edge >= reach) in the cell
+    walk's order, packed with their image codes into neighbors[s * cap ...]; count[s] is their number (the caller
+    grows cap and rebuilds where it exceeds cap)."""
     s = start + wp.tid()
     xi4 = xs[s]
     ki = int(xi4[3])
@@ -273,13 +272,13 @@ def eval_neighbor_list(start: int, xs: wp.array(dtype=wp.vec4), cell_start: wp.a
             first, end, shift = stencil_row(k, c, ncell, box, cell_start)
             code = image_code(shift, box)
             for t in range(first, end):
-                # written without a branch on the (random) outcome, as in eval_pair_forces_listed
+                # written without a branch on the (random) outcome, as in eval_pair_forces_listed; s itself and
+                # the kinds that do not interact are left to that kernel, which tests them anyway
                 xj4 = xs[t]
                 d = xi - (wp.vec3(xj4[0], xj4[1], xj4[2]) + shift)
                 if m < cap:
                     neighbors[row + m] = t * IMAGE_CODES + code
-                m += wp.where(wp.dot(d, d) < reach2, 1, 0) * wp.where(t != s, 1, 0) \
-                    * wp.where(pair[ki * nkinds + int(xj4[3])][3] > 0.0, 1, 0)
+                m += wp.where(wp.dot(d, d) < reach2, 1, 0)
     count[s] = m
 
 
@@ -323,14 +322,15 @@ def eval_pair_forces_listed(start: int, xs: wp.array(dtype=wp.vec4), vs: wp.arra
             d = xi - listed_position(xs, e, image_shifts)
             r2 = wp.dot(d, d)
             within[m] = e
-            m += wp.where(r2 < rc2, 1, 0) * wp.where(r2 > 1.0e-12, 1, 0)
+            m += wp.where(r2 < rc2, 1, 0) * wp.where(r2 > 1.0e-12, 1, 0)  # (s itself is at r2 = 0)
         for w in range(m):
             e = within[w]
             t = e // IMAGE_CODES
-            d = xi - listed_position(xs, e, image_shifts)
-            xi_r = pair_random(pi, ps[t], h_step)
-            fi += dpd_pair_force(d, wp.dot(d, d), vi - vs[t], pair[ki * nkinds + int(xs[t][3])], rc, xi_r,
-                                 inv_sqrt_dt)
+            p = pair[ki * nkinds + int(xs[t][3])]
+            if p[3] > 0.0:
+                d = xi - listed_position(xs, e, image_shifts)
+                xi_r = pair_random(pi, ps[t], h_step)
+                fi += dpd_pair_force(d, wp.dot(d, d), vi - vs[t], p, rc, xi_r, inv_sqrt_dt)
     f[order[s]] = fi
 
 

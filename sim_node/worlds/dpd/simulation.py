@@ -389,7 +389,8 @@ class Simulation:
 
     ``threads`` (CPU only): how many threads share each launch; by default as many as this process has CPUs, but
     no more than one per MIN_PARTICLES_PER_THREAD particles. ``skin`` (CPU only): the Verlet list's skin, default
-    CPU_SKIN; 0 walks the cells every step as CUDA does (its list would need a host decision inside the graph).
+    CPU_SKIN; 0 walks the cells every step as CUDA does (its list would need a host decision inside the graph),
+    and so does a box shorter than 3 (r_c + skin) along some axis.
     """
 
     def __init__(self, domain: Domain, dt: float, device: str | None = None, seed: int = 0,
@@ -483,8 +484,13 @@ class Simulation:
         ncell = np.floor(np.asarray(dom.box) / 1.0).astype(int)
         if np.any(ncell < 3):
             raise GeometryError(f"box {dom.box} needs at least 3 cutoff radii along every axis")
-        self._ncell = wp.vec3i(*ncell.tolist())
-        self._cell = wp.vec3(*(np.asarray(dom.box) / ncell).tolist())
+        bins = np.floor(np.asarray(dom.box) / (1.0 + self.skin)).astype(int)
+        if np.any(bins < 3):  # no room for 3 cells of the list's reach: walk cells of r_c every step
+            self.skin = 0.0
+        # with a list the cells serve its builds: their 27 must hold every pair within r_c + skin
+        bins = bins if self.skin > 0 else ncell
+        self._ncell = wp.vec3i(*bins.tolist())
+        self._cell = wp.vec3(*(np.asarray(dom.box) / bins).tolist())
         self._lower = wp.vec3(*dom.lower)
         self._box = wp.vec3(*dom.box)
         rng = np.random.default_rng(self.seed + 7919)
@@ -530,7 +536,7 @@ class Simulation:
         # cell list buffers (radix sort needs 2n)
         self._keys = wp.zeros(2 * n, dtype=wp.int32, device=dev)
         self._order = wp.zeros(2 * n, dtype=wp.int32, device=dev)
-        nc = int(np.prod(ncell))
+        nc = int(np.prod(bins))
         self._ncells = nc
         self._cell_start = wp.zeros(nc + 1, dtype=wp.int32, device=dev)
         self._xs = wp.zeros(n, dtype=wp.vec4, device=dev)  # x and kind, in cell order
@@ -683,7 +689,7 @@ class Simulation:
         if listed:  # the list from the build's positions (as saved in checkpoints), the forces from the current
             self._gather = [gather(self.x)]
             self._build_list = [*bin_cells, gather(x_ref), pieces(K.eval_neighbor_list, n, [
-                self._xs, self._cell_start, self._lower, self._box, self._cell, self._ncell, *tables[:3],
+                self._xs, self._cell_start, self._lower, self._box, self._cell, self._ncell, self._kind_flags,
                 1.0 + self.skin, 9, self._cap, self._count, self._neighbors])]
             stages = [pieces(K.eval_pair_forces_listed, n, [
                 *forces, self._count, self._neighbors, self._cap, self._image_shifts, *tables, self.f])]
