@@ -122,31 +122,37 @@ def wrapped_cell(c: int, n: int, length: float) -> wp.vec2:
 
 
 @wp.func
-def row_run(cx: int, nx: int, length: float, half: int) -> wp.vec3:
-    """The cells cx - 1 .. cx + 1 of a row as two runs of consecutive cells, (first, last, x shift) for
-    half 0 and 1; at the periodic seam one run is the wrapped cell, elsewhere the second run is empty."""
+def row_run(cx: int, nx: int, length: float, half: int, reach: int) -> wp.vec3:
+    """The cells cx - reach .. cx + reach of a row (reach < nx / 2) as two runs of consecutive cells, (first,
+    last, x shift) for half 0 and 1; at the periodic seam one run is the wrapped cells, elsewhere the second run
+    is empty."""
+    lo = cx - reach
+    hi = cx + reach
     if half == 0:
-        if cx == 0:
-            return wp.vec3(float(nx - 1), float(nx - 1), -length)
-        if cx == nx - 1:
-            return wp.vec3(float(nx - 2), float(nx - 1), 0.0)
-        return wp.vec3(float(cx - 1), float(cx + 1), 0.0)
-    if cx == 0:
-        return wp.vec3(0.0, 1.0, 0.0)
-    if cx == nx - 1:
-        return wp.vec3(0.0, 0.0, length)
+        if lo < 0:
+            return wp.vec3(float(lo + nx), float(nx - 1), -length)
+        if hi >= nx:
+            return wp.vec3(float(lo), float(nx - 1), 0.0)
+        return wp.vec3(float(lo), float(hi), 0.0)
+    if lo < 0:
+        return wp.vec3(0.0, float(hi), 0.0)
+    if hi >= nx:
+        return wp.vec3(0.0, float(hi - nx), length)
     return wp.vec3(1.0, 0.0, 0.0)
 
 
 @wp.func
-def stencil_row(k: int, c: wp.vec3i, ncell: wp.vec3i, box: wp.vec3, cell_start: wp.array(dtype=wp.int32)):
-    """Part k in [0, 18) of the 27 cells around cell c, walked as 9 rows along x of one or two runs of consecutive
-    cells: (first slot, end slot, periodic shift to add to the positions of its particles)."""
-    row9 = k // 2
-    wz = wrapped_cell(c[2] + row9 // 3 - 1, ncell[2], box[2])
-    wy = wrapped_cell(c[1] + row9 % 3 - 1, ncell[1], box[1])
+def stencil_row(k: int, c: wp.vec3i, ncell: wp.vec3i, box: wp.vec3, cell_start: wp.array(dtype=wp.int32),
+                reach: int):
+    """Part k in [0, 2 (2 reach + 1)^2) of the (2 reach + 1)^3 cells around cell c, walked as rows along x of one
+    or two runs of consecutive cells: (first slot, end slot, periodic shift to add to their particles'
+    positions)."""
+    width = 2 * reach + 1
+    row = k // 2
+    wz = wrapped_cell(c[2] + row // width - reach, ncell[2], box[2])
+    wy = wrapped_cell(c[1] + row % width - reach, ncell[1], box[1])
     base = (int(wz[0]) * ncell[1] + int(wy[0])) * ncell[0]
-    run = row_run(c[0], ncell[0], box[0], k % 2)
+    run = row_run(c[0], ncell[0], box[0], k % 2, reach)
     return cell_start[base + int(run[0])], cell_start[base + int(run[1]) + 1], wp.vec3(run[2], wy[1], wz[1])
 
 
@@ -238,7 +244,7 @@ def eval_pair_forces(start: int, xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype
     c = cell_coords(xi, lower, cell, ncell)
     fi = wp.vec3(0.0, 0.0, 0.0)
     for k in range(stencil_rows * 2):
-        first, end, shift = stencil_row(k, c, ncell, box, cell_start)
+        first, end, shift = stencil_row(k, c, ncell, box, cell_start, 1)
         for t in range(first, end):
             xj4 = xs[t]
             d = xi - (wp.vec3(xj4[0], xj4[1], xj4[2]) + shift)
@@ -254,11 +260,12 @@ def eval_pair_forces(start: int, xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype
 @wp.kernel
 def eval_neighbor_list(start: int, xs: wp.array(dtype=wp.vec4), cell_start: wp.array(dtype=wp.int32),
                        lower: wp.vec3, box: wp.vec3, cell: wp.vec3, ncell: wp.vec3i,
-                       kind_flags: wp.array(dtype=wp.int32), reach: float, stencil_rows: int, cap: int,
+                       kind_flags: wp.array(dtype=wp.int32), reach: float, cells: int, cap: int,
                        count: wp.array(dtype=wp.int32), neighbors: wp.array(dtype=wp.int32)):
-    """The Verlet list of slot s: the slots within ``reach`` (r_c + skin; cells of edge >= reach) in the cell
-    walk's order, packed with their image codes into neighbors[s * cap ...]; count[s] is their number (the caller
-    grows cap and rebuilds where it exceeds cap)."""
+    """The Verlet list of slot s: the slots within ``reach`` (r_c + skin) in the order of a walk over the cells
+    up to ``cells`` away (cells of edge >= reach / cells), packed with their image codes into
+    neighbors[s * cap ...]; count[s] is their number (the caller grows cap and rebuilds where it exceeds cap).
+    Cells of half the reach walked 2 away: 5^3 / 8 = 2/3 of the candidates of 27 cells of the reach."""
     s = start + wp.tid()
     xi4 = xs[s]
     ki = int(xi4[3])
@@ -268,8 +275,8 @@ def eval_neighbor_list(start: int, xs: wp.array(dtype=wp.vec4), cell_start: wp.a
         reach2 = reach * reach
         row = s * cap
         c = cell_coords(xi, lower, cell, ncell)
-        for k in range(stencil_rows * 2):
-            first, end, shift = stencil_row(k, c, ncell, box, cell_start)
+        for k in range((2 * cells + 1) * (2 * cells + 1) * 2):
+            first, end, shift = stencil_row(k, c, ncell, box, cell_start, cells)
             code = image_code(shift, box)
             for t in range(first, end):
                 # written without a branch on the (random) outcome, as in eval_pair_forces_listed; s itself and

@@ -484,10 +484,10 @@ class Simulation:
         ncell = np.floor(np.asarray(dom.box) / 1.0).astype(int)
         if np.any(ncell < 3):
             raise GeometryError(f"box {dom.box} needs at least 3 cutoff radii along every axis")
-        bins = np.floor(np.asarray(dom.box) / (1.0 + self.skin)).astype(int)
-        if np.any(bins < 3):  # no room for 3 cells of the list's reach: walk cells of r_c every step
+        bins = np.floor(np.asarray(dom.box) / (0.5 * (1.0 + self.skin))).astype(int)
+        if np.any(bins < 5):  # no room for 5 cells of half the list's reach: walk cells of r_c every step
             self.skin = 0.0
-        # with a list the cells serve its builds: their 27 must hold every pair within r_c + skin
+        # with a list the cells serve its builds: the 5^3 around a particle's must hold every pair within its reach
         bins = bins if self.skin > 0 else ncell
         self._ncell = wp.vec3i(*bins.tolist())
         self._cell = wp.vec3(*(np.asarray(dom.box) / bins).tolist())
@@ -690,7 +690,7 @@ class Simulation:
             self._gather = [gather(self.x)]
             self._build_list = [*bin_cells, gather(x_ref), pieces(K.eval_neighbor_list, n, [
                 self._xs, self._cell_start, self._lower, self._box, self._cell, self._ncell, self._kind_flags,
-                1.0 + self.skin, 9, self._cap, self._count, self._neighbors])]
+                1.0 + self.skin, 2, self._cap, self._count, self._neighbors])]
             stages = [pieces(K.eval_pair_forces_listed, n, [
                 *forces, self._count, self._neighbors, self._cap, self._image_shifts, *tables, self.f])]
         else:
