@@ -39,8 +39,10 @@ def split_range(n: int, parts: int) -> list[tuple[int, int]]:
 
 
 class LaunchPool:
-    """Runs a group of callables (recorded launches, one per index range) concurrently and waits for all: the
-    first on the calling thread, the rest on ``threads - 1`` workers. With one thread it is a plain loop."""
+    """Runs a group of callables (recorded launches, one per index range) concurrently on the calling thread and
+    ``threads - 1`` workers, and waits for all. Each thread takes the next callable when it has run its last, so
+    with more ranges than threads a thread slowed by another process, or ranges of unequal work, leave the rest to
+    the others. With one thread it is a plain loop."""
 
     def __init__(self, threads: int) -> None:
         self.threads = int(threads)
@@ -53,7 +55,13 @@ class LaunchPool:
             for call in group:
                 call()
             return
-        futures = [self._pool.submit(call) for call in group[1:]]
-        group[0]()
+        todo = iter(group)  # shared: under the GIL each next() hands a callable to exactly one thread
+
+        def drain() -> None:
+            for call in todo:
+                call()
+
+        futures = [self._pool.submit(drain) for _ in range(min(self.threads, len(group)) - 1)]
+        drain()
         for f in futures:
             f.result()

@@ -9,6 +9,7 @@ import pytest
 from abf_ros.errors import ConfigError
 from abf_ros.parallel import LaunchPool, resolve_threads, split_range
 from field_node.field import RotatingField
+from sim_node.worlds.dpd import simulation
 from sim_node.worlds.dpd.abf import HelixShape
 from sim_node.worlds.dpd.experiments import build_abf_simulation, tube_grid
 from sim_node.worlds.dpd.simulation import (
@@ -50,12 +51,16 @@ def _solvent(skin: float, threads: int = 1) -> Simulation:
     return sim
 
 
-@pytest.mark.parametrize(("threads", "skin"), [(2, None), (3, None), (2, 0.0)])
-def test_threaded_step_is_bitwise_the_one_thread_step(threads, skin):
+@pytest.mark.parametrize(("threads", "skin", "min_share"), [(2, None, 2048), (3, None, 2048), (2, 0.0, 2048),
+                                                             (2, None, 64)])
+def test_threaded_step_is_bitwise_the_one_thread_step(threads, skin, min_share, monkeypatch):
+    """Also with more particle ranges than threads (a small minimum share: 8 ranges taken in turn by 2)."""
+    monkeypatch.setattr(simulation, "MIN_PARTICLES_PER_THREAD", min_share)
     one, many = _abf_in_tube(1, skin), _abf_in_tube(threads, skin)
     one.run(40)
     many.run(40)
     assert (one.threads, many.threads) == (1, threads)
+    assert many._ranges == (8 if min_share == 64 else threads)
     a, b = one.state_dict(), many.state_dict()
     for key in Simulation._STATE:
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)

@@ -18,9 +18,10 @@ per-particle tag that bounce-back on the membrane maintains; the kind tables bel
 have its own DPD parameters (cytosol-plasma, plasma-membrane, ...).
 
 On CUDA the steps between plugin calls run as one captured graph, so the host launches nothing per step. On the
-CPU, where Warp runs a launch on one thread, each per-particle launch is cut into ``threads`` particle ranges run
-concurrently (``abf_ros.parallel``); those kernels only gather, so a step's result is bitwise the same for any
-number of threads, and the kernels that sum into shared entries (rigid-body force and torque) stay one launch.
+CPU, where Warp runs a launch on one thread, each per-particle launch is cut into particle ranges run by
+``threads`` threads (``abf_ros.parallel``); those kernels only gather, so a step's result is bitwise the same for
+any number of threads or ranges, and the kernels that sum into shared entries (rigid-body force and torque) stay
+one launch.
 The CPU also walks the cells only when a Verlet list of skin ``skin`` needs rebuilding (``kernels``), the way LAMMPS
 does; the list is a function of the positions at its build, which checkpoints carry, so a resumed run continues
 bit for bit.
@@ -47,6 +48,9 @@ wp.config.quiet = True
 
 #: Below this many particles per thread, splitting a CPU launch costs more than it saves.
 MIN_PARTICLES_PER_THREAD = 2048
+#: Particle ranges per thread that the threads take in turn (``LaunchPool``): a thread slowed by another
+#: process's load, or ranges of frozen particles that need no force, leave their share to the others.
+RANGES_PER_THREAD = 4
 #: Verlet-list skin on the CPU (DPD length units): about 1/3 of the 27-cell candidates, a rebuild every ~10 steps.
 CPU_SKIN = 0.3
 
@@ -545,9 +549,11 @@ class Simulation:
         self._step = wp.zeros(1, dtype=wp.int32, device=dev)
         self.threads = resolve_threads(self._threads_arg, n, MIN_PARTICLES_PER_THREAD) if dev.is_cpu else 1
         self._pool = LaunchPool(self.threads)
+        self._ranges = 1 if self.threads == 1 else min(RANGES_PER_THREAD * self.threads,
+                                                        max(self.threads, n // (MIN_PARTICLES_PER_THREAD // 2)))
         # bounce counts: [rigid, wall (one slot per particle range)]
-        self._bounces = wp.zeros(1 + self.threads, dtype=wp.int32, device=dev)
-        self._moved = wp.zeros(self.threads, dtype=wp.int32, device=dev)  # a flag per range: rebuild the list
+        self._bounces = wp.zeros(1 + self._ranges, dtype=wp.int32, device=dev)
+        self._moved = wp.zeros(self._ranges, dtype=wp.int32, device=dev)  # a flag per range: rebuild the list
         if self.skin > 0:
             if n >= 2**31 // K.IMAGE_CODES:
                 raise ConfigError("particles", n, f"< {2**31 // K.IMAGE_CODES} with a Verlet list (skin 0 for more)")
@@ -656,11 +662,11 @@ class Simulation:
     # -- stepping ---------------------------------------------------------------------------------------------
     def _pieces(self, kernel, dim: int, inputs: list, extra: Callable[[int], list] | None = None
                 ) -> list[Callable[[], None]]:
-        """Recorded launches of ``kernel`` over [0, dim) cut into ``threads`` ranges (the kernel's first argument
-        is its range's start); ``extra(piece)`` appends per-piece arguments."""
+        """Recorded launches of ``kernel`` over [0, dim) cut into the step's ranges (the kernel's first argument is
+        its range's start); ``extra(piece)`` appends per-piece arguments."""
         return [wp.launch(kernel, dim=b - a, device=self.device, record_cmd=True,
                           inputs=[a, *inputs, *(extra(p) if extra else [])]).launch
-                for p, (a, b) in enumerate(split_range(dim, self.threads)) if b > a]
+                for p, (a, b) in enumerate(split_range(dim, self._ranges)) if b > a]
 
     def _whole(self, kernel, dim: int, inputs: list) -> list[Callable[[], None]]:
         return [wp.launch(kernel, dim=dim, device=self.device, inputs=inputs, record_cmd=True).launch]
