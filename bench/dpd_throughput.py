@@ -34,6 +34,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -140,12 +141,22 @@ def lammps_rate(lmp: list[str], params: DPDParams, style: str, coeff: str, edge:
     return int(atoms) * int(nsteps) / float(seconds), info
 
 
+def our_rate(params: DPDParams, edge: int, n: int, threads: int, steps: int, warm: int) -> float:
+    sim = solvent(params, (edge, edge, edge), "cpu", threads=threads)
+    sim.build()
+    assert sim.n == n and sim.skin == 0.3 and sim.threads == threads
+    return timed(sim, steps, warm)
+
+
 def side_by_side(lmp: list[str] | None, edge: int, threads: list[int], rounds: int, steps: int,
                  warm: int) -> dict:
-    """Ours and LAMMPS on the same solvent box, both pairings, at each thread count, in ``rounds`` interleaved
-    rounds; medians, every round's rate and load, and the ratios ours / LAMMPS."""
+    """Ours and LAMMPS on the same solvent box, both pairings, at each thread count, in ``rounds`` rounds; within a
+    round each of ours runs next to its LAMMPS counterpart (first in even rounds, second in odd ones), so their
+    ratio sees the same load from other processes. Medians and maxima over rounds, each round's rates, paired
+    ratios and load averages."""
     n = int(round(DPDParams().number_density * edge**3))
     runs: dict[str, list[float]] = {}
+    paired: dict[str, list[float]] = {}
     lammps_info: dict = {}
     loads = []
     for r in range(rounds):
@@ -153,34 +164,35 @@ def side_by_side(lmp: list[str] | None, edge: int, threads: list[int], rounds: i
         for name, (power, style, coeff) in PAIRINGS.items():
             params = DPDParams(power=power)
             for t in threads:
-                sim = solvent(params, (edge, edge, edge), "cpu", threads=t)
-                sim.build()
-                assert sim.n == n and sim.skin == 0.3
-                runs.setdefault(f"ours_{name}_{t}t", []).append(timed(sim, steps, warm))
+                jobs = [("ours", partial(our_rate, params, edge, n, t, steps, warm))]
                 if lmp is not None:
-                    rate, lammps_info = lammps_rate(lmp, params, style, coeff, edge, n, t, steps, warm)
-                    runs.setdefault(f"lammps_{name}_{t}t", []).append(rate)
-                print(f"round {r} {name} {t} thread(s): ours {runs[f'ours_{name}_{t}t'][-1]:.3e}"
-                      + (f", LAMMPS {style} {runs[f'lammps_{name}_{t}t'][-1]:.3e}" if lmp else "")
-                      + " particle-steps/s", flush=True)
+                    jobs.append(("lammps", partial(lammps_rate, lmp, params, style, coeff, edge, n, t, steps, warm)))
+                rates = {}
+                for who, job in jobs if r % 2 == 0 else jobs[::-1]:
+                    rates[who] = job()
+                    if who == "lammps":
+                        rates[who], lammps_info = rates[who]
+                for who, rate in rates.items():
+                    runs.setdefault(f"{who}_{name}_{t}t", []).append(rate)
+                if lmp is not None:
+                    paired.setdefault(f"ours_over_lammps_{name}_{t}t", []).append(rates["ours"] / rates["lammps"])
+                print(f"round {r} {name} {t} thread(s): " + ", ".join(
+                    f"{who} {rate:.3e}" for who, rate in rates.items()) + " particle-steps/s", flush=True)
         loads[-1]["load_average_after"] = list(os.getloadavg())
     median = {k: statistics.median(v) for k, v in runs.items()}
-    ratios = {}
+    ratios = {k: statistics.median(v) for k, v in paired.items()}
+    t0 = threads[0]
     for name in PAIRINGS:
-        t0 = threads[0]
-        for t in threads:
-            if lmp is not None:
-                ratios[f"ours_over_lammps_{name}_{t}t"] = median[f"ours_{name}_{t}t"] / median[f"lammps_{name}_{t}t"]
-            if t != t0:
-                ratios[f"ours_{name}_{t}t_over_{t0}t"] = median[f"ours_{name}_{t}t"] / median[f"ours_{name}_{t0}t"]
-                if lmp is not None:
-                    ratios[f"lammps_{name}_{t}t_over_{t0}t"] = (median[f"lammps_{name}_{t}t"]
-                                                               / median[f"lammps_{name}_{t0}t"])
+        for who in ("ours", "lammps") if lmp is not None else ("ours",):
+            for t in threads[1:]:
+                ratios[f"{who}_{name}_{t}t_over_{t0}t"] = median[f"{who}_{name}_{t}t"] / median[f"{who}_{name}_{t0}t"]
     return {"box": [edge] * 3, "particles": n, "number_density": DPDParams().number_density, "steps": steps,
             "warm_steps": warm, "threads": threads, "rounds": rounds,
             "lammps": lammps_info if lmp is not None else "not run: no lmp found (--lammps)",
             "pairings": {k: {"our_power": v[0], "lammps_pair_style": v[1]} for k, v in PAIRINGS.items()},
-            "median_particle_steps_per_s": median, "ratios": ratios, "runs": runs, "load": loads}
+            "median_particle_steps_per_s": median, "max_particle_steps_per_s": {k: max(v) for k, v in runs.items()},
+            "ratios": ratios, "ratios_note": "ours_over_lammps: median over rounds of the paired ratio; "
+            "*_over_1t: ratio of the medians", "runs": runs, "paired_ratios": paired, "load": loads}
 
 
 def blood_run_estimate(rate: float, params: DPDParams) -> dict:
@@ -260,7 +272,7 @@ def main(argv: list[str] | None = None) -> None:
                     "said so, if absent)")
     ap.add_argument("--compare-box", type=int, default=16, help="edge of the side-by-side's solvent box (0: none)")
     ap.add_argument("--compare-threads", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--compare-rounds", type=int, default=3)
+    ap.add_argument("--compare-rounds", type=int, default=5)
     ap.add_argument("--compare-steps", type=int, default=200)
     args = ap.parse_args(argv)
     wp.init()
