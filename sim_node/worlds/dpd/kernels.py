@@ -11,12 +11,12 @@ gathered in cell order so that the pair kernel reads neighbours contiguously; fo
 fixed order. Per step: keys, sort, cell starts, gather, pair forces, body force, integration (+ rigid-body kernels
 with an ABF), all captured in one CUDA graph per chunk of steps.
 
-On the CPU the cell walk is instead done only now and then, into a Verlet list: every pair within r_c + skin of
-the walk, in the walk's order, with its periodic image (``eval_neighbor_list``). Until some particle has moved
-skin/2 from where the list was built, each step only gathers (positions unwrapped relative to the build, so the
-stored images stay right) and sums the listed pairs within r_c (``eval_pair_forces_listed``): about 1/3 of the
-27-cell candidates, in one loop per particle instead of 9 short ones. At the build step it sums the same pairs in
-the same order as the cell walk, so the two agree bit for bit there.
+On the CPU the cells (of edge (r_c + skin) / 2, walked two away) are instead binned and walked only now and then,
+into a Verlet list: every candidate within r_c + skin, in the walk's order, with its periodic image
+(``eval_neighbor_list``). Until some particle has moved skin/2 from where the list was built, each step only
+gathers (positions unwrapped relative to the build, so the stored images stay right) and sums the listed pairs
+within r_c (``eval_pair_forces_listed``): about 1/3 of the 27-cell candidates, in one loop per particle instead of
+9 short ones. Its forces are the cell walk's to float32 rounding (the sums run in another order).
 """
 
 from __future__ import annotations
@@ -265,7 +265,7 @@ def eval_neighbor_list(start: int, xs: wp.array(dtype=wp.vec4), cell_start: wp.a
     """The Verlet list of slot s: the slots within ``reach`` (r_c + skin) in the order of a walk over the cells
     up to ``cells`` away (cells of edge >= reach / cells), packed with their image codes into
     neighbors[s * cap ...]; count[s] is their number (the caller grows cap and rebuilds where it exceeds cap).
-    Cells of half the reach walked 2 away: 5^3 / 8 = 2/3 of the candidates of 27 cells of the reach."""
+    Cells of half the reach walked 2 away hold 5^3 / 8 = 15.6 reach^3 of candidates, 27 cells of the reach 27."""
     s = start + wp.tid()
     xi4 = xs[s]
     ki = int(xi4[3])
