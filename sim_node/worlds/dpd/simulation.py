@@ -394,7 +394,7 @@ class Simulation:
     ``threads`` (CPU only): how many threads share each launch; by default as many as this process has CPUs, but
     no more than one per MIN_PARTICLES_PER_THREAD particles. ``skin`` (CPU only): the Verlet list's skin, default
     CPU_SKIN; 0 walks the cells every step as CUDA does (its list would need a host decision inside the graph),
-    and so does a box shorter than 3 (r_c + skin) along some axis.
+    and so does a box shorter than 2.5 (r_c + skin) along some axis. The list takes ~100 int32 a particle.
     """
 
     def __init__(self, domain: Domain, dt: float, device: str | None = None, seed: int = 0,
@@ -563,8 +563,7 @@ class Simulation:
             self._neighbors = wp.zeros(n * self._cap, dtype=wp.int32, device=dev)
             codes = np.arange(27)
             images = np.stack([codes % 3 - 1, codes // 3 % 3 - 1, codes // 9 - 1], axis=1) * np.asarray(dom.box)
-            self._image_shifts = wp.array(np.concatenate([images, np.zeros((5, 3))]).astype(np.float32),
-                                          dtype=wp.vec3, device=dev)
+            self._image_shifts = wp.array(images.astype(np.float32), dtype=wp.vec3, device=dev)
             self._needs_build = True
         self._build_tables()
         self._build_forcing()
