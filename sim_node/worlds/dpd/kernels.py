@@ -10,6 +10,13 @@ sorted slot is found by binary search, and copies of x with the kind packed as a
 gathered in cell order so that the pair kernel reads neighbours contiguously; forces are scattered back to the
 fixed order. Per step: keys, sort, cell starts, gather, pair forces, body force, integration (+ rigid-body kernels
 with an ABF), all captured in one CUDA graph per chunk of steps.
+
+On the CPU the cells (of edge (r_c + skin) / 2, walked two away) are instead binned and walked only now and then,
+into a Verlet list: every candidate within r_c + skin, in the walk's order, with its periodic image
+(``eval_neighbor_list``). Until some particle has moved skin/2 from where the list was built, each step only
+gathers (positions unwrapped relative to the build, so the stored images stay right) and sums the listed pairs
+within r_c (``eval_pair_forces_listed``): about 1/3 of the 27-cell candidates, in one loop per particle instead of
+9 short ones. Its forces are the cell walk's to float32 rounding (the sums run in another order).
 """
 
 from __future__ import annotations
@@ -85,7 +92,7 @@ def dpd_pair_force(d: wp.vec3, r2: float, dv: wp.vec3, pair: wp.vec4, rc: float,
     """Conservative + dissipative + random force on i from j at d = x_i - x_j (r2 = |d|^2 < rc^2), dv = v_i - v_j;
     pair = (a, gamma, sigma, s)."""
     r = wp.sqrt(r2)
-    e = d / r
+    e = d * (1.0 / r)  # one division, not three
     q = 1.0 - r / rc
     w_r = kernel_weight(q, pair[3])
     return (pair[0] * q - (pair[1] * w_r * wp.dot(e, dv) - pair[2] * xi * inv_sqrt_dt) * w_r) * e
@@ -115,36 +122,68 @@ def wrapped_cell(c: int, n: int, length: float) -> wp.vec2:
 
 
 @wp.func
-def row_run(cx: int, nx: int, length: float, half: int) -> wp.vec3:
-    """The cells cx - 1 .. cx + 1 of a row as two runs of consecutive cells, (first, last, x shift) for
-    half 0 and 1; at the periodic seam one run is the wrapped cell, elsewhere the second run is empty."""
+def row_run(cx: int, nx: int, length: float, half: int, reach: int) -> wp.vec3:
+    """The cells cx - reach .. cx + reach of a row (reach < nx / 2) as two runs of consecutive cells, (first,
+    last, x shift) for half 0 and 1; at the periodic seam one run is the wrapped cells, elsewhere the second run
+    is empty."""
+    lo = cx - reach
+    hi = cx + reach
     if half == 0:
-        if cx == 0:
-            return wp.vec3(float(nx - 1), float(nx - 1), -length)
-        if cx == nx - 1:
-            return wp.vec3(float(nx - 2), float(nx - 1), 0.0)
-        return wp.vec3(float(cx - 1), float(cx + 1), 0.0)
-    if cx == 0:
-        return wp.vec3(0.0, 1.0, 0.0)
-    if cx == nx - 1:
-        return wp.vec3(0.0, 0.0, length)
+        if lo < 0:
+            return wp.vec3(float(lo + nx), float(nx - 1), -length)
+        if hi >= nx:
+            return wp.vec3(float(lo), float(nx - 1), 0.0)
+        return wp.vec3(float(lo), float(hi), 0.0)
+    if lo < 0:
+        return wp.vec3(0.0, float(hi), 0.0)
+    if hi >= nx:
+        return wp.vec3(0.0, float(hi - nx), length)
     return wp.vec3(1.0, 0.0, 0.0)
 
 
+@wp.func
+def stencil_row(k: int, c: wp.vec3i, ncell: wp.vec3i, box: wp.vec3, cell_start: wp.array(dtype=wp.int32),
+                reach: int):
+    """Part k in [0, 2 (2 reach + 1)^2) of the (2 reach + 1)^3 cells around cell c, walked as rows along x of one
+    or two runs of consecutive cells: (first slot, end slot, periodic shift to add to their particles'
+    positions)."""
+    width = 2 * reach + 1
+    row = k // 2
+    wz = wrapped_cell(c[2] + row // width - reach, ncell[2], box[2])
+    wy = wrapped_cell(c[1] + row % width - reach, ncell[1], box[1])
+    base = (int(wz[0]) * ncell[1] + int(wy[0])) * ncell[0]
+    run = row_run(c[0], ncell[0], box[0], k % 2, reach)
+    return cell_start[base + int(run[0])], cell_start[base + int(run[1]) + 1], wp.vec3(run[2], wy[1], wz[1])
+
+
+@wp.func
+def image_code(shift: wp.vec3, box: wp.vec3) -> int:
+    """The periodic image (-1, 0, 1 per axis) of a row shift as 0..26, the index into ``image_shifts``."""
+    return (int(wp.round(shift[0] / box[0])) + 1) + 3 * (int(wp.round(shift[1] / box[1])) + 1) \
+        + 9 * (int(wp.round(shift[2] / box[2])) + 1)
+
+
+#: A Verlet-list entry packs the neighbour's slot and its image code: slot * IMAGE_CODES + code.
+IMAGE_CODES = wp.constant(32)
+#: Verlet-list entries tested per pass before the pairs within r_c are summed (``eval_pair_forces_listed``).
+LIST_CHUNK = wp.constant(32)
+_ListChunk = wp.types.vector(length=32, dtype=wp.int32)
+
+
 @wp.kernel
-def eval_cell_keys(x: wp.array(dtype=wp.vec3), lower: wp.vec3, cell: wp.vec3, ncell: wp.vec3i,
+def eval_cell_keys(start: int, x: wp.array(dtype=wp.vec3), lower: wp.vec3, cell: wp.vec3, ncell: wp.vec3i,
                    keys: wp.array(dtype=wp.int32), order: wp.array(dtype=wp.int32)):
-    i = wp.tid()
+    i = start + wp.tid()
     c = cell_coords(x[i], lower, cell, ncell)
     keys[i] = (c[2] * ncell[1] + c[1]) * ncell[0] + c[0]
     order[i] = i
 
 
 @wp.kernel
-def eval_cell_starts(keys: wp.array(dtype=wp.int32), n: int, cell_start: wp.array(dtype=wp.int32)):
+def eval_cell_starts(start: int, keys: wp.array(dtype=wp.int32), n: int, cell_start: wp.array(dtype=wp.int32)):
     """cell_start[c] = first sorted slot with key >= c (binary search), for c in [0, ncells]: cell c holds the
     slots [cell_start[c], cell_start[c + 1]), and a row of consecutive cells is one contiguous range."""
-    c = wp.tid()
+    c = start + wp.tid()
     lo = wp.int32(0)
     hi = n
     while lo < hi:
@@ -157,21 +196,29 @@ def eval_cell_starts(keys: wp.array(dtype=wp.int32), n: int, cell_start: wp.arra
 
 
 @wp.kernel
-def eval_gather(order: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
-                kind: wp.array(dtype=wp.int32), pid: wp.array(dtype=wp.int32), xs: wp.array(dtype=wp.vec4),
-                vs: wp.array(dtype=wp.vec3), ps: wp.array(dtype=wp.int32)):
+def eval_gather(start: int, order: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3),
+                x_ref: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32),
+                pid: wp.array(dtype=wp.int32), box: wp.vec3, moved2: float, xs: wp.array(dtype=wp.vec4),
+                vs: wp.array(dtype=wp.vec3), ps: wp.array(dtype=wp.int32), moved: wp.array(dtype=wp.int32),
+                moved_slot: int):
     """Copies in cell order; xs packs the kind (exact in float32) as the 4th component so that the pair loop
-    reads each candidate neighbour with one 16-byte load."""
-    s = wp.tid()
+    reads each candidate neighbour with one 16-byte load. Positions are x_ref + minimum image of x - x_ref: x
+    itself where x_ref is x (the cell walk), the unwrapped position since the Verlet list's build where x_ref holds
+    the build's positions; moved[moved_slot] = 1 where that displacement exceeds sqrt(moved2)."""
+    s = start + wp.tid()
     i = order[s]
-    xi = x[i]
+    xr = x_ref[i]
+    dx = min_image(x[i] - xr, box)
+    xi = xr + dx
+    if wp.dot(dx, dx) > moved2:
+        moved[moved_slot] = 1
     xs[s] = wp.vec4(xi[0], xi[1], xi[2], float(kind[i]))
     vs[s] = vt[i]
     ps[s] = pid[i]
 
 
 @wp.kernel
-def eval_pair_forces(xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype=wp.vec3), ps: wp.array(dtype=wp.int32),
+def eval_pair_forces(start: int, xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype=wp.vec3), ps: wp.array(dtype=wp.int32),
                      order: wp.array(dtype=wp.int32), cell_start: wp.array(dtype=wp.int32), lower: wp.vec3,
                      box: wp.vec3, cell: wp.vec3, ncell: wp.vec3i, nkinds: int, pair: wp.array(dtype=wp.vec4),
                      kind_flags: wp.array(dtype=wp.int32), rc: float, step: wp.array(dtype=wp.int32), seed: int,
@@ -184,7 +231,7 @@ def eval_pair_forces(xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype=wp.vec3), p
     27 inlined copies of the pair force overflow the GPU's instruction cache. Pairs beyond r_c (about 5 in 6 of
     the candidates) are rejected before any table lookup; pair = (a, gamma, sigma, s) per kind pair, s = 0 where
     the kinds do not interact."""
-    s = wp.tid()
+    s = start + wp.tid()
     xi4 = xs[s]
     ki = int(xi4[3])
     if (kind_flags[ki] & FLAG_NEEDS_FORCE) == 0:
@@ -195,19 +242,10 @@ def eval_pair_forces(xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype=wp.vec3), p
     h_step = step_seed(step[0], seed)
     rc2 = rc * rc
     c = cell_coords(xi, lower, cell, ncell)
-    nx = ncell[0]
     fi = wp.vec3(0.0, 0.0, 0.0)
     for k in range(stencil_rows * 2):
-        row9 = k // 2
-        wz = wrapped_cell(c[2] + row9 // 3 - 1, ncell[2], box[2])
-        wy = wrapped_cell(c[1] + row9 % 3 - 1, ncell[1], box[1])
-        base = (int(wz[0]) * ncell[1] + int(wy[0])) * nx
-        run = row_run(c[0], nx, box[0], k % 2)
-        first = int(run[0])
-        last = int(run[1])
-        sx = run[2]
-        shift = wp.vec3(sx, wy[1], wz[1])
-        for t in range(cell_start[base + first], cell_start[base + last + 1]):
+        first, end, shift = stencil_row(k, c, ncell, box, cell_start, 1)
+        for t in range(first, end):
             xj4 = xs[t]
             d = xi - (wp.vec3(xj4[0], xj4[1], xj4[2]) + shift)
             r2 = wp.dot(d, d)
@@ -216,6 +254,90 @@ def eval_pair_forces(xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype=wp.vec3), p
                 if p[3] > 0.0 and r2 > 1.0e-12:
                     xi_r = pair_random(pi, ps[t], h_step)
                     fi += dpd_pair_force(d, r2, vi - vs[t], p, rc, xi_r, inv_sqrt_dt)
+    f[order[s]] = fi
+
+
+@wp.kernel
+def eval_neighbor_list(start: int, xs: wp.array(dtype=wp.vec4), cell_start: wp.array(dtype=wp.int32),
+                       lower: wp.vec3, box: wp.vec3, cell: wp.vec3, ncell: wp.vec3i,
+                       kind_flags: wp.array(dtype=wp.int32), reach: float, cells: int, cap: int,
+                       count: wp.array(dtype=wp.int32), neighbors: wp.array(dtype=wp.int32)):
+    """The Verlet list of slot s: the slots within ``reach`` (r_c + skin) in the order of a walk over the cells
+    up to ``cells`` away (cells of edge >= reach / cells), packed with their image codes into
+    neighbors[s * cap ...]; count[s] is their number (the caller grows cap and rebuilds where it exceeds cap).
+    Cells of half the reach walked 2 away hold 5^3 / 8 = 15.6 reach^3 of candidates, 27 cells of the reach 27."""
+    s = start + wp.tid()
+    xi4 = xs[s]
+    ki = int(xi4[3])
+    m = wp.int32(0)
+    if (kind_flags[ki] & FLAG_NEEDS_FORCE) != 0:
+        xi = wp.vec3(xi4[0], xi4[1], xi4[2])
+        reach2 = reach * reach
+        row = s * cap
+        c = cell_coords(xi, lower, cell, ncell)
+        for k in range((2 * cells + 1) * (2 * cells + 1) * 2):
+            first, end, shift = stencil_row(k, c, ncell, box, cell_start, cells)
+            code = image_code(shift, box)
+            for t in range(first, end):
+                # written without a branch on the (random) outcome, as in eval_pair_forces_listed; s itself and
+                # the kinds that do not interact are left to that kernel, which tests them anyway
+                xj4 = xs[t]
+                d = xi - (wp.vec3(xj4[0], xj4[1], xj4[2]) + shift)
+                if m < cap:
+                    neighbors[row + m] = t * IMAGE_CODES + code
+                m += wp.where(wp.dot(d, d) < reach2, 1, 0)
+    count[s] = m
+
+
+@wp.func
+def listed_position(xs: wp.array(dtype=wp.vec4), e: int, image_shifts: wp.array(dtype=wp.vec3)) -> wp.vec3:
+    """The position of a Verlet-list entry's neighbour in the image the list saw it in."""
+    t = e // IMAGE_CODES
+    xj4 = xs[t]
+    return wp.vec3(xj4[0], xj4[1], xj4[2]) + image_shifts[e - t * IMAGE_CODES]
+
+
+@wp.kernel
+def eval_pair_forces_listed(start: int, xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype=wp.vec3),
+                            ps: wp.array(dtype=wp.int32), order: wp.array(dtype=wp.int32),
+                            count: wp.array(dtype=wp.int32), neighbors: wp.array(dtype=wp.int32), cap: int,
+                            image_shifts: wp.array(dtype=wp.vec3), nkinds: int, pair: wp.array(dtype=wp.vec4),
+                            kind_flags: wp.array(dtype=wp.int32), rc: float, step: wp.array(dtype=wp.int32),
+                            seed: int, inv_sqrt_dt: float, f: wp.array(dtype=wp.vec3)):
+    """f_i = sum_j F_ij over slot s's Verlet list (``eval_neighbor_list``), the pairs now within r_c; writes f in
+    the fixed order. image_shifts[code] is the periodic shift of an image code."""
+    s = start + wp.tid()
+    xi4 = xs[s]
+    ki = int(xi4[3])
+    if (kind_flags[ki] & FLAG_NEEDS_FORCE) == 0:
+        return
+    xi = wp.vec3(xi4[0], xi4[1], xi4[2])
+    vi = vs[s]
+    pi = ps[s]
+    h_step = step_seed(step[0], seed)
+    rc2 = rc * rc
+    fi = wp.vec3(0.0, 0.0, 0.0)
+    row = s * cap
+    listed = count[s]
+    within = _ListChunk()
+    for u0 in range(0, listed, LIST_CHUNK):
+        # about half the entries are within r_c, at random: a branch on it mispredicts every other entry, so the
+        # entries within are first compacted without one, then summed in the same order
+        m = wp.int32(0)
+        for u in range(u0, wp.min(u0 + LIST_CHUNK, listed)):
+            e = neighbors[row + u]
+            d = xi - listed_position(xs, e, image_shifts)
+            r2 = wp.dot(d, d)
+            within[m] = e
+            m += wp.where(r2 < rc2, 1, 0) * wp.where(r2 > 1.0e-12, 1, 0)  # (s itself is at r2 = 0)
+        for w in range(m):
+            e = within[w]
+            t = e // IMAGE_CODES
+            p = pair[ki * nkinds + int(xs[t][3])]
+            if p[3] > 0.0:
+                d = xi - listed_position(xs, e, image_shifts)
+                xi_r = pair_random(pi, ps[t], h_step)
+                fi += dpd_pair_force(d, wp.dot(d, d), vi - vs[t], p, rc, xi_r, inv_sqrt_dt)
     f[order[s]] = fi
 
 
@@ -233,13 +355,13 @@ def body_force(x: wp.vec3, mode: int, g: wp.vec3, axis: int, lower: wp.vec3, box
 
 
 @wp.kernel
-def eval_body_forces(x: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32),
+def eval_body_forces(start: int, x: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32),
                      kind_flags: wp.array(dtype=wp.int32), kind_mass: wp.array(dtype=float), mode: int, g: wp.vec3,
                      axis: int, lower: wp.vec3, box: wp.vec3, field: wp.array3d(dtype=wp.vec3),
                      field_lower: wp.vec3, field_h: float, field_shape: wp.vec3i, field_periodic: wp.vec3i,
                      field_scale: float, f: wp.array(dtype=wp.vec3)):
     """Adds m g(x) (analytic modes) or m * field_scale * field(x) (mode 3: a gridded acceleration field)."""
-    i = wp.tid()
+    i = start + wp.tid()
     k = kind[i]
     if (kind_flags[k] & FLAG_DRIVEN) == 0:
         return
@@ -280,15 +402,16 @@ def crossing_fraction(sdf: wp.array3d(dtype=float), x0: wp.vec3, x1: wp.vec3, lo
 
 
 @wp.kernel
-def integrate_particles(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
+def integrate_particles(start: int, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
                         f: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32),
                         kind_flags: wp.array(dtype=wp.int32), kind_mass: wp.array(dtype=float), dt: float,
                         lam: float, lower: wp.vec3, box: wp.vec3, has_wall: int, wall_sdf: wp.array3d(dtype=float),
                         wall_lower: wp.vec3, wall_h: float, wall_shape: wp.vec3i, wall_periodic: wp.vec3i,
-                        bounces: wp.array(dtype=wp.int32)):
+                        bounces: wp.array(dtype=wp.int32), bounce_slot: int):
     """Leapfrog velocity-Verlet (v holds v(t - dt/2)) with Groot-Warren's predicted velocity
-    vt = v(t) + lam dt f/m, then bounce-back from the wall (solid where wall_sdf >= 0)."""
-    i = wp.tid()
+    vt = v(t) + lam dt f/m, then bounce-back from the wall (solid where wall_sdf >= 0), counted in
+    bounces[bounce_slot] (a slot per concurrent piece: CPU atomics are not atomic across threads)."""
+    i = start + wp.tid()
     k = kind[i]
     if (kind_flags[k] & FLAG_INTEGRATED) == 0:
         return
@@ -307,7 +430,7 @@ def integrate_particles(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), 
             x1 = xc + (1.0 - alpha) * dt * vh
             if sample_scalar(wall_sdf, x1, wall_lower, wall_h, wall_shape, wall_periodic) >= 0.0:
                 x1 = x0
-            wp.atomic_add(bounces, 0, 1)
+            wp.atomic_add(bounces, bounce_slot, 1)
     x[i] = wrap_box(x1, lower, box)
     v[i] = vh
     vt[i] = vpred
@@ -328,7 +451,8 @@ def advance_step(step: wp.array(dtype=wp.int32)):
 def eval_rigid_reduce(f: wp.array(dtype=wp.vec3), body_of: wp.array(dtype=wp.int32),
                       local: wp.array(dtype=wp.vec3), quat: wp.array(dtype=wp.quatd),
                       force: wp.array(dtype=wp.vec3d), torque: wp.array(dtype=wp.vec3d)):
-    """Sum the pair and body forces on a body's frozen particles into its force and torque about the com."""
+    """Sum the pair and body forces on a body's frozen particles into its force and torque about the com (one
+    launch, so the float64 sums keep the particle order whatever the number of threads)."""
     i = wp.tid()
     b = body_of[i]
     if b < 0:
@@ -383,12 +507,13 @@ def integrate_rigid(com: wp.array(dtype=wp.vec3d), quat: wp.array(dtype=wp.quatd
 
 
 @wp.kernel
-def integrate_rigid_particles(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
-                              body_of: wp.array(dtype=wp.int32), local: wp.array(dtype=wp.vec3),
+def integrate_rigid_particles(start: int, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
+                              vt: wp.array(dtype=wp.vec3), body_of: wp.array(dtype=wp.int32),
+                              local: wp.array(dtype=wp.vec3),
                               com: wp.array(dtype=wp.vec3d), quat: wp.array(dtype=wp.quatd),
                               vel: wp.array(dtype=wp.vec3d), omega: wp.array(dtype=wp.vec3d), lower: wp.vec3,
                               box: wp.vec3):
-    i = wp.tid()
+    i = start + wp.tid()
     b = body_of[i]
     if b < 0:
         return
@@ -423,7 +548,7 @@ def bounce_rigid(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.
                  torque: wp.array(dtype=wp.vec3d), bounces: wp.array(dtype=wp.int32)):
     """Bounce particles back from rigid surfaces (solid where the body-frame sdf < 0), at the body's new pose.
     The momentum a particle loses goes to the body, as force and torque for its next step. All bodies share
-    one shape (one body-frame sdf grid)."""
+    one shape (one body-frame sdf grid). Stays one launch: its force, torque and count sums are shared."""
     i = wp.tid()
     k = kind[i]
     if (kind_flags[k] & FLAG_BOUNCED_RIGID) == 0:
@@ -466,7 +591,7 @@ def bounce_rigid(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.
                 x[i] = wrap_box(c + xn, lower, box)
                 v[i] = vnew
                 vt[i] = vnew
-                wp.atomic_add(bounces, 1, 1)
+                wp.atomic_add(bounces, 0, 1)
 
 
 # ---------------------------------------------------------------------------------------------------------------

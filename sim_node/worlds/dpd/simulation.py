@@ -17,12 +17,20 @@ optional body force), per-step actuators (``MagneticTorque`` on rigid bodies) an
 per-particle tag that bounce-back on the membrane maintains; the kind tables below already let each pair of sets
 have its own DPD parameters (cytosol-plasma, plasma-membrane, ...).
 
-On CUDA the steps between plugin calls run as one captured graph, so the host launches nothing per step.
+On CUDA the steps between plugin calls run as one captured graph, so the host launches nothing per step. On the
+CPU, where Warp runs a launch on one thread, each per-particle launch is cut into particle ranges run by
+``threads`` threads (``abf_ros.parallel``); those kernels only gather, so a step's result is bitwise the same for
+any number of threads or ranges, and the kernels that sum into shared entries (rigid-body force and torque) stay
+one launch.
+The CPU also walks the cells only when a Verlet list of skin ``skin`` needs rebuilding (``kernels``), the way LAMMPS
+does; the list is a function of the positions at its build, which checkpoints carry, so a resumed run continues
+bit for bit.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,11 +39,20 @@ import warp as wp
 from abf_ros.errors import ConfigError, FlowError, GeometryError, check_range
 from abf_ros.geometry.grid import Grid, trilinear
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.parallel import LaunchPool, resolve_threads, split_range
 from field_node.field import RotatingField, rotation_from_x
 from sim_node.worlds.dpd import kernels as K
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem
 
 wp.config.quiet = True
+
+#: Below this many particles per thread, splitting a CPU launch costs more than it saves.
+MIN_PARTICLES_PER_THREAD = 2048
+#: Particle ranges per thread that the threads take in turn (``LaunchPool``): a thread slowed by another
+#: process's load, or ranges of frozen particles that need no force, leave their share to the others.
+RANGES_PER_THREAD = 4
+#: Verlet-list skin on the CPU (DPD length units): about 1/3 of the 27-cell candidates, a rebuild every ~10 steps.
+CPU_SKIN = 0.3
 
 
 @dataclass(frozen=True)
@@ -372,15 +389,28 @@ class Stats(Plugin):
 
 
 class Simulation:
-    """Holds the parts, builds the device arrays on the first ``run`` and advances them."""
+    """Holds the parts, builds the device arrays on the first ``run`` and advances them.
+
+    ``threads`` (CPU only): how many threads share each launch; by default as many as this process has CPUs, but
+    no more than one per MIN_PARTICLES_PER_THREAD particles. ``skin`` (CPU only): the Verlet list's skin, default
+    CPU_SKIN; 0 walks the cells every step as CUDA does (its list would need a host decision inside the graph),
+    and so does a box shorter than 2.5 (r_c + skin) along some axis. The list takes ~100 int32 a particle.
+    """
 
     def __init__(self, domain: Domain, dt: float, device: str | None = None, seed: int = 0,
-                 graph_steps: int = 50) -> None:
+                 graph_steps: int = 50, threads: int | None = None, skin: float | None = None) -> None:
         self.domain = domain
         self.dt = check_range("dt", dt, 0.0, 0.1, lo_open=True)
         self.device = wp.get_device(device)
         self.seed = int(seed) & 0x7FFFFFFF
         self.graph_steps = int(graph_steps)
+        self._threads_arg = None if threads is None else resolve_threads(threads, 0, 1)
+        self.threads = 1
+        if skin is not None and self.device.is_cuda and skin != 0:
+            raise ConfigError("skin", skin, "0 on CUDA (the cells are walked every step)")
+        if skin is None:
+            skin = CPU_SKIN if self.device.is_cpu else 0.0
+        self.skin = check_range("skin", skin, 0.0, 1.0)
         self.sets: list[ParticleSet] = []
         self.interactions: dict[tuple[int, int], DPD] = {}
         self.integrators: dict[int, VelocityVerlet] = {}
@@ -458,8 +488,13 @@ class Simulation:
         ncell = np.floor(np.asarray(dom.box) / 1.0).astype(int)
         if np.any(ncell < 3):
             raise GeometryError(f"box {dom.box} needs at least 3 cutoff radii along every axis")
-        self._ncell = wp.vec3i(*ncell.tolist())
-        self._cell = wp.vec3(*(np.asarray(dom.box) / ncell).tolist())
+        bins = np.floor(np.asarray(dom.box) / (0.5 * (1.0 + self.skin))).astype(int)
+        if np.any(bins < 5):  # no room for 5 cells of half the list's reach: walk cells of r_c every step
+            self.skin = 0.0
+        # with a list the cells serve its builds: the 5^3 around a particle's must hold every pair within its reach
+        bins = bins if self.skin > 0 else ncell
+        self._ncell = wp.vec3i(*bins.tolist())
+        self._cell = wp.vec3(*(np.asarray(dom.box) / bins).tolist())
         self._lower = wp.vec3(*dom.lower)
         self._box = wp.vec3(*dom.box)
         rng = np.random.default_rng(self.seed + 7919)
@@ -505,17 +540,35 @@ class Simulation:
         # cell list buffers (radix sort needs 2n)
         self._keys = wp.zeros(2 * n, dtype=wp.int32, device=dev)
         self._order = wp.zeros(2 * n, dtype=wp.int32, device=dev)
-        nc = int(np.prod(ncell))
+        nc = int(np.prod(bins))
         self._ncells = nc
         self._cell_start = wp.zeros(nc + 1, dtype=wp.int32, device=dev)
         self._xs = wp.zeros(n, dtype=wp.vec4, device=dev)  # x and kind, in cell order
         self._vs = wp.zeros(n, dtype=wp.vec3, device=dev)
         self._ps = wp.zeros(n, dtype=wp.int32, device=dev)
         self._step = wp.zeros(1, dtype=wp.int32, device=dev)
-        self.bounces = wp.zeros(2, dtype=wp.int32, device=dev)  # [wall, rigid] bounce counts
+        self.threads = resolve_threads(self._threads_arg, n, MIN_PARTICLES_PER_THREAD) if dev.is_cpu else 1
+        self._pool = LaunchPool(self.threads)
+        self._ranges = 1 if self.threads == 1 else min(RANGES_PER_THREAD * self.threads,
+                                                        max(self.threads, n // (MIN_PARTICLES_PER_THREAD // 2)))
+        # bounce counts: [rigid, wall (one slot per particle range)]
+        self._bounces = wp.zeros(1 + self._ranges, dtype=wp.int32, device=dev)
+        self._moved = wp.zeros(self._ranges, dtype=wp.int32, device=dev)  # a flag per range: rebuild the list
+        if self.skin > 0:
+            if n >= 2**31 // K.IMAGE_CODES:
+                raise ConfigError("particles", n, f"< {2**31 // K.IMAGE_CODES} with a Verlet list (skin 0 for more)")
+            self._x_build = wp.clone(self.x)
+            self._count = wp.zeros(n, dtype=wp.int32, device=dev)
+            self._cap = int(1.5 * n / dom.volume * 4.0 / 3.0 * math.pi * (1.0 + self.skin) ** 3) + 16
+            self._neighbors = wp.zeros(n * self._cap, dtype=wp.int32, device=dev)
+            codes = np.arange(27)
+            images = np.stack([codes % 3 - 1, codes // 3 % 3 - 1, codes // 9 - 1], axis=1) * np.asarray(dom.box)
+            self._image_shifts = wp.array(images.astype(np.float32), dtype=wp.vec3, device=dev)
+            self._needs_build = True
         self._build_tables()
         self._build_forcing()
         self._build_rigid()
+        self._stages = self._record_step()
         self._built = True
         for p in self.plugins:
             p.setup(self)
@@ -606,45 +659,103 @@ class Simulation:
                                                  + 0.5), dtype=float, device=dev)
 
     # -- stepping ---------------------------------------------------------------------------------------------
-    def _launch_step(self) -> None:
-        dev = self.device
+    def _pieces(self, kernel, dim: int, inputs: list, extra: Callable[[int], list] | None = None
+                ) -> list[Callable[[], None]]:
+        """Recorded launches of ``kernel`` over [0, dim) cut into the step's ranges (the kernel's first argument is
+        its range's start); ``extra(piece)`` appends per-piece arguments."""
+        return [wp.launch(kernel, dim=b - a, device=self.device, record_cmd=True,
+                          inputs=[a, *inputs, *(extra(p) if extra else [])]).launch
+                for p, (a, b) in enumerate(split_range(dim, self._ranges)) if b > a]
+
+    def _whole(self, kernel, dim: int, inputs: list) -> list[Callable[[], None]]:
+        return [wp.launch(kernel, dim=dim, device=self.device, inputs=inputs, record_cmd=True).launch]
+
+    def _record_step(self) -> list[list[Callable[[], None]]]:
+        """One step as groups of launches run in sequence, a group's launches concurrently. Recorded once: what
+        changes between steps lives in device arrays (the step counter, the field command); ``t0`` re-records.
+        With a Verlet list, the step's gather and the list's build are ``_gather`` and ``_build_list`` (run by
+        ``_launch_step``) and the returned groups start at the pair forces."""
         n = self.n
-        wp.launch(K.eval_cell_keys, dim=n, device=dev, inputs=[self.x, self._lower, self._cell, self._ncell,
-                                                                self._keys, self._order])
-        wp.utils.radix_sort_pairs(self._keys, self._order, n)
-        wp.launch(K.eval_cell_starts, dim=self._ncells + 1, device=dev, inputs=[self._keys, n, self._cell_start])
-        wp.launch(K.eval_gather, dim=n, device=dev, inputs=[self._order, self.x, self.vt, self.kind, self.pid,
-                                                             self._xs, self._vs, self._ps])
-        wp.launch(K.eval_pair_forces, dim=n, device=dev, inputs=[
-            self._xs, self._vs, self._ps, self._order, self._cell_start, self._lower, self._box, self._cell,
-            self._ncell, self._nkinds, self._pair, self._kind_flags, 1.0, self._step, self.seed,
-            1.0 / math.sqrt(self.dt), 9, self.f])
+        pieces, whole = self._pieces, self._whole
+        listed = self.skin > 0
+        x_ref = self._x_build if listed else self.x
+        bin_cells = [
+            pieces(K.eval_cell_keys, n, [x_ref, self._lower, self._cell, self._ncell, self._keys, self._order]),
+            [lambda: wp.utils.radix_sort_pairs(self._keys, self._order, n)],
+            pieces(K.eval_cell_starts, self._ncells + 1, [self._keys, n, self._cell_start])]
+        moved2 = (0.5 * self.skin) ** 2 if listed else math.inf
+
+        def gather(x: wp.array) -> list[Callable[[], None]]:
+            return pieces(K.eval_gather, n, [self._order, x, x_ref, self.vt, self.kind, self.pid, self._box, moved2,
+                                             self._xs, self._vs, self._ps, self._moved], extra=lambda p: [p])
+
+        forces = [self._xs, self._vs, self._ps, self._order]
+        tables = [self._nkinds, self._pair, self._kind_flags, 1.0, self._step, self.seed, 1.0 / math.sqrt(self.dt)]
+        if listed:  # the list from the build's positions (as saved in checkpoints), the forces from the current
+            self._gather = [gather(self.x)]
+            self._build_list = [*bin_cells, gather(x_ref), pieces(K.eval_neighbor_list, n, [
+                self._xs, self._cell_start, self._lower, self._box, self._cell, self._ncell, self._kind_flags,
+                1.0 + self.skin, 2, self._cap, self._count, self._neighbors])]
+            stages = [pieces(K.eval_pair_forces_listed, n, [
+                *forces, self._count, self._neighbors, self._cap, self._image_shifts, *tables, self.f])]
+        else:
+            stages = [*bin_cells, gather(self.x), pieces(K.eval_pair_forces, n, [
+                *forces, self._cell_start, self._lower, self._box, self._cell, self._ncell, *tables, 9, self.f])]
         fz = self.forcing
         if fz is not None:
-            axis = getattr(fz, "axis", 0)
-            wp.launch(K.eval_body_forces, dim=n, device=dev, inputs=[
-                self.x, self.kind, self._kind_flags, self._kind_mass, fz.mode, wp.vec3(*fz.g), axis, self._lower,
-                self._box, self._field, *self._field_args, self.f])
+            stages.append(pieces(K.eval_body_forces, n, [
+                self.x, self.kind, self._kind_flags, self._kind_mass, fz.mode, wp.vec3(*fz.g), getattr(fz, "axis", 0),
+                self._lower, self._box, self._field, *self._field_args, self.f]))
         if self.rigid is not None:
-            wp.launch(K.eval_rigid_reduce, dim=n, device=dev, inputs=[
-                self.f, self.body_of, self.local, self.body_quat, self.body_force, self.body_torque])
-            wp.launch(K.integrate_rigid, dim=self.num_bodies, device=dev, inputs=[
+            stages.append(whole(K.eval_rigid_reduce, n, [self.f, self.body_of, self.local, self.body_quat,
+                                                         self.body_force, self.body_torque]))
+            stages.append(whole(K.integrate_rigid, self.num_bodies, [
                 self.body_com, self.body_quat, self.body_vel, self.body_angmom, self.body_force, self.body_torque,
                 self.body_omega, self.body_inv_inertia, self.body_mass, self.body_moment, self._field_cmd,
-                self._step, self.t0, self.dt, self.body_magnetic_torque])
-        wp.launch(K.integrate_particles, dim=n, device=dev, inputs=[
+                self._step, self.t0, self.dt, self.body_magnetic_torque]))
+        stages.append(pieces(K.integrate_particles, n, [
             self.x, self.v, self.vt, self.f, self.kind, self._kind_flags, self._kind_mass, self.dt, self._lam,
-            self._lower, self._box, int(self.wall is not None), self._wall_sdf, *self._wall_args, self.bounces])
+            self._lower, self._box, int(self.wall is not None), self._wall_sdf, *self._wall_args, self._bounces],
+            extra=lambda p: [1 + p]))
         if self.rigid is not None:
-            wp.launch(K.integrate_rigid_particles, dim=n, device=dev, inputs=[
+            stages.append(pieces(K.integrate_rigid_particles, n, [
                 self.x, self.v, self.vt, self.body_of, self.local, self.body_com, self.body_quat, self.body_vel,
-                self.body_omega, self._lower, self._box])
-            wp.launch(K.bounce_rigid, dim=n, device=dev, inputs=[
+                self.body_omega, self._lower, self._box]))
+            stages.append(whole(K.bounce_rigid, n, [
                 self.x, self.v, self.vt, self.kind, self._kind_flags, self._kind_mass, self.num_bodies,
                 self.body_com, self.body_quat, self.body_vel, self.body_omega, self._body_radius, self._body_sdf,
                 *self._body_sdf_args, self.dt, self._lower, self._box, self.body_force, self.body_torque,
-                self.bounces])
-        wp.launch(K.advance_step, dim=1, device=dev, inputs=[self._step])
+                self._bounces]))
+        stages.append(whole(K.advance_step, 1, [self._step]))
+        return stages
+
+    def _run(self, groups: list[list[Callable[[], None]]]) -> None:
+        for group in groups:
+            self._pool.run(group)
+
+    def _launch_step(self) -> None:
+        if self.skin > 0:
+            if self._needs_build:
+                self._rebuild_list()
+            self._run(self._gather)
+            moved = self._moved.numpy()  # a view on the CPU
+            if moved.any():
+                moved[:] = 0
+                wp.copy(self._x_build, self.x)
+                self._rebuild_list()
+                self._run(self._gather)
+        self._run(self._stages)
+
+    def _rebuild_list(self) -> None:
+        """Bin and gather the build positions and list them; where a list overflows, grow all and list again."""
+        self._run(self._build_list)
+        most = int(self._count.numpy().max(initial=0))
+        if most > self._cap:
+            self._cap = int(1.2 * most) + 8
+            self._neighbors = wp.zeros(self.n * self._cap, dtype=wp.int32, device=self.device)
+            self._stages = self._record_step()
+            self._run(self._build_list)
+        self._needs_build = False
 
     def _run_chunk(self, k: int) -> None:
         if self.device.is_cuda and k == self.graph_steps and not self._capture_failed:
@@ -713,6 +824,12 @@ class Simulation:
         self.magnetic.command = command
         self._field_cmd.assign(self.magnetic.packed(command))
 
+    def bounce_counts(self) -> tuple[int, int]:
+        """(wall, rigid-surface) bounce-backs since the build."""
+        self.build()
+        b = self._bounces.numpy()
+        return int(b[1:].sum()), int(b[0])
+
     def body_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """(com (nb, 3) unwrapped, quaternion xyzw (nb, 4)) of the rigid bodies."""
         return self.body_com.numpy()[: self.num_bodies].copy(), self.body_quat.numpy()[: self.num_bodies].copy()
@@ -721,8 +838,11 @@ class Simulation:
               "body_force", "body_torque")
 
     def state_dict(self) -> dict[str, np.ndarray]:
+        """The state, with a Verlet list's build positions (``x_build``) from which the list is rebuilt."""
         self.build()
         d = {k: getattr(self, k).numpy() for k in self._STATE}
+        if self.skin > 0:
+            d["x_build"] = self._x_build.numpy()
         d["step"] = np.array([self.step], dtype=np.int64)
         d["t0"] = np.array([self.t0])
         d["n"] = np.array([self.n], dtype=np.int64)
@@ -737,3 +857,9 @@ class Simulation:
         self.step = int(d["step"][0])
         self.t0 = float(d["t0"][0])
         self._step.assign(np.array([self.step], dtype=np.int32))
+        if self.skin > 0:  # the same list as the saved run's; a checkpoint without one lists from x
+            self._x_build.assign(d["x_build"] if "x_build" in d else d["x"])
+            self._moved.zero_()
+            self._needs_build = True
+        self._stages = self._record_step()  # t0 is a launch argument
+        self._graph = None
