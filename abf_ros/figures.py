@@ -494,9 +494,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"abf-figures: warning: {e}", file=sys.stderr)
 
     try:
-        path = args.recording or newest_recording(args.root / RECORDINGS)
-        if path is None and args.run and any(s.name == "run" for s in wanted):
-            path = _make_recording(out, args.geometry, args.policy)
+        path = args.recording
+        if path is None:
+            path, skipped = newest_recording(args.root / RECORDINGS)
+            for line in skipped:
+                print(f"abf-figures: {line}", file=sys.stderr)
+            if path is None and args.run and any(s.name == "run" for s in wanted):
+                path = _make_recording(out, args.geometry, args.policy)
+        if path is not None:
+            print(f"abf-figures: the run's figures come from {path}", file=sys.stderr)
         rec = read_recording(path) if path is not None else None
     except AbfError as e:
         warn(e)

@@ -19,10 +19,11 @@ from pathlib import Path
 from abf_ros import interrupt
 from abf_ros.errors import AbfError
 from abf_ros.params import add_arguments, overrides_from_args, resolve
-from abf_ros.recording.mcap_ros2 import close_as_aborted, recording_path
+from abf_ros.recording.mcap_ros2 import close_as_aborted, recording_path, recording_state
 from abf_ros.ros.domain import claim_domain
 from abf_ros.ros.network import configure_network
 from field_node.config import FIELD_PARAMS
+from msgs_schema.contract import POSE
 from policy_node.config import POLICY_PARAMS
 from sim_node.config import SIM_PARAMS
 
@@ -137,9 +138,12 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
             n.destroy_node()  # the recorder first: it closes its file here, after everything it heard
         context.try_shutdown()
     if rec is not None:
-        summary["recording"] = str(output)
         if rec.error is not None:
             summary["error"] = rec.error
+        if summary["error"] and not rec.recorder.counts.get(POSE.name):
+            output.unlink(missing_ok=True)  # failed before its first control step: nothing worth keeping
+        else:
+            summary["recording"] = str(output)
     return summary
 
 
@@ -217,12 +221,12 @@ def run_processes(values: dict, output: Path | None) -> dict:
     elif signalled:
         reason = summary["error"] = f"interrupted by {interrupt.signal_name()}"
     if output is not None and output.exists():
-        if failed is not None and procs[failed].returncode == 2 and not summary["outcomes"]:
-            output.unlink()  # refused on its arguments before anything ran: nothing worth keeping
+        if reason is not None:
+            close_as_aborted(output, reason)
+        if summary["error"] and not recording_state(output).poses:
+            output.unlink()  # refused or failed before its first control step: nothing worth keeping
         else:
             summary["recording"] = str(output)
-            if reason is not None:
-                close_as_aborted(output, reason)
     return summary
 
 
@@ -299,6 +303,8 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
         if summary.get("recording"):
             print(f"recording: {summary['recording']}", file=sys.stderr)
+        elif output is not None:
+            print("abf-run: no recording kept: the run stopped before its first control step", file=sys.stderr)
     if summary.get("error"):
         print(f"abf-run: error: {summary['error']}", file=sys.stderr)
     print(json.dumps(summary))

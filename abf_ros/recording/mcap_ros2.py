@@ -17,12 +17,14 @@ import re
 import struct
 import sys
 import time
+from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
 from abf_ros.errors import RecordingError
+from msgs_schema.contract import POSE
 
 _SEPARATOR = "=" * 80
 _PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32", "uint32",
@@ -265,3 +267,43 @@ def close_as_aborted(path: str | Path, reason: str) -> Path:
         writer.finish()
     tmp.replace(path)
     return path
+
+
+@dataclass(frozen=True)
+class RecordingState:
+    """What a tool needs to know before it trusts a recording as "a run": closed, how it ended, poses in it."""
+
+    closed: bool
+    """The file has its summary (closed properly, or rewritten by close_as_aborted)."""
+    status: str
+    """The 'outcome' metadata's status (completed / aborted), '' when there is none."""
+    poses: int
+    """Messages on /abf/pose: 0 means no control step ran."""
+
+    def unusable(self) -> str:
+        """'' for a closed, completed run with at least one pose; else why it is no such run."""
+        if not self.closed:
+            return "unfinished (no summary: still being written, or cut short)"
+        if self.status != "completed":
+            return f"status {self.status or 'unknown'}"
+        return "" if self.poses else "empty (no pose)"
+
+
+def recording_state(path: str | Path) -> RecordingState:
+    """Read from the file's summary only (cheap for any size); a cut or unreadable file is not closed."""
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            if summary is None:
+                return RecordingState(False, "", 0)
+            outcome = next((m.metadata for m in reader.iter_metadata() if m.name == "outcome"), {})
+    except (OSError, McapError, EOFError, ValueError, struct.error):
+        return RecordingState(False, "", 0)
+    counts = summary.statistics.channel_message_counts if summary.statistics else {}
+    poses = sum(n for cid, n in counts.items() if summary.channels.get(cid) and
+                summary.channels[cid].topic == POSE.name)
+    return RecordingState(True, str(outcome.get("status", "")), poses)

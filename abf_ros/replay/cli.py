@@ -81,10 +81,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.recording is None:
-        args.recording = newest_recording()
+        args.recording, skipped = newest_recording()
+        for line in skipped:
+            print(f"abf-replay: {line}", file=sys.stderr)
         if args.recording is None:
-            parser.error("no recording given and none under recordings/ (run abf-run first)")
-        print(f"abf-replay: replaying the newest recording, {args.recording}", file=sys.stderr)
+            parser.error("no recording given and no finished run under recordings/ (run abf-run first)")
+        print(f"abf-replay: replaying the newest finished recording, {args.recording}", file=sys.stderr)
     try:
         rec = read_recording(args.recording)
         if not rec.complete:

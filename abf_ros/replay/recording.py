@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from abf_ros.errors import RecordingError
 from abf_ros.geometry.world import CapillaryFlow
-from abf_ros.recording.mcap_ros2 import RecordStream
+from abf_ros.recording.mcap_ros2 import RecordStream, recording_state
 from msgs_schema import contract
 
 #: The window of the smoothed speed (plots and figures), in control steps; see Recording.speed.
@@ -258,10 +258,17 @@ def read_recording(path: str | Path, progress: bool | None = None) -> Recording:
         target_index=np.asarray(target_index, dtype=int))
 
 
-def newest_recording(folder: str | Path = "recordings") -> Path | None:
-    """The most recently written .mcap in ``folder`` (where abf-run puts them), or None."""
-    found = sorted(Path(folder).glob("*.mcap"), key=lambda p: p.stat().st_mtime)
-    return found[-1] if found else None
+def newest_recording(folder: str | Path = "recordings") -> tuple[Path | None, list[str]]:
+    """The most recently written .mcap in ``folder`` (where abf-run puts them) that holds a finished run, and a
+    line for each newer file passed over and why: an aborted, cut or empty file must not stand in for "the last
+    run" silently."""
+    skipped = []
+    for path in sorted(Path(folder).glob("*.mcap"), key=lambda p: p.stat().st_mtime, reverse=True):
+        why = recording_state(path).unusable()
+        if not why:
+            return path, skipped
+        skipped.append(f"skipped {path}: {why}")
+    return None, skipped
 
 
 def world_of(rec: Recording) -> CapillaryFlow:

@@ -189,7 +189,11 @@ class RecorderNode(Node):
 
 def _report(node: RecorderNode) -> int:
     node.close()
-    print(json.dumps({"recording": str(node.path), "counts": node.recorder.counts, "error": node.error}), flush=True)
+    if node.error is None and not any(node.recorder.counts.values()):
+        node.path.unlink(missing_ok=True)  # heard nothing: an empty file would pass for a run
+        print(f"abf-record: no message heard: {node.path} not kept", file=sys.stderr)
+    kept = str(node.path) if node.path.exists() else None
+    print(json.dumps({"recording": kept, "counts": node.recorder.counts, "error": node.error}), flush=True)
     if node.error is not None:
         print(f"abf-record: error: {node.error}", file=sys.stderr)
         return 4

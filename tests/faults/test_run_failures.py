@@ -19,6 +19,8 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from abf_ros.recording.mcap_ros2 import recording_state
+
 ROOT = Path(__file__).resolve().parents[2]
 RUN = [sys.executable, "-m", "abf_ros.launch", "--geometry", "toy-bifurcation", "--policy", "greedy"]
 
@@ -136,8 +138,8 @@ def test_early_ctrl_c_stops_with_130(tmp_path, mode):
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-3000:]
     assert "interrupted" in err
-    if path.exists():
-        assert _outcome(path)["status"] == "aborted"
+    if path.exists():  # only a run that got to a control step keeps its file
+        assert _outcome(path)["status"] == "aborted" and recording_state(path).poses > 0
 
 
 @pytest.mark.parametrize("mode", [[], ["--processes"]])

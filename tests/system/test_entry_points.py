@@ -116,3 +116,20 @@ def test_ctrl_c_closes_the_recording_properly(tmp_path):
         meta = {m.name for m in reader.iter_metadata()}
     assert summary is not None and summary.statistics.message_count > 1000
     assert {"run", "config", "outcome"} <= meta
+
+
+def test_a_recorder_that_heard_nothing_keeps_no_file(tmp_path):
+    path = tmp_path / "nothing.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "abf_ros.ros.recorder_node", "--output", str(path)],
+                            env={**_env(), "ROS_DOMAIN_ID": str((int(os.environ["ROS_DOMAIN_ID"]) + 7) % 100)},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not path.exists():  # the node is up once its file is
+        assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read()
+        time.sleep(0.05)
+    time.sleep(2.0)  # past its subscriptions: it is spinning
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert not path.exists() and "no message heard" in err
+    assert json.loads(out.splitlines()[-1])["recording"] is None

@@ -94,3 +94,29 @@ def test_a_cut_recording_is_closed_as_aborted_with_every_message_it_held(tmp_pat
     assert logs == list(range(kept))
     assert meta["run"]["world"] == "sde"
     assert meta["outcome"] == {"status": "aborted", "reason": "abf-record exited first (code -9)"}
+
+
+def _run_file(path, status: str | None, poses: int, close: bool = True) -> None:
+    rec = McapRecorder(path, {"run": {"world": "sde"}})
+    rec.add_channel("/abf/pose", "geometry_msgs/msg/PoseStamped")
+    for i in range(poses):
+        rec.write("/abf/pose", _pose_bytes(i), i)
+    if close:
+        rec.close({"outcome": {"status": status}} if status else None)
+
+
+def test_the_newest_pick_skips_unfinished_aborted_and_empty_runs_and_says_so(tmp_path):
+    import os
+
+    from abf_ros.replay.recording import newest_recording
+
+    for age, (name, status, poses, close) in enumerate([("empty", "completed", 0, True), ("open", None, 5, False),
+                                                        ("aborted", "aborted", 5, True), ("good", "completed", 5, True),
+                                                        ("older", "completed", 5, True)]):
+        _run_file(tmp_path / f"{name}.mcap", status, poses, close)
+        os.utime(tmp_path / f"{name}.mcap", (1e9 - age, 1e9 - age))
+    path, skipped = newest_recording(tmp_path)
+    assert path == tmp_path / "good.mcap"
+    assert [line.split(": ", 1)[1] for line in skipped] == [
+        "empty (no pose)", "unfinished (no summary: still being written, or cut short)", "status aborted"]
+    assert newest_recording(tmp_path / "none") == (None, [])

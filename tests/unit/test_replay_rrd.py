@@ -120,6 +120,19 @@ def test_the_cli_writes_an_rrd_and_reports_bad_input(recording, tmp_path, capsys
     assert main([str(garbage), "--save", str(out)]) == 2
 
 
+def test_without_a_file_it_replays_the_newest_finished_run_and_names_it(recording, tmp_path, monkeypatch,
+                                                                        capsys):
+    folder = tmp_path / "recordings"
+    folder.mkdir()
+    shutil.copyfile(recording, folder / "finished.mcap")
+    (folder / "zz-cut.mcap").write_bytes(recording.read_bytes()[:4000])  # newer, and cut short
+    monkeypatch.chdir(tmp_path)
+    assert main(["--save", str(tmp_path / "n.rrd"), "--no-world", "--no-raw"]) == 0
+    err = capsys.readouterr().err
+    assert "skipped recordings/zz-cut.mcap: unfinished" in err
+    assert "replaying the newest finished recording, recordings/finished.mcap" in err
+
+
 def test_the_viewer_listens_on_loopback_only(tmp_path):
     cmd = viewer_command(tmp_path / "x.rrd")
     assert cmd[cmd.index("--bind") + 1] == BIND == "127.0.0.1"
