@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from abf_ros.cli import Parser, fail, writable_folder
 from abf_ros.errors import AbfError
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.replay.figures import FigureResult, comparison_figure, recording_figures
@@ -429,7 +430,7 @@ def _make_recording(out: Path, geometry: str, policy: str | None) -> Path:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="abf-figures",
         description="Regenerate the paper's figures that this project can make, into one folder: from a recorded "
                     "run, the trajectory over the network with the target circle, the distance to the target, the "
@@ -485,8 +486,10 @@ def _write_index(out: Path, results: list[FigureResult]) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out = writable_folder("--out", args.out)
+    except AbfError as e:
+        fail("abf-figures", e)
     wanted = [s for s in SOURCES if args.only is None or s.name in args.only]
     rec, world, note, compare = None, None, "", []
 

@@ -17,18 +17,21 @@ import time
 from pathlib import Path
 
 from abf_ros import interrupt
+from abf_ros.cli import Parser, fail, writable_file, writable_folder
 from abf_ros.errors import AbfError
-from abf_ros.params import add_arguments, overrides_from_args, resolve
+from abf_ros.params import add_arguments, overrides_from_args, resolve, ros_arg_overrides
 from abf_ros.recording.mcap_ros2 import close_as_aborted, recording_path, recording_state
 from abf_ros.ros.domain import claim_domain
-from abf_ros.ros.network import configure_network
-from field_node.config import FIELD_PARAMS
+from abf_ros.ros.network import configure_network, parse_domain
+from abf_ros.ros.runtime import split_ros_args
+from field_node.config import FIELD_NODE, FIELD_PARAMS
 from msgs_schema.contract import POSE
-from policy_node.config import POLICY_PARAMS
-from sim_node.config import SIM_PARAMS
+from policy_node.config import POLICY_NODE, POLICY_PARAMS
+from sim_node.config import SIM_NODE, SIM_PARAMS
 
 SHARED = {"geometry"}
 ALL_PARAMS = SIM_PARAMS + tuple(p for p in POLICY_PARAMS if p.name not in SHARED) + FIELD_PARAMS
+NODE_TABLES = {SIM_NODE: SIM_PARAMS, POLICY_NODE: POLICY_PARAMS, FIELD_NODE: FIELD_PARAMS}
 
 
 RECORDED_POSE_SUBSCRIBERS = 3
@@ -41,7 +44,7 @@ before the simulator starts): discovery takes seconds, a node that never comes s
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="abf-run",
         description="Run the closed loop: sim_node publishes the ABF pose, policy_node picks a swimming direction, "
                     "field_node turns it into a rotating magnetic field, and the simulator swims the ABF along the "
@@ -72,8 +75,10 @@ def _split(values: dict) -> tuple[dict, dict, dict]:
     return sim, pol, fld
 
 
-def run_in_process(values: dict, output: Path | None, executor_kind: str = "events", flow=None) -> dict:
-    """The loop in this process; returns the summary. Assumes configure_network() already ran.
+def run_in_process(values: dict, output: Path | None, executor_kind: str = "events", flow=None,
+                   ros_args: list[str] | None = None) -> dict:
+    """The loop in this process; returns the summary. Assumes configure_network() already ran. ``ros_args``
+    (remappings, log levels, a params file) reach every node, as one rclpy context's arguments.
 
     The recorder is made last, so a run refused on its arguments (a bad policy file, say) leaves no recording.
     """
@@ -92,7 +97,7 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
 
         flow = get_world(str(values["geometry"]))
     context = rclpy.Context()
-    init_context(context)
+    init_context(context, args=["abf-run", *(ros_args or [])])
     nodes = []
     rec = None
     try:
@@ -188,7 +193,7 @@ def _start(name: str, argv: list[str], **kwargs) -> subprocess.Popen:
                             **kwargs)
 
 
-def run_processes(values: dict, output: Path | None) -> dict:
+def run_processes(values: dict, output: Path | None, ros_args: list[str] | None = None) -> dict:
     """Each node as its own process, started from its module's entry point; returns the sim's summary.
 
     The launcher watches all of them: the first that exits before the simulator is done stops the run, and the
@@ -203,10 +208,11 @@ def run_processes(values: dict, output: Path | None) -> dict:
                 str(pol_v["policy"]), "--config-json", json.dumps(values), "--await-publishers-s",
                 str(RECORDER_AWAIT_PUBLISHERS_S)], stdout=subprocess.PIPE, text=True)
             sim_v = {**sim_v, "min_subscribers": max(RECORDED_POSE_SUBSCRIBERS, int(sim_v["min_subscribers"]))}
-        procs["abf-field"] = _start("abf-field", ["field_node.node", *_flags(fld_v, fld_v)])
-        procs["abf-policy"] = _start("abf-policy", ["policy_node.node", *_flags(pol_v, pol_v)])
-        sim = procs["abf-sim"] = _start("abf-sim", ["sim_node.node", *_flags(sim_v, sim_v)], stdout=subprocess.PIPE,
-                                        text=True)
+        ros = list(ros_args or [])
+        procs["abf-field"] = _start("abf-field", ["field_node.node", *_flags(fld_v, fld_v), *ros])
+        procs["abf-policy"] = _start("abf-policy", ["policy_node.node", *_flags(pol_v, pol_v), *ros])
+        sim = procs["abf-sim"] = _start("abf-sim", ["sim_node.node", *_flags(sim_v, sim_v), *ros],
+                                        stdout=subprocess.PIPE, text=True)
         failed, signalled = _watch(procs)
         out = sim.communicate()[0] if sim.stdout else ""
     finally:
@@ -265,26 +271,31 @@ def _stop_all(procs: dict[str, subprocess.Popen], timeout_s: float = 10.0) -> No
 def main(argv: list[str] | None = None) -> int:
     interrupt.install()  # from the first instant: Ctrl-C during the world's build stops it too
     parser = build_parser()
-    args = parser.parse_args(argv)
+    ours, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(ours)
     try:
-        values = resolve(ALL_PARAMS, overrides_from_args(args, ALL_PARAMS))
-        requested = args.domain_id if args.domain_id is not None else (os.environ.get("ROS_DOMAIN_ID", "").strip()
-                                                                        or None)
+        from_ros, ros_args = ros_arg_overrides(ros_args, NODE_TABLES)
+        values = resolve(ALL_PARAMS, {**from_ros, **overrides_from_args(args, ALL_PARAMS)})
+        output = None
+        if args.record:
+            output = writable_file("--output", args.output) if args.output else recording_path(
+                writable_folder("--output-dir", args.output_dir), str(values["world"]), str(values["policy"]))
+        if args.domain_id is not None:
+            requested = parse_domain(args.domain_id, "--domain-id")
+        else:
+            requested = os.environ.get("ROS_DOMAIN_ID", "").strip() or None
         claim = claim_domain(requested)
         configure_network(claim.domain_id)
     except AbfError as e:
-        parser.error(str(e))
-    output = None
-    if args.record:
-        output = Path(args.output) if args.output else recording_path(args.output_dir, str(values["world"]),
-                                                                      str(values["policy"]))
+        fail("abf-run", e)
     if not args.quiet:
         print(f"abf-run: {values['world']} world in {values['geometry']}, policy {values['policy']}, "
               f"{values['episodes']} episode(s), {values['mode']}, ROS domain {claim.domain_id} (localhost only"
               f"{', claimed for this run' if requested is None else ''})", file=sys.stderr)
     t0 = time.perf_counter()
     try:
-        summary = run_processes(values, output) if args.processes else run_in_process(values, output, args.executor)
+        summary = (run_processes(values, output, ros_args) if args.processes
+                   else run_in_process(values, output, args.executor, ros_args=ros_args))
     except KeyboardInterrupt:  # before the loop ran (world build, start-up): nothing was recorded yet
         print(f"abf-run: interrupted by {interrupt.signal_name() or 'SIGINT'} before the loop started",
               file=sys.stderr)

@@ -11,6 +11,9 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
 
 from abf_ros.errors import ConfigError
 
@@ -35,14 +38,20 @@ class Param:
                 raise ConfigError(self.name, value, "true or false")
             return value
         if kind in (int, float):
+            what = "an integer" if kind is int else "a number"
             try:
-                v = kind(value)
-            except (TypeError, ValueError):
-                raise ConfigError(self.name, value, f"a number{self._range_text()}") from None
+                if isinstance(value, bool):
+                    raise TypeError
+                x = float(value)  # "2.0" and 2.0 are the integer 2; 2.5 is no integer
+                v = kind(x) if kind is float or x.is_integer() else None
+            except (TypeError, ValueError, OverflowError):
+                v = None
+            if v is None:
+                raise ConfigError(self.name, value, f"{what}{self._range_text()}")
             if kind is float and v != v:
                 raise ConfigError(self.name, value, f"a finite number{self._range_text()}")
             if self.range is not None and not self.range[0] <= v <= self.range[1]:
-                raise ConfigError(self.name, value, f"a number{self._range_text()}")
+                raise ConfigError(self.name, value, f"{what}{self._range_text()}")
             return v
         v = str(value)
         if self.choices is not None and v not in self.choices:
@@ -85,3 +94,76 @@ def resolve(params: Sequence[Param], overrides: dict[str, object] | None = None)
     if unknown:
         raise ConfigError("parameter", sorted(unknown)[0], f"one of {', '.join(sorted(known))}")
     return {p.name: p.validate(overrides.get(p.name, p.default)) for p in params}
+
+
+#: Parameters rclpy declares on every node itself.
+ROS_OWN_PARAMS = ("use_sim_time",)
+
+
+def ros_arg_overrides(argv: Sequence[str], tables: dict[str, Sequence[Param]]) -> tuple[dict[str, object], list[str]]:
+    """Validated values for the nodes' parameters (``tables``: node name -> its Param table) from the
+    ``--ros-args`` part of ``argv``: ``--params-file FILE`` first, then each ``-p [node:]name:=value``, as rcl
+    applies them; and ``argv`` without the ``-p`` items so read.
+
+    Checked here, against the tables, so that a wrong type or range is one line naming the parameter instead of
+    rclpy's 25-line exception; the values are of the declared type and reach the nodes as overrides, which take
+    precedence over rcl's own reading of a params file. A ``-p`` for a name no table has is refused (a typo would
+    otherwise be ignored); a file may hold other nodes' parameters too.
+    """
+    from_file: dict[str, object] = {}
+    from_p: dict[str, object] = {}
+    rest: list[str] = []
+    in_ros = False
+    it = iter(argv)
+    for arg in it:
+        if arg in ("--ros-args", "--"):
+            in_ros = arg == "--ros-args"
+        elif in_ros and arg in ("-p", "--param"):
+            item = next(it, "")
+            name, sep, text = item.partition(":=")
+            node, _, name = name.rpartition(":")
+            mine = [n for n in tables if not node or node.strip("/").split("/")[-1] == n]
+            if not sep or not name:
+                raise ConfigError("--ros-args -p", item, "name:=value")
+            if name in ROS_OWN_PARAMS or not mine:
+                rest += [arg, item]
+                continue
+            if not any(p.name == name for n in mine for p in tables[n]):
+                names = sorted({p.name for n in mine for p in tables[n]})
+                raise ConfigError("parameter", name, f"one of {', '.join(names)}")
+            try:
+                from_p[name] = yaml.safe_load(text) if text else ""
+            except yaml.YAMLError:
+                from_p[name] = text
+            continue
+        elif in_ros and arg == "--params-file":
+            path = next(it, "")
+            rest += [arg, path]
+            for n, table in tables.items():
+                known = {p.name for p in table}
+                from_file.update({k: v for k, v in _params_file(path, n).items() if k in known})
+            continue
+        rest.append(arg)
+    by_name = {p.name: p for table in tables.values() for p in table}
+    return {k: by_name[k].validate(v) for k, v in {**from_file, **from_p}.items()}, rest
+
+
+def _params_file(path: str, node: str) -> dict[str, object]:
+    """The ``ros__parameters`` of the file's sections that apply to ``node`` (``/**``, ``node``, ``/ns/node``)."""
+    allowed = "a readable YAML file of '<node or /**>: ros__parameters: {name: value}'"
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as e:
+        why = getattr(e, "strerror", None) or type(e).__name__
+        raise ConfigError("--params-file", path, f"{allowed} ({why})") from None
+    if not isinstance(data, dict):
+        raise ConfigError("--params-file", path, allowed)
+    out: dict[str, object] = {}
+    for key, section in data.items():
+        last = str(key).strip("/").split("/")[-1]
+        if last in ("**", node) and isinstance(section, dict):
+            values = section.get("ros__parameters", {})
+            if not isinstance(values, dict):
+                raise ConfigError("--params-file", path, allowed)
+            out.update(values)
+    return out

@@ -14,6 +14,9 @@ def _params() -> tuple[Param, ...]:
                  for f in dataclasses.fields(FieldDriverConfig))
 
 
+FIELD_NODE = "field_node"
+"""The node's ROS name (params files address it)."""
+
 DRIVER_PARAMS: tuple[Param, ...] = _params()
 
 FIELD_PARAMS: tuple[Param, ...] = DRIVER_PARAMS + (

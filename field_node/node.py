@@ -27,7 +27,7 @@ from abf_ros.ros.guard import Guard, NodeClock
 from abf_ros.ros.params import declare
 from abf_ros.ros.qos import profile
 from abf_ros.ros.runtime import run_node
-from field_node.config import FIELD_PARAMS, driver_config
+from field_node.config import FIELD_NODE, FIELD_PARAMS, driver_config
 from field_node.driver import FieldDriver
 from field_node.safety import FieldState
 from msgs_schema import contract
@@ -38,7 +38,7 @@ WATCHDOG_TICK_S = 0.005
 
 class FieldNode(Node):
     def __init__(self, parameter_overrides: list | None = None, **node_options) -> None:
-        super().__init__("field_node", parameter_overrides=parameter_overrides or [], **node_options)
+        super().__init__(FIELD_NODE, parameter_overrides=parameter_overrides or [], **node_options)
         self.values = declare(self, FIELD_PARAMS)
         self.driver = FieldDriver(driver_config(self.values))
         self._t_ns = 0  # latest time sampled, on the stamps' clock: samples never go back
@@ -124,10 +124,11 @@ class FieldNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_node("abf-field", "Turn swimming directions into rotating-field commands B(t) = B R_x(p) (0, cos wt, "
-                    "sin wt) and coil currents within their limits, with a watchdog and enable/disable/estop/reset "
-                    "services (std_srvs/Trigger on ~/enable, ~/disable, ~/estop, ~/reset).", FIELD_PARAMS,
-                    lambda overrides: FieldNode(overrides), argv)
+    return run_node(
+        "abf-field", FIELD_NODE, "Turn swimming directions into rotating-field commands B(t) = B R_x(p) (0, cos wt, "
+        "sin wt) and coil currents within their limits, with a watchdog and enable/disable/estop/reset "
+        "services (std_srvs/Trigger on ~/enable, ~/disable, ~/estop, ~/reset).", FIELD_PARAMS,
+        lambda overrides: FieldNode(overrides), argv)
 
 
 if __name__ == "__main__":

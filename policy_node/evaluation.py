@@ -17,7 +17,6 @@ so the levels are compared on equal terms; its release uses the training D = 0.1
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -29,6 +28,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from abf_ros.cli import Parser
 from abf_ros.errors import AbfError, ConfigError, check_range
 from abf_ros.geometry.catalog import get_world
 from abf_ros.geometry.world import CapillaryFlow
@@ -279,8 +279,8 @@ def plot_trajectories(flow: CapillaryFlow, arrays: dict, results: dict, path: Pa
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="abf-eval", formatter_class=argparse.RawDescriptionHelpFormatter,
+    ap = Parser(
+        prog="abf-eval",
         description="Evaluate navigation policies in the reduced-order SDE world: success rate, time to target "
         "and optimality ratio (time / T*) over noise levels D / D_sim, as in the paper's robustness study.",
         epilog=__doc__.split("\n\n", 2)[2])

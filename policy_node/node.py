@@ -21,13 +21,13 @@ from abf_ros.ros.qos import profile
 from abf_ros.ros.runtime import run_node
 from abf_ros.units import UnitSystem
 from msgs_schema import contract
-from policy_node.config import POLICY_PARAMS
+from policy_node.config import POLICY_NODE, POLICY_PARAMS
 from policy_node.policies import load_policy
 
 
 class PolicyNode(Node):
     def __init__(self, parameter_overrides: list | None = None, flow=None, **node_options) -> None:
-        super().__init__("policy_node", parameter_overrides=parameter_overrides or [], **node_options)
+        super().__init__(POLICY_NODE, parameter_overrides=parameter_overrides or [], **node_options)
         self.values = declare(self, POLICY_PARAMS)
         if flow is None:
             from abf_ros.geometry.catalog import get_world
@@ -56,8 +56,9 @@ class PolicyNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_node("abf-policy", "Map each ABF pose to a swimming direction with a named or learned policy.",
-                    POLICY_PARAMS, lambda overrides: PolicyNode(overrides), argv)
+    return run_node(
+        "abf-policy", POLICY_NODE, "Map each ABF pose to a swimming direction with a named or learned policy.",
+        POLICY_PARAMS, lambda overrides: PolicyNode(overrides), argv)
 
 
 if __name__ == "__main__":

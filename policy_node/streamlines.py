@@ -42,6 +42,7 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from abf_ros.cli import Parser
 from abf_ros.errors import AbfError, GeometryError
 from abf_ros.geometry.figures import slice_z
 from abf_ros.geometry.world import CapillaryFlow
@@ -422,7 +423,7 @@ def policy_figures(world: CapillaryFlow, policy: Policy, out: str | Path, z: flo
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="python -m policy_node.streamlines",
         description="Draw the paper's policy figures for any policy: streamlines of the swimming direction "
                     "p = p_hat/|p_hat| at the last two bifurcations along the route to the target, over the "

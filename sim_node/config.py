@@ -11,6 +11,9 @@ from sim_node.worlds.stepout import DEFAULT_STEP_OUT_FREQUENCY_HZ, StepOutModel,
 
 _SDE = SDEParams()
 
+SIM_NODE = "sim_node"
+"""The node's ROS name (params files address it)."""
+
 SIM_PARAMS: tuple[Param, ...] = (
     Param("world", "sde", "Which world to simulate: the reduced-order SDE or the fine-grained DPD", None,
           ("sde", "dpd")),

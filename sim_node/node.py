@@ -30,7 +30,7 @@ from abf_ros.ros.params import declare
 from abf_ros.ros.qos import profile
 from abf_ros.ros.runtime import run_node
 from msgs_schema import contract
-from sim_node.config import SIM_PARAMS, build_loop
+from sim_node.config import SIM_NODE, SIM_PARAMS, build_loop
 
 #: A pose that got no answer within max(this, 4 round trips) of wall time is sent again (a lost message, or one
 #: refused by the time rule): each loss costs that wait, so under a flood it sets the loop's rate.
@@ -46,7 +46,7 @@ FOREIGN_CHECK_S = 0.5
 
 class SimNode(Node):
     def __init__(self, parameter_overrides: list | None = None, flow=None, **node_options) -> None:
-        super().__init__("sim_node", parameter_overrides=parameter_overrides or [], **node_options)
+        super().__init__(SIM_NODE, parameter_overrides=parameter_overrides or [], **node_options)
         self.values = declare(self, SIM_PARAMS)
         self.loop = build_loop(self.values, flow=flow)
         self.get_logger().info(self.loop.world.describe(self.loop.dt_ns * 1e-9))
@@ -245,9 +245,10 @@ def _report(node: SimNode) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_node("abf-sim", "Simulate the ABF in a capillary world (SDE or DPD) and publish its pose; owns the "
-                    "simulation clock. Prints a JSON summary of the episodes when done.", SIM_PARAMS,
-                    lambda overrides: SimNode(overrides), argv, until=lambda n: n.finished, on_exit=_report)
+    return run_node(
+        "abf-sim", SIM_NODE, "Simulate the ABF in a capillary world (SDE or DPD) and publish its pose; owns the "
+        "simulation clock. Prints a JSON summary of the episodes when done.", SIM_PARAMS,
+        lambda overrides: SimNode(overrides), argv, until=lambda n: n.finished, on_exit=_report)
 
 
 if __name__ == "__main__":

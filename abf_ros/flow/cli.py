@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from abf_ros.cli import Parser, writable_file
 from abf_ros.errors import AbfError
 
 DESCRIPTION = """\
@@ -18,12 +19,12 @@ meta["body_force"] - grad(pressure).
 
 
 def parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="abf-flow", description=DESCRIPTION,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = Parser(prog="abf-flow", description=DESCRIPTION)
     sub = ap.add_subparsers(dest="command", required=True)
     s = sub.add_parser("solve", help="solve the Stokes flow of a world file",
-                       description="Solve the Stokes flow of a geometry (from `abf-geometry generate/import "
-                                   "--no-flow`) or of a world, and write the world with velocity and pressure.")
+                       description="Solve the Stokes flow of a geometry (from `abf-geometry generate --no-flow` "
+                                   "or `abf-geometry import --no-flow`) or of a world, and write the world with "
+                                   "velocity and pressure.")
     s.add_argument("world", type=Path, help="input .npz (geometry or world)")
     s.add_argument("-o", "--out", type=Path, help="output .npz (default: overwrite the input)")
     s.add_argument("--unit-max", action="store_true", help="unit maximum inlet velocity instead of unit mean")
@@ -43,8 +44,8 @@ def main(argv: list[str] | None = None) -> int:
 
         cfg = StokesConfig(viscosity=args.viscosity, inlet_profile="max" if args.unit_max else "mean",
                            rtol=args.rtol, maxiter=args.maxiter)
+        out = writable_file("--out" if args.out is not None else "world", args.world if args.out is None else args.out)
         world = solve_world(CapillaryFlow.load(args.world), cfg, progress=not args.quiet)
-        out = args.world if args.out is None else args.out
         world.save(out)
         print(f"wrote {out}")
         print(summary(world))

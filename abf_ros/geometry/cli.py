@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from abf_ros.cli import Parser
 from abf_ros.errors import AbfError, GeometryError
 from abf_ros.geometry.world import CapillaryFlow
 
@@ -56,8 +57,7 @@ def _add_port_options(p: argparse.ArgumentParser) -> None:
 
 
 def parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="abf-geometry", description=DESCRIPTION,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = Parser(prog="abf-geometry", description=DESCRIPTION)
     sub = ap.add_subparsers(dest="command", required=True)
 
     g = sub.add_parser("generate", help="a procedural retina-like network",

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
-from abf_ros.errors import RecordingError
+from abf_ros.errors import ConfigError, RecordingError
 from msgs_schema.contract import POSE
 
 _SEPARATOR = "=" * 80
@@ -111,8 +111,11 @@ class McapRecorder:
     def __init__(self, path: str | Path, metadata: dict[str, dict[str, object]] | None = None,
                  chunk_size: int = 64 * 1024) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = _FlushingFile(self.path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = _FlushingFile(self.path)
+        except OSError as e:
+            raise ConfigError("output", str(self.path), f"a file this user can write ({e.strerror or e})") from None
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library="abf-ros")
         self._channels: dict[str, int] = {}

@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from abf_ros.cli import Parser, fail, writable_file
 from abf_ros.errors import AbfError
 from abf_ros.replay.recording import load_world, newest_recording, read_recording, world_of
 from abf_ros.replay.scene import recording_id, write_rrd
@@ -22,7 +23,7 @@ BIND = "127.0.0.1"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="abf-replay",
         description="Replay an abf-ros recording (.mcap) in the Rerun viewer: the vessel surface, the target, the "
                     "ABF's pose and trajectory, the commanded direction and the field B(t) as arrows, distance to "
@@ -80,6 +81,11 @@ def viewer_command(rrd: Path, port: str = "auto") -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.save is not None:
+        try:
+            writable_file("--save", args.save)
+        except AbfError as e:
+            fail("abf-replay", e)
     if args.recording is None:
         args.recording, skipped = newest_recording()
         for line in skipped:

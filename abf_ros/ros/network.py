@@ -169,12 +169,12 @@ def _private_dir(directory: Path) -> Path:
     return directory
 
 
-def parse_domain(value: object) -> int:
+def parse_domain(value: object, field: str = "ROS_DOMAIN_ID") -> int:
     lo, hi = DOMAIN_ID_RANGE
     try:
         d = int(str(value))
     except ValueError:
-        raise ConfigError("ROS_DOMAIN_ID", value, f"an integer in [{lo}, {hi}]") from None
+        raise ConfigError(field, value, f"an integer in [{lo}, {hi}]") from None
     if not lo <= d <= hi:
-        raise ConfigError("ROS_DOMAIN_ID", value, f"an integer in [{lo}, {hi}]")
+        raise ConfigError(field, value, f"an integer in [{lo}, {hi}]")
     return d

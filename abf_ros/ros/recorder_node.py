@@ -31,6 +31,8 @@ from abf_ros.ros.qos import profile, recorder_profile
 from abf_ros.ros.runtime import run_node
 from msgs_schema import contract
 
+RECORDER_NODE = "recorder"
+
 RECORD_PARAMS: tuple[Param, ...] = (
     Param("output", "", "Recording file (.mcap); empty: recordings/<time>_<world>_<policy>.mcap"),
     Param("output_dir", "recordings", "Folder for automatically named recordings"),
@@ -69,7 +71,7 @@ def qos_yaml(topic: contract.Topic) -> str:
 class RecorderNode(Node):
     def __init__(self, parameter_overrides: list | None = None, extra_metadata: dict | None = None,
                  **node_options) -> None:
-        super().__init__("recorder", parameter_overrides=parameter_overrides or [], **node_options)
+        super().__init__(RECORDER_NODE, parameter_overrides=parameter_overrides or [], **node_options)
         self.values = declare(self, RECORD_PARAMS)
         out = str(self.values["output"])
         path = Path(out) if out else recording_path(self.values["output_dir"], str(self.values["world"]),
@@ -201,11 +203,12 @@ def _report(node: RecorderNode) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_node("abf-record", "Record every topic of the abf-ros contract to an MCAP file (ros2 profile, CDR) "
-                    "until interrupted; Ctrl-C or SIGTERM closes the file properly, and a killed run stays readable "
-                    "up to its last chunk. Exits 4 if the file cannot be written (a full disk).", RECORD_PARAMS,
-                    lambda overrides: RecorderNode(overrides), argv, until=lambda n: n.error is not None,
-                    on_exit=_report)
+    return run_node(
+        "abf-record", RECORDER_NODE, "Record every topic of the abf-ros contract to an MCAP file (ros2 profile, CDR) "
+        "until interrupted; Ctrl-C or SIGTERM closes the file properly, and a killed run stays readable "
+        "up to its last chunk. Exits 4 if the file cannot be written (a full disk).", RECORD_PARAMS,
+        lambda overrides: RecorderNode(overrides), argv, until=lambda n: n.error is not None,
+        on_exit=_report)
 
 
 if __name__ == "__main__":

@@ -13,13 +13,14 @@ import sys
 from collections.abc import Callable, Sequence
 
 from abf_ros import interrupt
+from abf_ros.cli import Parser, fail
 from abf_ros.errors import AbfError
-from abf_ros.params import Param, add_arguments, overrides_from_args
-from abf_ros.ros.network import configure_network
+from abf_ros.params import Param, add_arguments, overrides_from_args, ros_arg_overrides
+from abf_ros.ros.network import configure_network, parse_domain
 
 
 def node_parser(prog: str, description: str, params: Sequence[Param]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog=prog, description=description,
         epilog="Every flag is also a ROS parameter (e.g. --ros-args -p name:=value). Discovery stays on "
                "localhost; ROS_DOMAIN_ID or --domain-id picks the domain.")
@@ -42,21 +43,29 @@ def init_context(context=None, **kwargs) -> None:
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO, **kwargs)
 
 
-def run_node(prog: str, description: str, params: Sequence[Param], make_node: Callable[[list], object],
-             argv: Sequence[str] | None = None, until: Callable[[object], bool] | None = None,
-             on_exit: Callable[[object], int] | None = None) -> int:
-    """Parse flags, init rclpy on loopback, spin the node (until ``until(node)`` if given), shut down cleanly."""
-    interrupt.install()
-    argv = list(sys.argv[1:] if argv is None else argv)
+def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """(our flags, the ``--ros-args`` part) of a command line."""
+    argv = list(argv)
     ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
-    ours = argv[: len(argv) - len(ros_args)]
+    return argv[: len(argv) - len(ros_args)], ros_args
+
+
+def run_node(prog: str, node_name: str, description: str, params: Sequence[Param],
+             make_node: Callable[[list], object], argv: Sequence[str] | None = None,
+             until: Callable[[object], bool] | None = None, on_exit: Callable[[object], int] | None = None) -> int:
+    """Parse flags, init rclpy on loopback, spin the node (until ``until(node)`` if given), shut down cleanly.
+
+    Flags win over ``--ros-args`` values, which are checked against ``params`` before rclpy reads them."""
+    interrupt.install()
+    ours, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
     parser = node_parser(prog, description, params)
     args = parser.parse_args(ours)
     try:
-        overrides = overrides_from_args(args, params)
-        configure_network(args.domain_id)
+        from_ros, ros_args = ros_arg_overrides(ros_args, {node_name: params})
+        overrides = {**from_ros, **overrides_from_args(args, params)}
+        configure_network(None if args.domain_id is None else parse_domain(args.domain_id, "--domain-id"))
     except AbfError as e:
-        parser.error(str(e))
+        fail(prog, e)
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor

@@ -28,6 +28,7 @@ import torch
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
+from abf_ros.cli import Parser
 from abf_ros.errors import AbfError, ConfigError
 from abf_ros.geometry.world import CapillaryFlow
 from policy_node.rl.config import SHAPINGS, TIME_LIMITS, VRacerConfig, field_docs
@@ -427,12 +428,11 @@ def ship_policy(run_dir: str | Path, data_dir: str | Path) -> Path:
 
 def build_parser(with_defaults: bool = True) -> argparse.ArgumentParser:
     """The command line; ``with_defaults=False`` leaves out every flag not given (to tell given from default)."""
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="abf-train", argument_default=None if with_defaults else argparse.SUPPRESS,
         description="Learn a navigation policy for the reduced-order ABF model with V-RACER and ReF-ER "
                     "(Novati & Koumoutsakos 2019). Defaults are the paper's hyper-parameters. Writes metrics, "
-                    "checkpoints, learned-policy files (best.pt, final.pt) and a training-curve figure into --out.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "checkpoints, learned-policy files (best.pt, final.pt) and a training-curve figure into --out.")
     p.add_argument("--config", metavar="JSON", default=None,
                    help="start from the hyper-parameters in this file: a run's config.json or a shipped policy's "
                         "sidecar (policy_node/data/<world>-vracer.json reproduces the shipped policy); flags given "

@@ -53,3 +53,33 @@ def test_paper_units_map_the_operating_point():
     assert PAPER_UNITS.to_sim_diffusivity(542e-12) == pytest.approx(0.542)
     with pytest.raises(ConfigError):
         UnitSystem(length_m=0.0)
+
+
+def test_integer_parameters_take_integral_floats_and_refuse_fractions():
+    p = Param("episodes", 1, "episodes", (1, 10))
+    assert p.validate("2.0") == 2 and p.validate(3.0) == 3 and isinstance(p.validate("2.0"), int)
+    for bad in ("2.5", 2.5, "two", True):
+        with pytest.raises(ConfigError, match="expected an integer in \\[1, 10\\]"):
+            p.validate(bad)
+
+
+def test_ros_args_are_checked_against_the_tables_before_rclpy(tmp_path):
+    from abf_ros.params import ros_arg_overrides
+
+    tables = {"a_node": (Param("speed", 0.2, "U", (0.0, 1.0)),), "b_node": (Param("count", 1, "n", (1, 9)),)}
+    params = tmp_path / "p.yaml"
+    params.write_text("/**:\n  ros__parameters:\n    speed: 0.5\n    other: 1\nb_node:\n  ros__parameters:\n"
+                      "    count: 4.0\n")
+    argv = ["--ros-args", "--params-file", str(params), "-p", "speed:=0.7", "-p", "use_sim_time:=true", "-r",
+            "a:=b", "-p", "c_node:x:=1"]
+    values, rest = ros_arg_overrides(argv, tables)
+    assert values == {"speed": 0.7, "count": 4} and isinstance(values["count"], int)
+    assert rest == ["--ros-args", "--params-file", str(params), "-p", "use_sim_time:=true", "-r", "a:=b", "-p",
+                    "c_node:x:=1"]
+    with pytest.raises(ConfigError, match="parameter='sped'"):
+        ros_arg_overrides(["--ros-args", "-p", "sped:=1"], tables)
+    with pytest.raises(ConfigError, match="count=10 is not allowed"):
+        ros_arg_overrides(["--ros-args", "-p", "b_node:count:=10"], tables)
+    params.write_text("[1, 2]")
+    with pytest.raises(ConfigError, match="--params-file"):
+        ros_arg_overrides(["--ros-args", "--params-file", str(params)], tables)
