@@ -147,19 +147,28 @@ def _copy(src: Path, dst_dir: Path) -> str:
     return str(dst)
 
 
+#: The Fig. 2 result the README's status table states (bench/dpd_validation.py --part figure --runs ...).
+FIG2_RESULTS = BENCH_RESULTS / "fig2_envelope_cpu"
+
+
 def _dpd_fig2(ctx: Context) -> list[FigureResult]:
-    results = ctx.root / BENCH_RESULTS
+    results = ctx.root / FIG2_RESULTS
     numbers, png = results / "dpd_abf_validation.json", results / "dpd_abf_speed_vs_frequency.png"
     if not numbers.is_file() or not png.is_file():
-        raise Missing(f"no DPD sweep results ({numbers} and {png}); run bench/dpd_validation.py --part abf, then "
-                      f"--part figure (GPU, sim_node/worlds/dpd)")
+        raise Missing(f"no DPD Fig. 2 results ({numbers} and {png}): run `bench/dpd_validation.py --part abf`, "
+                      f"then `bench/dpd_validation.py --part figure --runs RUNS.json` into {results}")
     d = json.loads(numbers.read_text())
-    err = d.get("max_relative_error_below_step_out")
-    dpd_hz = (d.get("fit_dpd") or d.get("dpd") or {}).get("step_out_hz", float("nan"))
-    exp_hz = (d.get("fit_experiment") or {}).get("step_out_hz", float("nan"))
-    cmp = (f"ABF speed vs frequency (DPD): step-out {dpd_hz:.1f} Hz, max error below step-out "
-           f"{'n/a' if err is None else f'{100 * err:.0f}%'}; paper: DPD matches Mhanna et al. 2014, step-out "
-           f"{exp_hz:.1f} Hz (fit to the experiments)")
+    try:
+        dpd_hz, exp_hz = d["dpd_fit"]["step_out_hz"], d["experiment_fit"]["step_out_hz"]
+        errors = {float(k): v for k, v in d["relative_error_below_step_out"].items()}
+    except (KeyError, TypeError, ValueError) as e:
+        raise Missing(f"{numbers} lacks the step-out fits or the errors below step-out ({e!r}): written by another "
+                      f"version of bench/dpd_validation.py --part figure") from e
+    at = " / ".join(f"{100 * errors[f]:.1f}%" for f in sorted(errors))
+    freqs = " / ".join(f"{f:g}" for f in sorted(errors))
+    cmp = (f"ABF speed vs frequency (DPD, {d.get('dimensions', '?')} reading): {at} under the experiments at {freqs} "
+           f"Hz, step-out {dpd_hz:.2f} Hz (step-out fit); paper: DPD within 20% of Mhanna et al. 2014 below "
+           f"step-out, step-out {exp_hz:.2f} Hz (fit to the experiments)")
     return [FigureResult("dpd_speed_vs_frequency", "main text Fig. 2: ABF swimming speed against field frequency",
                          cmp, _titled(png, ctx.out / png.name, cmp), [_copy(numbers, ctx.out)])]
 

@@ -82,3 +82,36 @@ def test_without_a_recording_and_no_run_the_run_figures_are_missing(tmp_path):
     names = {r["name"]: r for r in json.loads((out / "index.json").read_text())}
     assert names["run"]["status"] == "skipped" and "no recording" in names["run"]["reason"]
     assert names["sdf_slice"]["status"] == "written"
+
+
+def test_every_figure_from_the_current_results_is_free_of_nan(recording, tmp_path, monkeypatch):
+    """All groups, from this repository's own result files: no title, label, legend or band says 'nan'."""
+    import re
+
+    from matplotlib.figure import Figure
+
+    root = Path(__file__).resolve().parents[2]
+    seen: list[str] = []
+    save = Figure.savefig
+
+    def checked(fig, *args, **kwargs):
+        texts = [t.get_text() for t in fig.texts]
+        for ax in fig.axes:
+            texts += [ax.get_title(loc) for loc in ("left", "center", "right")]
+            texts += [ax.get_xlabel(), ax.get_ylabel()]
+            legend = ax.get_legend()
+            texts += [t.get_text() for t in legend.get_texts()] if legend else []
+        seen.extend(texts)
+        bad = [t for t in texts if re.search(r"\bnan\b", t, re.IGNORECASE)]
+        assert not bad, bad
+        return save(fig, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", checked)
+    out = tmp_path / "all"
+    assert main(["--recording", str(recording), "--world", "toy-bifurcation", "--out", str(out), "--root",
+                 str(root), "--no-run"]) == 0
+    index = json.loads((out / "index.json").read_text())
+    written = {r["name"] for r in index if r["status"] == "written"}
+    assert {"dpd_speed_vs_frequency", "success_vs_noise", "seeds"} <= written, index
+    assert not [r["comparison"] for r in index if re.search(r"\bnan\b", r["comparison"], re.IGNORECASE)]
+    assert any("step-out 9.24 Hz" in t for t in seen)  # the README's Fig. 2 result
