@@ -51,6 +51,27 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+class _Deprecated(argparse.Action):
+    """A flag's old spelling: stores like the new one, and says once which one to use."""
+
+    def __init__(self, *args, new: str, **kwargs) -> None:
+        self.new = new
+        super().__init__(*args, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        print(f"{parser.prog}: warning: {option_string} for the network is deprecated and goes in the next release: "
+              f"use {self.new} ({option_string} names the sde|dpd world, as in abf-run)", file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
+def add_geometry_argument(parser: argparse.ArgumentParser, dest: str = "geometry", **kwargs) -> None:
+    """``--geometry NAME_OR_NPZ``: the capillary network, as every command calls it; ``--world``, its old
+    spelling in abf-eval, abf-train, abf-figures and abf-replay, still works for one release."""
+    parser.add_argument("--geometry", dest=dest, metavar="NAME_OR_NPZ", **kwargs)
+    parser.add_argument("--world", dest=dest, action=_Deprecated, new="--geometry", default=argparse.SUPPRESS,
+                        help=argparse.SUPPRESS, type=kwargs.get("type"))
+
+
 def fail(prog: str, error: Exception | str) -> NoReturn:
     """One line on stderr, exit 2: how a command reports a value it refuses."""
     print(f"{prog}: error: {error}", file=sys.stderr)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from abf_ros.cli import Parser, fail, writable_folder
+from abf_ros.cli import Parser, add_geometry_argument, fail, writable_folder
 from abf_ros.errors import AbfError
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.replay.figures import FigureResult, comparison_figure, recording_figures
@@ -32,6 +32,8 @@ RUNS = Path("runs")
 RECORDINGS = Path("recordings")
 SHIPPED_POLICIES = Path("policy_node/data")
 EVAL_RESULTS = Path("eval/results.json")
+FRESH_RUN_GEOMETRY = "retina"
+"""The network of a run made here when there is none to draw, and of the world figures then."""
 
 
 class Missing(Exception):
@@ -43,7 +45,7 @@ class Context:
     out: Path
     recording: Recording | None
     world: CapillaryFlow | None
-    """The world of the recording (or of --world), None if unavailable."""
+    """The world of the recording (or of --geometry), None if unavailable."""
     world_note: str
     root: Path
     """The repository (or working) folder that bench/results, runs/ and recordings/ are relative to."""
@@ -459,13 +461,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "reduced-order comparison)")
     p.add_argument("--no-run", dest="run", action="store_false",
                    help="Never start abf-run when there is no recording (skip the run's figures instead)")
-    p.add_argument("--geometry", default="retina",
-                   help="World of the fresh run made when there is no recording (default: retina)")
+
     p.add_argument("--policy", default=None,
                    help="Policy of the fresh run made when there is no recording and of the policy streamline "
                         "figures: a registered name or a learned-policy file (*.pt) (default: abf-run's)")
-    p.add_argument("--world", default=None, help="World for the slices and the run's background (default: the "
-                   "recording's geometry, else --geometry)")
+    add_geometry_argument(p, default=None, help="Network of the world figures and the run's background, and of "
+                          "the fresh run made when there is no recording (default: the recording's geometry, else "
+                          "retina)")
     p.add_argument("--root", type=Path, default=Path("."),
                    help="Folder holding bench/results, runs/ and recordings/ (default: the current folder)")
     p.add_argument("--eval-results", type=Path, default=None,
@@ -512,7 +514,7 @@ def main(argv: list[str] | None = None) -> int:
             for line in skipped:
                 print(f"abf-figures: {line}", file=sys.stderr)
             if path is None and args.run and any(s.name == "run" for s in wanted):
-                path = _make_recording(out, args.geometry, args.policy)
+                path = _make_recording(out, args.geometry or FRESH_RUN_GEOMETRY, args.policy)
         if path is not None:
             print(f"abf-figures: the run's figures come from {path}", file=sys.stderr)
         rec = read_recording(path) if path is not None else None
@@ -528,12 +530,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not needs_world:
             note = "no figure asked for needs a world"
-        elif args.world:
-            world, note = load_world(args.world), f"world {args.world!r}"
+        elif args.geometry:
+            world, note = load_world(args.geometry), f"world {args.geometry!r}"
         elif rec is not None:
             world, note = world_of(rec), f"world of {rec.path.name}"
         else:
-            world, note = load_world(args.geometry), f"world {args.geometry!r}"
+            world, note = load_world(FRESH_RUN_GEOMETRY), f"world {FRESH_RUN_GEOMETRY!r}"
     except AbfError as e:
         note = str(e)
         warn(e)

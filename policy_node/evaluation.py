@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from abf_ros.cli import Parser
+from abf_ros.cli import Parser, add_geometry_argument
 from abf_ros.errors import AbfError, ConfigError, check_range
 from abf_ros.geometry.catalog import get_world
 from abf_ros.geometry.world import CapillaryFlow
@@ -286,8 +286,8 @@ def main(argv: list[str] | None = None) -> int:
         epilog=__doc__.split("\n\n", 2)[2])
     ap.add_argument("policies", nargs="+", metavar="POLICY",
                     help=f"policy names ({', '.join(POLICY_NAMES)}) or learned-policy files (*.pt)")
-    ap.add_argument("--world", default="retina",
-                    help="world spec: retina, retina-small, toy-bifurcation or a saved .npz (default: retina)")
+    add_geometry_argument(ap, default="retina",
+                          help="network: retina, retina-small, toy-bifurcation or a saved .npz (default: retina)")
     d = EvalConfig()
     ap.add_argument("--levels", type=float, nargs="+", default=list(d.noise_levels),
                     help="noise levels D / D_sim (default: 1 2 5 10 15 20)")
@@ -320,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = EvalConfig(noise_levels=tuple(args.levels), trials=args.trials, swim_speed=args.swim_speed,
                          seed=args.seed, start=args.start, trajectories=args.trajectories,
                          optimality=not args.no_optimality, device=args.device)
-        flow = get_world(args.world)
+        flow = get_world(args.geometry)
         all_results = []
         args.out.mkdir(parents=True, exist_ok=True)
         for spec in args.policies:

@@ -42,7 +42,7 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from abf_ros.cli import Parser
+from abf_ros.cli import Parser, add_geometry_argument
 from abf_ros.errors import AbfError, GeometryError
 from abf_ros.geometry.figures import slice_z
 from abf_ros.geometry.world import CapillaryFlow
@@ -436,8 +436,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "learned-policy "
                         "file (*.pt); default: vracer, the learned policy shipped for the world (optimal-control "
                         "draws -T* as its value)")
-    p.add_argument("--world", default="retina", help="A world name (retina, retina-small, toy-bifurcation) or a "
-                   "saved .npz world (default: retina)")
+    add_geometry_argument(p, default="retina", help="A network name (retina, retina-small, toy-bifurcation) or a "
+                          "saved .npz world (default: retina)")
     p.add_argument("--out", type=Path, default=Path("figures"), help="Folder to write into (default: figures/)")
     p.add_argument("--z", type=float, default=None, help="Draw the plane z = Z (simulation length units; the "
                    "retina's mid-plane is 12) instead of the default en-face view, which samples each (x, y) at the "
@@ -451,7 +451,7 @@ def main(argv: list[str] | None = None) -> int:
     from policy_node.policies import load_policy
 
     try:
-        world = get_world(args.world)
+        world = get_world(args.geometry)
         policy = load_policy(args.policy, world)
         made = policy_figures(world, policy, args.out, z=args.z, name=Path(args.policy).stem)
     except AbfError as e:

@@ -13,7 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from abf_ros.cli import Parser, fail, writable_file
+from abf_ros.cli import Parser, add_geometry_argument, fail, writable_file
 from abf_ros.errors import AbfError
 from abf_ros.replay.recording import load_world, newest_recording, read_recording, world_of
 from abf_ros.replay.scene import recording_id, write_rrd
@@ -38,9 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--save", type=Path, default=None, metavar="OUT.rrd",
                         help="Write the replay to this .rrd file (headless) instead of opening the viewer; open it "
                              "later with `rerun --bind 127.0.0.1 OUT.rrd`")
-    parser.add_argument("--world", default=None, metavar="NAME_OR_NPZ",
-                        help="World to draw the vessels from (default: the 'geometry' in the recording's config "
-                             "metadata), a catalog name or a saved world .npz")
+    add_geometry_argument(parser, default=None,
+                          help="Network to draw the vessels from, a catalog name or a saved world .npz (default: "
+                               "the 'geometry' in the recording's config metadata)")
     parser.add_argument("--no-world", action="store_true", help="Do not draw the vessel surface")
     parser.add_argument("--no-raw", dest="raw", action="store_false",
                         help="Leave out Rerun's import of the raw topics (smaller file; derived entities only)")
@@ -53,8 +53,8 @@ def _world(args, rec):
     """(world or None, a line saying where it came from)."""
     if args.no_world:
         return None, "vessel surface not drawn (--no-world)"
-    if args.world:
-        return load_world(args.world), f"vessels of world {args.world!r} (--world)"
+    if args.geometry:
+        return load_world(args.geometry), f"vessels of world {args.geometry!r} (--geometry)"
     try:
         return world_of(rec), f"vessels of world {rec.config.get('geometry')!r} (from the recording's config)"
     except AbfError as e:

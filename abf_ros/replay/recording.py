@@ -276,7 +276,7 @@ def world_of(rec: Recording) -> CapillaryFlow:
     spec = rec.config.get("geometry")
     if not spec:
         raise RecordingError(f"{rec.path} has no 'geometry' in its config metadata: cannot tell which world it ran "
-                             f"in (pass --world NAME_OR_PATH)")
+                             f"in (pass --geometry NAME_OR_NPZ)")
     return load_world(str(spec))
 
 
@@ -286,7 +286,7 @@ def load_world(spec: str) -> CapillaryFlow:
         from abf_ros.geometry.catalog import get_world
     except ImportError as e:
         raise RecordingError(f"the world catalog (abf_ros.geometry.catalog) is unavailable ({e}); "
-                             f"pass --world PATH.npz or --no-world") from e
+                             f"pass --geometry PATH.npz or --no-world") from e
     from abf_ros.errors import AbfError
 
     try:

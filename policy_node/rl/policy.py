@@ -196,6 +196,6 @@ def shipped_policy(flow: CapillaryFlow, **options) -> LearnedPolicy:
     if not path.is_file():
         shipped = sorted(p.name for p in SHIPPED_DIR.glob("*-vracer.pt"))
         raise ConfigError("policy", "vracer", f"a world with a shipped policy ({', '.join(shipped) or 'none'}); "
-                          f"for {flow.name!r} train one: abf-train --world {flow.name} --ship policy_node/data, "
+                          f"for {flow.name!r} train one: `abf-train --geometry {flow.name} --ship policy_node/data`, "
                           "or pass the .pt file of your own run")
     return load_policy(path, flow, name="vracer", **options)

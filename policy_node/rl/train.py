@@ -28,7 +28,7 @@ import torch
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from abf_ros.cli import Parser
+from abf_ros.cli import Parser, add_geometry_argument
 from abf_ros.errors import AbfError, ConfigError
 from abf_ros.geometry.world import CapillaryFlow
 from policy_node.rl.config import SHAPINGS, TIME_LIMITS, VRacerConfig, field_docs
@@ -451,6 +451,8 @@ def build_parser(with_defaults: bool = True) -> argparse.ArgumentParser:
         default = {"default": list(f.default) if f.name == "hidden" else f.default} if with_defaults else {}
         if f.name == "hidden":
             p.add_argument(flag, type=int, nargs="+", help=docs[f.name], **default)
+        elif f.name == "world":
+            add_geometry_argument(p, dest="world", help=docs[f.name], **default)
         else:
             choices = {"shaping": SHAPINGS, "time_limit": TIME_LIMITS}.get(f.name)
             p.add_argument(flag, type=type(f.default), choices=choices, help=docs[f.name], **default)

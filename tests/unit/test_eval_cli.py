@@ -34,7 +34,7 @@ def upstream_tube(tmp_path_factory):
 
 def test_passive_never_arrives_and_optimal_control_does(upstream_tube, tmp_path, capsys):
     out = tmp_path / "eval"
-    rc = main(["passive", "optimal-control", "greedy", "--world", str(upstream_tube), "--trials", "40",
+    rc = main(["passive", "optimal-control", "greedy", "--geometry", str(upstream_tube), "--trials", "40",
                "--levels", "1", "20", "--start", "inlet", "--trajectories", "10", "--out", str(out)])
     assert rc == 0
     res = json.loads((out / "results.json").read_text())["results"]
@@ -72,9 +72,9 @@ def test_wilson_interval():
 
 
 def test_bad_arguments_are_reported(upstream_tube, capsys):
-    assert main(["passive", "--world", str(upstream_tube), "--trials", "0"]) == 2
+    assert main(["passive", "--geometry", str(upstream_tube), "--trials", "0"]) == 2
     assert "trials=0" in capsys.readouterr().err
-    assert main(["passive", "--world", str(upstream_tube), "--torch-threads", "0"]) == 2
+    assert main(["passive", "--geometry", str(upstream_tube), "--torch-threads", "0"]) == 2
     assert "torch_threads=0" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["--help"])

@@ -77,7 +77,7 @@ def test_abf_figures_writes_an_index_of_every_figure(recording, tmp_path):
 
 def test_without_a_recording_and_no_run_the_run_figures_are_missing(tmp_path):
     out = tmp_path / "figures"
-    assert main(["--out", str(out), "--root", str(tmp_path), "--no-run", "--world", "toy-bifurcation",
+    assert main(["--out", str(out), "--root", str(tmp_path), "--no-run", "--geometry", "toy-bifurcation",
                  "--only", "run", "world"]) == 0
     names = {r["name"]: r for r in json.loads((out / "index.json").read_text())}
     assert names["run"]["status"] == "skipped" and "no recording" in names["run"]["reason"]
@@ -108,7 +108,7 @@ def test_every_figure_from_the_current_results_is_free_of_nan(recording, tmp_pat
 
     monkeypatch.setattr(Figure, "savefig", checked)
     out = tmp_path / "all"
-    assert main(["--recording", str(recording), "--world", "toy-bifurcation", "--out", str(out), "--root",
+    assert main(["--recording", str(recording), "--geometry", "toy-bifurcation", "--out", str(out), "--root",
                  str(root), "--no-run"]) == 0
     index = json.loads((out / "index.json").read_text())
     written = {r["name"] for r in index if r["status"] == "written"}

@@ -32,7 +32,7 @@ def eval_dir(tmp_path_factory) -> Path:
 
 def test_evaluation_results_become_titled_figures_with_their_numbers(eval_dir, tmp_path):
     out = tmp_path / "figures"
-    assert main(["--out", str(out), "--root", str(tmp_path), "--no-run", "--world", "toy-bifurcation",
+    assert main(["--out", str(out), "--root", str(tmp_path), "--no-run", "--geometry", "toy-bifurcation",
                  "--only", "evaluation", "--eval-results", str(eval_dir / "results.json")]) == 0
     names = {r["name"]: r for r in json.loads((out / "index.json").read_text())}
     success = names["success_vs_noise"]
@@ -45,7 +45,7 @@ def test_evaluation_results_become_titled_figures_with_their_numbers(eval_dir, t
 
 def test_missing_evaluation_says_how_to_make_it(tmp_path):
     out = tmp_path / "figures"
-    assert main(["--out", str(out), "--root", str(tmp_path), "--no-run", "--only", "evaluation", "--world",
+    assert main(["--out", str(out), "--root", str(tmp_path), "--no-run", "--only", "evaluation", "--geometry",
                  "toy-bifurcation"]) == 0
     (entry,) = json.loads((out / "index.json").read_text())
     assert entry["status"] == "skipped" and "abf-eval" in entry["reason"]
@@ -63,7 +63,7 @@ def test_shipped_training_curves_are_gathered(tmp_path):
         if png.is_file():
             shutil.copy(png, root / "policy_node" / "data" / png.name)
     out = tmp_path / "figures"
-    assert main(["--out", str(out), "--root", str(root), "--no-run", "--only", "training", "--world",
+    assert main(["--out", str(out), "--root", str(root), "--no-run", "--only", "training", "--geometry",
                  "toy-bifurcation"]) == 0
     entries = json.loads((out / "index.json").read_text())
     assert entries and all(e["status"] == "written" and "episodes" in e["comparison"] for e in entries)
@@ -71,7 +71,7 @@ def test_shipped_training_curves_are_gathered(tmp_path):
 
 def test_start_seeds_figure(tmp_path):
     out = tmp_path / "figures"
-    assert main(["--out", str(out), "--root", str(tmp_path), "--no-run", "--only", "seeds", "--world",
+    assert main(["--out", str(out), "--root", str(tmp_path), "--no-run", "--only", "seeds", "--geometry",
                  "toy-bifurcation"]) == 0
     (entry,) = json.loads((out / "index.json").read_text())
     assert entry["status"] == "written", entry["reason"]
@@ -87,7 +87,7 @@ def test_the_evaluation_benchmark_stands_in_for_missing_abf_eval_results(tmp_pat
     (root / "bench" / "results").mkdir(parents=True)
     shutil.copy(bench, root / "bench" / "results" / bench.name)
     out = tmp_path / "figures"
-    assert main(["--out", str(out), "--root", str(root), "--no-run", "--only", "evaluation", "--world",
+    assert main(["--out", str(out), "--root", str(root), "--no-run", "--only", "evaluation", "--geometry",
                  "toy-bifurcation"]) == 0
     (entry,) = json.loads((out / "index.json").read_text())
     assert entry["status"] == "written" and "sde_eval_full.json" in entry["comparison"]

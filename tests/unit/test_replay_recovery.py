@@ -70,7 +70,7 @@ def test_a_recording_whose_world_is_unavailable_replays_without_vessels(recordin
 
 
 def test_an_explicit_world_that_does_not_exist_is_an_error(recording, tmp_path, capsys):
-    assert main([str(recording), "--save", str(tmp_path / "x.rrd"), "--world", "no-such-world"]) == 2
+    assert main([str(recording), "--save", str(tmp_path / "x.rrd"), "--geometry", "no-such-world"]) == 2
     assert "no-such-world" in capsys.readouterr().err
 
 

@@ -195,7 +195,7 @@ def test_config_file_sets_hyper_parameters_and_command_line_flags_override_it(tm
 def test_vracer_name_loads_the_policy_shipped_for_the_world(toy_world):
     policy = load_any_policy("vracer", toy_world)
     assert policy.name == "vracer" and policy(toy_world.inlet[None]).shape == (1, 3)
-    with pytest.raises(ValueError, match="abf-train --world test-tube"):
+    with pytest.raises(ValueError, match="abf-train --geometry test-tube"):
         load_any_policy("vracer", straight_tube())
 
 

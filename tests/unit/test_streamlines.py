@@ -105,7 +105,7 @@ def test_learned_policy_shows_its_state_value(toy_world, tmp_path):
 
 def test_abf_figures_draws_them_for_its_policy(tmp_path):
     out = tmp_path / "figures"
-    assert main(["--out", str(out), "--root", str(tmp_path), "--no-run", "--world", "toy-bifurcation", "--only",
+    assert main(["--out", str(out), "--root", str(tmp_path), "--no-run", "--geometry", "toy-bifurcation", "--only",
                  "policy_streamlines", "--policy", "greedy"]) == 0
     entries = {e["name"]: e for e in json.loads((out / "index.json").read_text())}
     assert set(entries) == {"policy_streamlines_bifurcations", "policy_streamlines_value"}
@@ -119,7 +119,7 @@ def test_abf_figures_draws_them_for_its_policy(tmp_path):
 
 def test_abf_figures_says_why_when_the_policy_cannot_load(tmp_path):
     out = tmp_path / "figures"
-    assert main(["--out", str(out), "--root", str(tmp_path), "--no-run", "--world", "toy-bifurcation", "--only",
+    assert main(["--out", str(out), "--root", str(tmp_path), "--no-run", "--geometry", "toy-bifurcation", "--only",
                  "policy_streamlines", "--policy", str(tmp_path / "missing.pt")]) == 0
     (entry,) = json.loads((out / "index.json").read_text())
     assert entry["status"] == "skipped" and "missing.pt" in entry["reason"]
