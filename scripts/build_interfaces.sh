@@ -10,9 +10,12 @@ venv=$(cd "${1:-$root/.venv}" && pwd)
 py="$venv/bin/python"
 py_inc=$("$py" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')
 np_inc=$("$py" -c 'import numpy; print(numpy.get_include())')
-{ grep -rlZ --include='*.cmake' '/opt/python/cp311-cp311/' "$venv/share" 2>/dev/null || true; } | while IFS= read -r -d '' f; do
-  sed -i -e "s#/opt/python/cp311-cp311/include/python3.11#$py_inc#g" \
-         -e "s#/opt/python/cp311-cp311/lib/python3.11/site-packages/numpy/_core/include#$np_inc#g" "$f"
+# Whatever CPython the wheels were built with: /opt/python/cpXY-cpXY/... (3.11, 3.12)
+mp='/opt/python/cp3[0-9]*-cp3[0-9]*'
+{ grep -rlZ --include='*.cmake' -E '/opt/python/cp3[0-9]+-cp3[0-9]+/' "$venv/share" 2>/dev/null || true; } |
+while IFS= read -r -d '' f; do
+  sed -i -E -e "s#$mp/include/python3\.[0-9]+#$py_inc#g" \
+            -e "s#$mp/lib/python3\.[0-9]+/site-packages/numpy/_core/include#$np_inc#g" "$f"
 done
 build=$(mktemp -d)
 trap 'rm -rf "$build"' EXIT
