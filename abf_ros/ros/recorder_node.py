@@ -16,6 +16,7 @@ import json
 import struct
 import sys
 import time
+from datetime import UTC, datetime
 from pathlib import Path
 
 from abf_interfaces.msg import EpisodeEvent
@@ -77,8 +78,11 @@ class RecorderNode(Node):
         path = Path(out) if out else recording_path(self.values["output_dir"], str(self.values["world"]),
                                                     str(self.values["policy"]))
         config = json.loads(str(self.values["config_json"]) or "{}")
+        start_ns = time.time_ns()  # the file's timeline is simulation time: this dates the run for viewers
         meta = {"run": {"package": "abf-ros", "version": __version__, "world": self.values["world"],
-                        "policy": self.values["policy"], "python": sys.version.split()[0]},
+                        "policy": self.values["policy"], "python": sys.version.split()[0],
+                        "start_time_ns": start_ns,
+                        "start_time": datetime.fromtimestamp(start_ns / 1e9, UTC).isoformat()},
                 "config": config, **(extra_metadata or {})}
         self.recorder = McapRecorder(path, meta)
         self.error: str | None = None

@@ -133,6 +133,12 @@ def test_without_a_file_it_replays_the_newest_finished_run_and_names_it(recordin
     assert "replaying the newest finished recording, recordings/finished.mcap" in err
 
 
+def test_a_recording_is_dated_by_the_wall_clock(recording):
+    run = read_recording(recording).metadata["run"]
+    assert abs(run["start_time_ns"] / 1e9 - recording.stat().st_mtime) < 3600
+    assert run["start_time"].endswith("+00:00") and run["start_time"][:4] >= "2024"
+
+
 def test_the_viewer_listens_on_loopback_only(tmp_path):
     cmd = viewer_command(tmp_path / "x.rrd")
     assert cmd[cmd.index("--bind") + 1] == BIND == "127.0.0.1"
