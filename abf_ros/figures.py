@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from abf_ros.cli import Parser, add_geometry_argument, fail, writable_folder
 from abf_ros.errors import AbfError
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.replay.figures import FigureResult, comparison_figure, recording_figures
@@ -31,6 +32,8 @@ RUNS = Path("runs")
 RECORDINGS = Path("recordings")
 SHIPPED_POLICIES = Path("policy_node/data")
 EVAL_RESULTS = Path("eval/results.json")
+FRESH_RUN_GEOMETRY = "retina"
+"""The network of a run made here when there is none to draw, and of the world figures then."""
 
 
 class Missing(Exception):
@@ -42,7 +45,7 @@ class Context:
     out: Path
     recording: Recording | None
     world: CapillaryFlow | None
-    """The world of the recording (or of --world), None if unavailable."""
+    """The world of the recording (or of --geometry), None if unavailable."""
     world_note: str
     root: Path
     """The repository (or working) folder that bench/results, runs/ and recordings/ are relative to."""
@@ -146,19 +149,28 @@ def _copy(src: Path, dst_dir: Path) -> str:
     return str(dst)
 
 
+#: The Fig. 2 result the README's status table states (bench/dpd_validation.py --part figure --runs ...).
+FIG2_RESULTS = BENCH_RESULTS / "fig2_envelope_cpu"
+
+
 def _dpd_fig2(ctx: Context) -> list[FigureResult]:
-    results = ctx.root / BENCH_RESULTS
+    results = ctx.root / FIG2_RESULTS
     numbers, png = results / "dpd_abf_validation.json", results / "dpd_abf_speed_vs_frequency.png"
     if not numbers.is_file() or not png.is_file():
-        raise Missing(f"no DPD sweep results ({numbers} and {png}); run bench/dpd_validation.py --part abf, then "
-                      f"--part figure (GPU, sim_node/worlds/dpd)")
+        raise Missing(f"no DPD Fig. 2 results ({numbers} and {png}): run `bench/dpd_validation.py --part abf`, "
+                      f"then `bench/dpd_validation.py --part figure --runs RUNS.json` into {results}")
     d = json.loads(numbers.read_text())
-    err = d.get("max_relative_error_below_step_out")
-    dpd_hz = (d.get("fit_dpd") or d.get("dpd") or {}).get("step_out_hz", float("nan"))
-    exp_hz = (d.get("fit_experiment") or {}).get("step_out_hz", float("nan"))
-    cmp = (f"ABF speed vs frequency (DPD): step-out {dpd_hz:.1f} Hz, max error below step-out "
-           f"{'n/a' if err is None else f'{100 * err:.0f}%'}; paper: DPD matches Mhanna et al. 2014, step-out "
-           f"{exp_hz:.1f} Hz (fit to the experiments)")
+    try:
+        dpd_hz, exp_hz = d["dpd_fit"]["step_out_hz"], d["experiment_fit"]["step_out_hz"]
+        errors = {float(k): v for k, v in d["relative_error_below_step_out"].items()}
+    except (KeyError, TypeError, ValueError) as e:
+        raise Missing(f"{numbers} lacks the step-out fits or the errors below step-out ({e!r}): written by another "
+                      f"version of bench/dpd_validation.py --part figure") from e
+    at = " / ".join(f"{100 * errors[f]:.1f}%" for f in sorted(errors))
+    freqs = " / ".join(f"{f:g}" for f in sorted(errors))
+    cmp = (f"ABF speed vs frequency (DPD, {d.get('dimensions', '?')} reading): {at} under the experiments at {freqs} "
+           f"Hz, step-out {dpd_hz:.2f} Hz (step-out fit); paper: DPD within 20% of Mhanna et al. 2014 below "
+           f"step-out, step-out {exp_hz:.2f} Hz (fit to the experiments)")
     return [FigureResult("dpd_speed_vs_frequency", "main text Fig. 2: ABF swimming speed against field frequency",
                          cmp, _titled(png, ctx.out / png.name, cmp), [_copy(numbers, ctx.out)])]
 
@@ -429,7 +441,7 @@ def _make_recording(out: Path, geometry: str, policy: str | None) -> Path:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="abf-figures",
         description="Regenerate the paper's figures that this project can make, into one folder: from a recorded "
                     "run, the trajectory over the network with the target circle, the distance to the target, the "
@@ -449,13 +461,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "reduced-order comparison)")
     p.add_argument("--no-run", dest="run", action="store_false",
                    help="Never start abf-run when there is no recording (skip the run's figures instead)")
-    p.add_argument("--geometry", default="retina",
-                   help="World of the fresh run made when there is no recording (default: retina)")
+
     p.add_argument("--policy", default=None,
                    help="Policy of the fresh run made when there is no recording and of the policy streamline "
                         "figures: a registered name or a learned-policy file (*.pt) (default: abf-run's)")
-    p.add_argument("--world", default=None, help="World for the slices and the run's background (default: the "
-                   "recording's geometry, else --geometry)")
+    add_geometry_argument(p, default=None, help="Network of the world figures and the run's background, and of "
+                          "the fresh run made when there is no recording (default: the recording's geometry, else "
+                          "retina)")
     p.add_argument("--root", type=Path, default=Path("."),
                    help="Folder holding bench/results, runs/ and recordings/ (default: the current folder)")
     p.add_argument("--eval-results", type=Path, default=None,
@@ -485,8 +497,10 @@ def _write_index(out: Path, results: list[FigureResult]) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out = writable_folder("--out", args.out)
+    except AbfError as e:
+        fail("abf-figures", e)
     wanted = [s for s in SOURCES if args.only is None or s.name in args.only]
     rec, world, note, compare = None, None, "", []
 
@@ -494,9 +508,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"abf-figures: warning: {e}", file=sys.stderr)
 
     try:
-        path = args.recording or newest_recording(args.root / RECORDINGS)
-        if path is None and args.run and any(s.name == "run" for s in wanted):
-            path = _make_recording(out, args.geometry, args.policy)
+        path = args.recording
+        if path is None:
+            path, skipped = newest_recording(args.root / RECORDINGS)
+            for line in skipped:
+                print(f"abf-figures: {line}", file=sys.stderr)
+            if path is None and args.run and any(s.name == "run" for s in wanted):
+                path = _make_recording(out, args.geometry or FRESH_RUN_GEOMETRY, args.policy)
+        if path is not None:
+            print(f"abf-figures: the run's figures come from {path}", file=sys.stderr)
         rec = read_recording(path) if path is not None else None
     except AbfError as e:
         warn(e)
@@ -510,12 +530,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not needs_world:
             note = "no figure asked for needs a world"
-        elif args.world:
-            world, note = load_world(args.world), f"world {args.world!r}"
+        elif args.geometry:
+            world, note = load_world(args.geometry), f"world {args.geometry!r}"
         elif rec is not None:
             world, note = world_of(rec), f"world of {rec.path.name}"
         else:
-            world, note = load_world(args.geometry), f"world {args.geometry!r}"
+            world, note = load_world(FRESH_RUN_GEOMETRY), f"world {FRESH_RUN_GEOMETRY!r}"
     except AbfError as e:
         note = str(e)
         warn(e)

@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from abf_ros.errors import RecordingError
 from abf_ros.geometry.world import CapillaryFlow
-from abf_ros.recording.mcap_ros2 import RecordStream
+from abf_ros.recording.mcap_ros2 import RecordStream, recording_state
 from msgs_schema import contract
 
 #: The window of the smoothed speed (plots and figures), in control steps; see Recording.speed.
@@ -258,10 +258,17 @@ def read_recording(path: str | Path, progress: bool | None = None) -> Recording:
         target_index=np.asarray(target_index, dtype=int))
 
 
-def newest_recording(folder: str | Path = "recordings") -> Path | None:
-    """The most recently written .mcap in ``folder`` (where abf-run puts them), or None."""
-    found = sorted(Path(folder).glob("*.mcap"), key=lambda p: p.stat().st_mtime)
-    return found[-1] if found else None
+def newest_recording(folder: str | Path = "recordings") -> tuple[Path | None, list[str]]:
+    """The most recently written .mcap in ``folder`` (where abf-run puts them) that holds a finished run, and a
+    line for each newer file passed over and why: an aborted, cut or empty file must not stand in for "the last
+    run" silently."""
+    skipped = []
+    for path in sorted(Path(folder).glob("*.mcap"), key=lambda p: p.stat().st_mtime, reverse=True):
+        why = recording_state(path).unusable()
+        if not why:
+            return path, skipped
+        skipped.append(f"skipped {path}: {why}")
+    return None, skipped
 
 
 def world_of(rec: Recording) -> CapillaryFlow:
@@ -269,7 +276,7 @@ def world_of(rec: Recording) -> CapillaryFlow:
     spec = rec.config.get("geometry")
     if not spec:
         raise RecordingError(f"{rec.path} has no 'geometry' in its config metadata: cannot tell which world it ran "
-                             f"in (pass --world NAME_OR_PATH)")
+                             f"in (pass --geometry NAME_OR_NPZ)")
     return load_world(str(spec))
 
 
@@ -279,7 +286,7 @@ def load_world(spec: str) -> CapillaryFlow:
         from abf_ros.geometry.catalog import get_world
     except ImportError as e:
         raise RecordingError(f"the world catalog (abf_ros.geometry.catalog) is unavailable ({e}); "
-                             f"pass --world PATH.npz or --no-world") from e
+                             f"pass --geometry PATH.npz or --no-world") from e
     from abf_ros.errors import AbfError
 
     try:

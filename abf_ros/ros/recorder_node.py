@@ -16,6 +16,7 @@ import json
 import struct
 import sys
 import time
+from datetime import UTC, datetime
 from pathlib import Path
 
 from abf_interfaces.msg import EpisodeEvent
@@ -30,6 +31,8 @@ from abf_ros.ros.params import declare
 from abf_ros.ros.qos import profile, recorder_profile
 from abf_ros.ros.runtime import run_node
 from msgs_schema import contract
+
+RECORDER_NODE = "recorder"
 
 RECORD_PARAMS: tuple[Param, ...] = (
     Param("output", "", "Recording file (.mcap); empty: recordings/<time>_<world>_<policy>.mcap"),
@@ -69,14 +72,17 @@ def qos_yaml(topic: contract.Topic) -> str:
 class RecorderNode(Node):
     def __init__(self, parameter_overrides: list | None = None, extra_metadata: dict | None = None,
                  **node_options) -> None:
-        super().__init__("recorder", parameter_overrides=parameter_overrides or [], **node_options)
+        super().__init__(RECORDER_NODE, parameter_overrides=parameter_overrides or [], **node_options)
         self.values = declare(self, RECORD_PARAMS)
         out = str(self.values["output"])
         path = Path(out) if out else recording_path(self.values["output_dir"], str(self.values["world"]),
                                                     str(self.values["policy"]))
         config = json.loads(str(self.values["config_json"]) or "{}")
+        start_ns = time.time_ns()  # the file's timeline is simulation time: this dates the run for viewers
         meta = {"run": {"package": "abf-ros", "version": __version__, "world": self.values["world"],
-                        "policy": self.values["policy"], "python": sys.version.split()[0]},
+                        "policy": self.values["policy"], "python": sys.version.split()[0],
+                        "start_time_ns": start_ns,
+                        "start_time": datetime.fromtimestamp(start_ns / 1e9, UTC).isoformat()},
                 "config": config, **(extra_metadata or {})}
         self.recorder = McapRecorder(path, meta)
         self.error: str | None = None
@@ -189,7 +195,11 @@ class RecorderNode(Node):
 
 def _report(node: RecorderNode) -> int:
     node.close()
-    print(json.dumps({"recording": str(node.path), "counts": node.recorder.counts, "error": node.error}), flush=True)
+    if node.error is None and not any(node.recorder.counts.values()):
+        node.path.unlink(missing_ok=True)  # heard nothing: an empty file would pass for a run
+        print(f"abf-record: no message heard: {node.path} not kept", file=sys.stderr)
+    kept = str(node.path) if node.path.exists() else None
+    print(json.dumps({"recording": kept, "counts": node.recorder.counts, "error": node.error}), flush=True)
     if node.error is not None:
         print(f"abf-record: error: {node.error}", file=sys.stderr)
         return 4
@@ -197,11 +207,12 @@ def _report(node: RecorderNode) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_node("abf-record", "Record every topic of the abf-ros contract to an MCAP file (ros2 profile, CDR) "
-                    "until interrupted; Ctrl-C or SIGTERM closes the file properly, and a killed run stays readable "
-                    "up to its last chunk. Exits 4 if the file cannot be written (a full disk).", RECORD_PARAMS,
-                    lambda overrides: RecorderNode(overrides), argv, until=lambda n: n.error is not None,
-                    on_exit=_report)
+    return run_node(
+        "abf-record", RECORDER_NODE, "Record every topic of the abf-ros contract to an MCAP file (ros2 profile, CDR) "
+        "until interrupted; Ctrl-C or SIGTERM closes the file properly, and a killed run stays readable "
+        "up to its last chunk. Exits 4 if the file cannot be written (a full disk).", RECORD_PARAMS,
+        lambda overrides: RecorderNode(overrides), argv, until=lambda n: n.error is not None,
+        on_exit=_report)
 
 
 if __name__ == "__main__":

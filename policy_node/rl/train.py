@@ -28,6 +28,7 @@ import torch
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
+from abf_ros.cli import Parser, add_geometry_argument
 from abf_ros.errors import AbfError, ConfigError
 from abf_ros.geometry.world import CapillaryFlow
 from policy_node.rl.config import SHAPINGS, TIME_LIMITS, VRacerConfig, field_docs
@@ -427,12 +428,11 @@ def ship_policy(run_dir: str | Path, data_dir: str | Path) -> Path:
 
 def build_parser(with_defaults: bool = True) -> argparse.ArgumentParser:
     """The command line; ``with_defaults=False`` leaves out every flag not given (to tell given from default)."""
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="abf-train", argument_default=None if with_defaults else argparse.SUPPRESS,
         description="Learn a navigation policy for the reduced-order ABF model with V-RACER and ReF-ER "
                     "(Novati & Koumoutsakos 2019). Defaults are the paper's hyper-parameters. Writes metrics, "
-                    "checkpoints, learned-policy files (best.pt, final.pt) and a training-curve figure into --out.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "checkpoints, learned-policy files (best.pt, final.pt) and a training-curve figure into --out.")
     p.add_argument("--config", metavar="JSON", default=None,
                    help="start from the hyper-parameters in this file: a run's config.json or a shipped policy's "
                         "sidecar (policy_node/data/<world>-vracer.json reproduces the shipped policy); flags given "
@@ -451,6 +451,8 @@ def build_parser(with_defaults: bool = True) -> argparse.ArgumentParser:
         default = {"default": list(f.default) if f.name == "hidden" else f.default} if with_defaults else {}
         if f.name == "hidden":
             p.add_argument(flag, type=int, nargs="+", help=docs[f.name], **default)
+        elif f.name == "world":
+            add_geometry_argument(p, dest="world", help=docs[f.name], **default)
         else:
             choices = {"shaping": SHAPINGS, "time_limit": TIME_LIMITS}.get(f.name)
             p.add_argument(flag, type=type(f.default), choices=choices, help=docs[f.name], **default)
