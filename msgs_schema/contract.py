@@ -44,6 +44,9 @@ class Topic:
     frame: str
     units: str
     meaning: str
+    hardware: bool = False
+    """Published only in hardware-in-the-loop runs (a lab's or the emulated lab's camera, tracker, coil driver),
+    so a simulated run does not wait for its publisher."""
 
     @property
     def package(self) -> str:
@@ -81,6 +84,17 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/abf/episode", "abf_interfaces/msg/EpisodeEvent", Qos.LATCHED, "sim_node", ("launcher", "recorder"),
           "at each episode start and end", WORLD_FRAME, "s, m",
           "Episode outcome: started, reached (within target_radius), timed_out (t_max), aborted."),
+    Topic("/camera/image", "sensor_msgs/msg/Image", Qos.SENSOR, "camera (abf-lab or a lab's)", ("tracker_node",),
+          "camera frame rate", "camera", "px (mono8 or mono16)",
+          "Microscope frame stamped with its capture time (hardware runs).", hardware=True),
+    Topic("/abf/tracking", "geometry_msgs/msg/PoseWithCovarianceStamped", Qos.SENSOR, "tracker_node",
+          ("recorder", "operator"), "once per tracked frame", WORLD_FRAME, "m, m^2",
+          "Tracked ABF position at the frame's capture time, with the localisation variance on x and y as the "
+          "tracking-quality figure (hardware runs).", hardware=True),
+    Topic("/coils/measured", "sensor_msgs/msg/JointState", Qos.SENSOR, "coil_node", ("recorder", "operator"),
+          "once per amplifier measurement", WORLD_FRAME, "A",
+          "Coil currents measured by the amplifier (effort) and the set points the coil driver sent (position), "
+          "per coil name (hardware runs).", hardware=True),
     Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", Qos.LATCHED, "every node", ("recorder", "operator"),
           "once a second while its counts change", "-", "counts",
           "Rejected messages per topic and reason, and the safety state, one status per node."),
@@ -117,6 +131,9 @@ FIELD_SAMPLE = BY_NAME["/field/sample"]
 COILS = BY_NAME["/field/coils"]
 EPISODE = BY_NAME["/abf/episode"]
 DIAGNOSTICS = BY_NAME["/diagnostics"]
+CAMERA = BY_NAME["/camera/image"]
+TRACKING = BY_NAME["/abf/tracking"]
+MEASURED_CURRENTS = BY_NAME["/coils/measured"]
 
 
 def markdown_table() -> str:

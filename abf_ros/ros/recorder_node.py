@@ -103,7 +103,8 @@ class RecorderNode(Node):
                                  recorder_profile(topic.qos), raw=True)
 
     def _subscribe_pose_when_heard(self) -> None:
-        silent = [t.name for t in contract.TOPICS if t.name != contract.POSE.name and not self.count_publishers(t.name)]
+        silent = [t.name for t in contract.TOPICS
+                  if t.name != contract.POSE.name and not t.hardware and not self.count_publishers(t.name)]
         if silent and time.monotonic() < self._pose_deadline:
             return
         if silent:
