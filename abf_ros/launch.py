@@ -18,15 +18,20 @@ from pathlib import Path
 
 from abf_ros import interrupt
 from abf_ros.errors import AbfError
-from abf_ros.params import add_arguments, overrides_from_args, resolve
+from abf_ros.params import Param, add_arguments, overrides_from_args, resolve
 from abf_ros.recording.mcap_ros2 import close_as_aborted, recording_path
 from abf_ros.ros.domain import claim_domain
 from abf_ros.ros.network import configure_network
 from field_node.config import FIELD_PARAMS
+from lab.config import LAB_PARAMS
 from policy_node.config import POLICY_PARAMS
 from sim_node.config import SIM_PARAMS
 
 SHARED = {"geometry"}
+#: abf-lab's own flags on abf-run, prefixed lab_ (the world's flags, seed, episodes, noise_D, come from the run's).
+LAB_FLAGS = tuple(Param("lab_" + p.name, p.default, p.description, p.range, p.choices) for p in LAB_PARAMS
+                  if p.name not in {"geometry", "seed", "episodes", "noise_D", "swim_speed", "coil_model",
+                                    "amp_port", "ready_file", "amp_link"})
 ALL_PARAMS = SIM_PARAMS + tuple(p for p in POLICY_PARAMS if p.name not in SHARED) + FIELD_PARAMS
 
 
@@ -60,6 +65,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="Folder for automatically named recordings (default: recordings)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS domain id (default: $ROS_DOMAIN_ID or 42)")
     parser.add_argument("--quiet", action="store_true", help="Print only the final JSON summary")
+    parser.add_argument("--hil", choices=("emulated",), default=None,
+                        help="Hardware in the loop in wall-clock time: the emulated lab (amplifier, swimmer, "
+                             "camera) with tracker, policy, field node and coil driver, each a process "
+                             "(lab/launch.py); --lab-* flags set the lab (abf-lab --help)")
+    add_arguments(parser.add_argument_group("emulated lab (with --hil)"), LAB_FLAGS)
     add_arguments(parser, ALL_PARAMS)
     return parser
 
@@ -272,7 +282,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(e))
     output = None
     if args.record:
-        output = Path(args.output) if args.output else recording_path(args.output_dir, str(values["world"]),
+        output = Path(args.output) if args.output else recording_path(args.output_dir,
+                                                                      "hil" if args.hil else str(values["world"]),
                                                                       str(values["policy"]))
     if not args.quiet:
         print(f"abf-run: {values['world']} world in {values['geometry']}, policy {values['policy']}, "
@@ -280,7 +291,15 @@ def main(argv: list[str] | None = None) -> int:
               f"{', claimed for this run' if requested is None else ''})", file=sys.stderr)
     t0 = time.perf_counter()
     try:
-        summary = run_processes(values, output) if args.processes else run_in_process(values, output, args.executor)
+        if args.hil:
+            from lab.launch import run_hil
+
+            lab = resolve(LAB_FLAGS, overrides_from_args(args, LAB_FLAGS))
+            summary = run_hil(values, {k[len("lab_"):]: v for k, v in lab.items()}, output)
+        elif args.processes:
+            summary = run_processes(values, output)
+        else:
+            summary = run_in_process(values, output, args.executor)
     except KeyboardInterrupt:  # before the loop ran (world build, start-up): nothing was recorded yet
         print(f"abf-run: interrupted by {interrupt.signal_name() or 'SIGINT'} before the loop started",
               file=sys.stderr)
@@ -294,7 +313,8 @@ def main(argv: list[str] | None = None) -> int:
     summary["ros_domain_id"] = claim.domain_id
     if not args.quiet:
         for o in summary["outcomes"]:
-            print(f"episode {o['episode']}: {o['outcome']} after {o['elapsed_s'] * 1e3:.1f} ms of simulated time "
+            print(f"episode {o['episode']}: {o['outcome']} after {o['elapsed_s'] * 1e3:.1f} ms of "
+                  f"{'wall-clock' if args.hil else 'simulated'} time "
                   f"({o['steps']} control steps), {o['distance_to_target']:.1f} um from the target",
                   file=sys.stderr)
         if summary.get("recording"):

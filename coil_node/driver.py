@@ -161,6 +161,10 @@ class CoilDriver:
                         f"{self.config.fault_tolerance_a:g} A for {self.config.fault_time_s:g} s): stuck, open or "
                         "shorted")
 
+    def link_opened(self, t_s: float) -> None:
+        """The backend (re)connected at t_s: the link watchdog counts from here, not from before the handshake."""
+        self._last_measurement_s = max(self._last_measurement_s, t_s)
+
     def link_failed(self, reason: str) -> None:
         self._latch(CoilDriverState.LINK_LOST, reason)
 

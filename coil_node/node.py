@@ -71,6 +71,7 @@ class CoilNode(Node):
             self._log_events()
             return
         self._link_up = True
+        self.driver.link_opened(time.monotonic())
         self.get_logger().info(f"amplifier link up: {self.backend.description}")
 
     def _on_coils(self, cdr: bytes) -> None:

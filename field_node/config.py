@@ -20,6 +20,9 @@ FIELD_PARAMS: tuple[Param, ...] = DRIVER_PARAMS + (
     Param("time_source", "sim", "The clock that direction stamps are checked against (msgs_schema.contract."
           "TIME_RULE): sim, the simulator's /clock; wall, the system clock that a lab's tracker stamps with", None,
           ("sim", "wall")),
+    Param("coil_rate", 0.0, "Also publish B(t) and the coil set points this many times a second on the "
+          "steady clock, Hz (0: once per control step only). A coil driver needs a stream at many samples per "
+          "field turn: hardware runs (time_source wall) use 200 Hz for a 10 Hz field", (0.0, 5000.0)),
 )
 
 

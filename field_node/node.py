@@ -57,6 +57,9 @@ class FieldNode(Node):
                            ("estop", self.driver.estop), ("reset", self.driver.reset)):
             self.create_service(Trigger, f"~/{name}", self._service(call))
         self.create_timer(WATCHDOG_TICK_S, self._on_watchdog_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        if float(self.values["coil_rate"]) > 0.0:
+            self.create_timer(1.0 / float(self.values["coil_rate"]), lambda: self._sample(self._now_ns()),
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _service(self, call):
         def handle(_request, response):

@@ -1,0 +1,126 @@
+"""abf-run --hil emulated: the loop through camera, tracker, policy, field and coil driver, in wall-clock time.
+
+Each part is its own process from its entry point, as in a lab: the emulated lab (``abf-lab``: amplifier on a
+127.0.0.1 tcp port, swimmer, camera), then the calibration (``abf-calibrate --emulated``: the chip photographed
+with no ABF in view, the homography fitted from its fiducials), the tracker (``abf-track``), the policy, the
+field node on the system clock (``time_source wall``, streaming set points at ``HIL_COIL_RATE_HZ``), the coil
+driver (``abf-coils --backend tcp``) and the recorder. A lab replaces ``abf-lab`` by its camera driver (publishing
+/camera/image) and its amplifier (the line protocol of ``coil_node.protocol``) and nothing else changes. The
+lab's JSON summary is the run's; the first process to exit early stops the run and is named.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+from abf_ros import interrupt
+from abf_ros.errors import LoopError
+from abf_ros.launch import _flags, _start, _stop_all
+from abf_ros.recording.mcap_ros2 import close_as_aborted
+from lab.config import LAB_FREQUENCY_HZ
+
+#: Coil set points per second from the field node, and coil-driver ticks: 20 samples per turn of a 10 Hz field.
+HIL_COIL_RATE_HZ = 200.0
+#: The field node's watchdog in hardware runs: a 30 frames/s camera with 50 ms latency gives poses up to
+#: about 90 ms apart in stamp time, and a lost frame doubles that.
+HIL_WATCHDOG_S = 0.25
+#: The coil driver's link timeout in these runs: seven processes share two cores, and a process that waits
+#: 0.1 s for one is common at start-up; a lab machine with cores to spare keeps the driver's 0.1 s default.
+HIL_LINK_TIMEOUT_S = 0.5
+READY_TIMEOUT_S = 60.0
+
+
+def hil_overrides(values: dict) -> dict:
+    """The hardware-run settings the loop's own flags do not carry (the field's clock, rate and frequency)."""
+    return {"time_source": "wall", "coil_rate": HIL_COIL_RATE_HZ, "frequency_hz": LAB_FREQUENCY_HZ,
+            "watchdog_timeout_s": max(HIL_WATCHDOG_S, float(values["watchdog_timeout_s"]))}
+
+
+def run_hil(values: dict, lab_flags: dict, output: Path | None) -> dict:
+    """The emulated lab and the stack as processes; returns the lab's summary (with ``error`` on a failure)."""
+    procs: dict[str, subprocess.Popen] = {}
+    work = Path(tempfile.mkdtemp(prefix="abf-hil-"))
+    ready = work / "ready.json"
+    calibration = work / "calibration.json"
+    geometry = str(values["geometry"])
+    field = {k: values[k] for k in ("magnitude_t", "max_field_t", "max_axis_rate_rad_s", "ramp_time_s",
+                                    "coil_model", "start_enabled")} | hil_overrides(values)
+    failed = None
+    try:
+        lab = procs["abf-lab"] = _start("abf-lab", [
+            "lab.node", "--geometry", geometry, "--seed", str(values["seed"]), "--episodes", str(values["episodes"]),
+            "--noise-D", str(values["noise_D"]), "--swim-speed", str(values["swim_speed"]),
+            "--coil-model", str(values["coil_model"]), "--amp-port", "0", "--ready-file", str(ready),
+            *_flags(lab_flags, lab_flags)], stdout=subprocess.PIPE, text=True)
+        cal = subprocess.run([_python(), "-m", "tracker_node.calibrate", "--emulated", "--geometry", geometry,
+                              "--out", str(calibration)], capture_output=True, text=True)
+        if cal.returncode != 0:
+            raise LoopError(f"abf-calibrate failed: {cal.stderr.strip()}")
+        port = _await_ready(ready, lab)
+        if output is not None:
+            procs["abf-record"] = _start("abf-record", [
+                "abf_ros.ros.recorder_node", "--output", str(output), "--world", "hil-emulated", "--policy",
+                str(values["policy"]), "--config-json", json.dumps({**values, **lab_flags, "hil": "emulated"})],
+                stdout=subprocess.DEVNULL)
+        procs["abf-coils"] = _start("abf-coils", [
+            "coil_node.node", "--backend", "tcp", "--port", str(port), "--coil-model", str(values["coil_model"]),
+            "--rate-hz", str(HIL_COIL_RATE_HZ), "--link-timeout", str(HIL_LINK_TIMEOUT_S), "--start-enabled"])
+        procs["abf-field"] = _start("abf-field", ["field_node.node", *_flags(field, field)])
+        procs["abf-policy"] = _start("abf-policy", ["policy_node.node", "--policy", str(values["policy"]),
+                                                    "--geometry", geometry])
+        procs["abf-track"] = _start("abf-track", ["tracker_node.node", "--calibration", str(calibration)])
+        failed, signalled = _watch(procs, lab)
+        out = lab.communicate()[0] if lab.stdout else ""
+    finally:
+        _stop_all(procs)
+    lines = [ln for ln in (out or "").splitlines() if ln.startswith("{")]
+    result = json.loads(lines[-1]) if lines else {"summary": {"episodes": 0, "reached": 0, "outcomes": []},
+                                                  "error": f"abf-lab exited with code {lab.returncode} and no summary"}
+    summary = {**result["summary"], "error": result["error"]}
+    reason = None
+    if failed is not None:
+        reason = summary["error"] = f"{failed} exited first (code {procs[failed].returncode})"
+    elif signalled:
+        reason = summary["error"] = f"interrupted by {interrupt.signal_name()}"
+    if output is not None and output.exists():
+        summary["recording"] = str(output)
+        if reason is not None:
+            close_as_aborted(output, reason)
+    return summary
+
+
+def _python() -> str:
+    import sys
+
+    return sys.executable
+
+
+def _await_ready(ready: Path, lab: subprocess.Popen) -> int:
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if lab.poll() is not None:
+            raise LoopError(f"abf-lab exited with code {lab.returncode} before its amplifier listened")
+        if ready.exists() and ready.read_text():
+            return int(json.loads(ready.read_text())["port"])
+        time.sleep(0.05)
+    raise LoopError(f"abf-lab's amplifier did not listen within {READY_TIMEOUT_S:g} s")
+
+
+def _watch(procs: dict[str, subprocess.Popen], lab: subprocess.Popen) -> tuple[str | None, bool]:
+    """Wait for the lab; (the child that exited first, if another did; whether a signal stopped us)."""
+    with interrupt.deferred() as stop:
+        while lab.poll() is None:
+            if stop.is_set():
+                _stop_all(procs)
+                return None, True
+            for name, p in procs.items():
+                if name != "abf-lab" and p.poll() is not None:
+                    lab.terminate()
+                    lab.wait()
+                    return name, False
+            time.sleep(0.05)
+    return None, False
