@@ -49,7 +49,7 @@ def test_recording_has_every_topic_with_consistent_counts(run):
         stamps.setdefault(m.channel.topic, set()).add(key)
     counts = {k: len(v) for k, v in stamps.items()}  # a pose re-sent for a lost answer counts once
     steps = sum(o["steps"] for o in summary["outcomes"])
-    assert set(counts) >= {t.name for t in contract.TOPICS if t is not contract.DIAGNOSTICS}
+    assert set(counts) >= {t.name for t in contract.TOPICS if t is not contract.DIAGNOSTICS and not t.hardware}
     # one pose answered per control step: each episode's start pose, then one after every step but its last
     assert counts["/abf/pose"] == steps
     assert counts["/abf/direction"] == counts["/field/command"] == counts["/abf/pose"]
@@ -80,7 +80,7 @@ def test_independent_reader_rosbags_decodes_every_type(run):
         for conn, _t, raw in reader.messages():
             if conn.topic not in seen:
                 seen[conn.topic] = (conn.msgtype, reader.deserialize(raw, conn.msgtype))
-    assert {t.name: t.type for t in contract.TOPICS} == {k: v[0] for k, v in seen.items()}
+    assert {t.name: t.type for t in contract.TOPICS if not t.hardware} == {k: v[0] for k, v in seen.items()}
     cmd = seen["/field/command"][1]
     assert cmd.magnitude == pytest.approx(3e-3) and cmd.frequency == pytest.approx(1e3) and cmd.enabled
     assert np.linalg.norm([cmd.axis.x, cmd.axis.y, cmd.axis.z]) == pytest.approx(1.0)
