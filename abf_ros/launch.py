@@ -19,17 +19,22 @@ from pathlib import Path
 from abf_ros import interrupt
 from abf_ros.cli import Parser, fail, writable_file, writable_folder
 from abf_ros.errors import AbfError
-from abf_ros.params import add_arguments, overrides_from_args, resolve, ros_arg_overrides
+from abf_ros.params import Param, add_arguments, overrides_from_args, resolve, ros_arg_overrides
 from abf_ros.recording.mcap_ros2 import close_as_aborted, recording_path, recording_state
 from abf_ros.ros.domain import claim_domain
 from abf_ros.ros.network import configure_network, parse_domain
 from abf_ros.ros.runtime import split_ros_args
 from field_node.config import FIELD_NODE, FIELD_PARAMS
+from lab.config import LAB_PARAMS
 from msgs_schema.contract import POSE
 from policy_node.config import POLICY_NODE, POLICY_PARAMS
 from sim_node.config import SIM_NODE, SIM_PARAMS
 
 SHARED = {"geometry"}
+#: abf-lab's own flags on abf-run, prefixed lab_ (the world's flags, seed, episodes, noise_D, come from the run's).
+LAB_FLAGS = tuple(Param("lab_" + p.name, p.default, p.description, p.range, p.choices) for p in LAB_PARAMS
+                  if p.name not in {"geometry", "seed", "episodes", "noise_D", "swim_speed", "coil_model",
+                                    "amp_port", "ready_file", "amp_link"})
 ALL_PARAMS = SIM_PARAMS + tuple(p for p in POLICY_PARAMS if p.name not in SHARED) + FIELD_PARAMS
 NODE_TABLES = {SIM_NODE: SIM_PARAMS, POLICY_NODE: POLICY_PARAMS, FIELD_NODE: FIELD_PARAMS}
 
@@ -64,6 +69,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="Folder for automatically named recordings (default: recordings)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS domain id (default: $ROS_DOMAIN_ID or 42)")
     parser.add_argument("--quiet", action="store_true", help="Print only the final JSON summary")
+    parser.add_argument("--hil", choices=("emulated",), default=None,
+                        help="Hardware in the loop in wall-clock time: the emulated lab (amplifier, swimmer, "
+                             "camera) with tracker, policy, field node and coil driver, each a process "
+                             "(lab/launch.py); --lab-* flags set the lab (abf-lab --help)")
+    add_arguments(parser.add_argument_group("emulated lab (with --hil)"), LAB_FLAGS)
     add_arguments(parser, ALL_PARAMS)
     return parser
 
@@ -279,7 +289,8 @@ def main(argv: list[str] | None = None) -> int:
         output = None
         if args.record:
             output = writable_file("--output", args.output) if args.output else recording_path(
-                writable_folder("--output-dir", args.output_dir), str(values["world"]), str(values["policy"]))
+                writable_folder("--output-dir", args.output_dir), "hil" if args.hil else str(values["world"]),
+                str(values["policy"]))
         if args.domain_id is not None:
             requested = parse_domain(args.domain_id, "--domain-id")
         else:
@@ -294,8 +305,15 @@ def main(argv: list[str] | None = None) -> int:
               f"{', claimed for this run' if requested is None else ''})", file=sys.stderr)
     t0 = time.perf_counter()
     try:
-        summary = (run_processes(values, output, ros_args) if args.processes
-                   else run_in_process(values, output, args.executor, ros_args=ros_args))
+        if args.hil:
+            from lab.launch import run_hil
+
+            lab = resolve(LAB_FLAGS, overrides_from_args(args, LAB_FLAGS))
+            summary = run_hil(values, {k[len("lab_"):]: v for k, v in lab.items()}, output)
+        elif args.processes:
+            summary = run_processes(values, output, ros_args)
+        else:
+            summary = run_in_process(values, output, args.executor, ros_args=ros_args)
     except KeyboardInterrupt:  # before the loop ran (world build, start-up): nothing was recorded yet
         print(f"abf-run: interrupted by {interrupt.signal_name() or 'SIGINT'} before the loop started",
               file=sys.stderr)
@@ -309,7 +327,8 @@ def main(argv: list[str] | None = None) -> int:
     summary["ros_domain_id"] = claim.domain_id
     if not args.quiet:
         for o in summary["outcomes"]:
-            print(f"episode {o['episode']}: {o['outcome']} after {o['elapsed_s'] * 1e3:.1f} ms of simulated time "
+            print(f"episode {o['episode']}: {o['outcome']} after {o['elapsed_s'] * 1e3:.1f} ms of "
+                  f"{'wall-clock' if args.hil else 'simulated'} time "
                   f"({o['steps']} control steps), {o['distance_to_target']:.1f} um from the target",
                   file=sys.stderr)
         if summary.get("recording"):
