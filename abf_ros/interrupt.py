@@ -10,6 +10,7 @@ this module imports no rclpy.
 
 from __future__ import annotations
 
+import os
 import signal
 import threading
 from collections.abc import Iterator
@@ -29,6 +30,18 @@ def _handler(signum: int, frame) -> None:
         _event.set()
     if not first or not _state["defer"]:
         raise KeyboardInterrupt
+
+
+def exit_while_starting(prog: str) -> None:
+    """Until ``install``: a signal ends the process at once, with 128 + its number and one line on stderr (nothing
+    exists yet that would need closing: called by the console scripts before their imports)."""
+
+    def handler(signum: int, frame) -> None:
+        os.write(2, f"{prog}: interrupted by {_NAMES.get(signum, signum)} while starting\n".encode())
+        os._exit(128 + signum)
+
+    for s in _NAMES:
+        signal.signal(s, handler)
 
 
 def install() -> None:

@@ -128,12 +128,16 @@ def test_no_node_outlives_its_launcher(tmp_path, sig, code):
         assert _outcome(path)["status"] == "aborted"
 
 
+@pytest.mark.parametrize("after_s", [0.3, 1.0, 2.5])
 @pytest.mark.parametrize("mode", [[], ["--processes"]])
-def test_early_ctrl_c_stops_with_130(tmp_path, mode):
-    """Ctrl-C while the nodes are still being made (within the first second): stopped, never exit 0."""
+def test_early_ctrl_c_stops_with_130(tmp_path, mode, after_s):
+    """Ctrl-C in the first seconds, as a user runs it (the console script): during the imports, while the nodes
+    are made or just after the loop started: stopped with 130 and a line that says so, never exit 0."""
     path = tmp_path / "early.mcap"
-    proc = _start([*mode, "--output", str(path), "--episodes", "1000"], 23)
-    time.sleep(1.0)
+    proc = subprocess.Popen([str(Path(sys.executable).parent / "abf-run"), *RUN[3:], *mode, "--output", str(path),
+                             "--episodes", "1000"], env=_env(23), cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    time.sleep(after_s)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-3000:]
