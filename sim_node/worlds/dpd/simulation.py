@@ -8,7 +8,8 @@
     sim.register_plugin(VelocityProfile("profile", solvent, ...))
     sim.run(1000)
 
-Parts: particle sets (``Solvent``, ``FrozenParticles``, ``RigidBodies``), pair interactions (``DPD``, one per pair
+Parts: particle sets (``Solvent``, ``FrozenParticles``, ``RigidBodies``, ``BondedSet`` such as
+``membrane.Membranes``), pair interactions (``DPD``, one per pair
 of sets), walls (``SDFWall``, with frozen particles and bounce-back), integrators (``VelocityVerlet`` with an
 optional body force), per-step actuators (``MagneticTorque`` on rigid bodies) and plugins with a cadence
 (``VelocityProfile``, ``Trajectory``, ``Stats``). Where RBCs will go: a membrane is a particle set with a mesh
@@ -113,6 +114,21 @@ class Solvent(ParticleSet):
     """Free DPD particles: integrated, bounced from rigid surfaces (and from the wall, if registered so)."""
 
     flags = K.FLAG_INTEGRATED | K.FLAG_BOUNCED | K.FLAG_NEEDS_FORCE | K.FLAG_BOUNCED_RIGID
+
+
+class BondedSet(ParticleSet):
+    """Particles with bonded forces of their own (membranes, ``membrane.Membranes``): integrated by
+    velocity-Verlet like a solvent, with forces that ``bonded_stages`` adds after the pair and body forces."""
+
+    flags = K.FLAG_INTEGRATED | K.FLAG_BOUNCED | K.FLAG_NEEDS_FORCE
+
+    def build_bonded(self, sim: Simulation) -> None:
+        """Device tables, once the simulation's arrays (and this set's ``indices`` in them) exist."""
+        raise NotImplementedError
+
+    def bonded_stages(self, sim: Simulation) -> list[list[Callable[[], None]]]:
+        """The recorded launches that add this set's forces to ``sim.f``, as groups run in sequence."""
+        raise NotImplementedError
 
 
 class FrozenParticles(ParticleSet):
@@ -417,6 +433,7 @@ class Simulation:
         self.wall: SDFWall | None = None
         self.bounced: set[int] = set()
         self.rigid: RigidBodies | None = None
+        self.bonded: list[BondedSet] = []
         self.magnetic: MagneticTorque | None = None
         self.plugins: list[Plugin] = []
         self.step = 0
@@ -434,6 +451,8 @@ class Simulation:
             if self.rigid is not None:
                 raise ConfigError("rigid", pset.name, "one RigidBodies set per simulation (it may hold many bodies)")
             self.rigid = pset
+        if isinstance(pset, BondedSet):
+            self.bonded.append(pset)
         pset.kind = len(self.sets)
         self.sets.append(pset)
         return pset
@@ -450,8 +469,9 @@ class Simulation:
 
     def set_integrator(self, integrator: VelocityVerlet, pset: ParticleSet) -> None:
         self._check_open()
-        if not isinstance(pset, Solvent):
-            raise ConfigError("particle set", pset.name, "a Solvent (frozen and rigid sets have their own motion)")
+        if not isinstance(pset, (Solvent, BondedSet)):
+            raise ConfigError("particle set", pset.name,
+                              "a Solvent or a BondedSet (frozen and rigid sets have their own motion)")
         self.integrators[pset.kind] = integrator
 
     def register_wall(self, wall: SDFWall, bounce: list[ParticleSet]) -> None:
@@ -568,6 +588,8 @@ class Simulation:
         self._build_tables()
         self._build_forcing()
         self._build_rigid()
+        for b in self.bonded:
+            b.build_bonded(self)
         self._stages = self._record_step()
         self._built = True
         for p in self.plugins:
@@ -584,8 +606,8 @@ class Simulation:
             fl = p.flags
             if p.kind in self.integrators:
                 lam = self.integrators[p.kind].lam
-            elif isinstance(p, Solvent):
-                raise ConfigError("integrator", p.name, "an integrator for every Solvent set")
+            elif isinstance(p, (Solvent, BondedSet)):
+                raise ConfigError("integrator", p.name, "an integrator for every Solvent and BondedSet")
             if p.kind not in self.bounced:
                 fl &= ~K.FLAG_BOUNCED
             flags[p.kind] = fl
@@ -706,6 +728,8 @@ class Simulation:
             stages.append(pieces(K.eval_body_forces, n, [
                 self.x, self.kind, self._kind_flags, self._kind_mass, fz.mode, wp.vec3(*fz.g), getattr(fz, "axis", 0),
                 self._lower, self._box, self._field, *self._field_args, self.f]))
+        for b in self.bonded:
+            stages.extend(b.bonded_stages(self))
         if self.rigid is not None:
             stages.append(whole(K.eval_rigid_reduce, n, [self.f, self.body_of, self.local, self.body_quat,
                                                          self.body_force, self.body_torque]))
@@ -812,7 +836,7 @@ class Simulation:
     def velocities(self, pset: ParticleSet) -> np.ndarray:
         """v(t) of the set at the last force evaluation: the stored half-step velocity minus half a kick."""
         v = self.v.numpy()[pset.indices].astype(float)
-        if isinstance(pset, Solvent):
+        if isinstance(pset, (Solvent, BondedSet)):
             v -= 0.5 * self.dt * self.f.numpy()[pset.indices] / pset.mass
         return v
 

@@ -232,3 +232,87 @@ class DPDUnitSystem:
     def reynolds(self, velocity: float, length: float) -> float:
         """rho U L / eta for a DPD speed and length."""
         return self.params.mass_density * velocity * length / self.params.viscosity
+
+
+@dataclass(frozen=True)
+class RBCParameters:
+    """Published Juelicher-Lim red blood cell parameters in SI (``../shared/reference/README.md``; Lim et al.
+    2008, Evans & Fung 1972), the membrane model's physical input."""
+
+    shear_modulus_n_m: float = 4.99e-6
+    """mu, the Lim shear modulus."""
+    dilation_modulus_n_m: float = 4.99e-6
+    """K_alpha, the Lim dilation modulus (= mu)."""
+    bending_modulus_j: float = 2.10e-19
+    """kappa_b (about 50 k_B T)."""
+    a3: float = -2.0
+    a4: float = 8.0
+    b1: float = 0.7
+    b2: float = 1.84
+    area_penalty_j_m2: float = 0.5
+    """k_A of U_area = k_A (A - A0)^2 / A0, the global area."""
+    local_area_penalty_j_m2: float = 0.0
+    """k_d of sum_t k_d (A_t - A_t0)^2 / A_t0: off in the published set, whose local dilation is Lim's alpha
+    terms; Fedosov's WLC models use it."""
+    volume_penalty_j_m3: float = 7.23e5
+    """k_V of U_volume = k_V (V - V0)^2 / V0."""
+    membrane_viscosity_pa_s_m: float = 0.42e-6
+    """eta_m: the edge pairs' dissipation is 4 eta_m / sqrt(3)."""
+    area_um2: float = 135.0
+    volume_um3: float = 94.0
+    diameter_um: float = 7.82
+    ade_ratio: float = 0.0
+    """k_AD / kappa_b of the area-difference term (Lim et al. 2008 use 2 / pi; 0: off, as in the published set)."""
+    ade_m0: float = 0.0
+    """Reduced preferred area difference m0: Delta A_0 = 2 m0 R_A D (R_A = sqrt(A0 / 4 pi), D the leaflets'
+    distance), so the term's target is sum_e l_e theta_e = Delta A_0 / D = 2 m0 R_A."""
+
+    def __post_init__(self) -> None:
+        for name in ("shear_modulus_n_m", "dilation_modulus_n_m", "bending_modulus_j", "area_um2", "volume_um3",
+                     "diameter_um"):
+            check_range(name, getattr(self, name), 0.0, None, lo_open=True)
+        for name in ("area_penalty_j_m2", "local_area_penalty_j_m2", "volume_penalty_j_m3",
+                     "membrane_viscosity_pa_s_m", "ade_ratio"):
+            check_range(name, getattr(self, name), 0.0, None)
+        for name in ("a3", "a4", "b1", "b2", "ade_m0"):
+            check_range(name, getattr(self, name), -100.0, 100.0)
+
+
+@dataclass(frozen=True)
+class MembraneSimParams:
+    """``RBCParameters`` in DPD units (``rbc_sim_params``): moduli in energy / length^2, kappa in energy, areas,
+    volumes and the area-difference target in DPD lengths, gamma_c in force per velocity."""
+
+    mu: float
+    k_alpha: float
+    kappa_b: float
+    a3: float
+    a4: float
+    b1: float
+    b2: float
+    k_area: float
+    k_local: float
+    k_volume: float
+    area: float
+    volume: float
+    k_ade: float
+    ade_target: float
+    gamma_c: float
+
+
+def rbc_sim_params(rbc: RBCParameters, units: DPDUnitSystem) -> MembraneSimParams:
+    """Converts with the DPD energy unit E = M L^2 / T^2 (``DPDUnitSystem.torque_n_m``): tensions by L^2 / E,
+    energies by 1 / E, energy densities per volume by L^3 / E, eta_m (N s / m) by L^2 / (E T)."""
+    e = units.torque_n_m
+    length = units.length_m
+    tension = length**2 / e
+    area = units.to_sim_length(math.sqrt(rbc.area_um2) * 1e-6) ** 2
+    r_a = math.sqrt(area / (4.0 * math.pi))
+    return MembraneSimParams(
+        mu=rbc.shear_modulus_n_m * tension, k_alpha=rbc.dilation_modulus_n_m * tension,
+        kappa_b=rbc.bending_modulus_j / e, a3=rbc.a3, a4=rbc.a4, b1=rbc.b1, b2=rbc.b2,
+        k_area=rbc.area_penalty_j_m2 * tension, k_local=rbc.local_area_penalty_j_m2 * tension,
+        k_volume=rbc.volume_penalty_j_m3 * length**3 / e, area=area,
+        volume=units.to_sim_length(rbc.volume_um3 ** (1.0 / 3.0) * 1e-6) ** 3,
+        k_ade=rbc.ade_ratio * rbc.bending_modulus_j / e, ade_target=2.0 * rbc.ade_m0 * r_a,
+        gamma_c=4.0 * rbc.membrane_viscosity_pa_s_m / math.sqrt(3.0) * length**2 / (e * units.time_s))

@@ -1,0 +1,218 @@
+"""Red blood cell membranes as a part of the DPD ``Simulation``: Model (mesh tables, stress-free reference,
+coefficients) and the launches that add their forces (``membrane_kernels``).
+
+    rbc = RBCParameters()
+    cells = sim.register(Membranes.from_rbc("rbc", rbc, units, centers=[(8, 8, 8)], vertices=642))
+    sim.set_integrator(VelocityVerlet("vv"), cells)
+
+A cell's vertices are particles of the set (cell c's vertices are rows c * nv ... of its positions); their state
+is the simulation's x, v, vt, f like any other set's, so checkpoints carry them. ``relax`` finds an equilibrium
+shape of the energies alone (FIRE), the check of the model against the Evans-Fung profile.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import warp as wp
+
+from abf_ros.errors import ConfigError, GeometryError, check_range
+from sim_node.worlds.dpd import membrane_kernels as MK
+from sim_node.worlds.dpd.rbc_mesh import DEFAULT_VERTICES, RBCMesh, rbc_mesh
+from sim_node.worlds.dpd.simulation import BondedSet, Simulation, quat_to_matrix
+from sim_node.worlds.dpd.units import DPDUnitSystem, MembraneSimParams, RBCParameters, rbc_sim_params
+
+#: Mixed into the simulation's seed for the edges' random forces, so that they are not the DPD pair's numbers of
+#: the same two particles.
+EDGE_SEED_MIX = 0x5BD1E995
+
+
+def pack_params(p: MembraneSimParams, kBT: float) -> MK.MembraneParams:
+    """The kernels' struct; sigma_c = sqrt(2 gamma_c kBT) (fluctuation-dissipation of the edge pairs)."""
+    s = MK.MembraneParams()
+    for name in ("kappa_b", "k_ade", "ade_target", "k_alpha", "mu", "a3", "a4", "b1", "b2", "k_local", "k_area",
+                 "k_volume", "gamma_c"):
+        setattr(s, name, float(getattr(p, name)))
+    s.area0 = float(p.area)
+    s.volume0 = float(p.volume)
+    s.sigma_c = math.sqrt(2.0 * p.gamma_c * check_range("kBT", kBT, 0.0, None))
+    return s
+
+
+class MembraneModel:
+    """Device tables of ``ncells`` copies of one mesh whose vertices sit at ``vertex_index`` (ncells * nv,) in
+    the particle arrays, and the per-step scratch sums (membrane_kernels' docstring gives the shapes)."""
+
+    def __init__(self, mesh: RBCMesh, ncells: int, vertex_index: np.ndarray, params: MembraneSimParams,
+                 kBT: float, device: str | wp.context.Device | None = None) -> None:
+        if not isinstance(ncells, (int, np.integer)) or ncells < 1:
+            raise ConfigError("ncells", ncells, "an integer >= 1")
+        nv, nt, ne = mesh.num_vertices, len(mesh.triangles), len(mesh.edges)
+        vertex_index = np.asarray(vertex_index, dtype=np.int64).reshape(-1)
+        if len(vertex_index) != ncells * nv:
+            raise ConfigError("vertex_index", len(vertex_index), f"ncells * vertices = {ncells * nv}")
+        self.mesh, self.ncells, self.params = mesh, int(ncells), params
+        self.struct = pack_params(params, kBT)
+        dev = self.device = wp.get_device(device)
+        offsets = np.arange(ncells) * nv
+        tris = (mesh.triangles[None] + offsets[:, None, None]).reshape(-1, 3)
+        dih = (mesh.dihedrals[None] + offsets[:, None, None]).reshape(-1, 4)
+        q = mesh.stress_free[mesh.triangles]
+        e1, e2 = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]
+        metric = np.column_stack([np.sum(e1 * e1, 1), np.sum(e1 * e2, 1), np.sum(e2 * e2, 1)])
+        ref_area = 0.5 * np.sqrt(metric[:, 0] * metric[:, 2] - metric[:, 1] ** 2)
+        i32, f32 = np.int32, np.float32
+        self.vertex_index = wp.array(vertex_index.astype(i32), dtype=wp.int32, device=dev)
+        self.triangles = wp.array(tris.astype(i32), dtype=wp.vec3i, device=dev)
+        self.dihedrals = wp.array(dih.astype(i32), dtype=wp.vec4i, device=dev)
+        self.tri_cell = wp.array(np.repeat(np.arange(ncells), nt).astype(i32), dtype=wp.int32, device=dev)
+        self.edge_cell = wp.array(np.repeat(np.arange(ncells), ne).astype(i32), dtype=wp.int32, device=dev)
+        self.vertex_cell = wp.array(np.repeat(np.arange(ncells), nv).astype(i32), dtype=wp.int32, device=dev)
+        self.cell_ref = wp.array(offsets.astype(i32), dtype=wp.int32, device=dev)
+        self.ref_metric = wp.array(np.tile(metric, (ncells, 1)).astype(f32), dtype=wp.vec3, device=dev)
+        self.ref_area = wp.array(np.tile(ref_area, ncells).astype(f32), dtype=float, device=dev)
+        self.cell_area = wp.zeros(ncells, dtype=wp.float64, device=dev)
+        self.cell_volume = wp.zeros(ncells, dtype=wp.float64, device=dev)
+        self.cell_lt = wp.zeros(ncells, dtype=wp.float64, device=dev)
+        self.vertex_area = wp.zeros(ncells * nv, dtype=float, device=dev)
+        self.vertex_curvature = wp.zeros(ncells * nv, dtype=float, device=dev)
+        self.energies = wp.zeros(ncells * MK.NUM_TERMS, dtype=wp.float64, device=dev)
+
+    def _launch(self, kernel, dim: int, inputs: list) -> Callable[[], None]:
+        return wp.launch(kernel, dim=dim, inputs=inputs, device=self.device, record_cmd=True).launch
+
+    def _sums(self, x: wp.array, box: wp.vec3) -> list[list[Callable[[], None]]]:
+        scratch = (self.cell_area, self.cell_volume, self.cell_lt, self.vertex_area, self.vertex_curvature)
+        return [[lambda: [a.zero_() for a in scratch]],
+                [self._launch(MK.eval_membrane_triangle_sums, self.triangles.shape[0], [
+                    x, self.vertex_index, self.triangles, self.tri_cell, self.cell_ref, box, self.cell_area,
+                    self.cell_volume, self.vertex_area])],
+                [self._launch(MK.eval_membrane_edge_sums, self.dihedrals.shape[0], [
+                    x, self.vertex_index, self.dihedrals, self.edge_cell, box, self.vertex_curvature,
+                    self.cell_lt])]]
+
+    def force_stages(self, x: wp.array, vt: wp.array, pid: wp.array, f: wp.array, box: wp.vec3,
+                     step: wp.array, seed: int, dt: float, params: MK.MembraneParams | None = None
+                     ) -> list[list[Callable[[], None]]]:
+        """Recorded launches adding the membrane forces (elastic, viscous and random) to f, with the model's
+        coefficients or ``params``; each group is one launch, the kernels sum into shared entries."""
+        p = self.struct if params is None else params
+        return [*self._sums(x, box),
+                [self._launch(MK.eval_membrane_triangle_forces, self.triangles.shape[0], [
+                    p, x, self.vertex_index, self.triangles, self.tri_cell, self.cell_ref, self.ref_metric,
+                    self.ref_area, box, self.cell_area, self.cell_volume, self.vertex_area, self.vertex_curvature,
+                    f])],
+                [self._launch(MK.eval_membrane_edge_forces, self.dihedrals.shape[0], [
+                    p, x, vt, pid, self.vertex_index, self.dihedrals, self.edge_cell, box, self.vertex_area,
+                    self.vertex_curvature, self.cell_lt, step, (int(seed) ^ EDGE_SEED_MIX) & 0x7FFFFFFF,
+                    1.0 / math.sqrt(dt), f])]]
+
+    def energy_stages(self, x: wp.array, box: wp.vec3) -> list[list[Callable[[], None]]]:
+        p = self.struct
+        return [*self._sums(x, box), [self.energies.zero_],
+                [self._launch(MK.eval_membrane_triangle_energy, self.triangles.shape[0], [
+                    p, x, self.vertex_index, self.triangles, self.tri_cell, self.ref_metric, self.ref_area, box,
+                    self.energies])],
+                [self._launch(MK.eval_membrane_vertex_energy, self.vertex_area.shape[0], [
+                    p, self.vertex_cell, self.vertex_area, self.vertex_curvature, self.energies])],
+                [self._launch(MK.eval_membrane_cell_energy, self.ncells, [
+                    p, self.cell_area, self.cell_volume, self.cell_lt, self.energies])]]
+
+    def energy(self, x: wp.array, box: wp.vec3) -> dict[str, np.ndarray]:
+        """Each term's energy per cell (``membrane_kernels.ENERGY_TERMS``), and area, volume per cell."""
+        run(self.energy_stages(x, box))
+        e = self.energies.numpy().reshape(self.ncells, MK.NUM_TERMS)
+        out = {name: e[:, k] for k, name in enumerate(MK.ENERGY_TERMS)}
+        out["area_value"] = self.cell_area.numpy()
+        out["volume_value"] = self.cell_volume.numpy()
+        return out
+
+
+def run(groups: Sequence[Sequence[Callable[[], None]]]) -> None:
+    for group in groups:
+        for launch in group:
+            launch()
+
+
+class Membranes(BondedSet):
+    """``ncells`` red blood cells of one mesh (its lengths in DPD units) placed at ``centers`` (nc, 3), turned by
+    ``quats`` (nc, 4, xyzw; default none). ``kBT`` is the edges' random-force temperature (0: none)."""
+
+    def __init__(self, name: str, mesh: RBCMesh, params: MembraneSimParams, centers: np.ndarray,
+                 quats: np.ndarray | None = None, mass: float = 1.0, kBT: float = 1.0,
+                 velocities: np.ndarray | None = None) -> None:
+        self.mesh = mesh
+        self.params = params
+        self.centers = np.asarray(centers, dtype=float).reshape(-1, 3)
+        self.ncells = len(self.centers)
+        if self.ncells < 1:
+            raise ConfigError("centers", self.ncells, "at least one cell")
+        q = np.tile([0.0, 0.0, 0.0, 1.0], (self.ncells, 1)) if quats is None else np.asarray(quats, float)
+        if q.shape != (self.ncells, 4):
+            raise ConfigError("quats", q.shape, f"({self.ncells}, 4), one per cell")
+        local = mesh.vertices - mesh.vertices.mean(axis=0)
+        pos = np.concatenate([c + local @ quat_to_matrix(qi).T for c, qi in zip(self.centers, q, strict=True)])
+        super().__init__(name, pos, mass, kBT, velocities)
+        self.model: MembraneModel | None = None
+
+    @classmethod
+    def from_rbc(cls, name: str, rbc: RBCParameters, units: DPDUnitSystem, centers: np.ndarray,
+                 vertices: int = DEFAULT_VERTICES, **kwargs) -> Membranes:
+        """Cells of the published shape and moduli in ``units`` (the mesh from ``rbc_mesh`` at ``vertices``)."""
+        mesh = rbc_mesh(vertices, rbc.diameter_um, rbc.area_um2).scaled(units.to_sim_length(1e-6))
+        return cls(name, mesh, rbc_sim_params(rbc, units), centers, **kwargs)
+
+    def build_bonded(self, sim: Simulation) -> None:
+        extent = np.ptp(self.mesh.vertices, axis=0).max()
+        if 2.0 * extent >= min(sim.domain.box):
+            raise GeometryError(f"{self.name}: cells of extent {extent:.3g} need a box over {2 * extent:.3g} "
+                                f"along every axis (minimum image within a cell), got {sim.domain.box}")
+        self.model = MembraneModel(self.mesh, self.ncells, self.indices, self.params, self.kBT, sim.device)
+
+    def bonded_stages(self, sim: Simulation) -> list[list[Callable[[], None]]]:
+        return self.model.force_stages(sim.x, sim.vt, sim.pid, sim.f, sim._box, sim._step, sim.seed, sim.dt)
+
+    def energy(self, sim: Simulation) -> dict[str, np.ndarray]:
+        sim.build()
+        return self.model.energy(sim.x, sim._box)
+
+
+def relax(model: MembraneModel, positions: np.ndarray, box: Sequence[float], max_steps: int = 20000,
+          dt_max: float = 0.02, force_tol: float = 1e-3) -> tuple[np.ndarray, int]:
+    """An equilibrium of the membrane energies from ``positions`` (model.vertex_index must be 0..n-1) by FIRE
+    (Bitzek et al. 2006, unit masses, no viscosity or noise): (positions, steps taken until max |F| < force_tol,
+    or max_steps)."""
+    dev = model.device
+    n = len(positions)
+    x = wp.array(np.asarray(positions, dtype=np.float32), dtype=wp.vec3, device=dev)
+    zeros = wp.zeros(n, dtype=wp.vec3, device=dev)
+    pid = wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32, device=dev)
+    f = wp.zeros(n, dtype=wp.vec3, device=dev)
+    step = wp.zeros(1, dtype=wp.int32, device=dev)
+    quiet = pack_params(model.params, 0.0)
+    quiet.gamma_c = 0.0
+    stages = model.force_stages(x, zeros, pid, f, wp.vec3(*box), step, 0, 1.0, quiet)
+    xh = np.asarray(positions, dtype=np.float64).copy()
+    v = np.zeros_like(xh)
+    dt, alpha, positive = 0.1 * dt_max, 0.1, 0
+    for it in range(max_steps):
+        x.assign(xh.astype(np.float32))
+        f.zero_()
+        run(stages)
+        fh = f.numpy().astype(np.float64)
+        fmax = np.abs(fh).max()
+        if fmax < force_tol:
+            return xh, it
+        if np.sum(fh * v) > 0.0:
+            v = (1.0 - alpha) * v + alpha * np.linalg.norm(v) * fh / max(np.linalg.norm(fh), 1e-30)
+            positive += 1
+            if positive > 5:
+                dt, alpha = min(1.1 * dt, dt_max), 0.99 * alpha
+        else:
+            v[:] = 0.0
+            dt, alpha, positive = 0.5 * dt, 0.1, 0
+        v += dt * fh
+        xh += dt * v
+    return xh, max_steps
