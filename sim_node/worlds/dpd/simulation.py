@@ -12,11 +12,11 @@ Parts: particle sets (``Solvent``, ``FrozenParticles``, ``RigidBodies``, ``Bonde
 ``membrane.Membranes``), pair interactions (``DPD``, one per pair
 of sets), walls (``SDFWall``, with frozen particles and bounce-back), integrators (``VelocityVerlet`` with an
 optional body force), per-step actuators (``MagneticTorque`` on rigid bodies) and plugins with a cadence
-(``VelocityProfile``, ``Trajectory``, ``Stats``). Where RBCs will go: a membrane is a particle set with a mesh
-(vertices are its particles), its bonded forces are a further interaction kind evaluated per mesh (like
-``eval_rigid_reduce`` walks a body's particles), and inner/outer fluids are two ``Solvent`` sets told apart by a
-per-particle tag that bounce-back on the membrane maintains; the kind tables below already let each pair of sets
-have its own DPD parameters (cytosol-plasma, plasma-membrane, ...).
+(``VelocityProfile``, ``Trajectory``, ``Stats``). RBC membranes (``membrane.Membranes``) are a ``BondedSet``: a
+particle set with a mesh (vertices are its particles) whose bonded forces are added per mesh after the pair
+forces, integrated by the same velocity-Verlet. Still to come: inner/outer fluids as two ``Solvent`` sets told
+apart by a per-particle tag that bounce-back on the membrane maintains; the kind tables below already let each
+pair of sets have its own DPD parameters (cytosol-plasma, plasma-membrane, ...).
 
 On CUDA the steps between plugin calls run as one captured graph, so the host launches nothing per step. On the
 CPU, where Warp runs a launch on one thread, each per-particle launch is cut into particle ranges run by
