@@ -53,8 +53,11 @@ def describe_machine(device: str | None = None) -> dict[str, object]:
     if "warp" in sys.modules or device is not None:
         import warp as wp
 
+        from abf_ros import warp_init
+
         info["warp"] = wp.__version__
         if device is not None:
+            warp_init.init(device)
             info["device"] = wp.get_device(device).name
     return info
 

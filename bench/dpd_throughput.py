@@ -43,6 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import warp as wp  # noqa: E402
 
+from abf_ros import warp_init  # noqa: E402
 from abf_ros.benchmarking import describe_machine  # noqa: E402
 from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape  # noqa: E402
 from sim_node.worlds.dpd.experiments import build_abf_simulation, tube_grid  # noqa: E402
@@ -275,7 +276,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--compare-rounds", type=int, default=5)
     ap.add_argument("--compare-steps", type=int, default=200)
     args = ap.parse_args(argv)
-    wp.init()
+    warp_init.init(args.device)
     dev = wp.get_device(args.device)
     params = DPDParams()
     steps = args.steps or (20 if args.small else 500)

@@ -17,6 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from abf_ros.benchmarking import describe_machine
+from abf_ros.progress import progress
 from field_node.driver import FieldDriver, FieldDriverConfig
 from field_node.field import RotatingField
 from field_node.safety import FieldState
@@ -116,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--figure", type=Path, default=None,
                         help="also draw currents and field over an axis change and a watchdog ramp (PNG)")
     args = parser.parse_args(argv)
-    with tqdm(total=2 * args.repeats * (1 + len(args.models)), desc="field driver", unit="run") as bar:
+    with progress(total=2 * args.repeats * (1 + len(args.models)), desc="field driver", unit="run",
+                  leave=True) as bar:
         base = bench_baseline(args.calls, args.repeats, bar)
         models = {m: bench_model(m, args.calls, args.repeats, bar) for m in args.models}
     for m in models.values():

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
+from abf_ros import warp_init
 from abf_ros.benchmarking import describe_machine
 from abf_ros.geometry.toy import bifurcation
 from sim_node.worlds.sde import SDEParams, SDEWorld
@@ -78,7 +79,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--seconds", type=float, default=3.0, help="timing window per measurement (default: 3)")
     ap.add_argument("--out", type=Path, default=RESULTS, help=f"JSON output (default: {RESULTS})")
     args = ap.parse_args(argv)
-    wp.init()
+    warp_init.init(args.device)
     dev = wp.get_device(args.device)
     batches = args.batch or ([4096, 16384] if dev.is_cpu else [65536, 1 << 20, 1 << 22])
     if args.world.endswith(".npz"):

@@ -26,12 +26,12 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from abf_ros.cli import Parser, add_geometry_argument
 from abf_ros.errors import AbfError, ConfigError, check_range
 from abf_ros.geometry.catalog import get_world
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.progress import progress as progress_bar
 from abf_ros.units import D_SIM
 from policy_node.policies.base import POLICY_NAMES, Policy, load_policy
 from sim_node.worlds.sde import SDEParams, SDEWorld
@@ -116,7 +116,7 @@ def run_episodes(flow: CapillaryFlow, policy: Policy, params: SDEParams, starts:
     active = np.ones(n, dtype=bool)
     p = np.zeros((n, 3))
     path = [x[:record].copy()] if record else None
-    bar = tqdm(total=params.max_steps, desc=desc, unit="step", leave=False, disable=desc is None)
+    bar = progress_bar(total=params.max_steps, desc=desc or "", unit="step", enabled=desc is not None)
     while active.any():
         p[active] = policy(x[active])
         res = world.step(p)
@@ -167,7 +167,9 @@ def evaluate(flow: CapillaryFlow, policy_spec: str, config: EvalConfig | None = 
         t_star = oracle.travel_time(starts)
     t_setup = time.perf_counter() - t0
     levels, arrays = [], {"starts": starts}
-    for i, level in enumerate(tqdm(cfg.noise_levels, desc=f"{policy_spec}: noise levels", disable=not progress)):
+    bars = progress_bar(cfg.noise_levels, desc=f"{policy_spec}: noise levels", unit="level", enabled=progress,
+                        leave=True)
+    for i, level in enumerate(bars):
         params = SDEParams(**{**asdict(cfg.sde), "swim_speed": cfg.swim_speed, "noise_D": level * D_SIM})
         record = min(cfg.trajectories, cfg.trials) if level == 1.0 else 0
         ts = time.perf_counter()

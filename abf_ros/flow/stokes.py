@@ -186,7 +186,7 @@ def _solve_stokes(grid: Grid, sdf: np.ndarray, inlet: np.ndarray, config: Stokes
     fluid = connected_fluid(grid, phi < 0, inlet)
     n_p = int(fluid.sum())
     check_solve_memory(grid, n_p, memory_limit_bytes)
-    bar = _Progress(progress)
+    bar = _Progress(progress, cfg.maxiter)
     bar.stage("assemble")
 
     A, D, unknown = assemble(grid, phi, fluid, cfg)
@@ -366,23 +366,18 @@ def _fill_outside(pressure: np.ndarray, fluid: np.ndarray) -> None:
 
 
 class _Progress:
-    """One tqdm bar through the solver's stages (silent unless asked)."""
+    """One bar through the solver's stages (on a terminal, if asked); MINRES's maxiter bounds its estimate."""
 
-    def __init__(self, enabled: bool) -> None:
-        self.bar = None
-        if enabled:
-            from tqdm import tqdm
+    def __init__(self, enabled: bool, maxiter: int) -> None:
+        from abf_ros.progress import progress
 
-            self.bar = tqdm(desc="Stokes", unit="it", leave=False)
+        self.bar = progress(desc="Stokes", total=maxiter, unit="it", enabled=enabled)
 
     def stage(self, name: str) -> None:
-        if self.bar is not None:
-            self.bar.set_description(f"Stokes: {name}")
+        self.bar.set_description(f"Stokes: {name}")
 
     def tick(self) -> None:
-        if self.bar is not None:
-            self.bar.update(1)
+        self.bar.update(1)
 
     def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
+        self.bar.close()

@@ -18,11 +18,10 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
+from abf_ros import warp_init
 from abf_ros.errors import ConfigError, GeometryError, check_range
 from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.tubes import SDF_BYTES_PER_CELL, check_grid_memory, complete_far_field
-
-wp.config.quiet = True
 
 MESH_SUFFIXES = (".stl", ".obj", ".ply")
 
@@ -118,6 +117,7 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray, device: str | No
     """
     edges = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1),
                       axis=0).astype(np.int32)
+    warp_init.init(device)
     flat = wp.array(faces.reshape(-1).astype(np.int32), dtype=wp.int32, device=device)
     points = wp.array(vertices, dtype=wp.vec3, device=device)
     mesh = wp.Mesh(points=points, indices=flat)
@@ -176,6 +176,7 @@ def mesh_sdf(mesh, grid: Grid, band: float | None = None, device: str | None = N
         shift = np.asarray(s, dtype=float) * L
         if np.all(lo + shift - band <= grid.upper) and np.all(hi + shift + band >= grid.lower):
             shifts.append(shift)
+    warp_init.init(device)
     wmesh = wp.Mesh(points=wp.array(np.asarray(mesh.vertices), dtype=wp.vec3, device=device),
                     indices=wp.array(np.asarray(mesh.faces).reshape(-1).astype(np.int32), dtype=wp.int32,
                                      device=device))

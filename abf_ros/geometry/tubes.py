@@ -154,9 +154,9 @@ def _sdf_on_grid(tubes: Tubes, grid: Grid, band: float | None, progress: bool) -
         *[(-1, 0, 1) if grid.periodic[i] else (0,) for i in range(3)])]
     it = zip(tubes.a, tubes.b, tubes.radius, strict=True)
     if progress:
-        from tqdm import tqdm
+        from abf_ros.progress import progress as progress_bar
 
-        it = tqdm(it, total=len(tubes), desc="tubes -> SDF", unit="tube", leave=False)
+        it = progress_bar(it, total=len(tubes), desc="network: tubes -> SDF", unit="tube")
     for a, b, r in it:
         reach = r + band
         box_lo = np.minimum(a, b) - reach

@@ -17,10 +17,10 @@ import numpy as np
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap_ros2.decoder import DecoderFactory
-from tqdm import tqdm
 
 from abf_ros.errors import RecordingError
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.progress import progress as progress_bar
 from abf_ros.recording.mcap_ros2 import RecordStream, recording_state
 from msgs_schema import contract
 
@@ -164,8 +164,8 @@ def read_recording(path: str | Path, progress: bool | None = None) -> Recording:
     current_episode = -1
     size = path.stat().st_size
     show = size > PROGRESS_ABOVE_BYTES if progress is None else progress
-    with open(path, "rb") as f, tqdm(total=size, unit="B", unit_scale=True, desc=f"reading {path.name}",
-                                     disable=not show) as bar:
+    with open(path, "rb") as f, progress_bar(total=size, unit="B", unit_scale=True,
+                                                               desc=f"reading {path.name}", enabled=show) as bar:
         stream = RecordStream(f)
         for record in stream:
             if show and bar.n != f.tell():

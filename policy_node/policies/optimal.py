@@ -30,9 +30,11 @@ import numpy as np
 import warp as wp
 from scipy import ndimage
 
+from abf_ros import warp_init
 from abf_ros.errors import ConfigError, check_range
 from abf_ros.geometry.grid import trilinear
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.progress import progress as progress_bar
 from sim_node.worlds.sde import in_domain, offset_to, sample_scalar, sample_vec3, stencil_axis, wrap_position
 
 #: Bump when the solver changes, so cached fields computed by an older one are not reused.
@@ -328,6 +330,7 @@ class TravelTime:
         interpolation of the grid's controls, which blurs the sharp turns at bifurcations); zero if unreachable."""
         x = np.ascontiguousarray(np.asarray(x, dtype=np.float32).reshape(-1, 3))
         if self._kernel_args is None:
+            warp_init.init()
             g = self.flow.grid
             t = np.where(np.isfinite(self.time), self.time, UNREACHED).astype(np.float32)
             self._kernel_args = [
@@ -348,10 +351,11 @@ class TravelTime:
 def solve_travel_time(flow: CapillaryFlow, swim_speed: float, target: np.ndarray | None = None,
                       target_radius: float = 5.0, with_flow: bool = True, tolerance: float = 1e-4,
                       max_sweeps: int = 2000, reach: float = 2.0, cache: bool = True,
-                      progress: bool = False) -> TravelTime:
+                      progress: bool = True) -> TravelTime:
     """T*(x) of reaching the ball |x - target| < target_radius under dx/dt = u + U p (u = 0 if not with_flow).
 
     ``tolerance`` (time units) stops the sweeps once no sample improves by more; ``max_sweeps`` bounds them.
+    ``progress``: a bar on a terminal (minutes on the retina's first use, ``abf_ros.progress``).
     """
     check_range("swim_speed", swim_speed, 0.0, 100.0, lo_open=True)
     check_range("target_radius", target_radius, 0.0, 1e6, lo_open=True)
@@ -374,6 +378,7 @@ def solve_travel_time(flow: CapillaryFlow, swim_speed: float, target: np.ndarray
             return TravelTime(flow, z["time"], z["control"], float(swim_speed), with_flow, target,
                               float(target_radius), float(reach), int(z["sweeps"]))
 
+    warp_init.init()
     fluid = flow.sdf < 0
     in_target, d, dist = target_ball(flow, target, target_radius)
     t = np.where(in_target, 0.0, UNREACHED).astype(np.float32)
@@ -401,10 +406,9 @@ def solve_travel_time(flow: CapillaryFlow, swim_speed: float, target: np.ndarray
             wp.vec3(*g.lengths), float(g.spacing), wp.vec3i(*g.shape), wp.vec3i(*(int(p) for p in g.periodic)),
             float(swim_speed), 1.0 if with_flow else 0.0, float(reach), wp.vec3(*target), float(target_radius),
             float(tolerance)]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=max_sweeps, desc=f"travel time (U={swim_speed:g})", unit="sweep", leave=False)
+    # Converged runs stop well before max_sweeps: the estimate is an upper bound.
+    bar = progress_bar(total=max_sweeps, desc=f"travel time T* (U={swim_speed:g}; cached after)", unit="sweep",
+                       enabled=progress)
     sweeps = 0
     quiet = 0
     while sweeps < max_sweeps:
@@ -412,14 +416,12 @@ def solve_travel_time(flow: CapillaryFlow, swim_speed: float, target: np.ndarray
         sweeps += 1
         wp.launch(integrate_travel_time, dim=len(cells), inputs=[orders[sweeps % 8], sweeps, *args], device=dev)
         delta = float(change.numpy()[0])
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(change=f"{delta:.2g}")
+        bar.update(1)
+        bar.set_postfix(change=f"{delta:.2g}", refresh=False)
         quiet = quiet + 1 if delta < tolerance else 0
         if quiet >= 8:  # a full round of the 8 orders changed nothing
             break
-    if bar is not None:
-        bar.close()
+    bar.close()
     time = time_wp.numpy().astype(np.float64)
     control = ctrl_wp.numpy()
     unreached = ~fluid | (time >= 1e29)
@@ -438,7 +440,7 @@ class OptimalControlPolicy:
     name = "optimal-control"
 
     def __init__(self, flow: CapillaryFlow, swim_speed: float = 0.2, target: np.ndarray | None = None,
-                 target_radius: float = 5.0, progress: bool = False) -> None:
+                 target_radius: float = 5.0, progress: bool = True) -> None:
         self.flow = flow
         self.swim_speed = check_range("swim_speed", swim_speed, 0.0, 100.0, lo_open=True)
         self.field = solve_travel_time(flow, self.swim_speed, target, target_radius, progress=progress)

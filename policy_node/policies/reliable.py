@@ -29,11 +29,12 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 from scipy import ndimage
-from tqdm import tqdm
 
+from abf_ros import warp_init
 from abf_ros.errors import ConfigError, check_range
 from abf_ros.geometry.grid import trilinear
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.progress import progress as progress_bar
 from abf_ros.units import D_SIM
 from policy_node.policies.optimal import cache_dir, target_ball, write_cache
 from sim_node.worlds.sde import sample_scalar, sample_vec3, wrap_position
@@ -220,6 +221,7 @@ class SuccessField:
         if len(x) == 0:
             return np.zeros((0, 3))
         if self._kernel_args is None:
+            warp_init.init()
             self._kernel_args = [wp.array(self.spread, dtype=float, device="cpu"),
                                  *move_args(self.flow, self.problem, "cpu")]
         out = wp.zeros(len(x), dtype=wp.vec3, device="cpu")
@@ -229,7 +231,7 @@ class SuccessField:
 
 
 def solve_success(flow: CapillaryFlow, problem: SuccessProblem | None = None, device: str = "cpu",
-                  cache: bool = True, progress: bool = False) -> SuccessField:
+                  cache: bool = True, progress: bool = True) -> SuccessField:
     """The dynamic programme of the module docstring for ``problem`` in ``flow`` (cached by its inputs)."""
     pr = problem or SuccessProblem()
     g = flow.grid
@@ -244,6 +246,7 @@ def solve_success(flow: CapillaryFlow, problem: SuccessProblem | None = None, de
         with np.load(path, allow_pickle=False) as z:
             return SuccessField(flow, pr, z["value"], z["spread"])
 
+    warp_init.init(device)
     # Explicit heat steps of variance D dt per axis: a = D dt / (2 n h^2) per substep, stable for 6 a <= 1.
     substeps = max(1, int(np.ceil(6.0 * pr.noise_D * pr.dt / (2.0 * 0.9 * g.spacing ** 2))))
     a = pr.noise_D * pr.dt / (2.0 * substeps * g.spacing ** 2)
@@ -275,8 +278,8 @@ def solve_success(flow: CapillaryFlow, problem: SuccessProblem | None = None, de
         fill_walls(spread)
 
     steps = int(np.ceil(pr.t_max / pr.dt - 1e-9))
-    for _ in tqdm(range(steps), desc=f"success-optimal control (D={pr.noise_D:g})", unit="step", leave=False,
-                  disable=not progress):
+    for _ in progress_bar(range(steps), desc=f"success-optimal control (D={pr.noise_D:g}; cached after)",
+                          unit="step", enabled=progress):
         spread_value()
         wp.launch(integrate_success, dim=free_cells.shape[0], inputs=[free_cells, spread, value, *args],
                   device=device)
@@ -293,7 +296,7 @@ class SuccessOptimalPolicy:
 
     name = "max-success"
 
-    def __init__(self, flow: CapillaryFlow, progress: bool = False, **problem) -> None:
+    def __init__(self, flow: CapillaryFlow, progress: bool = True, **problem) -> None:
         self.flow = flow
         self.field = solve_success(flow, SuccessProblem(**problem), progress=progress)
 

@@ -26,11 +26,11 @@ from pathlib import Path
 import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
-from tqdm import tqdm
 
 from abf_ros.cli import Parser, add_geometry_argument
 from abf_ros.errors import AbfError, ConfigError
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.progress import progress as progress_bar
 from policy_node.rl.config import SHAPINGS, TIME_LIMITS, VRacerConfig, field_docs
 from policy_node.rl.policy import initial_weights, load_weights_only, read_policy_file, save_policy, world_identity
 from policy_node.rl.vracer import CONTINUES, TERMINAL, TRUNCATED, VRacer
@@ -243,8 +243,8 @@ class Trainer:
         next_log = _next_multiple(self.experiences, cfg.log_interval)
         next_ckpt = _next_multiple(self.experiences, cfg.checkpoint_interval)
         next_eval = _next_multiple(self.experiences, cfg.eval_interval) if cfg.eval_interval else None
-        bar = tqdm(total=cfg.total_experiences, initial=self.experiences, unit="exp", unit_scale=True,
-                   disable=not progress, desc=f"V-RACER {cfg.world}")
+        bar = progress_bar(total=cfg.total_experiences, initial=self.experiences, unit="exp", unit_scale=True,
+                           enabled=progress, desc=f"V-RACER {cfg.world}", leave=True)
         interrupted = False
         previous = signal.signal(signal.SIGTERM, _raise_interrupt)
         try:

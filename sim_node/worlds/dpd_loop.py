@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from abf_ros import warp_init
 from abf_ros.errors import ConfigError
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.units import UnitSystem
@@ -45,6 +46,7 @@ def parse_box(text: str) -> tuple[float, float, float] | None:
 class DPDLoopAdapter:
     def __init__(self, flow: CapillaryFlow, target_radius: float, seed: int, device: str, box: str,
                  number_density: float, units: UnitSystem, reynolds: float = 0.0) -> None:
+        warp_init.init(device)
         self.flow = flow
         self.target_radius = target_radius
         self.box = parse_box(box)

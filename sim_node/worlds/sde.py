@@ -31,11 +31,11 @@ from typing import Any
 import numpy as np
 import warp as wp
 
+from abf_ros import warp_init
 from abf_ros.errors import ConfigError, check_range
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.parallel import LaunchPool, resolve_threads, split_range
 
-wp.config.log_level = wp.LOG_WARNING  # no banner or module-load lines on stdout (Warp >= 1.19 ignores .quiet)
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 #: Below this many walkers per thread, splitting a CPU launch costs more than it saves.
@@ -365,6 +365,7 @@ class SDEWorld:
         self.params = params or SDEParams()
         self.n = int(num_walkers)
         self.seed = int(seed)
+        warp_init.init(device)
         self.device = wp.get_device(device)
         self.model = SDEModel.of(flow, self.device)
         ids = np.arange(self.n) if walker_ids is None else np.asarray(walker_ids)

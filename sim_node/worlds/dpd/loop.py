@@ -30,6 +30,7 @@ from abf_ros import interrupt
 from abf_ros.errors import ConfigError, GeometryError
 from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.progress import progress
 from field_node.field import RotatingField, unit_direction
 from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape
 from sim_node.worlds.dpd.experiments import FIG2_CALIBRATED_MOMENT_N_M_PER_T, build_abf_simulation
@@ -133,9 +134,12 @@ class DPDLoopWorld:
             raise ConfigError("duration_s", duration_s, "a finite number >= 0")
         sim.set_field(command)
         steps = self.steps_for(duration_s)
-        for start in range(0, steps, sim.graph_steps):  # a stop asked for (Ctrl-C) is heard between chunks
-            interrupt.check()
-            sim.run(min(sim.graph_steps, steps - start))
+        with progress(total=steps, desc="DPD steps", unit="step") as bar:
+            for start in range(0, steps, sim.graph_steps):  # a stop asked for (Ctrl-C) is heard between chunks
+                interrupt.check()
+                chunk = min(sim.graph_steps, steps - start)
+                sim.run(chunk)
+                bar.update(chunk)
         return self.pose()
 
     def steps_for(self, duration_s: float) -> int:
