@@ -18,7 +18,7 @@ from pathlib import Path
 
 from abf_ros import interrupt
 from abf_ros.cli import Parser, fail, writable_file, writable_folder
-from abf_ros.errors import AbfError
+from abf_ros.errors import AbfError, ConfigError
 from abf_ros.params import Param, add_arguments, overrides_from_args, resolve, ros_arg_overrides
 from abf_ros.recording.mcap_ros2 import close_as_aborted, recording_path, recording_state
 from abf_ros.ros.domain import claim_domain
@@ -67,6 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "<policy>.mcap)")
     parser.add_argument("--output-dir", default="recordings",
                         help="Folder for automatically named recordings (default: recordings)")
+    parser.add_argument("--log-time", choices=("stamp", "wall"), default="stamp",
+                        help="Recording's MCAP log times: each message's stamp (simulation time; default) or the "
+                             "wall clock at receipt (real dates in Foxglove and Rerun)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS domain id (default: $ROS_DOMAIN_ID or 42)")
     parser.add_argument("--quiet", action="store_true", help="Print only the final JSON summary")
     parser.add_argument("--hil", choices=("emulated",), default=None,
@@ -86,7 +89,7 @@ def _split(values: dict) -> tuple[dict, dict, dict]:
 
 
 def run_in_process(values: dict, output: Path | None, executor_kind: str = "events", flow=None,
-                   ros_args: list[str] | None = None) -> dict:
+                   ros_args: list[str] | None = None, log_time: str = "stamp") -> dict:
     """The loop in this process; returns the summary. Assumes configure_network() already ran. ``ros_args``
     (remappings, log levels, a params file) reach every node, as one rclpy context's arguments.
 
@@ -121,7 +124,8 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
         nodes.append(sim)
         if output is not None:
             rec = RecorderNode(parameter_overrides({"output": str(output), "world": sim_v["world"],
-                                                    "policy": pol_v["policy"], "config_json": json.dumps(values)}),
+                                                    "policy": pol_v["policy"], "config_json": json.dumps(values),
+                                                    "log_time": log_time}),
                                context=context)
             nodes.append(rec)
         if executor_kind == "events":
@@ -203,7 +207,8 @@ def _start(name: str, argv: list[str], **kwargs) -> subprocess.Popen:
                             **kwargs)
 
 
-def run_processes(values: dict, output: Path | None, ros_args: list[str] | None = None) -> dict:
+def run_processes(values: dict, output: Path | None, ros_args: list[str] | None = None,
+                  log_time: str = "stamp") -> dict:
     """Each node as its own process, started from its module's entry point; returns the sim's summary.
 
     The launcher watches all of them: the first that exits before the simulator is done stops the run, and the
@@ -216,7 +221,7 @@ def run_processes(values: dict, output: Path | None, ros_args: list[str] | None 
             procs["abf-record"] = _start("abf-record", [
                 "abf_ros.ros.recorder_node", "--output", str(output), "--world", str(sim_v["world"]), "--policy",
                 str(pol_v["policy"]), "--config-json", json.dumps(values), "--await-publishers-s",
-                str(RECORDER_AWAIT_PUBLISHERS_S)], stdout=subprocess.PIPE, text=True)
+                str(RECORDER_AWAIT_PUBLISHERS_S), "--log-time", log_time], stdout=subprocess.PIPE, text=True)
             sim_v = {**sim_v, "min_subscribers": max(RECORDED_POSE_SUBSCRIBERS, int(sim_v["min_subscribers"]))}
         ros = list(ros_args or [])
         procs["abf-field"] = _start("abf-field", ["field_node.node", *_flags(fld_v, fld_v), *ros])
@@ -286,6 +291,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         from_ros, ros_args = ros_arg_overrides(ros_args, NODE_TABLES)
         values = resolve(ALL_PARAMS, {**from_ros, **overrides_from_args(args, ALL_PARAMS)})
+        if args.hil and args.log_time != "stamp":
+            raise ConfigError("--log-time", args.log_time, "stamp with --hil (lab/launch.py starts its own recorder)")
         output = None
         if args.record:
             output = writable_file("--output", args.output) if args.output else recording_path(
@@ -311,9 +318,9 @@ def main(argv: list[str] | None = None) -> int:
             lab = resolve(LAB_FLAGS, overrides_from_args(args, LAB_FLAGS))
             summary = run_hil(values, {k[len("lab_"):]: v for k, v in lab.items()}, output)
         elif args.processes:
-            summary = run_processes(values, output, ros_args)
+            summary = run_processes(values, output, ros_args, args.log_time)
         else:
-            summary = run_in_process(values, output, args.executor, ros_args=ros_args)
+            summary = run_in_process(values, output, args.executor, ros_args=ros_args, log_time=args.log_time)
     except KeyboardInterrupt:  # before the loop ran (world build, start-up): nothing was recorded yet
         print(f"abf-run: interrupted by {interrupt.signal_name() or 'SIGINT'} before the loop started",
               file=sys.stderr)

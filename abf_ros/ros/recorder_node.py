@@ -44,6 +44,9 @@ RECORD_PARAMS: tuple[Param, ...] = (
           "waiting at most this many wall-clock seconds (0: at once). A simulator that waits for the recorder's "
           "pose subscription (min_subscribers) then starts only when the recorder hears every node",
           (0.0, 3600.0)),
+    Param("log_time", "stamp", "MCAP log time: stamp (each message's own stamp: simulation time, the same for a "
+          "seed in every run) or wall (the wall clock at receipt, so viewers show real dates; the stamp stays the "
+          "publish time)", choices=("stamp", "wall")),
 )
 
 
@@ -81,7 +84,7 @@ class RecorderNode(Node):
         start_ns = time.time_ns()  # the file's timeline is simulation time: this dates the run for viewers
         meta = {"run": {"package": "abf-ros", "version": __version__, "world": self.values["world"],
                         "policy": self.values["policy"], "python": sys.version.split()[0],
-                        "start_time_ns": start_ns,
+                        "start_time_ns": start_ns, "log_time": self.values["log_time"],
                         "start_time": datetime.fromtimestamp(start_ns / 1e9, UTC).isoformat()},
                 "config": config, **(extra_metadata or {})}
         self.recorder = McapRecorder(path, meta)
@@ -90,6 +93,7 @@ class RecorderNode(Node):
         self.receive_time_logged: dict[str, int] = {}
         """Messages per topic whose own stamp could not be the log time."""
         self._newest_ns = 0
+        self._wall = self.values["log_time"] == "wall"
         self.events: list[dict] = []
         for topic in contract.TOPICS:
             self.recorder.add_channel(topic.name, topic.type, qos_yaml(topic))
@@ -143,7 +147,11 @@ class RecorderNode(Node):
             if self.error is not None:
                 return
             try:
-                self.recorder.write(name, cdr, self._log_time(name, cdr))
+                stamp = self._log_time(name, cdr)
+                if self._wall:
+                    self.recorder.write(name, cdr, time.time_ns(), publish_time_ns=stamp)
+                else:
+                    self.recorder.write(name, cdr, stamp)
             except OSError as e:
                 self._failed(e)
                 return
