@@ -20,6 +20,7 @@ ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 HINT = re.compile(r"`((?:abf-[a-z]+|bench/\w+\.py|python -m [\w.]+|rerun)(?: [^`]*)?)`")
 SUBCOMMANDS = {"abf-flow", "abf-geometry"}
+DOCS = (ROOT / "docs" / "ros-users.md",)
 
 
 def _strings(path: Path):
@@ -36,6 +37,8 @@ def _hints() -> list[str]:
         for path in (ROOT / folder).rglob("*.py"):
             for text in _strings(path):
                 found.update(m.group(1).strip() for m in HINT.finditer(text))
+    for doc in DOCS:  # the commands a ROS user reads in the docs, too
+        found.update(m.group(1).strip() for m in HINT.finditer(doc.read_text()))
     return sorted(found)
 
 
@@ -50,12 +53,13 @@ def _help_command(hint: str) -> tuple[list[str], list[str]]:
         cmd, rest = [str(BIN / words[0])], words[1:]
     if words[0] in SUBCOMMANDS and rest:
         cmd.append(rest[0])
-    return [*cmd, "--help"], [w.split("=")[0] for w in rest if w.startswith("--")]
+    ours = rest[:rest.index("--ros-args")] if "--ros-args" in rest else rest  # the rest is rcl's, not argparse's
+    return [*cmd, "--help"], [w.split("=")[0] for w in ours if w.startswith("--")]
 
 
 def test_the_source_holds_hints_to_check():
     hints = _hints()
-    assert {"abf-flow solve X", "rerun --bind 127.0.0.1 OUT.rrd"} <= set(hints), hints
+    assert {"abf-flow solve X", "rerun --bind 127.0.0.1 OUT.rrd", "abf-run --log-time wall"} <= set(hints), hints
 
 
 @pytest.mark.parametrize("hint", _hints())
