@@ -60,9 +60,9 @@ class Topic:
 
 
 TOPICS: tuple[Topic, ...] = (
-    Topic("/clock", "rosgraph_msgs/msg/Clock", Qos.CLOCK, "sim_node", ("all nodes (use_sim_time)", "recorder"),
+    Topic("/clock", "rosgraph_msgs/msg/Clock", Qos.CLOCK, "sim_node", ("field_node (time_source sim)", "recorder"),
           "once per control step (sim time)", "-", "s",
-          "Simulation time. The simulator owns it; every node runs with use_sim_time."),
+          "Simulation time. The simulator owns it; a node on simulation time checks stamps against it."),
     Topic("/abf/pose", "geometry_msgs/msg/PoseStamped", Qos.CONTROL, "sim_node",
           ("policy_node", "field_node (watchdog)", "recorder"), "once per control step", WORLD_FRAME, "m",
           "ABF centre of mass and orientation (helix axis = body x) at stamp t_k."),
