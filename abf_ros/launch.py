@@ -228,13 +228,21 @@ def run_processes(values: dict, output: Path | None, ros_args: list[str] | None 
         procs["abf-policy"] = _start("abf-policy", ["policy_node.node", *_flags(pol_v, pol_v), *ros])
         sim = procs["abf-sim"] = _start("abf-sim", ["sim_node.node", *_flags(sim_v, sim_v), *ros],
                                         stdout=subprocess.PIPE, text=True)
-        failed, signalled = _watch(procs)
+        failed, signalled = _watch(procs, "abf-sim")
         out = sim.communicate()[0] if sim.stdout else ""
     finally:
         _stop_all(procs)
+    return finish_run(procs, "abf-sim", out, failed, signalled, output)
+
+
+def finish_run(procs: dict[str, subprocess.Popen], main: str, out: str, failed: str | None, signalled: bool,
+               output: Path | None) -> dict:
+    """The summary ``main`` printed (its last JSON line), with the error of the child that exited first or the
+    signal that stopped the run; the recording closed as aborted for it, or removed if it holds no control step."""
     lines = [ln for ln in (out or "").splitlines() if ln.startswith("{")]
     result = json.loads(lines[-1]) if lines else {"summary": {"episodes": 0, "reached": 0, "outcomes": []},
-                                                  "error": f"abf-sim exited with code {sim.returncode} and no summary"}
+                                                  "error": f"{main} exited with code {procs[main].returncode} and "
+                                                           "no summary"}
     summary = {**result["summary"], "error": result["error"]}
     reason = None
     if failed is not None:
@@ -251,18 +259,18 @@ def run_processes(values: dict, output: Path | None, ros_args: list[str] | None 
     return summary
 
 
-def _watch(procs: dict[str, subprocess.Popen]) -> tuple[str | None, bool]:
-    """Wait for the simulator; (the child that exited first, if another did; whether a signal stopped us)."""
-    sim = procs["abf-sim"]
+def _watch(procs: dict[str, subprocess.Popen], main: str) -> tuple[str | None, bool]:
+    """Wait for ``main`` (the simulator, or the lab); (the child that exited first, if another did; whether a
+    signal stopped us)."""
     with interrupt.deferred() as stop:
-        while sim.poll() is None:
+        while procs[main].poll() is None:
             if stop.is_set():
                 _stop_all(procs)
                 return None, True
             for name, p in procs.items():
-                if name != "abf-sim" and p.poll() is not None:
-                    sim.terminate()
-                    sim.wait()
+                if name != main and p.poll() is not None:
+                    procs[main].terminate()
+                    procs[main].wait()
                     return name, False
             time.sleep(CHILD_POLL_S)
     return None, False

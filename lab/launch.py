@@ -17,10 +17,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from abf_ros import interrupt
 from abf_ros.errors import LoopError
-from abf_ros.launch import _flags, _start, _stop_all
-from abf_ros.recording.mcap_ros2 import close_as_aborted
+from abf_ros.launch import _flags, _start, _stop_all, _watch, finish_run
 from lab.config import LAB_FREQUENCY_HZ
 
 #: Coil set points per second from the field node, and coil-driver ticks: 20 samples per turn of a 10 Hz field.
@@ -73,24 +71,11 @@ def run_hil(values: dict, lab_flags: dict, output: Path | None) -> dict:
         procs["abf-policy"] = _start("abf-policy", ["policy_node.node", "--policy", str(values["policy"]),
                                                     "--geometry", geometry])
         procs["abf-track"] = _start("abf-track", ["tracker_node.node", "--calibration", str(calibration)])
-        failed, signalled = _watch(procs, lab)
+        failed, signalled = _watch(procs, "abf-lab")
         out = lab.communicate()[0] if lab.stdout else ""
     finally:
         _stop_all(procs)
-    lines = [ln for ln in (out or "").splitlines() if ln.startswith("{")]
-    result = json.loads(lines[-1]) if lines else {"summary": {"episodes": 0, "reached": 0, "outcomes": []},
-                                                  "error": f"abf-lab exited with code {lab.returncode} and no summary"}
-    summary = {**result["summary"], "error": result["error"]}
-    reason = None
-    if failed is not None:
-        reason = summary["error"] = f"{failed} exited first (code {procs[failed].returncode})"
-    elif signalled:
-        reason = summary["error"] = f"interrupted by {interrupt.signal_name()}"
-    if output is not None and output.exists():
-        summary["recording"] = str(output)
-        if reason is not None:
-            close_as_aborted(output, reason)
-    return summary
+    return finish_run(procs, "abf-lab", out, failed, signalled, output)
 
 
 def _python() -> str:
@@ -110,17 +95,3 @@ def _await_ready(ready: Path, lab: subprocess.Popen) -> int:
     raise LoopError(f"abf-lab's amplifier did not listen within {READY_TIMEOUT_S:g} s")
 
 
-def _watch(procs: dict[str, subprocess.Popen], lab: subprocess.Popen) -> tuple[str | None, bool]:
-    """Wait for the lab; (the child that exited first, if another did; whether a signal stopped us)."""
-    with interrupt.deferred() as stop:
-        while lab.poll() is None:
-            if stop.is_set():
-                _stop_all(procs)
-                return None, True
-            for name, p in procs.items():
-                if name != "abf-lab" and p.poll() is not None:
-                    lab.terminate()
-                    lab.wait()
-                    return name, False
-            time.sleep(0.05)
-    return None, False
