@@ -242,12 +242,13 @@ def _print_summary(node: LabNode) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_node("abf-lab", "The emulated lab: an amplifier and coils on 127.0.0.1 tcp or a pseudo-terminal "
-                    "(coil_node.protocol), the ABF in the SDE world swimming along the rotation of the field the "
-                    "coil currents make (below step-out), and a microscope camera on /camera/image. Faults on "
-                    "demand: ~/cut_link, ~/stuck_coil, ~/second_blob, ~/lose_frames (std_srvs/SetBool), and the "
-                    "drop, delay and lost-frame flags.", LAB_PARAMS, lambda overrides: LabNode(overrides), argv,
-                    until=lambda node: node.finished, on_exit=_print_summary)
+    return run_node(
+        "abf-lab", "lab_node", "The emulated lab: an amplifier and coils on 127.0.0.1 tcp or a pseudo-terminal "
+        "(coil_node.protocol), the ABF in the SDE world swimming along the rotation of the field the "
+        "coil currents make (below step-out), and a microscope camera on /camera/image. Faults on "
+        "demand: ~/cut_link, ~/stuck_coil, ~/second_blob, ~/lose_frames (std_srvs/SetBool), and the "
+        "drop, delay and lost-frame flags.", LAB_PARAMS, lambda overrides: LabNode(overrides), argv,
+        until=lambda node: node.finished, on_exit=_print_summary)
 
 
 if __name__ == "__main__":

@@ -58,10 +58,11 @@ class TrackerNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_node("abf-track", "Track the ABF in camera frames (/camera/image, mono8 or mono16) by blob "
-                    "detection and publish its position in the capillary frame on /abf/pose, stamped with the "
-                    "frame's capture time, with the localisation variance on /abf/tracking; lost or ambiguous "
-                    "frames publish nothing.", TRACKER_PARAMS, lambda overrides: TrackerNode(overrides), argv)
+    return run_node(
+        "abf-track", "tracker_node", "Track the ABF in camera frames (/camera/image, mono8 or mono16) by blob "
+        "detection and publish its position in the capillary frame on /abf/pose, stamped with the "
+        "frame's capture time, with the localisation variance on /abf/tracking; lost or ambiguous "
+        "frames publish nothing.", TRACKER_PARAMS, lambda overrides: TrackerNode(overrides), argv)
 
 
 if __name__ == "__main__":
