@@ -13,10 +13,10 @@ point), and three latched ones that send ZERO and need ``enable`` to leave: LINK
 ``link_timeout_s``, or the backend failed), TRIPPED (a coil's measured current left its set points by more than
 ``fault_tolerance_a`` for longer than ``fault_time_s``: a stuck, open or shorted coil) and ESTOP.
 
-A healthy coil's current lies between the last two set points it was given (it is on its way from one to the
-other), so the fault check measures the distance to that interval: the L/R lag of a coil following a rotating
-field does not trip it, a coil that stopped following does, even one stuck at 0 A that a rotating set point
-crosses twice a turn (a fault clears only after ``fault_time_s`` back in tolerance).
+A healthy coil's current lies between the last ``FAULT_WINDOW`` set points it was given (it is on its way from
+one to the next), so the fault check measures the distance to their range: the L/R lag of a coil following a
+rotating field does not trip it, a coil that stopped following does, even one stuck at 0 A that a rotating set
+point crosses twice a turn (a fault clears only after ``fault_time_s`` back in tolerance).
 Times are the caller's monotone seconds.
 """
 
@@ -41,6 +41,11 @@ class CoilDriverState(enum.StrEnum):
 
 
 LATCHED = (CoilDriverState.LINK_LOST, CoilDriverState.TRIPPED, CoilDriverState.ESTOP)
+#: Set points a measurement is checked against: the one it answers and the two before. An amplifier answers a
+#: SET with the current it measures as that SET arrives; two SETs that a stalled host sends back to back arrive
+#: together, and the current is then still on its way from the set point before them. With only the last two,
+#: seven processes on two cores tripped a healthy coil 1 s into a 10 Hz run (0.3 A steps at 200 ticks/s).
+FAULT_WINDOW = 3
 
 
 @dataclass(frozen=True)
@@ -83,7 +88,7 @@ class CoilDriverConfig:
     link_timeout_s: float = 0.1
     """No measurement for this long and the driver latches LINK_LOST."""
     fault_tolerance_a: float = 0.25
-    """How far a measured current may lie outside its last two set points, amperes."""
+    """How far a measured current may lie outside its last FAULT_WINDOW set points, amperes."""
     fault_time_s: float = 0.05
     """How long it may do so before the driver trips, seconds."""
     start_enabled: bool = False
@@ -138,12 +143,12 @@ class CoilDriver:
         """A MEAS from the amplifier, read at t_s: feeds the link watchdog and the coil fault check."""
         self._last_measurement_s = t_s
         self.measured = m
-        prev = self._history.get((m.seq - 1) % SEQ_MOD)
         sent = self._history.get(m.seq)
         if sent is None or self.state in LATCHED:
             return
-        lo = sent if prev is None else np.minimum(prev, sent)
-        hi = sent if prev is None else np.maximum(prev, sent)
+        recent = [sent, *(h for k in range(1, FAULT_WINDOW) if (h := self._history.get((m.seq - k) % SEQ_MOD))
+                          is not None)]
+        lo, hi = np.min(recent, axis=0), np.max(recent, axis=0)
         off = np.maximum(lo - m.currents_a, m.currents_a - hi)
         bad = np.flatnonzero(off > self.config.fault_tolerance_a)
         if bad.size == 0:

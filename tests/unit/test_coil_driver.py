@@ -60,7 +60,7 @@ def test_input_silence_slews_to_zero_and_resumes():
 def test_stuck_coil_trips_and_latches_but_lag_does_not():
     d = driver(fault_tolerance_a=0.2, fault_time_s=0.02)
     t = 0.0
-    for k in range(40):  # a coil that lags between its last two set points is healthy
+    for k in range(40):  # a coil that lags between its last set points is healthy
         t = k * 0.005
         d.on_setpoints(NAMES, np.array([np.sin(20 * t), 0.0, 0.0]), t)
         seq, sent = d.tick(t)
@@ -77,6 +77,20 @@ def test_stuck_coil_trips_and_latches_but_lag_does_not():
     assert d.state is CoilDriverState.TRIPPED
     d.on_measurement(Measurement(0, np.zeros(3)), t + 0.01)
     assert d.enable(t + 0.01)[0] and d.state is CoilDriverState.ACTIVE
+
+
+def test_sets_sent_back_to_back_by_a_stalled_host_do_not_trip():
+    """After a stall the host's ticks come together: the amplifier answers the second SET with the current still
+    at the set point before the first (0.3 A steps of a 10 Hz field at 200 ticks/s)."""
+    d = driver(fault_tolerance_a=0.25, fault_time_s=0.02)
+    sent_by_seq = {}
+    for k in range(60):
+        t = 0.1 + k * 0.001  # ticks 1 ms apart instead of 5: a host catching up
+        d.on_setpoints(NAMES, np.array([np.sin(2 * np.pi * 10 * k * 0.005), 0.0, 0.0]), t)
+        seq, sent = d.tick(t)
+        sent_by_seq[seq] = sent
+        d.on_measurement(Measurement(seq, sent_by_seq.get(seq - 2, sent)), t)
+    assert d.state is CoilDriverState.ACTIVE, d.reason
 
 
 def test_wrong_coils_are_refused_and_estop_latches():
