@@ -23,6 +23,7 @@ from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.replay.mesh import vessel_mesh
 from abf_ros.replay.recording import SPEED_WINDOW_STEPS, Recording
 from abf_ros.units import PAPER_UNITS, UnitSystem
+from msgs_schema import contract
 
 #: The timeline everything of ours is logged on: simulation time from the header stamps.
 TIMELINE = "sim_time"
@@ -108,7 +109,8 @@ def scales_for(rec: Recording, world: CapillaryFlow | None, units: UnitSystem = 
 
 
 def blueprint(rec: Recording, scales: SceneScales) -> rrb.Blueprint:
-    """Layout: the capillary in 3D on the left; distance, speed, B (and currents) and the outcome on the right.
+    """Layout: the capillary in 3D on the left; on the right the camera frames of a hardware run (Rerun's import
+    of /camera/image), distance, speed, B (and currents) and the outcome.
 
     The 3D view draws /world at VIEW_SCALE (micrometres), and its eye and grid are set from the network's box,
     so it opens framed on the network rather than on Rerun's default metre-sized scene.
@@ -119,7 +121,11 @@ def blueprint(rec: Recording, scales: SceneScales) -> rrb.Blueprint:
     trail = rrb.VisibleTimeRanges([
         rrb.VisibleTimeRange(tl, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
         for tl in (TIMELINE, IMPORT_TIMELINE)])
-    plots: list = [
+    # Rerun's import makes mono frames depth images; a microscope frame reads as grey levels, not as a depth map.
+    gray = rr.DepthImage.from_fields(colormap=rr.components.Colormap.Grayscale)
+    camera = rrb.Spatial2DView(origin=contract.CAMERA.name, name="camera", overrides={contract.CAMERA.name: gray})
+    plots: list = [camera] if rec.counts.get(contract.CAMERA.name) else []
+    plots += [
         rrb.TimeSeriesView(origin="/plots/distance", name="distance to target (um)"),
         rrb.TimeSeriesView(origin="/plots/speed", name="ABF speed (mm/s)"),
         rrb.TimeSeriesView(origin=ENTITIES["field_plot"], name="B(t) (mT)"),

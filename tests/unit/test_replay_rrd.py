@@ -139,6 +139,39 @@ def test_a_recording_is_dated_by_the_wall_clock(recording):
     assert run["start_time"].endswith("+00:00") and run["start_time"][:4] >= "2024"
 
 
+def test_camera_frames_of_a_hardware_run_show_beside_the_3d_view(recording, tmp_path):
+    """Frames recorded on /camera/image reach the .rrd as images and get a 2D view; a simulated run has none."""
+    from rclpy.serialization import serialize_message
+
+    from abf_ros.recording.mcap_ros2 import McapRecorder
+    from abf_ros.replay.scene import blueprint, scales_for
+    from abf_ros.ros import convert, convert_hil
+
+    path = tmp_path / "hil.mcap"
+    rec_file = McapRecorder(path)
+    rec_file.add_channel(contract.POSE.name, contract.POSE.type)
+    rec_file.add_channel(contract.CAMERA.name, contract.CAMERA.type)
+    for k in range(5):
+        t = (k + 1) * 100_000_000
+        rec_file.write(contract.POSE.name, serialize_message(convert.pose_msg(
+            np.array([k * 1e-6, 0.0, 0.0]), np.array([0.0, 0.0, 0.0, 1.0]), t)), t)
+        rec_file.write(contract.CAMERA.name, serialize_message(convert_hil.image_msg(
+            np.full((20, 30), 40 * k, dtype=np.uint8), t)), t)
+    rec_file.close()
+    rec = read_recording(path)
+    image_rows = sum(chunk.num_rows for chunk in RrdReader(write_rrd(rec, tmp_path / "hil.rrd", None)).stream()
+                     if chunk.entity_path == contract.CAMERA.name and not chunk.is_static
+                     and "DepthImage:buffer" in chunk.to_record_batch().schema.names)
+    assert image_rows == 5
+
+    def views(rec) -> list[tuple[str, str | None]]:
+        right = blueprint(rec, scales_for(rec, None)).root_container.contents[1]
+        return [(type(v).__name__, getattr(v, "origin", None)) for v in right.contents]
+
+    assert views(rec)[0] == ("Spatial2DView", contract.CAMERA.name)
+    assert "Spatial2DView" not in [kind for kind, _ in views(read_recording(recording))]
+
+
 def test_the_viewer_listens_on_loopback_only(tmp_path):
     cmd = viewer_command(tmp_path / "x.rrd")
     assert cmd[cmd.index("--bind") + 1] == BIND == "127.0.0.1"
