@@ -31,6 +31,14 @@ HIL_WATCHDOG_S = 0.25
 #: The coil driver's link timeout in these runs: seven processes share two cores, and a process that waits
 #: 0.1 s for one is common at start-up; a lab machine with cores to spare keeps the driver's 0.1 s default.
 HIL_LINK_TIMEOUT_S = 0.5
+#: The emulated amplifier's own watchdog in these runs, for the same reason: its link thread shares the lab
+#: process (and its GIL) with the camera's renders, and read SETs 50 ms late often enough at 100 frames/s that
+#: its 50 ms default zeroed healthy coils and the driver tripped on them. A lab's amplifier has its own clock.
+HIL_AMP_WATCHDOG_S = 0.25
+#: The coil driver's fault time in these runs: a coil follows at its slew limit, so a process stalled for
+#: 60 ms (host or lab) leaves the measured current that long behind a set point that moved at the same limit,
+#: and the 50 ms default tripped healthy coils in 3 of 6 benchmark runs. A stuck coil still trips, 0.25 s later.
+HIL_FAULT_TIME_S = 0.25
 READY_TIMEOUT_S = 60.0
 
 
@@ -40,8 +48,9 @@ def hil_overrides(values: dict) -> dict:
             "watchdog_timeout_s": max(HIL_WATCHDOG_S, float(values["watchdog_timeout_s"]))}
 
 
-def run_hil(values: dict, lab_flags: dict, output: Path | None) -> dict:
-    """The emulated lab and the stack as processes; returns the lab's summary (with ``error`` on a failure)."""
+def run_hil(values: dict, lab_flags: dict, output: Path | None, fault_time_s: float = HIL_FAULT_TIME_S) -> dict:
+    """The emulated lab and the stack as processes; returns the lab's summary (with ``error`` on a failure).
+    ``fault_time_s``: the coil driver's, which bench/hil.py raises to measure the policy apart from the trips."""
     procs: dict[str, subprocess.Popen] = {}
     work = Path(tempfile.mkdtemp(prefix="abf-hil-"))
     ready = work / "ready.json"
@@ -49,6 +58,7 @@ def run_hil(values: dict, lab_flags: dict, output: Path | None) -> dict:
     geometry = str(values["geometry"])
     field = {k: values[k] for k in ("magnitude_t", "max_field_t", "max_axis_rate_rad_s", "ramp_time_s",
                                     "coil_model", "start_enabled")} | hil_overrides(values)
+    lab_flags = {**lab_flags, "amp_watchdog": max(HIL_AMP_WATCHDOG_S, float(lab_flags["amp_watchdog"]))}
     failed = None
     try:
         lab = procs["abf-lab"] = _start("abf-lab", [
@@ -68,7 +78,8 @@ def run_hil(values: dict, lab_flags: dict, output: Path | None) -> dict:
                 stdout=subprocess.DEVNULL)
         procs["abf-coils"] = _start("abf-coils", [
             "coil_node.node", "--backend", "tcp", "--port", str(port), "--coil-model", str(values["coil_model"]),
-            "--rate-hz", str(HIL_COIL_RATE_HZ), "--link-timeout", str(HIL_LINK_TIMEOUT_S), "--start-enabled"])
+            "--rate-hz", str(HIL_COIL_RATE_HZ), "--link-timeout", str(HIL_LINK_TIMEOUT_S),
+            "--fault-time", str(fault_time_s), "--start-enabled"])
         procs["abf-field"] = _start("abf-field", ["field_node.node", *_flags(field, field)])
         procs["abf-policy"] = _start("abf-policy", ["policy_node.node", "--policy", str(values["policy"]),
                                                     "--geometry", geometry])
