@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from abf_ros.benchmarking import write_result
+from lab.launch import HIL_FAULT_TIME_S
 
 #: Wall seconds an episode may wait for the field: the stack's start-up (about 8 s on two loaded cores) for the
 #: first; a later one waits only if the coil driver latched, which this run then records as aborted.
@@ -167,10 +168,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="camera latency added by the emulated lab, ms")
     parser.add_argument("--t-max", type=float, default=200.0, help="episode time limit, simulation time units "
                         "(x 0.05 wall s in the lab), both ways")
-    parser.add_argument("--fault-time", type=float, default=1.0, help="the coil driver's fault time, s (abf-run "
-                        "--hil: 0.25): on two loaded cores the emulated amplifier's thread falls behind for 0.3 s "
-                        "at times and the driver trips on the stale current it reports; a trip latches and ends "
-                        "the run's later episodes (aborted), so the default measures the policy apart from that")
+    parser.add_argument("--fault-time", type=float, default=HIL_FAULT_TIME_S, help="the coil driver's fault "
+                        "window, s (default: abf-run --hil's); a trip latches and the run's later episodes abort")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="result JSON (default bench/results/hil.json)")
     args = parser.parse_args(argv)

@@ -16,13 +16,15 @@ point), and three latched ones that send ZERO and need ``enable`` to leave: LINK
 A healthy coil's current lies between the last ``FAULT_WINDOW`` set points it was given (it is on its way from
 one to the next), so the fault check measures the distance to their range: the L/R lag of a coil following a
 rotating field does not trip it, a coil that stopped following does, even one stuck at 0 A that a rotating set
-point crosses twice a turn (a fault clears only after ``fault_time_s`` back in tolerance).
+point crosses twice a turn: it trips when ``FAULT_SHARE`` of the measurements over the last ``fault_time_s`` are
+out of tolerance.
 Times are the caller's monotone seconds.
 """
 
 from __future__ import annotations
 
 import enum
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,6 +48,14 @@ LATCHED = (CoilDriverState.LINK_LOST, CoilDriverState.TRIPPED, CoilDriverState.E
 #: together, and the current is then still on its way from the set point before them. With only the last two,
 #: seven processes on two cores tripped a healthy coil 1 s into a 10 Hz run (0.3 A steps at 200 ticks/s).
 FAULT_WINDOW = 3
+#: A coil trips when this share of its measurements over the last fault_time_s is out of tolerance. A stuck coil
+#: is out for most of a rotating field's turn (in only near the zero crossings: 16% of it at 1 A and 0.25 A
+#: tolerance); a healthy one is out only for a stale reading now and then. Requiring fault_time_s out without a
+#: break would never trip a stuck coil (its crossings are breaks), and requiring fault_time_s back in to clear
+#: (as before) tripped healthy coils on two loaded cores: one stale reading in a few kept the fault from clearing.
+FAULT_SHARE = 0.5
+#: ... and only once the measurements it judges span most of fault_time_s (not on the first few after a start).
+FAULT_SPAN = 0.8
 
 
 @dataclass(frozen=True)
@@ -90,7 +100,7 @@ class CoilDriverConfig:
     fault_tolerance_a: float = 0.25
     """How far a measured current may lie outside its last FAULT_WINDOW set points, amperes."""
     fault_time_s: float = 0.05
-    """How long it may do so before the driver trips, seconds."""
+    """The window over which the share of out-of-tolerance measurements is judged, seconds."""
     start_enabled: bool = False
     """Hardware starts disabled: the first currents flow after a deliberate ``enable``."""
 
@@ -120,8 +130,7 @@ class CoilDriver:
         self._history: dict[int, np.ndarray] = {}  # seq -> set points sent (the last few), for the fault check
         self._seq = 0
         self._last_measurement_s = t_s
-        self._fault_since: float | None = None  # the fault clears only after fault_time_s in tolerance: a coil
-        self._ok_since: float | None = None  # stuck at 0 A is right at every zero crossing of a rotating field
+        self._checks: deque[tuple[float, bool]] = deque()  # (time, out of tolerance) over the last fault_time_s
         self.measured: Measurement | None = None
         self.events: list[str] = []
         """State changes and refusals since the last drain, for the node's log."""
@@ -151,20 +160,17 @@ class CoilDriver:
         lo, hi = np.min(recent, axis=0), np.max(recent, axis=0)
         off = np.maximum(lo - m.currents_a, m.currents_a - hi)
         bad = np.flatnonzero(off > self.config.fault_tolerance_a)
-        if bad.size == 0:
-            self._ok_since = t_s if self._ok_since is None else self._ok_since
-            if t_s - self._ok_since >= self.config.fault_time_s:
-                self._fault_since = None
-            return
-        self._ok_since = None
-        self._fault_since = t_s if self._fault_since is None else self._fault_since
-        if t_s - self._fault_since >= self.config.fault_time_s:
+        self._checks.append((t_s, bad.size > 0))
+        while t_s - self._checks[0][0] > self.config.fault_time_s:
+            self._checks.popleft()
+        share = sum(b for _, b in self._checks) / len(self._checks)
+        if bad.size and t_s - self._checks[0][0] >= FAULT_SPAN * self.config.fault_time_s and share >= FAULT_SHARE:
             k = int(bad[0])
             self._latch(CoilDriverState.TRIPPED,
                         f"coil {self.coil_names[k]} measured {m.currents_a[k]:.4g} A against set points "
-                        f"{lo[k]:.4g}..{hi[k]:.4g} A for {t_s - self._fault_since:.3g} s (tolerance "
-                        f"{self.config.fault_tolerance_a:g} A for {self.config.fault_time_s:g} s): stuck, open or "
-                        "shorted")
+                        f"{lo[k]:.4g}..{hi[k]:.4g} A, out of tolerance in {share:.0%} of the measurements of the "
+                        f"last {self.config.fault_time_s:g} s (tolerance {self.config.fault_tolerance_a:g} A, trip "
+                        f"at {FAULT_SHARE:.0%}): stuck, open or shorted")
 
     def link_opened(self, t_s: float) -> None:
         """The backend (re)connected at t_s: the link watchdog counts from here, not from before the handshake."""
@@ -208,7 +214,7 @@ class CoilDriver:
         if t_s - self._last_measurement_s > self.config.link_timeout_s:
             return False, f"refused: no measurement from the amplifier for {t_s - self._last_measurement_s:.3g} s"
         was = self.state
-        self._fault_since = None
+        self._checks.clear()
         self._set(CoilDriverState.ACTIVE, f"enabled (was {was.value}{': ' + self.reason if self.reason else ''})")
         self.reason = ""
         return True, f"enabled (was {was.value})"

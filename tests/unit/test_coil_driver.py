@@ -93,6 +93,17 @@ def test_sets_sent_back_to_back_by_a_stalled_host_do_not_trip():
     assert d.state is CoilDriverState.ACTIVE, d.reason
 
 
+def test_a_stale_reading_now_and_then_does_not_trip():
+    """One measurement in five off by 1 A (a loaded host), for 2 s: healthy, though no 50 ms passes without one."""
+    d = driver(fault_tolerance_a=0.25, fault_time_s=0.05)
+    for k in range(400):
+        t = k * 0.005
+        d.on_setpoints(NAMES, np.array([np.sin(2 * np.pi * 10 * t), 0.0, 0.0]), t)
+        seq, sent = d.tick(t)
+        d.on_measurement(Measurement(seq, sent + (1.0 if k % 5 == 0 else 0.0)), t)
+    assert d.state is CoilDriverState.ACTIVE, d.reason
+
+
 def test_wrong_coils_are_refused_and_estop_latches():
     d = driver()
     with pytest.raises(MessageRejected):
