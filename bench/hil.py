@@ -20,7 +20,7 @@ and one lockstep run in this process with the same seed, episodes (walker id = e
   later.
 
 Trials are cut to fit the issue's machine: the default (8 episodes per condition at
-D_sim, 4 at 10 D_sim, t_max 200 time units = 10 s of wall time per episode) takes about 8-10 minutes on two
+D_sim, 4 at 10 D_sim, t_max 200 time units = 10 s of wall time per episode) took 396 s (6.6 min) on two
 shared cores, so a success rate here is good to about 1/8; the JSON records the counts.
 """
 
