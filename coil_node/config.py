@@ -27,7 +27,8 @@ COIL_PARAMS: tuple[Param, ...] = (
     Param("link_timeout", 0.1, "No measurement from the amplifier for this long: zero and latch LINK_LOST, s",
           (1e-4, 100.0)),
     Param("fault_tolerance", 0.25, "How far a measured current may stray from its set points, A", (1e-6, 1e4)),
-    Param("fault_time", 0.05, "How long it may stray before the driver trips (latched), s", (0.0, 100.0)),
+    Param("fault_time", 0.05, "Window over which the driver trips (latched) when half the measurements stray, s",
+          (0.0, 100.0)),
     Param("start_enabled", False, "Follow set points from the start; otherwise only after ~/enable"),
     Param("time_source", "wall", "The clock /field/coils stamps are checked against (msgs_schema.contract."
           "TIME_RULE): wall, the system clock; sim, the simulator's /clock", None, ("wall", "sim")),
