@@ -200,7 +200,7 @@ _PR_SET_PDEATHSIG = 1
 CHILD_POLL_S = 0.05
 
 
-def _start(name: str, argv: list[str], **kwargs) -> subprocess.Popen:
+def _start(argv: list[str], **kwargs) -> subprocess.Popen:
     """A node process in a session of its own (a terminal's Ctrl-C reaches only the launcher, which passes it on
     once) that dies with the launcher."""
     return subprocess.Popen([sys.executable, "-m", *argv], start_new_session=True, preexec_fn=_die_with_parent,
@@ -218,15 +218,15 @@ def run_processes(values: dict, output: Path | None, ros_args: list[str] | None 
     procs: dict[str, subprocess.Popen] = {}
     try:
         if output is not None:
-            procs["abf-record"] = _start("abf-record", [
+            procs["abf-record"] = _start([
                 "abf_ros.ros.recorder_node", "--output", str(output), "--world", str(sim_v["world"]), "--policy",
                 str(pol_v["policy"]), "--config-json", json.dumps(values), "--await-publishers-s",
                 str(RECORDER_AWAIT_PUBLISHERS_S), "--log-time", log_time], stdout=subprocess.PIPE, text=True)
             sim_v = {**sim_v, "min_subscribers": max(RECORDED_POSE_SUBSCRIBERS, int(sim_v["min_subscribers"]))}
         ros = list(ros_args or [])
-        procs["abf-field"] = _start("abf-field", ["field_node.node", *_flags(fld_v, fld_v), *ros])
-        procs["abf-policy"] = _start("abf-policy", ["policy_node.node", *_flags(pol_v, pol_v), *ros])
-        sim = procs["abf-sim"] = _start("abf-sim", ["sim_node.node", *_flags(sim_v, sim_v), *ros],
+        procs["abf-field"] = _start(["field_node.node", *_flags(fld_v, fld_v), *ros])
+        procs["abf-policy"] = _start(["policy_node.node", *_flags(pol_v, pol_v), *ros])
+        sim = procs["abf-sim"] = _start(["sim_node.node", *_flags(sim_v, sim_v), *ros],
                                         stdout=subprocess.PIPE, text=True)
         failed, signalled = _watch(procs, "abf-sim")
         out = sim.communicate()[0] if sim.stdout else ""

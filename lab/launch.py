@@ -59,7 +59,7 @@ def run_hil(values: dict, lab_flags: dict, output: Path | None, fault_time_s: fl
     lab_flags = {**lab_flags, "amp_watchdog": max(HIL_AMP_WATCHDOG_S, float(lab_flags["amp_watchdog"]))}
     failed = None
     try:
-        lab = procs["abf-lab"] = _start("abf-lab", [
+        lab = procs["abf-lab"] = _start([
             "lab.node", "--geometry", geometry, "--seed", str(values["seed"]), "--episodes", str(values["episodes"]),
             "--noise-D", str(values["noise_D"]), "--swim-speed", str(values["swim_speed"]),
             "--coil-model", str(values["coil_model"]), "--amp-port", "0", "--ready-file", str(ready),
@@ -70,18 +70,18 @@ def run_hil(values: dict, lab_flags: dict, output: Path | None, fault_time_s: fl
             raise LoopError(f"abf-calibrate failed: {cal.stderr.strip()}")
         port = _await_ready(ready, lab)
         if output is not None:
-            procs["abf-record"] = _start("abf-record", [
+            procs["abf-record"] = _start([
                 "abf_ros.ros.recorder_node", "--output", str(output), "--world", "hil-emulated", "--policy",
                 str(values["policy"]), "--config-json", json.dumps({**values, **lab_flags, "hil": "emulated"})],
                 stdout=subprocess.DEVNULL)
-        procs["abf-coils"] = _start("abf-coils", [
+        procs["abf-coils"] = _start([
             "coil_node.node", "--backend", "tcp", "--port", str(port), "--coil-model", str(values["coil_model"]),
             "--rate-hz", str(HIL_COIL_RATE_HZ), "--link-timeout", str(HIL_LINK_TIMEOUT_S),
             "--fault-time", str(fault_time_s), "--start-enabled"])
-        procs["abf-field"] = _start("abf-field", ["field_node.node", *_flags(field, field)])
-        procs["abf-policy"] = _start("abf-policy", ["policy_node.node", "--policy", str(values["policy"]),
+        procs["abf-field"] = _start(["field_node.node", *_flags(field, field)])
+        procs["abf-policy"] = _start(["policy_node.node", "--policy", str(values["policy"]),
                                                     "--geometry", geometry])
-        procs["abf-track"] = _start("abf-track", ["tracker_node.node", "--calibration", str(calibration)])
+        procs["abf-track"] = _start(["tracker_node.node", "--calibration", str(calibration)])
         failed, signalled = _watch(procs, "abf-lab")
         out = lab.communicate()[0] if lab.stdout else ""
     finally:
