@@ -19,7 +19,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from abf_ros.acceptance import RejectionLog, truncated
 from abf_ros.errors import MessageRejected
 from abf_ros.ros import convert
-from abf_ros.ros.qos import profile
+from abf_ros.ros.qos import profile, subscriber_profile
 from msgs_schema import contract
 
 DIAGNOSTICS_PERIOD_S = 1.0
@@ -52,7 +52,7 @@ class Guard:
                 self._node.get_logger().error(f"internal error handling {topic.name}: {truncated(repr(e))}",
                                               throttle_duration_sec=1.0)
 
-        self._node.create_subscription(msg_type, topic.name, total, profile(topic.qos), raw=True)
+        self._node.create_subscription(msg_type, topic.name, total, subscriber_profile(topic.qos), raw=True)
 
     def publish(self) -> None:
         """The node's counts on /diagnostics, when they (or the state) changed since the last time."""
