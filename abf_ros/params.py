@@ -9,9 +9,11 @@ A node lists its parameters once as ``Param`` rows (name, default, description w
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -60,6 +62,42 @@ class Param:
 
     def _range_text(self) -> str:
         return "" if self.range is None else f" in [{self.range[0]:g}, {self.range[1]:g}]"
+
+
+def setting(default: float | int | str | bool, description: str, unit: str = "",
+            range: tuple[float, float] | None = None, choices: tuple[str, ...] | None = None) -> Any:  # noqa: A002
+    """A config dataclass field that is also a parameter: its metadata is what ``params_of`` turns into a
+    ``Param`` row (the ROS descriptor, the ``--flag`` and the params-file key all come from it)."""
+    metadata = {"description": description, "unit": unit, "range": range, "choices": choices}
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+def params_of(cls: type, prefix: str = "") -> tuple[Param, ...]:
+    """One ``Param`` per ``setting`` field of the config dataclass ``cls``; a field whose default is itself a
+    config dataclass contributes its own rows under ``name.`` (ROS 2 params files nest those keys)."""
+    rows: list[Param] = []
+    defaults = cls()
+    for f in dataclasses.fields(cls):
+        value = getattr(defaults, f.name)
+        if dataclasses.is_dataclass(value):
+            rows += params_of(type(value), f"{prefix}{f.name}.")
+        elif "description" in f.metadata:
+            rows.append(Param(prefix + f.name, value, f.metadata["description"], f.metadata.get("range"),
+                              f.metadata.get("choices")))
+    return tuple(rows)
+
+
+def build(cls: type, values: dict[str, object], prefix: str = "") -> Any:
+    """The config dataclass ``cls`` from ``resolve``d values keyed as ``params_of(cls, prefix)`` names them."""
+    kwargs: dict[str, object] = {}
+    defaults = cls()
+    for f in dataclasses.fields(cls):
+        value = getattr(defaults, f.name)
+        if dataclasses.is_dataclass(value):
+            kwargs[f.name] = build(type(value), values, f"{prefix}{f.name}.")
+        elif prefix + f.name in values:
+            kwargs[f.name] = values[prefix + f.name]
+    return cls(**kwargs)
 
 
 def add_arguments(parser: argparse.ArgumentParser, params: Sequence[Param]) -> None:
