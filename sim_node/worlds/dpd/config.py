@@ -1,0 +1,19 @@
+"""The DPD world's settings in the loop: ``dpd.device``, ``dpd.box``, ``dpd.density``, ``dpd.reynolds``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from abf_ros.params import setting
+
+
+@dataclass(frozen=True)
+class DPDWorldConfig:
+    """How ``abf-sim --world dpd`` builds its world (``sim_node.worlds.dpd_loop.make_loop_world``)."""
+
+    device: str = setting("cpu", "Warp device, cpu or cuda:0", choices=("cpu", "cuda:0"))
+    box: str = setting("24,16,16", "A periodic plasma box 'Lx,Ly,Lz' in um (CPU-sized), or empty for the capillary "
+                       "network itself with walls and flow (GPU-sized)", "um")
+    density: float = setting(10.0, "Number density of DPD particles per um^3 (paper: 10)", "1/um^3", (1.0, 30.0))
+    reynolds: float = setting(0.0, "Inlet Reynolds number rho U_in D_in / eta of the DPD flow, which sets the DPD "
+                              "time scale (0: the real plasma flow's, about 0.016 on the retina)", "", (0.0, 100.0))
