@@ -27,11 +27,19 @@ def test_the_pre_move_recording_is_reproduced_bit_for_bit(name: str, tmp_path: P
     assert summary["error"] is None
     fresh = read_recording(out, progress=False)
     assert golden.complete and fresh.complete
-    for attr in ("pose_t", "position", "orientation", "direction_t", "direction", "command_t", "target", "field_t", "field_b",
-                 "coils_t", "currents"):
+    for attr in ("pose_t", "position", "orientation", "direction_t", "direction", "target"):
         a, b = getattr(golden, attr), getattr(fresh, attr)
         assert a.shape == b.shape, f"{attr}: {a.shape} before the move, {b.shape} now"
         np.testing.assert_array_equal(a, b, err_msg=attr)
-    for key, a in golden.command.items():
-        np.testing.assert_array_equal(a, fresh.command[key], err_msg=f"command.{key}")
+    # The loop's answers, one per pose; the field node's stop command after the last one may or may not reach
+    # the recorder before it closes, in either run.
+    for stamps, arrays in (("command_t", {f"command.{k}": v for k, v in golden.command.items()}),
+                           ("field_t", {"field_b": golden.field_b}), ("coils_t", {"currents": golden.currents})):
+        keep_a = np.isin(getattr(golden, stamps), golden.pose_t)
+        keep_b = np.isin(getattr(fresh, stamps), fresh.pose_t)
+        np.testing.assert_array_equal(getattr(golden, stamps)[keep_a], getattr(fresh, stamps)[keep_b],
+                                      err_msg=stamps)
+        for name, a in arrays.items():
+            b = fresh.command[name[8:]] if name.startswith("command.") else getattr(fresh, name)
+            np.testing.assert_array_equal(a[keep_a], b[keep_b], err_msg=name)
     assert golden.events == fresh.events
