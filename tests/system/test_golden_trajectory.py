@@ -31,15 +31,14 @@ def test_the_pre_move_recording_is_reproduced_bit_for_bit(name: str, tmp_path: P
         a, b = getattr(golden, attr), getattr(fresh, attr)
         assert a.shape == b.shape, f"{attr}: {a.shape} before the move, {b.shape} now"
         np.testing.assert_array_equal(a, b, err_msg=attr)
-    # The loop's answers, one per pose; the field node's stop command after the last one may or may not reach
-    # the recorder before it closes, in either run.
+    # One answer per pose in lockstep; the field node's stop command after the last one (stamped like it) may
+    # or may not reach the recorder before it closes, in either run.
+    n = len(golden.pose_t)
     for stamps, arrays in (("command_t", {f"command.{k}": v for k, v in golden.command.items()}),
                            ("field_t", {"field_b": golden.field_b}), ("coils_t", {"currents": golden.currents})):
-        keep_a = np.isin(getattr(golden, stamps), golden.pose_t)
-        keep_b = np.isin(getattr(fresh, stamps), fresh.pose_t)
-        np.testing.assert_array_equal(getattr(golden, stamps)[keep_a], getattr(fresh, stamps)[keep_b],
-                                      err_msg=stamps)
+        assert len(getattr(golden, stamps)) >= n and len(getattr(fresh, stamps)) >= n, stamps
+        np.testing.assert_array_equal(getattr(golden, stamps)[:n], getattr(fresh, stamps)[:n], err_msg=stamps)
         for name, a in arrays.items():
             b = fresh.command[name[8:]] if name.startswith("command.") else getattr(fresh, name)
-            np.testing.assert_array_equal(a[keep_a], b[keep_b], err_msg=name)
+            np.testing.assert_array_equal(a[:n], b[:n], err_msg=name)
     assert golden.events == fresh.events
