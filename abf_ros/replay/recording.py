@@ -60,7 +60,8 @@ class Recording:
     command_t: np.ndarray
     """Stamps of /field/command, shape (L,), s."""
     command: dict[str, np.ndarray]
-    """/field/command fields: axis (L, 3), frequency (L,) Hz, magnitude (L,) T, phase (L,) rad, enabled (L,)."""
+    """/field/command fields: axis (L, 3), frequency (L,) Hz, magnitude (L,) T, phase (L,) rad, enabled (L,),
+    answer (L,): True for the answer to a pose, False for the watchdog's and the coil stream's own commands."""
     field_t: np.ndarray
     """Stamps of /field/sample, shape (S,), s."""
     field_b: np.ndarray
@@ -157,7 +158,7 @@ def read_recording(path: str | Path, progress: bool | None = None) -> Recording:
     pose_t, pos, quat, episode, target_index = [], [], [], [], []
     target_t, target = [], []
     dir_t, direction = [], []
-    cmd_t, cmd = [], {"axis": [], "frequency": [], "magnitude": [], "phase": [], "enabled": []}
+    cmd_t, cmd = [], {"axis": [], "frequency": [], "magnitude": [], "phase": [], "enabled": [], "answer": []}
     field_t, field_b = [], []
     coils: dict[str, list] = {"t": [], "currents": [], "scale": [], "names": [], "limits": [], "states": []}
     events: list[dict] = []
@@ -212,6 +213,7 @@ def read_recording(path: str | Path, progress: bool | None = None) -> Recording:
                     cmd["magnitude"].append(msg.magnitude)
                     cmd["phase"].append(msg.phase)
                     cmd["enabled"].append(bool(msg.enabled))
+                    cmd["answer"].append(bool(msg.answer))
                 elif topic == contract.FIELD_SAMPLE.name:
                     b = msg.magnetic_field
                     field_t.append(_stamp_s(msg.header))
@@ -249,7 +251,8 @@ def read_recording(path: str | Path, progress: bool | None = None) -> Recording:
         direction_t=np.asarray(dir_t, dtype=float), direction=arr(direction, 3),
         command_t=np.asarray(cmd_t, dtype=float),
         command={"axis": arr(cmd["axis"], 3), **{k: np.asarray(cmd[k], dtype=float)
-                                                  for k in ("frequency", "magnitude", "phase", "enabled")}},
+                                                  for k in ("frequency", "magnitude", "phase", "enabled")},
+                 "answer": np.asarray(cmd["answer"], dtype=bool)},
         field_t=np.asarray(field_t, dtype=float), field_b=arr(field_b, 3), events=events,
         coils_t=np.asarray(coils["t"], dtype=float), coil_names=coils["names"],
         currents=np.asarray(coils["currents"], dtype=float).reshape(len(coils["t"]), n_coils),
