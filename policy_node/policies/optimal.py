@@ -33,9 +33,9 @@ from scipy import ndimage
 from abf_ros import warp_init
 from abf_ros.errors import ConfigError, check_range
 from abf_ros.geometry.grid import trilinear
+from abf_ros.geometry.sampling import Grid, in_domain, offset_to, sample, stencil_axis, warp_grid, wrap_position
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.progress import progress as progress_bar
-from sim_node.worlds.sde import in_domain, offset_to, sample_scalar, sample_vec3, stencil_axis, wrap_position
 
 #: Bump when the solver changes, so cached fields computed by an older one are not reused.
 SOLVER_VERSION = 5
@@ -75,16 +75,15 @@ def target_ball(flow: CapillaryFlow, target: np.ndarray, radius: float) -> tuple
 
 
 @wp.func
-def sample_reached(time: wp.array3d(dtype=float), x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i,
-                   periodic: wp.vec3i) -> float:
+def sample_reached(grid: Grid, time: wp.array3d(dtype=float), x: wp.vec3) -> float:
     """Trilinear T at x over the reached corners only (weights renormalised), UNREACHED if they weigh < 1/4.
 
     Blending with the 1e30 of unreached corners would give huge but finite values that then creep down forever;
     requiring all corners reached stalls the front where it meets walls at an angle.
     """
-    x0, x1, fx = stencil_axis(x[0], lower[0], h, shape[0], periodic[0])
-    y0, y1, fy = stencil_axis(x[1], lower[1], h, shape[1], periodic[1])
-    z0, z1, fz = stencil_axis(x[2], lower[2], h, shape[2], periodic[2])
+    x0, x1, fx = stencil_axis(x[0], grid.lower[0], grid.h, grid.shape[0], grid.periodic[0])
+    y0, y1, fy = stencil_axis(x[1], grid.lower[1], grid.h, grid.shape[1], grid.periodic[1])
+    z0, z1, fz = stencil_axis(x[2], grid.lower[2], grid.h, grid.shape[2], grid.periodic[2])
     acc = wp.float32(0.0)
     wsum = wp.float32(0.0)
     for c in range(8):
@@ -102,20 +101,18 @@ def sample_reached(time: wp.array3d(dtype=float), x: wp.vec3, lower: wp.vec3, h:
 
 
 @wp.func
-def descent_direction(time: wp.array3d(dtype=float), x: wp.vec3, lower: wp.vec3, length: wp.vec3, h: float,
-                      shape: wp.vec3i, periodic: wp.vec3i) -> wp.vec3:
+def descent_direction(grid: Grid, time: wp.array3d(dtype=float), x: wp.vec3) -> wp.vec3:
     """-grad T / |grad T| at x by central (next to unreached samples, one-sided) differences; zero if unknown."""
-    t0 = sample_reached(time, x, lower, h, shape, periodic)
+    h = grid.h
+    t0 = sample_reached(grid, time, x)
     g = wp.vec3(0.0, 0.0, 0.0)
     for a in range(3):
         e = wp.vec3(0.0, 0.0, 0.0)
         e[a] = h
-        xl = wrap_position(x - e, lower, length, periodic)
-        xh = wrap_position(x + e, lower, length, periodic)
-        t_lo = wp.where(in_domain(xl, lower, length, periodic), sample_reached(time, xl, lower, h, shape, periodic),
-                        1e30)
-        t_hi = wp.where(in_domain(xh, lower, length, periodic), sample_reached(time, xh, lower, h, shape, periodic),
-                        1e30)
+        xl = wrap_position(grid, x - e)
+        xh = wrap_position(grid, x + e)
+        t_lo = wp.where(in_domain(grid, xl), sample_reached(grid, time, xl), 1e30)
+        t_hi = wp.where(in_domain(grid, xh), sample_reached(grid, time, xh), 1e30)
         if t_lo < 1e29 and t_hi < 1e29:
             g[a] = (t_hi - t_lo) / (2.0 * h)
         elif t_hi < 1e29 and t0 < 1e29:
@@ -130,9 +127,8 @@ def descent_direction(time: wp.array3d(dtype=float), x: wp.vec3, lower: wp.vec3,
 
 @wp.func
 def best_control(x: wp.vec3, u: wp.vec3, time: wp.array3d(dtype=float), velocity: wp.array3d(dtype=wp.vec3),
-                 flow_scale: float, sdf: wp.array3d(dtype=float), candidates: wp.array(dtype=wp.vec3),
-                 lower: wp.vec3, length: wp.vec3, h: float, shape: wp.vec3i, periodic: wp.vec3i, swim_speed: float,
-                 reach: float, target: wp.vec3, target_radius: float) -> wp.vec4:
+                 flow_scale: float, sdf: wp.array3d(dtype=float), candidates: wp.array(dtype=wp.vec3), grid: Grid,
+                 swim_speed: float, reach: float, target: wp.vec3, target_radius: float) -> wp.vec4:
     """min over p of tau + T(x + tau (u + U p)), and its p, as (T, p_x, p_y, p_z); T = 1e30 if none is admissible.
 
     p runs over the candidates and -grad T. tau moves ``reach`` cells with the velocity at the move's midpoint
@@ -143,20 +139,20 @@ def best_control(x: wp.vec3, u: wp.vec3, time: wp.array3d(dtype=float), velocity
     """
     best = wp.vec4(1e30, 0.0, 0.0, 0.0)
     n = candidates.shape[0]
-    d0 = offset_to(x, target, length, periodic)
+    d0 = offset_to(grid, x, target)
     for m in range(n + 1):
         p = wp.vec3(0.0, 0.0, 0.0)
         if m < n:
             p = candidates[m]
         else:
-            p = descent_direction(time, x, lower, length, h, shape, periodic)
+            p = descent_direction(grid, time, x)
             if wp.length(p) == 0.0:
                 continue
         v = u + swim_speed * p
         speed = wp.length(v)
         if speed < 1e-9:
             continue
-        tau = reach * h / speed
+        tau = reach * grid.h / speed
         bq = wp.dot(d0, v)
         disc = bq * bq - speed * speed * (wp.dot(d0, d0) - target_radius * target_radius)
         if disc >= 0.0:
@@ -165,14 +161,14 @@ def best_control(x: wp.vec3, u: wp.vec3, time: wp.array3d(dtype=float), velocity
                 if s_hit < best[0]:
                     best = wp.vec4(s_hit, p[0], p[1], p[2])
                 continue
-        mid = wrap_position(x + 0.5 * tau * v, lower, length, periodic)
-        vm = flow_scale * sample_vec3(velocity, mid, lower, h, shape, periodic) + swim_speed * p
-        foot = wrap_position(x + tau * vm, lower, length, periodic)
-        if not in_domain(foot, lower, length, periodic):
+        mid = wrap_position(grid, x + 0.5 * tau * v)
+        vm = flow_scale * sample(grid, velocity, mid) + swim_speed * p
+        foot = wrap_position(grid, x + tau * vm)
+        if not in_domain(grid, foot):
             continue
-        if sample_scalar(sdf, foot, lower, h, shape, periodic) >= 0.0:
+        if sample(grid, sdf, foot) >= 0.0:
             continue
-        val = tau + sample_reached(time, foot, lower, h, shape, periodic)
+        val = tau + sample_reached(grid, time, foot)
         if val < best[0]:
             best = wp.vec4(val, p[0], p[1], p[2])
     return best
@@ -190,11 +186,7 @@ def integrate_travel_time(
     velocity: wp.array3d(dtype=wp.vec3),
     sdf: wp.array3d(dtype=float),
     candidates: wp.array(dtype=wp.vec3),
-    lower: wp.vec3,
-    length: wp.vec3,
-    h: float,
-    shape: wp.vec3i,
-    periodic: wp.vec3i,
+    grid: Grid,
     swim_speed: float,
     flow_scale: float,
     reach: float,
@@ -207,6 +199,7 @@ def integrate_travel_time(
     A sample is skipped when no block of BLOCK^3 samples around it (the blocks its update reads) changed by more
     than ``tolerance`` since its own last update: most of a network converges long before the last sweep.
     """
+    shape = grid.shape
     m = order[wp.tid()]
     k = m % shape[2]
     j = (m / shape[2]) % shape[1]
@@ -220,7 +213,7 @@ def integrate_travel_time(
         inside = wp.int32(1)
         for a in range(3):
             q[a] = bi[a] + o[a]
-            if periodic[a] != 0:
+            if grid.periodic[a] != 0:
                 q[a] = (q[a] + nb[a]) % nb[a]
             elif q[a] < 0 or q[a] >= nb[a]:
                 inside = 0
@@ -230,9 +223,9 @@ def integrate_travel_time(
         return
     last_update[m] = sweep
     t0 = time[i, j, k]
-    x = lower + h * wp.vec3(float(i), float(j), float(k))
-    b = best_control(x, flow_scale * velocity[i, j, k], time, velocity, flow_scale, sdf, candidates, lower, length,
-                     h, shape, periodic, swim_speed, reach, target, target_radius)
+    x = grid.lower + grid.h * wp.vec3(float(i), float(j), float(k))
+    b = best_control(x, flow_scale * velocity[i, j, k], time, velocity, flow_scale, sdf, candidates, grid,
+                     swim_speed, reach, target, target_radius)
     if b[0] < t0:
         time[i, j, k] = b[0]
         control[i, j, k] = wp.vec3(b[1], b[2], b[3])
@@ -249,11 +242,7 @@ def eval_optimal_control(
     velocity: wp.array3d(dtype=wp.vec3),
     sdf: wp.array3d(dtype=float),
     candidates: wp.array(dtype=wp.vec3),
-    lower: wp.vec3,
-    length: wp.vec3,
-    h: float,
-    shape: wp.vec3i,
-    periodic: wp.vec3i,
+    grid: Grid,
     swim_speed: float,
     flow_scale: float,
     reach: float,
@@ -263,9 +252,9 @@ def eval_optimal_control(
     """The policy at arbitrary positions: the same one-step minimisation as the solver, on the converged T."""
     i = wp.tid()
     xi = x[i]
-    u = flow_scale * sample_vec3(velocity, xi, lower, h, shape, periodic)
-    b = best_control(xi, u, time, velocity, flow_scale, sdf, candidates, lower, length, h, shape, periodic,
-                     swim_speed, reach, target, target_radius)
+    u = flow_scale * sample(grid, velocity, xi)
+    b = best_control(xi, u, time, velocity, flow_scale, sdf, candidates, grid, swim_speed, reach, target,
+                     target_radius)
     direction[i] = wp.where(b[0] < 1e29, wp.vec3(b[1], b[2], b[3]), wp.vec3(0.0, 0.0, 0.0))
 
 
@@ -331,13 +320,11 @@ class TravelTime:
         x = np.ascontiguousarray(np.asarray(x, dtype=np.float32).reshape(-1, 3))
         if self._kernel_args is None:
             warp_init.init()
-            g = self.flow.grid
             t = np.where(np.isfinite(self.time), self.time, UNREACHED).astype(np.float32)
             self._kernel_args = [
                 wp.array(t, dtype=float, device="cpu"), wp.array(self.flow.velocity, dtype=wp.vec3, device="cpu"),
                 wp.array(self.flow.sdf, dtype=float, device="cpu"),
-                wp.array(_lattice_directions(), dtype=wp.vec3, device="cpu"), wp.vec3(*g.lower),
-                wp.vec3(*g.lengths), float(g.spacing), wp.vec3i(*g.shape), wp.vec3i(*(int(p) for p in g.periodic)),
+                wp.array(_lattice_directions(), dtype=wp.vec3, device="cpu"), warp_grid(self.flow.grid),
                 float(self.swim_speed), 1.0 if self.with_flow else 0.0, float(self.reach), wp.vec3(*self.target),
                 float(self.target_radius)]
         if len(x) == 0:
@@ -402,8 +389,7 @@ def solve_travel_time(flow: CapillaryFlow, swim_speed: float, target: np.ndarray
     change = wp.zeros(1, dtype=float, device=dev)
     last_update = wp.zeros(int(np.prod(g.shape)), dtype=wp.int32, device=dev)
     block_changed = wp.zeros(tuple(-(-n // BLOCK) for n in g.shape), dtype=wp.int32, device=dev)
-    args = [time_wp, ctrl_wp, last_update, block_changed, change, vel_wp, sdf_wp, cand_wp, wp.vec3(*g.lower),
-            wp.vec3(*g.lengths), float(g.spacing), wp.vec3i(*g.shape), wp.vec3i(*(int(p) for p in g.periodic)),
+    args = [time_wp, ctrl_wp, last_update, block_changed, change, vel_wp, sdf_wp, cand_wp, warp_grid(g),
             float(swim_speed), 1.0 if with_flow else 0.0, float(reach), wp.vec3(*target), float(target_radius),
             float(tolerance)]
     # Converged runs stop well before max_sweeps: the estimate is an upper bound.

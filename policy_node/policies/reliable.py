@@ -33,11 +33,11 @@ from scipy import ndimage
 from abf_ros import warp_init
 from abf_ros.errors import ConfigError, check_range
 from abf_ros.geometry.grid import trilinear
+from abf_ros.geometry.sampling import Grid, sample, warp_grid, wrap_position
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.progress import progress as progress_bar
 from abf_ros.units import D_SIM
 from policy_node.policies.optimal import cache_dir, target_ball, write_cache
-from sim_node.worlds.sde import sample_scalar, sample_vec3, wrap_position
 
 #: Bump when the solver changes, so cached fields computed by an older one are not reused.
 SOLVER_VERSION = 1
@@ -85,20 +85,17 @@ def eval_wall_fill(walls: wp.array(dtype=wp.int32), nearest: wp.array(dtype=wp.i
 
 @wp.func
 def best_move(x: wp.vec3, u: wp.vec3, spread: wp.array3d(dtype=float), sdf: wp.array3d(dtype=float),
-              candidates: wp.array(dtype=wp.vec3), lower: wp.vec3, length: wp.vec3, h: float, shape: wp.vec3i,
-              periodic: wp.vec3i, swim_speed: float, dt: float) -> wp.vec4:
+              candidates: wp.array(dtype=wp.vec3), grid: Grid, swim_speed: float, dt: float) -> wp.vec4:
     """max over p of G V at the end of the drift x + dt (u + U p), and its p: p runs over the candidates and the
     ascent direction of G V where the flow alone would carry the swimmer (best for a short swim, U dt << h)."""
-    here = sample_scalar(spread, x, lower, h, shape, periodic)
-    carried = wrap_position(x + dt * u, lower, length, periodic)
+    here = sample(grid, spread, x)
+    carried = wrap_position(grid, x + dt * u)
     ascent = wp.vec3(0.0, 0.0, 0.0)
     for a in range(3):
         e = wp.vec3(0.0, 0.0, 0.0)
-        e[a] = 0.5 * h
-        ascent[a] = (sample_scalar(spread, wrap_position(carried + e, lower, length, periodic), lower, h, shape,
-                                   periodic)
-                     - sample_scalar(spread, wrap_position(carried - e, lower, length, periodic), lower, h, shape,
-                                     periodic))
+        e[a] = 0.5 * grid.h
+        ascent[a] = (sample(grid, spread, wrap_position(grid, carried + e))
+                     - sample(grid, spread, wrap_position(grid, carried - e)))
     best = wp.vec4(-1.0, 0.0, 0.0, 0.0)
     n = candidates.shape[0]
     for q in range(n + 1):
@@ -110,12 +107,11 @@ def best_move(x: wp.vec3, u: wp.vec3, spread: wp.array3d(dtype=float), sdf: wp.a
         else:
             continue
         move = dt * (u + swim_speed * p)
-        end = wrap_position(x + move, lower, length, periodic)
-        mid = wrap_position(x + 0.5 * move, lower, length, periodic)
+        end = wrap_position(grid, x + move)
+        mid = wrap_position(grid, x + 0.5 * move)
         v = here
-        if sample_scalar(sdf, end, lower, h, shape, periodic) < 0.0 \
-                and sample_scalar(sdf, mid, lower, h, shape, periodic) < 0.0:
-            v = sample_scalar(spread, end, lower, h, shape, periodic)
+        if sample(grid, sdf, end) < 0.0 and sample(grid, sdf, mid) < 0.0:
+            v = sample(grid, spread, end)
         if v > best[0]:
             best = wp.vec4(v, p[0], p[1], p[2])
     return best
@@ -124,36 +120,31 @@ def best_move(x: wp.vec3, u: wp.vec3, spread: wp.array3d(dtype=float), sdf: wp.a
 @wp.kernel
 def integrate_success(cells: wp.array(dtype=wp.int32), spread: wp.array3d(dtype=float),
                       out: wp.array3d(dtype=float), velocity: wp.array3d(dtype=wp.vec3),
-                      sdf: wp.array3d(dtype=float), candidates: wp.array(dtype=wp.vec3), lower: wp.vec3,
-                      length: wp.vec3, h: float, shape: wp.vec3i, periodic: wp.vec3i, swim_speed: float, dt: float,
-                      decay: float):
+                      sdf: wp.array3d(dtype=float), candidates: wp.array(dtype=wp.vec3), grid: Grid,
+                      swim_speed: float, dt: float, decay: float):
     """One backward step of the dynamic programme at the fluid samples outside the target."""
-    ijk = unravel(cells[wp.tid()], shape)
-    x = lower + h * wp.vec3(float(ijk[0]), float(ijk[1]), float(ijk[2]))
-    best = best_move(x, velocity[ijk[0], ijk[1], ijk[2]], spread, sdf, candidates, lower, length, h, shape,
-                     periodic, swim_speed, dt)
+    ijk = unravel(cells[wp.tid()], grid.shape)
+    x = grid.lower + grid.h * wp.vec3(float(ijk[0]), float(ijk[1]), float(ijk[2]))
+    best = best_move(x, velocity[ijk[0], ijk[1], ijk[2]], spread, sdf, candidates, grid, swim_speed, dt)
     out[ijk[0], ijk[1], ijk[2]] = decay * best[0]
 
 
 @wp.kernel
 def eval_success_control(xs: wp.array(dtype=wp.vec3), out: wp.array(dtype=wp.vec3),
                          spread: wp.array3d(dtype=float), velocity: wp.array3d(dtype=wp.vec3),
-                         sdf: wp.array3d(dtype=float), candidates: wp.array(dtype=wp.vec3), lower: wp.vec3,
-                         length: wp.vec3, h: float, shape: wp.vec3i, periodic: wp.vec3i, swim_speed: float,
-                         dt: float):
+                         sdf: wp.array3d(dtype=float), candidates: wp.array(dtype=wp.vec3), grid: Grid,
+                         swim_speed: float, dt: float):
     t = wp.tid()
     x = xs[t]
-    u = sample_vec3(velocity, x, lower, h, shape, periodic)
-    best = best_move(x, u, spread, sdf, candidates, lower, length, h, shape, periodic, swim_speed, dt)
+    u = sample(grid, velocity, x)
+    best = best_move(x, u, spread, sdf, candidates, grid, swim_speed, dt)
     out[t] = wp.vec3(best[1], best[2], best[3])
 
 
 def move_args(flow: CapillaryFlow, problem: SuccessProblem, device: str) -> list:
     """The arguments best_move's kernels share after their own: velocity, SDF, candidates, grid, U, dt."""
-    g = flow.grid
     return [wp.array(flow.velocity, dtype=wp.vec3, device=device), wp.array(flow.sdf, dtype=float, device=device),
-            wp.array(sphere_directions(problem.directions), dtype=wp.vec3, device=device), wp.vec3(*g.lower),
-            wp.vec3(*g.lengths), float(g.spacing), wp.vec3i(*g.shape), wp.vec3i(*(int(p) for p in g.periodic)),
+            wp.array(sphere_directions(problem.directions), dtype=wp.vec3, device=device), warp_grid(flow.grid),
             float(problem.swim_speed), float(problem.dt)]
 
 

@@ -26,13 +26,13 @@ from __future__ import annotations
 
 import weakref
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import warp as wp
 
 from abf_ros import warp_init
 from abf_ros.errors import ConfigError, check_range
+from abf_ros.geometry.sampling import Grid, in_domain, offset_to, sample, warp_grid, wrap_position
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.parallel import LaunchPool, resolve_threads, split_range
 
@@ -77,76 +77,6 @@ class SDEParams:
         return int(np.ceil(self.t_max / self.dt - 1e-9))
 
 
-# -- grid sampling (shared with the DPD walls and the travel-time solver) ---------------------------------------
-@wp.func
-def stencil_axis(x: float, lower: float, h: float, n: int, periodic: int):
-    """Along one axis: the two sample indices around x (wrapped or clamped) and the weight of the upper one."""
-    s = (x - lower) / h
-    if periodic != 0:
-        fl = wp.floor(s)
-        i0 = int(fl) % n
-        if i0 < 0:
-            i0 += n
-        i1 = i0 + 1
-        if i1 == n:
-            i1 = 0
-        return i0, i1, s - fl
-    s = wp.clamp(s, 0.0, float(n - 1))
-    i0 = wp.min(int(s), n - 2)
-    return i0, i0 + 1, s - float(i0)
-
-
-@wp.func
-def sample_grid(field: wp.array3d(dtype=Any), x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i,
-                periodic: wp.vec3i):
-    """Trilinear value of a scalar or vector field at x (one generic body; Warp specialises it per dtype)."""
-    x0, x1, fx = stencil_axis(x[0], lower[0], h, shape[0], periodic[0])
-    y0, y1, fy = stencil_axis(x[1], lower[1], h, shape[1], periodic[1])
-    z0, z1, fz = stencil_axis(x[2], lower[2], h, shape[2], periodic[2])
-    gx = 1.0 - fx
-    gy = 1.0 - fy
-    gz = 1.0 - fz
-    return (gx * (gy * (gz * field[x0, y0, z0] + fz * field[x0, y0, z1])
-                  + fy * (gz * field[x0, y1, z0] + fz * field[x0, y1, z1]))
-            + fx * (gy * (gz * field[x1, y0, z0] + fz * field[x1, y0, z1])
-                    + fy * (gz * field[x1, y1, z0] + fz * field[x1, y1, z1])))
-
-
-#: The names the kernels use, for the SDF (float), the velocity (vec3) and packed fields (vec4).
-sample_scalar = sample_vec3 = sample_vec4 = sample_grid
-
-
-@wp.func
-def wrap_position(x: wp.vec3, lower: wp.vec3, length: wp.vec3, periodic: wp.vec3i) -> wp.vec3:
-    y = x
-    for a in range(3):
-        if periodic[a] != 0:
-            r = wp.mod(x[a] - lower[a], length[a])
-            if r < 0.0:
-                r += length[a]
-            y[a] = lower[a] + r
-    return y
-
-
-@wp.func
-def in_domain(x: wp.vec3, lower: wp.vec3, length: wp.vec3, periodic: wp.vec3i) -> bool:
-    """Inside the grid's box along every bounded axis (beyond it the clamped SDF would read as fluid)."""
-    for a in range(3):
-        if periodic[a] == 0 and (x[a] < lower[a] or x[a] > lower[a] + length[a]):
-            return False
-    return True
-
-
-@wp.func
-def offset_to(x: wp.vec3, target: wp.vec3, length: wp.vec3, periodic: wp.vec3i) -> wp.vec3:
-    """x - target, by the nearest periodic image."""
-    d = x - target
-    for a in range(3):
-        if periodic[a] != 0:
-            d[a] = d[a] - length[a] * wp.round(d[a] / length[a])
-    return d
-
-
 # -- the SDE ------------------------------------------------------------------------------------------------
 @wp.func
 def box_muller(u1: float, u2: float) -> wp.vec2:
@@ -157,12 +87,12 @@ def box_muller(u1: float, u2: float) -> wp.vec2:
 
 
 @wp.func
-def shaping_distance(x: wp.vec3, target: wp.vec3, potential: wp.array3d(dtype=float), use_potential: int,
-                     lower: wp.vec3, length: wp.vec3, h: float, shape: wp.vec3i, periodic: wp.vec3i) -> float:
+def shaping_distance(grid: Grid, x: wp.vec3, target: wp.vec3, potential: wp.array3d(dtype=float),
+                     use_potential: int) -> float:
     """The distance in the reward's shaping term: Euclidean to the target, or a distance field sampled at x."""
     if use_potential != 0:
-        return sample_scalar(potential, x, lower, h, shape, periodic)
-    return wp.length(offset_to(x, target, length, periodic))
+        return sample(grid, potential, x)
+    return wp.length(offset_to(grid, x, target))
 
 
 @wp.kernel
@@ -179,11 +109,7 @@ def integrate_sde(
     reached: wp.array(dtype=wp.int32),
     truncated: wp.array(dtype=wp.int32),
     field: wp.array3d(dtype=wp.vec4),
-    lower: wp.vec3,
-    length: wp.vec3,
-    h: float,
-    shape: wp.vec3i,
-    periodic: wp.vec3i,
+    grid: Grid,
     target: wp.vec3,
     potential: wp.array3d(dtype=float),
     use_potential: int,
@@ -212,7 +138,7 @@ def integrate_sde(
     if pn > 0.0:  # zero (or NaN) means "do not swim"
         drive = (swim_speed[i] / pn) * p
     xi = x[i]
-    here = sample_vec4(field, xi, lower, h, shape, periodic)
+    here = sample(grid, field, xi)
     r2 = target_radius * target_radius
     hit = wp.int32(0)
     spare = wp.float32(0.0)
@@ -227,18 +153,18 @@ def integrate_sde(
             spare = g2[1]
         if hit == 0:
             u = wp.vec3(here[0], here[1], here[2])
-            cand = wrap_position(xi + (u + drive) * dt_sub + noise_amp * noise, lower, length, periodic)
-            there = sample_vec4(field, cand, lower, h, shape, periodic)
-            if there[3] < 0.0 and in_domain(cand, lower, length, periodic):  # else bounce back (stay)
+            cand = wrap_position(grid, xi + (u + drive) * dt_sub + noise_amp * noise)
+            there = sample(grid, field, cand)
+            if there[3] < 0.0 and in_domain(grid, cand):  # else bounce back (stay)
                 xi = cand
                 here = there
-            d = offset_to(xi, target, length, periodic)
+            d = offset_to(grid, xi, target)
             if wp.dot(d, d) < r2:
                 hit = 1
     x[i] = xi
     n = step[i] + 1
     step[i] = n
-    dist = shaping_distance(xi, target, potential, use_potential, lower, length, h, shape, periodic)
+    dist = shaping_distance(grid, xi, target, potential, use_potential)
     reward[i] = -step_penalty + distance[i] - dist
     distance[i] = dist
     reached[i] = hit
@@ -255,11 +181,7 @@ def integrate_reset(
     step: wp.array(dtype=wp.int32),
     done: wp.array(dtype=wp.int32),
     distance: wp.array(dtype=float),
-    lower: wp.vec3,
-    length: wp.vec3,
-    h: float,
-    shape: wp.vec3i,
-    periodic: wp.vec3i,
+    grid: Grid,
     target: wp.vec3,
     potential: wp.array3d(dtype=float),
     use_potential: int,
@@ -269,7 +191,7 @@ def integrate_reset(
         x[i] = x0[i]
         step[i] = 0
         done[i] = 0
-        distance[i] = shaping_distance(x0[i], target, potential, use_potential, lower, length, h, shape, periodic)
+        distance[i] = shaping_distance(grid, x0[i], target, potential, use_potential)
 
 
 def walker_seeds(seed: int, walker_ids: np.ndarray) -> np.ndarray:
@@ -288,13 +210,8 @@ class SDEModel:
     """The static part of a world: the grid and the packed (u, sdf) field on one device."""
 
     def __init__(self, flow: CapillaryFlow, device: wp.context.Device) -> None:
-        g = flow.grid
         self.device = device
-        self.lower = wp.vec3(*g.lower)
-        self.length = wp.vec3(*g.lengths)
-        self.spacing = float(g.spacing)
-        self.shape = wp.vec3i(*g.shape)
-        self.periodic = wp.vec3i(*(int(p) for p in g.periodic))
+        self.grid = warp_grid(flow.grid)
         packed = np.concatenate([flow.velocity, flow.sdf[..., None]], axis=-1).astype(np.float32)
         self.field = wp.array(packed, dtype=wp.vec4, device=device)
 
@@ -400,8 +317,8 @@ class SDEWorld:
         for a, b in split_range(self.n, self.threads):
             launches.append(wp.launch(integrate_sde, dim=b - a, device=self.device, record_cmd=True, inputs=[
                 int(a), self._x, self._p, self._speed, self._seeds, self._step, self._done_flags, self._distance,
-                self._reward, self._reached, self._truncated, m.field, m.lower, m.length, m.spacing, m.shape,
-                m.periodic, wp.vec3(*self.flow.target), self._potential, self._use_potential,
+                self._reward, self._reached, self._truncated, m.field, m.grid, wp.vec3(*self.flow.target),
+                self._potential, self._use_potential,
                 float(prm.target_radius), float(prm.dt / prm.substeps), int(prm.substeps),
                 float(np.sqrt(prm.noise_D * prm.dt / prm.substeps)), int(prm.max_steps),
                 float(prm.time_penalty * prm.dt)]))
@@ -443,8 +360,8 @@ class SDEWorld:
         self._mask.assign(mask.astype(np.int32))
         m = self.model
         wp.launch(integrate_reset, dim=self.n, device=self.device, inputs=[
-            self._x0, self._mask, self._x, self._step, self._done_flags, self._distance, m.lower, m.length,
-            m.spacing, m.shape, m.periodic, wp.vec3(*self.flow.target), self._potential, self._use_potential])
+            self._x0, self._mask, self._x, self._step, self._done_flags, self._distance, m.grid,
+            wp.vec3(*self.flow.target), self._potential, self._use_potential])
         return self.position
 
     def reseed(self, walker_ids: np.ndarray, mask: np.ndarray | None = None) -> None:

@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import warp as wp
 
-from sim_node.worlds.sde import sample_scalar, sample_vec3
+from abf_ros.geometry.sampling import trilinear as sample_scalar
+from abf_ros.geometry.sampling import trilinear as sample_vec3
 
 # Per-kind flags (bit field in the ``kind_flags`` table).
 FLAG_INTEGRATED = 1  # moved by the velocity-Verlet integrator
