@@ -181,9 +181,9 @@ def _training(ctx: Context) -> list[FigureResult]:
     logs = sorted((ctx.root / RUNS).glob("*/metrics.jsonl"), key=lambda p: p.stat().st_mtime)
     if logs:
         try:
-            from policy_node.rl.train import plot_training
+            from abf_app.train import plot_training
         except ImportError as e:
-            raise Missing(f"policy_node.rl.train.plot_training is not available ({e})") from e
+            raise Missing(f"abf_app.train.plot_training is not available ({e})") from e
         log = logs[-1]
         summary_path = log.with_name("metrics.json")
         summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
@@ -236,8 +236,8 @@ def _find(d: object, key: str) -> float | None:
 
 def _from_eval_benchmark(bench: dict) -> list[dict]:
     """bench/eval_full.py's summary (success rates of 1000 trials per level) in abf-eval's results layout, with
-    Wilson intervals from policy_node.evaluation, so plot_success draws it."""
-    from policy_node.evaluation import EvalConfig, wilson_interval
+    Wilson intervals from abf_app.evaluation, so plot_success draws it."""
+    from abf_app.evaluation import EvalConfig, wilson_interval
 
     n = int(bench["trials_per_level"])
     out = []
@@ -255,9 +255,9 @@ def _from_eval_benchmark(bench: dict) -> list[dict]:
 def _evaluation(ctx: Context) -> list[FigureResult]:
     """Success rate vs noise (Fig. 8) and 100 trajectories (Fig. 7): from abf-eval's results, or run here."""
     try:
-        from policy_node.evaluation import EvalConfig, evaluate, plot_success, plot_trajectories
+        from abf_app.evaluation import EvalConfig, evaluate, plot_success, plot_trajectories
     except ImportError as e:
-        raise Missing(f"policy_node.evaluation is not available ({e})") from e
+        raise Missing(f"abf_app.evaluation is not available ({e})") from e
     trajectory_pngs: list[Path] = []
     if ctx.evaluate:
         if ctx.world is None:
@@ -365,15 +365,15 @@ def _seeds(ctx: Context) -> list[FigureResult]:
 
 
 def _policy_streamlines(ctx: Context) -> list[FigureResult]:
-    """Fig. 'rl:policy' and 'rl:policy:value' for --policy, drawn by policy_node.streamlines."""
+    """Fig. 'rl:policy' and 'rl:policy:value' for --policy, drawn by abf_app.streamlines."""
     if ctx.world is None:
         raise Missing(f"no world ({ctx.world_note})")
     try:
+        from abf_app.streamlines import policy_figures
         from policy_node.config import POLICY_PARAMS
         from policy_node.policies import load_policy
-        from policy_node.streamlines import policy_figures
     except ImportError as e:
-        raise Missing(f"policy_node.streamlines is not available ({e})") from e
+        raise Missing(f"abf_app.streamlines is not available ({e})") from e
     spec = ctx.policy or next(p.default for p in POLICY_PARAMS if p.name == "policy")
     try:
         policy = load_policy(spec, ctx.world)

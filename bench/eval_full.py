@@ -1,6 +1,6 @@
 """Wall time of the paper's full evaluation (6 noise levels x 1000 trials) per policy; goal <= 5 min on 2 cores.
 
-Runs ``policy_node.evaluation.evaluate`` exactly as ``abf-eval`` does (T* included; its first computation on a
+Runs ``abf_app.evaluation.evaluate`` exactly as ``abf-eval`` does (T* included; its first computation on a
 world is reported apart, since it is cached afterwards) and writes bench/results/sde_eval_full.json with the
 success rates, so the numbers behind the claim stay next to it.
 
@@ -15,9 +15,9 @@ import json
 import time
 from pathlib import Path
 
+from abf_app.evaluation import EvalConfig, evaluate
 from abf_ros.benchmarking import describe_machine
 from abf_ros.geometry.catalog import get_world
-from policy_node.evaluation import EvalConfig, evaluate
 from policy_node.policies.optimal import OptimalControlPolicy
 
 RESULTS = Path(__file__).resolve().parent / "results" / "sde_eval_full.json"

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import torch
 
+from abf_app.evaluation import EvalConfig, evaluate
 from abf_ros.benchmarking import write_result
 from abf_ros.geometry.catalog import get_world
-from policy_node.evaluation import EvalConfig, evaluate
 
 LOAD_START_S = 15.0
 """Time the training runs get to load their world and start learning before the clock starts."""
@@ -30,7 +30,7 @@ LOAD_START_S = 15.0
 
 def training_run(out: str) -> list[str]:
     """The load: a V-RACER training run on the toy world (what users run beside an evaluation)."""
-    return [sys.executable, "-m", "policy_node.rl.train", "--world", "toy-bifurcation", "--out", out, "--no-progress",
+    return [sys.executable, "-m", "abf_app.train", "--world", "toy-bifurcation", "--out", out, "--no-progress",
             "--eval-interval", "0", "--total-experiences", str(10**9)]
 
 

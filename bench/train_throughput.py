@@ -21,9 +21,9 @@ import time
 
 import torch
 
+from abf_app.train import Trainer
 from abf_ros.benchmarking import write_result
 from policy_node.rl.config import VRacerConfig
-from policy_node.rl.train import Trainer
 
 
 def rate(fn, seconds: float) -> tuple[int, float]:

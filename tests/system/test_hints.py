@@ -33,7 +33,7 @@ def _strings(path: Path):
 
 def _hints() -> list[str]:
     found = set()
-    for folder in ("abf_ros", "sim_node", "policy_node", "field_node", "msgs_schema"):
+    for folder in ("abf_ros", "abf_app", "sim_node", "policy_node", "field_node", "msgs_schema"):
         for path in (ROOT / folder).rglob("*.py"):
             for text in _strings(path):
                 found.update(m.group(1).strip() for m in HINT.finditer(text))

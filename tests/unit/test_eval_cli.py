@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
+from abf_app.evaluation import EvalConfig, evaluate, main, wilson_interval
 from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.toy import bifurcation
 from abf_ros.geometry.world import CapillaryFlow
-from policy_node.evaluation import EvalConfig, evaluate, main, wilson_interval
 
 
 @pytest.fixture(autouse=True)

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
+from abf_app.evaluation import EvalConfig, evaluate, plot_trajectories
 from abf_ros.figures import main
 from abf_ros.geometry.toy import bifurcation
-from policy_node.evaluation import EvalConfig, evaluate, plot_trajectories
 from sim_node.worlds.sde import SDEParams
 
 REPO = Path(__file__).resolve().parents[2]

@@ -12,7 +12,7 @@ SCRIPT = """
 import importlib, json, pkgutil, sys
 allowed = tuple(json.loads(sys.argv[1]))
 checked, offenders = [], []
-for top in ("abf_ros", "sim_node", "policy_node", "field_node", "msgs_schema"):
+for top in ("abf_ros", "abf_app", "sim_node", "policy_node", "field_node", "msgs_schema"):
     pkg = importlib.import_module(top)
     for info in pkgutil.walk_packages(pkg.__path__, top + "."):
         if info.name.startswith(allowed) or info.name.endswith("__main__"):

@@ -15,14 +15,14 @@ import numpy as np
 import pytest
 import torch
 
+from abf_app.train import Trainer, _from_tensors, _to_tensors
 from abf_ros.errors import ConfigError
 from field_node.coils import load_coil_model
 from policy_node.rl.policy import read_policy_file
-from policy_node.rl.train import Trainer, _from_tensors, _to_tensors
 from tests.unit.test_rl_train import straight_tube, tiny_config
 
 ROOT = Path(__file__).resolve().parents[2]
-SCANNED = ("abf_ros", "sim_node", "policy_node", "field_node", "msgs_schema", "bench", "scripts")
+SCANNED = ("abf_ros", "abf_app", "sim_node", "policy_node", "field_node", "msgs_schema", "bench", "scripts")
 PICKLERS = {"pickle", "_pickle", "cPickle", "dill", "cloudpickle", "joblib", "shelve", "marshal"}
 PICKLE_SAFE_NAMES = {"UnpicklingError", "PicklingError"}  # exception classes: naming them loads nothing
 YAML_UNSAFE = {"load", "load_all", "full_load", "full_load_all", "unsafe_load", "unsafe_load_all", "Loader",
@@ -72,7 +72,7 @@ def test_the_scanner_finds_each_kind_of_unsafe_load():
 
 def test_no_source_file_loads_unsafely():
     files = [p for d in SCANNED for p in (ROOT / d).rglob("*") if p.suffix in (".py", ".sh")]
-    assert len(files) > 50 and ROOT / "policy_node" / "rl" / "train.py" in files
+    assert len(files) > 50 and ROOT / "abf_app" / "train.py" in files
     found = []
     for p in files:
         text = p.read_text()

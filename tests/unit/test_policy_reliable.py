@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from abf_app.evaluation import EvalConfig, evaluate
 from abf_ros.errors import ConfigError
 from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.world import CapillaryFlow
-from policy_node.evaluation import EvalConfig, evaluate
 from policy_node.policies.reliable import SuccessProblem, solve_success
 
 

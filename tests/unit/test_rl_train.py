@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 import torch
 
+from abf_app.train import Trainer, build_parser, config_from_args, evaluate, main, ship_policy
 from abf_ros.errors import ConfigError
 from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.world import CapillaryFlow
 from policy_node.policies import load_policy as load_any_policy
 from policy_node.rl.config import VRacerConfig
 from policy_node.rl.policy import SHIPPED_DIR, load_policy, read_policy_file, save_policy
-from policy_node.rl.train import Trainer, build_parser, config_from_args, evaluate, main, ship_policy
 from policy_node.rl.vracer import CONTINUES, TERMINAL, TRUNCATED
 from sim_node.worlds.starts import StartConfig
 

@@ -1,5 +1,5 @@
-"""The policy figures (paper Fig. 'rl:policy' and 'rl:policy:value'): the sampled direction field, the
-bifurcations found along the route to the target, and the files abf-figures writes."""
+"""The policy figures (paper Fig. 'rl:policy' and 'rl:policy:value'): the sampled direction field and the
+files abf-figures writes (the route and its bifurcations: test_routes)."""
 
 from __future__ import annotations
 
@@ -9,11 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from abf_app.streamlines import policy_figures, sample_plane
 from abf_ros.figures import main
-from abf_ros.geometry.grid import Grid
-from abf_ros.geometry.world import CapillaryFlow
 from policy_node.policies import load_policy
-from policy_node.streamlines import find_bifurcations, policy_figures, sample_plane, target_route
+from tests.unit.test_routes import straight_tube
 
 SHIPPED_TOY = Path(__file__).resolve().parents[2] / "policy_node" / "data" / "toy-bifurcation-vracer.pt"
 
@@ -30,17 +29,6 @@ class ConstantPolicy:
         return np.tile(self.direction, (len(x), 1))
 
 
-def straight_tube() -> CapillaryFlow:
-    """One straight vessel of radius 5 along x, no junction, Poiseuille flow."""
-    grid = Grid((81, 41, 25), 1.0)
-    x = grid.points()
-    r = np.hypot(x[..., 1] - 20.0, x[..., 2] - 12.0)
-    velocity = np.zeros((*grid.shape, 3))
-    velocity[..., 0] = np.clip(2.0 * (1.0 - (r / 5.0) ** 2), 0.0, None)
-    return CapillaryFlow(grid=grid, sdf=r - 5.0, velocity=velocity, inlet=np.array([5.0, 20.0, 12.0]),
-                         target=np.array([70.0, 20.0, 12.0]), meta={"name": "straight"})
-
-
 @pytest.mark.parametrize("z", [None, 12.0], ids=["en-face", "plane"])
 def test_a_policy_along_x_gives_streamlines_along_x(toy_world, z):
     field = sample_plane(toy_world, ConstantPolicy((3.0, 0.0, 4.0)), z=z)
@@ -53,22 +41,6 @@ def test_a_policy_along_x_gives_streamlines_along_x(toy_world, z):
     assert field.value is None
     speed = field.speed[lumen]
     assert 1.5 < speed.max() <= 2.0 + 1e-6  # Poiseuille: twice the unit mean inlet velocity on the axis
-
-
-def test_the_toy_bifurcation_is_found_on_the_route_and_a_straight_tube_has_none(toy_world):
-    route, source = target_route(toy_world)
-    assert "lumen" in source  # the toy world records no centreline route
-    np.testing.assert_allclose(route[0], toy_world.inlet)
-    np.testing.assert_allclose(route[-1], toy_world.target)
-    assert (toy_world.sdf_at(route) < 0).all()
-    (junction,) = find_bifurcations(toy_world, route)
-    assert junction.branches == 3
-    assert toy_world.sdf_at(np.array(junction.centre)) < 0
-    assert np.linalg.norm(np.array(junction.centre[:2]) - [55.0, 40.0]) < 15.0  # the Y splits at (55, 40)
-
-    tube = straight_tube()
-    route, _ = target_route(tube)
-    assert find_bifurcations(tube, route) == []
 
 
 def test_time_optimal_figures_and_their_numbers(toy_world, tmp_path):

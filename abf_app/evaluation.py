@@ -22,6 +22,7 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -33,7 +34,7 @@ from abf_ros.geometry.catalog import get_world
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.progress import progress as progress_bar
 from abf_ros.units import D_SIM
-from policy_node.policies.base import POLICY_NAMES, Policy, load_policy
+from policy_node.policies.base import POLICY_NAMES, load_policy
 from sim_node.worlds.sde import SDEParams, SDEWorld
 from sim_node.worlds.starts import StartSampler
 
@@ -100,26 +101,39 @@ def _summary(values: np.ndarray) -> dict:
             "quantiles": {f"{q:g}": float(v) for q, v in zip(QUANTILES, np.quantile(values, QUANTILES), strict=True)}}
 
 
-def run_episodes(flow: CapillaryFlow, policy: Policy, params: SDEParams, starts: np.ndarray, seed: int,
-                 walker_ids: np.ndarray, device: str = "cpu", record: int = 0,
-                 desc: str | None = None) -> dict:
-    """Episodes from ``starts`` (N, 3) until each ends; the policy is asked only about walkers still running.
+@dataclass
+class Episodes:
+    """What ``run_episodes`` returns, per walker (arrays of length N)."""
 
-    Returns reached (N,), time (N,) (arrival or end time) and, if ``record`` > 0, the first ``record`` walkers'
-    positions at every step (steps + 1, record, 3), frozen once their episode ended.
-    """
-    n = len(starts)
-    world = SDEWorld(flow, params, num_walkers=n, seed=seed, device=device, walker_ids=walker_ids)
+    reached: np.ndarray
+    """True where the walker came within target_radius before T_max (success)."""
+    time: np.ndarray
+    """Arrival time of the successful walkers, end time (T_max) of the others."""
+    returns: np.ndarray
+    """The episode's return, the sum of its rewards r_t (eq. rl:reward, with the world's shaping distance)."""
+    trajectories: np.ndarray | None
+    """The first ``record`` walkers' positions at every step, (steps + 1, record, 3), frozen once their episode
+    ended; None without ``record``."""
+
+
+def run_episodes(world: SDEWorld, policy: Callable[[np.ndarray], np.ndarray], starts: np.ndarray | None = None,
+                 record: int = 0, desc: str | None = None) -> Episodes:
+    """One episode per walker of ``world`` from ``starts`` (N, 3; default: the inlet) until each ends, the
+    direction of every control step asked of ``policy`` (positions (M, 3) -> directions (M, 3)) only for the
+    walkers still running. The one episode runner of abf-eval and of abf-train's evaluations."""
+    n = world.n
     x = world.reset(starts)
     reached = np.zeros(n, dtype=bool)
     t_end = np.zeros(n)
+    returns = np.zeros(n)
     active = np.ones(n, dtype=bool)
     p = np.zeros((n, 3))
     path = [x[:record].copy()] if record else None
-    bar = progress_bar(total=params.max_steps, desc=desc or "", unit="step", enabled=desc is not None)
+    bar = progress_bar(total=world.params.max_steps, desc=desc or "", unit="step", enabled=desc is not None)
     while active.any():
         p[active] = policy(x[active])
         res = world.step(p)
+        returns += res.reward
         reached |= res.reached
         ended = res.reached | res.truncated
         t_end[ended] = res.time[ended]
@@ -129,10 +143,7 @@ def run_episodes(flow: CapillaryFlow, policy: Policy, params: SDEParams, starts:
             path.append(x[:record].copy())
         bar.update(1)
     bar.close()
-    out = {"reached": reached, "time": t_end}
-    if path is not None:
-        out["trajectories"] = np.asarray(path)
-    return out
+    return Episodes(reached, t_end, returns, None if path is None else np.asarray(path))
 
 
 def _policy_options(spec: str, swim_speed: float, progress: bool) -> dict:
@@ -173,27 +184,28 @@ def evaluate(flow: CapillaryFlow, policy_spec: str, config: EvalConfig | None = 
         params = SDEParams(**{**asdict(cfg.sde), "swim_speed": cfg.swim_speed, "noise_D": level * D_SIM})
         record = min(cfg.trajectories, cfg.trials) if level == 1.0 else 0
         ts = time.perf_counter()
-        res = run_episodes(flow, policy, params, starts, seed, i * LEVEL_ID_STRIDE + np.arange(cfg.trials),
-                           cfg.device, record, desc=f"D = {level:g} D_sim" if progress else None)
-        k = int(res["reached"].sum())
-        times = res["time"][res["reached"]]
+        world = SDEWorld(flow, params, num_walkers=cfg.trials, seed=seed, device=cfg.device,
+                         walker_ids=i * LEVEL_ID_STRIDE + np.arange(cfg.trials))
+        res = run_episodes(world, policy, starts, record, desc=f"D = {level:g} D_sim" if progress else None)
+        k = int(res.reached.sum())
+        times = res.time[res.reached]
         entry = {"noise_level": float(level), "noise_D": level * D_SIM, "trials": cfg.trials, "successes": k,
                  "success_rate": k / cfg.trials, "success_rate_ci95": wilson_interval(k, cfg.trials),
                  "time_to_target": _summary(times), "seconds": time.perf_counter() - ts}
         if t_star is not None:
-            finite = res["reached"] & np.isfinite(t_star) & (t_star > 0)
-            entry["optimality_ratio"] = _summary(res["time"][finite] / t_star[finite])
+            finite = res.reached & np.isfinite(t_star) & (t_star > 0)
+            entry["optimality_ratio"] = _summary(res.time[finite] / t_star[finite])
             entry["optimality_ratio"]["trials"] = int(finite.sum())
         levels.append(entry)
         if record:
-            arrays["policy_trajectories"] = res["trajectories"]
+            arrays["policy_trajectories"] = res.trajectories
     if cfg.trajectories and 1.0 in cfg.noise_levels:
         n = min(cfg.trajectories, cfg.trials)
         passive = load_policy("passive", flow)
         prm = SDEParams(**{**asdict(cfg.sde), "swim_speed": 0.0, "noise_D": D_SIM})
-        arrays["passive_trajectories"] = run_episodes(flow, passive, prm, starts[:n], seed,
-                                                      LEVEL_ID_STRIDE * len(cfg.noise_levels) + np.arange(n),
-                                                      cfg.device, n)["trajectories"]
+        world = SDEWorld(flow, prm, num_walkers=n, seed=seed, device=cfg.device,
+                         walker_ids=LEVEL_ID_STRIDE * len(cfg.noise_levels) + np.arange(n))
+        arrays["passive_trajectories"] = run_episodes(world, passive, starts[:n], n).trajectories
     results = {
         "policy": policy_spec, "policy_name": getattr(policy, "name", policy_spec), "world": flow.name,
         "config": {**{k: v for k, v in asdict(cfg).items() if k != "sde"}, "sde": asdict(cfg.sde),

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
+from abf_app.evaluation import run_episodes
 from abf_ros.cli import Parser, add_geometry_argument
 from abf_ros.errors import AbfError, ConfigError
 from abf_ros.geometry.world import CapillaryFlow
@@ -69,22 +70,13 @@ def shaping_potential(config: VRacerConfig, flow: CapillaryFlow) -> np.ndarray |
 def evaluate(act, flow: CapillaryFlow, params: SDEParams, walkers: int, seed: int,
              start: np.ndarray | None = None, potential: np.ndarray | None = None) -> dict:
     """Run ``walkers`` episodes of a deterministic policy ``act(x) -> p_hat`` from ``start`` (default: inlet) on
-    evaluation noise ids; success rate, mean return (with the shaping ``potential``, see SDEWorld) and mean time
-    to target of the successful ones."""
+    evaluation noise ids (``run_episodes``); success rate, mean return (with the shaping ``potential``, see
+    SDEWorld) and mean time to target of the successful ones."""
     world = SDEWorld(flow, params, walkers, seed=seed, walker_ids=EVAL_ID_OFFSET + np.arange(walkers),
                      potential=potential)
-    x = world.reset(start)
-    ret = np.zeros(walkers)
-    reached = np.zeros(walkers, bool)
-    t_end = np.full(walkers, np.nan)
-    while not world.done.all():
-        res = world.step(act(x))
-        ret += res.reward
-        reached |= res.reached
-        t_end = np.where(res.reached, res.time, t_end)
-        x = res.position
-    return {"success_rate": float(reached.mean()), "return": float(ret.mean()),
-            "time_to_target": float(np.nanmean(t_end)) if reached.any() else float("nan")}
+    res = run_episodes(world, act, start)
+    return {"success_rate": float(res.reached.mean()), "return": float(res.returns.mean()),
+            "time_to_target": float(res.time[res.reached].mean()) if res.reached.any() else float("nan")}
 
 
 class Trainer:

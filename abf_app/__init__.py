@@ -1,0 +1,1 @@
+"""The application layer: tools that combine rooms (launcher, figures, replay, evaluation, training)."""
