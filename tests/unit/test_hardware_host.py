@@ -2,7 +2,8 @@
 
 A lab machine runs ``abf-policy`` beside the coil hardware, without ``sim_node``. Each check runs in a fresh
 interpreter where ``sim_node`` cannot be imported (``sys.modules["sim_node"] = None`` makes every import of it
-fail), imports the policy node, loads one policy on the toy world and asks it for directions.
+fail), builds the policy node for one policy on the toy world (the node loads the world and the policy as it
+does on the lab machine) and asks the policy for directions.
 """
 
 from __future__ import annotations
@@ -17,16 +18,20 @@ SCRIPT = r"""
 import json, sys
 sys.modules["sim_node"] = None  # not installed on this host
 import numpy as np
-import policy_node.node
+import rclpy
+from rclpy.parameter import Parameter
+
 from abf_ros.geometry.catalog import get_world
 from abf_ros.geometry.routes import target_route
-from policy_node.policies import load_policy
+from policy_node.node import PolicyNode
 
-flow = get_world("toy-bifurcation")
-policy = load_policy(sys.argv[1], flow)
-route = target_route(flow)[0]  # points in the lumen, from each of which the target can be reached
-p = np.asarray(policy(route[[0, len(route) // 3, 2 * len(route) // 3]]), dtype=float)
-print(json.dumps({"name": policy.name, "shape": list(p.shape), "finite": bool(np.isfinite(p).all()),
+rclpy.init()
+node = PolicyNode([Parameter("policy", value=sys.argv[1]), Parameter("geometry", value="toy-bifurcation")])
+route = target_route(get_world("toy-bifurcation"))[0]  # lumen points the target can be reached from
+p = np.asarray(node.policy(route[[0, len(route) // 3, 2 * len(route) // 3]]), dtype=float)
+node.destroy_node()
+rclpy.shutdown()
+print(json.dumps({"name": node.policy.name, "shape": list(p.shape), "finite": bool(np.isfinite(p).all()),
                   "swims": bool((np.linalg.norm(p, axis=1) > 0).all()),
                   "sim_modules": sorted(m for m, v in sys.modules.items() if m.startswith("sim_node") and v)}))
 """
