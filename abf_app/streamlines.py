@@ -18,7 +18,7 @@ velocity magnitude.
 centreline route from the inlet to the target, the same for every policy drawn. The two bifurcations drawn are the
 last two before the target, where the final choices of branch are made.
 
-No ROS here: ``abf-figures`` (``abf_ros.figures``) calls ``policy_figures``; ``python -m abf_app.streamlines``
+No ROS here: ``abf-figures`` (``abf_app.figures``) calls ``policy_figures``; ``python -m abf_app.streamlines``
 draws them on their own.
 """
 
@@ -34,9 +34,9 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
+from abf_app.geometry_figures import slice_z
 from abf_ros.cli import Parser, add_geometry_argument
 from abf_ros.errors import AbfError
-from abf_ros.geometry.figures import slice_z
 from abf_ros.geometry.routes import centre_heights, find_bifurcations, target_route
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.units import PAPER_UNITS

@@ -223,9 +223,9 @@ def network_loop(name: str, device, steps: int, warm: int, checkpoint_dir: str) 
     """The network world of ``abf-sim --world dpd`` (walls, Stokes body force, the navigating ABF at the inlet,
     the default inlet Reynolds number): build time, particle-steps/s under a rotating field, what one control
     step and one episode cost, and a checkpoint's size and save/load times."""
+    from abf_ros.field import RotatingField
     from abf_ros.geometry.catalog import get_world
     from abf_ros.units import UnitSystem
-    from field_node.field import RotatingField
     from sim_node.worlds.dpd_loop import DPDLoopAdapter
 
     flow, units = get_world(name), UnitSystem()

@@ -47,9 +47,9 @@ def _end(proc: subprocess.Popen) -> dict:
 
 def loop(episodes: int, rate: float | None, domain: int) -> dict:
     """One in-process run of ``episodes`` toy episodes, under a flood of ``rate`` bad messages/s per topic."""
+    from abf_app.launch import ALL_PARAMS, run_in_process
     from abf_ros import interrupt
     from abf_ros.geometry.toy import bifurcation
-    from abf_ros.launch import ALL_PARAMS, run_in_process
     from abf_ros.params import resolve
 
     flood = _flood(domain, rate) if rate else None
@@ -143,7 +143,7 @@ def killed(domain: int) -> dict:
 
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain)}
     with tempfile.TemporaryDirectory() as tmp:
-        run = subprocess.Popen([sys.executable, "-m", "abf_ros.launch", "--geometry", "toy-bifurcation", "--policy",
+        run = subprocess.Popen([sys.executable, "-m", "abf_app.launch", "--geometry", "toy-bifurcation", "--policy",
                                 "greedy", "--processes", "--episodes", "1000", "--quiet", "--output",
                                 f"{tmp}/k.mcap"], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True)

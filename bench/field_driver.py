@@ -17,9 +17,9 @@ import numpy as np
 from tqdm import tqdm
 
 from abf_ros.benchmarking import describe_machine
+from abf_ros.field import RotatingField
 from abf_ros.progress import progress
 from field_node.driver import FieldDriver, FieldDriverConfig
-from field_node.field import RotatingField
 from field_node.safety import FieldState
 
 DT = 1e-4  # the simulated loop's control step, seconds

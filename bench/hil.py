@@ -37,8 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from abf_app.hil import HIL_FAULT_TIME_S
 from abf_ros.benchmarking import write_result
-from lab.launch import HIL_FAULT_TIME_S
 
 #: Wall seconds an episode may wait for the field: the stack's start-up (about 8 s on two loaded cores) for the
 #: first; a later one waits only if the coil driver latched, which this run then records as aborted.
@@ -118,7 +118,7 @@ def _percentiles(ms: list[float]) -> dict:
 
 
 def _values(policy: str, seed: int, episodes: int, noise_d: float, t_max: float) -> dict:
-    from abf_ros.launch import ALL_PARAMS
+    from abf_app.launch import ALL_PARAMS
     from abf_ros.params import resolve
 
     return resolve(ALL_PARAMS, {"geometry": "toy-bifurcation", "policy": policy, "seed": seed, "episodes": episodes,
@@ -126,9 +126,9 @@ def _values(policy: str, seed: int, episodes: int, noise_d: float, t_max: float)
 
 
 def lockstep(values: dict) -> list[str]:
+    from abf_app.launch import run_in_process
     from abf_ros import interrupt
     from abf_ros.geometry.toy import bifurcation
-    from abf_ros.launch import run_in_process
 
     summary = run_in_process(values, None, flow=bifurcation())
     interrupt.reset()
@@ -137,10 +137,10 @@ def lockstep(values: dict) -> list[str]:
 
 def hil(values: dict, fps: float, latency_s: float, domain: int, fault_time_s: float) -> tuple[dict, dict]:
     """One emulated-lab run; (its summary, the probe's latencies)."""
+    from abf_app.hil import run_hil
+    from abf_app.launch import LAB_FLAGS
     from abf_ros import interrupt
-    from abf_ros.launch import LAB_FLAGS
     from abf_ros.params import resolve
-    from lab.launch import run_hil
 
     lab = {k[len("lab_"):]: v for k, v in resolve(LAB_FLAGS, {
         "lab_fps": fps, "lab_camera_latency": latency_s, "lab_t_max": values["t_max"],

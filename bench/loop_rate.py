@@ -21,8 +21,8 @@ from abf_ros.benchmarking import write_result
 
 def loop_rate(executor: str, record: bool, episodes: int, tmp: str) -> dict:
 
+    from abf_app.launch import ALL_PARAMS, run_in_process
     from abf_ros.geometry.toy import bifurcation
-    from abf_ros.launch import ALL_PARAMS, run_in_process
     from abf_ros.params import resolve
 
     values = resolve(ALL_PARAMS, {"geometry": "toy-bifurcation", "policy": "greedy", "episodes": episodes})

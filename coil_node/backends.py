@@ -3,7 +3,7 @@
 A backend is anything with the four methods of ``AmplifierBackend``; ``make_backend`` builds the three shipped:
 
 * ``serial``: a serial port (USB-serial amplifier, or a pseudo-terminal) through pyserial, speaking
-  ``coil_node.protocol``;
+  ``abf_ros.amplifier.protocol``;
 * ``tcp``: the same protocol over a tcp socket (default 127.0.0.1; an amplifier's network port);
 * ``emulated``: the emulated lab's amplifier model in this process, no link at all (for benches and a first
   look without the lab process).
@@ -21,8 +21,15 @@ from typing import Protocol
 
 import numpy as np
 
+from abf_ros.amplifier.protocol import (
+    LineBuffer,
+    Measurement,
+    ProtocolError,
+    encode_set,
+    encode_zero,
+    parse_amplifier_line,
+)
 from abf_ros.errors import AbfError, ConfigError
-from coil_node.protocol import LineBuffer, Measurement, ProtocolError, encode_set, encode_zero, parse_amplifier_line
 
 BACKENDS = ("serial", "tcp", "emulated")
 
@@ -196,7 +203,7 @@ class EmulatedBackend:
     """The emulated amplifier in this process: the protocol's encoding and parsing, without the link."""
 
     def __init__(self, n_coils: int, spec=None) -> None:
-        from lab.amplifier import AmplifierEndpoint, AmplifierSpec
+        from abf_ros.amplifier.emulator import AmplifierEndpoint, AmplifierSpec
 
         self.n_coils = n_coils
         self.description = "emulated amplifier (in process)"

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from abf_ros.coils import coil_model
 from abf_ros.params import Param
 from coil_node.backends import BACKENDS, AmplifierBackend, make_backend
 from coil_node.driver import CoilDriver, CoilDriverConfig, CoilLimits
-from field_node.coils import coil_model
 
 COIL_PARAMS: tuple[Param, ...] = (
-    Param("backend", "tcp", "Amplifier backend: serial (pyserial, coil_node.protocol), tcp (the same protocol on a "
-          "socket) or emulated (the emulated lab's amplifier in this process)", None, BACKENDS),
+    Param("backend", "tcp", "Amplifier backend: serial (pyserial, abf_ros.amplifier.protocol), tcp (the same protocol "
+          "on a socket) or emulated (the emulated lab's amplifier in this process)", None, BACKENDS),
     Param("device", "", "serial only: the port, e.g. /dev/ttyUSB0 or a pseudo-terminal /dev/pts/N"),
     Param("baud", 115200, "serial only: baud rate", (1200, 4_000_000)),
     Param("host", "127.0.0.1", "tcp only: the amplifier's address (loopback unless a lab network is set up)"),

@@ -29,8 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from abf_ros.amplifier.protocol import SEQ_MOD, Measurement
 from abf_ros.errors import ConfigError, MessageRejected, check_range
-from coil_node.protocol import SEQ_MOD, Measurement
 
 
 class CoilDriverState(enum.StrEnum):

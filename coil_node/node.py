@@ -129,7 +129,7 @@ class CoilNode(Node):
 def main(argv: list[str] | None = None) -> int:
     return run_node(
         "abf-coils", "coil_node", "Drive a current amplifier from /field/coils set points through a serial, tcp or "
-        "emulated backend (line protocol: coil_node.protocol), within per-coil current, slew and total "
+        "emulated backend (line protocol: abf_ros.amplifier.protocol), within per-coil current, slew and total "
         "power limits, with input and link watchdogs, a coil-fault trip, measured currents on "
         "/coils/measured and std_srvs/Trigger services ~/enable, ~/disable, ~/estop.", COIL_PARAMS,
         lambda overrides: CoilNode(overrides), argv)

@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from abf_ros.coils import BUILTIN_MODELS, CoilModel, CurrentAllocator, coil_model
 from abf_ros.errors import ConfigError, MessageRejected
-from field_node.coils import BUILTIN_MODELS, CoilModel, CurrentAllocator, coil_model
-from field_node.field import PAPER_FREQUENCY_HZ, PAPER_MAGNITUDE_T, RotatingField
+from abf_ros.field import PAPER_FREQUENCY_HZ, PAPER_MAGNITUDE_T, RotatingField
 from field_node.safety import FieldState, Safety, SafetyEvent, SilenceWatchdog, checked_direction, checked_time
 from field_node.synthesis import FieldSynthesizer
 
@@ -59,7 +59,7 @@ class FieldDriverConfig:
     """Ramping rather than cutting limits the inductive voltage spike and the kick to the swimmer."""
     coil_model: str = _setting("helmholtz", "Coil model: helmholtz, octomag-illustrative, or a .json/.yaml "
                                             "calibration file path")
-    """Built-ins: three Helmholtz pairs (field_node.coils.helmholtz_pairs) and an illustrative 8-coil example."""
+    """Built-ins: three Helmholtz pairs (abf_ros.coils.helmholtz_pairs) and an illustrative 8-coil example."""
     start_enabled: bool = _setting(True, "Whether the field may come on without an enable call")
     """True suits the simulated loop; on hardware start disabled and enable deliberately."""
 

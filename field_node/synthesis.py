@@ -1,7 +1,7 @@
 """Turning a stream of swimming directions p_k into rotating-field commands without kicking the swimmer.
 
 Each command is B(t) = B R_x(p) (0, cos phi(t), sin phi(t)) with phi(t) = phase_rad + omega (t - t0)
-(``field_node.field.RotatingField``). When p changes at time t, the rotation plane must change, but nothing
+(``abf_ros.field.RotatingField``). When p changes at time t, the rotation plane must change, but nothing
 forces the field vector itself to jump: we choose the new phase so that B just after the change is the point
 of the new rotation circle closest to B just before it (the old B projected onto the plane perpendicular to
 the new p). The angle B turns through is then at most the angle the axis turns through, and an exact reversal
@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from abf_ros.errors import ConfigError, check_range
-from field_node.field import PAPER_FREQUENCY_HZ, PAPER_MAGNITUDE_T, RotatingField, rotation_from_x, unit_direction
+from abf_ros.field import PAPER_FREQUENCY_HZ, PAPER_MAGNITUDE_T, RotatingField, rotation_from_x, unit_direction
 
 _PARALLEL = 1e-12
 

@@ -16,9 +16,9 @@ from typing import Protocol
 import numpy as np
 
 from abf_ros.errors import ConfigError
+from abf_ros.field import RotatingField, rotation_from_x
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.units import UnitSystem
-from field_node.field import RotatingField, rotation_from_x
 
 
 class LoopWorld(Protocol):

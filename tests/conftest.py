@@ -26,7 +26,7 @@ def toy_world():
 @pytest.fixture(scope="session")
 def toy_recording(toy_world, tmp_path_factory) -> Path:
     """One real closed-loop episode in the toy world (greedy policy), recorded; shared by replay and figures."""
-    from abf_ros.launch import ALL_PARAMS, run_in_process
+    from abf_app.launch import ALL_PARAMS, run_in_process
     from abf_ros.params import resolve
 
     path = tmp_path_factory.mktemp("toy-recording") / "run.mcap"

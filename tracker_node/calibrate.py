@@ -44,8 +44,8 @@ def _fiducials(text: str) -> np.ndarray:
 
 def calibrate_emulated(geometry: str, z_um: float, out: str | Path) -> Calibration:
     """The emulated lab's chip photographed with no ABF in view, and its calibration saved to ``out``."""
+    from abf_ros.camera import Camera, fiducials_um
     from abf_ros.geometry.catalog import get_world
-    from lab.camera import Camera, fiducials_um
 
     flow = get_world(geometry)
     camera = Camera(flow)
@@ -77,8 +77,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.fiducials_um:
                 fid = _fiducials(args.fiducials_um) * UM
             elif args.geometry:
+                from abf_ros.camera import fiducials_um
                 from abf_ros.geometry.catalog import get_world
-                from lab.camera import fiducials_um
 
                 fid = fiducials_um(get_world(args.geometry)) * UM
             else:

@@ -22,7 +22,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import MagneticField
 
 from abf_ros.errors import ConfigError, MessageRejected
-from field_node.field import RotatingField
+from abf_ros.field import RotatingField
 from msgs_schema.contract import WORLD_FRAME
 
 NS = 1_000_000_000

@@ -20,9 +20,9 @@ import numpy as np
 
 from abf_ros import warp_init
 from abf_ros.errors import ConfigError
+from abf_ros.field import RotatingField
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.units import UnitSystem
-from field_node.field import RotatingField
 from sim_node.worlds.dpd.abf import NETWORK_ABF
 from sim_node.worlds.dpd.loop import DPDLoopWorld, checkpoint_extra
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem, plasma_reynolds

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from abf_ros.errors import ConfigError, check_range
-from field_node.field import PAPER_FREQUENCY_HZ, PAPER_MAGNITUDE_T, RotatingField
+from abf_ros.field import PAPER_FREQUENCY_HZ, PAPER_MAGNITUDE_T, RotatingField
 
 #: Default step-out frequency at the paper's 3 mT (see the module docstring for where it comes from).
 DEFAULT_STEP_OUT_FREQUENCY_HZ = 3e3

@@ -22,7 +22,7 @@ from mcap.reader import make_reader
 from abf_ros.recording.mcap_ros2 import recording_state
 
 ROOT = Path(__file__).resolve().parents[2]
-RUN = [sys.executable, "-m", "abf_ros.launch", "--geometry", "toy-bifurcation", "--policy", "greedy"]
+RUN = [sys.executable, "-m", "abf_app.launch", "--geometry", "toy-bifurcation", "--policy", "greedy"]
 
 
 def _env(offset: int | None) -> dict:
@@ -160,7 +160,7 @@ def test_a_full_disk_stops_the_run_with_the_path_and_the_cause(tmp_path):
     disk = tmp_path / "disk"
     disk.mkdir()
     path = disk / "full.mcap"
-    script = (f"mount -t tmpfs -o size=256k tmpfs {disk} && exec {sys.executable} -m abf_ros.launch --geometry "
+    script = (f"mount -t tmpfs -o size=256k tmpfs {disk} && exec {sys.executable} -m abf_app.launch --geometry "
               f"toy-bifurcation --policy greedy --episodes 1000 --quiet --output {path}")
     out = subprocess.run(["unshare", "-m", "sh", "-c", script], env=_env(25), cwd=ROOT, capture_output=True,
                          text=True, timeout=180)

@@ -11,11 +11,11 @@ from abf_interfaces.msg import CoilState
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
+from abf_ros.amplifier.emulator import AmplifierEndpoint, AmplifierSpec, TcpAmplifierServer
 from abf_ros.ros import convert
 from abf_ros.ros.qos import profile
 from coil_node.driver import CoilDriverState
 from coil_node.node import CoilNode
-from lab.amplifier import AmplifierEndpoint, AmplifierSpec, TcpAmplifierServer
 from msgs_schema import contract
 
 NAMES = ("pair-x", "pair-y", "pair-z")

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from mcap_ros2.reader import read_ros2_messages
 
+from abf_app.launch import ALL_PARAMS, run_in_process
 from abf_ros.errors import ConfigError
 from abf_ros.geometry.toy import bifurcation
-from abf_ros.launch import ALL_PARAMS, run_in_process
 from abf_ros.params import resolve
 
 

@@ -10,8 +10,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.reader import read_ros2_messages
 
+from abf_app.launch import ALL_PARAMS, run_in_process
 from abf_ros.geometry.toy import bifurcation
-from abf_ros.launch import ALL_PARAMS, run_in_process
 from abf_ros.params import resolve
 from msgs_schema import contract
 from policy_node.policies import load_policy

@@ -18,7 +18,7 @@ from abf_ros.recording.mcap_ros2 import iter_recovered
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
-RUN = [sys.executable, "-m", "abf_ros.launch", "--geometry", "toy-bifurcation", "--policy", "greedy"]
+RUN = [sys.executable, "-m", "abf_app.launch", "--geometry", "toy-bifurcation", "--policy", "greedy"]
 
 
 def _env() -> dict:

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from abf_ros.launch import ALL_PARAMS, run_in_process
+from abf_app.launch import ALL_PARAMS, run_in_process
 from abf_ros.params import resolve
-from abf_ros.replay.recording import read_recording
+from abf_ros.recording.reader import read_recording
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 

@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 
 def test_hil_emulated_reaches_the_target_and_records(tmp_path: Path):
     out = tmp_path / "hil.mcap"
-    r = subprocess.run([sys.executable, "-m", "abf_ros.launch", "--hil", "emulated", "--geometry", "toy-bifurcation",
+    r = subprocess.run([sys.executable, "-m", "abf_app.launch", "--hil", "emulated", "--geometry", "toy-bifurcation",
                         "--policy", "greedy", "--output", str(out), "--quiet"], capture_output=True, text=True,
                        timeout=240, env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
     summary = json.loads(r.stdout.strip().splitlines()[-1])

@@ -11,16 +11,16 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 PY = [sys.executable, "-m"]
-RUN = [*PY, "abf_ros.launch", "--geometry", "toy-bifurcation", "--policy", "greedy"]
+RUN = [*PY, "abf_app.launch", "--geometry", "toy-bifurcation", "--policy", "greedy"]
 UNWRITABLE = "/proc/abf-ros-test/out"  # not creatable, even for root
 
 CASES = {
     "run --output": ([*RUN, "--output", UNWRITABLE + ".mcap"], "--output='/proc"),
     "run --processes --output": ([*RUN, "--processes", "--output", UNWRITABLE + ".mcap"], "--output='/proc"),
     "run --output-dir": ([*RUN, "--output-dir", UNWRITABLE], "--output-dir='/proc"),
-    "replay --save": ([*PY, "abf_ros.replay.cli", "x.mcap", "--save", UNWRITABLE + ".rrd"], "--save='/proc"),
-    "flow -o": ([*PY, "abf_ros.flow.cli", "solve", "x.npz", "-o", UNWRITABLE + ".npz"], "--out='/proc"),
-    "figures --out": ([*PY, "abf_ros.figures", "--out", UNWRITABLE], "--out='/proc"),
+    "replay --save": ([*PY, "abf_app.replay.cli", "x.mcap", "--save", UNWRITABLE + ".rrd"], "--save='/proc"),
+    "flow -o": ([*PY, "abf_app.flow_cli", "solve", "x.npz", "-o", UNWRITABLE + ".npz"], "--out='/proc"),
+    "figures --out": ([*PY, "abf_app.figures", "--out", UNWRITABLE], "--out='/proc"),
     "run --domain-id": ([*RUN, "--domain-id", "300"], "--domain-id=300 is not allowed: expected an integer in [0, "),
     "sim --domain-id": ([*PY, "sim_node.node", "--domain-id", "300"], "--domain-id=300"),
     "integer": ([*RUN, "--episodes", "2.5"], "episodes='2.5' is not allowed: expected an integer in [1, "),

@@ -8,11 +8,11 @@ import time
 import numpy as np
 import pytest
 
+from abf_ros.amplifier.emulator import AmplifierEndpoint, AmplifierSpec, PtyAmplifierServer, TcpAmplifierServer
+from abf_ros.amplifier.protocol import Measurement, ProtocolError, encode_set, parse_amplifier_line, parse_host_line
 from abf_ros.errors import MessageRejected
 from coil_node.backends import LinkError, SerialBackend, TcpBackend
 from coil_node.driver import CoilDriver, CoilDriverConfig, CoilDriverState, CoilLimits
-from coil_node.protocol import Measurement, ProtocolError, encode_set, parse_amplifier_line, parse_host_line
-from lab.amplifier import AmplifierEndpoint, AmplifierSpec, PtyAmplifierServer, TcpAmplifierServer
 
 NAMES = ("pair-x", "pair-y", "pair-z")
 

@@ -9,8 +9,8 @@ import pytest
 from rclpy.serialization import serialize_message
 
 from abf_ros.errors import MessageRejected
+from abf_ros.field import RotatingField
 from abf_ros.ros import convert
-from field_node.field import RotatingField
 
 
 @pytest.mark.parametrize("frame", ["capillary", "", "c", "ab", "abc", "abcdefgh", "x" * 37])

@@ -9,7 +9,7 @@ import pytest
 import warp as wp
 
 from abf_ros.errors import ConfigError
-from field_node.field import RotatingField
+from abf_ros.field import RotatingField
 from sim_node.worlds.dpd import kernels as K
 from sim_node.worlds.dpd.abf import HelixShape, fig2_abf
 from sim_node.worlds.dpd.experiments import (

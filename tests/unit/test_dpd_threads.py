@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from abf_ros.errors import ConfigError
+from abf_ros.field import RotatingField
 from abf_ros.parallel import LaunchPool, resolve_threads, split_range
-from field_node.field import RotatingField
 from sim_node.worlds.dpd import simulation
 from sim_node.worlds.dpd.abf import HelixShape
 from sim_node.worlds.dpd.experiments import build_abf_simulation, tube_grid

@@ -10,8 +10,7 @@ import pytest
 import yaml
 from scipy.constants import mu_0
 
-from abf_ros.errors import ConfigError
-from field_node.coils import (
+from abf_ros.coils import (
     DATA_DIR,
     CoilModel,
     CurrentAllocator,
@@ -21,7 +20,8 @@ from field_node.coils import (
     helmholtz_pairs,
     load_coil_model,
 )
-from field_node.field import RotatingField
+from abf_ros.errors import ConfigError
+from abf_ros.field import RotatingField
 
 MODELS = ["helmholtz", "octomag-illustrative"]
 

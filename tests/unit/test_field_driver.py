@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
+from abf_ros.coils import DATA_DIR
 from abf_ros.errors import ConfigError
-from field_node.coils import DATA_DIR
 from field_node.driver import FieldDriver, FieldDriverConfig
 from field_node.safety import FieldState
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from abf_ros.errors import ConfigError
-from field_node.field import RotatingField
+from abf_ros.field import RotatingField
 from field_node.synthesis import FieldSynthesizer, angle_between, continuing_phase, rotate_about
 
 AXES = [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1), (1, 1, 1), (-1, 1e-9, 0),

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from abf_ros.figures import main
-from abf_ros.replay.figures import recording_figures
-from abf_ros.replay.recording import read_recording
+from abf_app.figures import main
+from abf_app.replay.figures import recording_figures
+from abf_ros.recording.reader import read_recording
 from msgs_schema import contract
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from abf_app.evaluation import EvalConfig, evaluate, plot_trajectories
-from abf_ros.figures import main
+from abf_app.figures import main
 from abf_ros.geometry.toy import bifurcation
 from sim_node.worlds.sde import SDEParams
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from abf_ros.flow.cli import main as flow_main
-from abf_ros.geometry.cli import main as geometry_main
+from abf_app.flow_cli import main as flow_main
+from abf_app.geometry_cli import main as geometry_main
 from abf_ros.geometry.world import CapillaryFlow
 
 

@@ -16,8 +16,8 @@ import pytest
 import torch
 
 from abf_app.train import Trainer, _from_tensors, _to_tensors
+from abf_ros.coils import load_coil_model
 from abf_ros.errors import ConfigError
-from field_node.coils import load_coil_model
 from policy_node.rl.policy import read_policy_file
 from tests.unit.test_rl_train import straight_tube, tiny_config
 

@@ -6,9 +6,9 @@ import time
 
 from mcap.reader import make_reader
 
-from abf_ros.launch import ALL_PARAMS, build_parser, run_in_process
+from abf_app.launch import ALL_PARAMS, build_parser, run_in_process
 from abf_ros.params import resolve
-from abf_ros.replay.recording import read_recording
+from abf_ros.recording.reader import read_recording
 
 
 def test_wall_log_time_dates_every_message(toy_world, tmp_path):

@@ -108,7 +108,7 @@ def _run_file(path, status: str | None, poses: int, close: bool = True) -> None:
 def test_the_newest_pick_skips_unfinished_aborted_and_empty_runs_and_says_so(tmp_path):
     import os
 
-    from abf_ros.replay.recording import newest_recording
+    from abf_ros.recording.reader import newest_recording
 
     for age, (name, status, poses, close) in enumerate([("empty", "completed", 0, True), ("open", None, 5, False),
                                                         ("aborted", "aborted", 5, True), ("good", "completed", 5, True),

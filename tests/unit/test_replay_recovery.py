@@ -7,13 +7,13 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from abf_app.launch import ALL_PARAMS, run_in_process
+from abf_app.replay.cli import main
+from abf_app.replay.scene import ENTITIES, write_rrd
 from abf_ros.geometry.toy import bifurcation
-from abf_ros.launch import ALL_PARAMS, run_in_process
 from abf_ros.params import resolve
 from abf_ros.recording.mcap_ros2 import McapRecorder
-from abf_ros.replay.cli import main
-from abf_ros.replay.recording import read_recording
-from abf_ros.replay.scene import ENTITIES, write_rrd
+from abf_ros.recording.reader import read_recording
 from msgs_schema import contract
 from tests.unit.test_replay_rrd import temporal_rows
 

@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from abf_ros.replay.cli import BIND, main, viewer_command
-from abf_ros.replay.mesh import vessel_mesh
-from abf_ros.replay.recording import SPEED_WINDOW_STEPS, read_recording
-from abf_ros.replay.scene import ENTITIES, TIMELINE, write_rrd
+from abf_app.replay.cli import BIND, main, viewer_command
+from abf_app.replay.mesh import vessel_mesh
+from abf_app.replay.scene import ENTITIES, TIMELINE, write_rrd
+from abf_ros.recording.reader import SPEED_WINDOW_STEPS, read_recording
 from msgs_schema import contract
 
 
@@ -143,8 +143,8 @@ def test_camera_frames_of_a_hardware_run_show_beside_the_3d_view(recording, tmp_
     """Frames recorded on /camera/image reach the .rrd as images and get a 2D view; a simulated run has none."""
     from rclpy.serialization import serialize_message
 
+    from abf_app.replay.scene import blueprint, scales_for
     from abf_ros.recording.mcap_ros2 import McapRecorder
-    from abf_ros.replay.scene import blueprint, scales_for
     from abf_ros.ros import convert, convert_hil
 
     path = tmp_path / "hil.mcap"

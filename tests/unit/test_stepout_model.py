@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from abf_ros.errors import ConfigError
+from abf_ros.field import RotatingField
 from abf_ros.geometry.toy import bifurcation
 from field_node.driver import FieldDriver, FieldDriverConfig
-from field_node.field import RotatingField
 from sim_node.worlds.sde import SDEParams, SDEWorld
 from sim_node.worlds.stepout import StepOutModel, fit_step_out, rotation_rate, swim_speed
 

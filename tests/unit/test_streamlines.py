@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from abf_app.figures import main
 from abf_app.streamlines import policy_figures, sample_plane
-from abf_ros.figures import main
 from policy_node.policies import load_policy
 from tests.unit.test_routes import straight_tube
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from abf_ros.camera import Camera, CameraSpec, fiducials_um
 from abf_ros.errors import MessageRejected
-from lab.camera import Camera, CameraSpec, fiducials_um
 from tracker_node.tracking import Calibration, TrackerConfig, fit_homography, match_fiducials, track
 
 UM = 1e-6

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from abf_ros.field import RotatingField
 from abf_ros.geometry.grid import Grid
-from field_node.field import RotatingField
 from sim_node.worlds.dpd.abf import FIG2_ABF, GriddedShape
 from sim_node.worlds.dpd.simulation import (
     DPD,

@@ -28,10 +28,10 @@ import numpy as np
 
 from abf_ros import interrupt
 from abf_ros.errors import ConfigError, GeometryError
+from abf_ros.field import RotatingField, unit_direction
 from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.progress import progress
-from field_node.field import RotatingField, unit_direction
 from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape
 from sim_node.worlds.dpd.experiments import FIG2_CALIBRATED_MOMENT_N_M_PER_T, build_abf_simulation
 from sim_node.worlds.dpd.simulation import PressureGradientForce, SDFWall, Simulation

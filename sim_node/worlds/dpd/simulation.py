@@ -38,10 +38,10 @@ import numpy as np
 import warp as wp
 
 from abf_ros.errors import ConfigError, FlowError, GeometryError, check_range
+from abf_ros.field import RotatingField, rotation_from_x
 from abf_ros.geometry.grid import Grid, trilinear
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.parallel import LaunchPool, resolve_threads, split_range
-from field_node.field import RotatingField, rotation_from_x
 from sim_node.worlds.dpd import kernels as K
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem
 

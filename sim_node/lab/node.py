@@ -1,9 +1,9 @@
 """lab_node (abf-lab): the emulated lab, a process that stands for the hardware behind the real interfaces.
 
-Wiring only. The amplifier (``lab.amplifier``) listens on 127.0.0.1 tcp or a pseudo-terminal in a thread of
-its own. A steady-clock physics timer reads the coil currents, gives the swimmer its field (``lab.swimmer``)
+Wiring only. The amplifier (``abf_ros.amplifier.emulator``) listens on 127.0.0.1 tcp or a pseudo-terminal in a thread of
+its own. A steady-clock physics timer reads the coil currents, gives the swimmer its field (``sim_node.lab.swimmer``)
 and advances the SDE world by as many steps as wall time asks; the camera timer renders a frame of the recent
-path (``lab.camera``), stamps it with its capture time (mid-exposure, system clock) and publishes it
+path (``abf_ros.camera``), stamps it with its capture time (mid-exposure, system clock) and publishes it
 ``camera_latency`` later on /camera/image. The lab judges its episodes from the true position: /abf/target,
 /abf/episode (started when the field first rotates, reached or timed_out). Faults on demand, std_srvs/SetBool
 services: ~/cut_link, ~/stuck_coil (pair 0 freezes), ~/second_blob, ~/lose_frames. It stops after ``episodes``
@@ -27,19 +27,19 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_srvs.srv import SetBool
 
+from abf_ros.amplifier.emulator import AmplifierEndpoint, AmplifierSpec, PtyAmplifierServer, TcpAmplifierServer
+from abf_ros.camera import Camera, CameraSpec
+from abf_ros.coils import coil_model
+from abf_ros.field import PAPER_MAGNITUDE_T
 from abf_ros.ros import convert, convert_hil
 from abf_ros.ros.guard import Guard
 from abf_ros.ros.params import declare
 from abf_ros.ros.qos import profile
 from abf_ros.ros.runtime import run_node
 from abf_ros.units import UnitSystem
-from field_node.coils import coil_model
-from field_node.field import PAPER_MAGNITUDE_T
-from lab.amplifier import AmplifierEndpoint, AmplifierSpec, PtyAmplifierServer, TcpAmplifierServer
-from lab.camera import Camera, CameraSpec
-from lab.config import LAB_PARAMS
-from lab.swimmer import LabSwimmer
 from msgs_schema import contract
+from sim_node.lab.config import LAB_PARAMS
+from sim_node.lab.swimmer import LabSwimmer
 from sim_node.worlds.sde import SDEParams
 from sim_node.worlds.stepout import StepOutModel
 
@@ -244,7 +244,7 @@ def _print_summary(node: LabNode) -> int:
 def main(argv: list[str] | None = None) -> int:
     return run_node(
         "abf-lab", "lab_node", "The emulated lab: an amplifier and coils on 127.0.0.1 tcp or a pseudo-terminal "
-        "(coil_node.protocol), the ABF in the SDE world swimming along the rotation of the field the "
+        "(abf_ros.amplifier.protocol), the ABF in the SDE world swimming along the rotation of the field the "
         "coil currents make (below step-out), and a microscope camera on /camera/image. Faults on "
         "demand: ~/cut_link, ~/stuck_coil, ~/second_blob, ~/lose_frames (std_srvs/SetBool), and the "
         "drop, delay and lost-frame flags.", LAB_PARAMS, lambda overrides: LabNode(overrides), argv,

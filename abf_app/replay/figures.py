@@ -22,7 +22,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from abf_ros.geometry.world import CapillaryFlow  # noqa: E402
-from abf_ros.replay.recording import SPEED_WINDOW_STEPS, Recording  # noqa: E402
+from abf_ros.recording.reader import SPEED_WINDOW_STEPS, Recording  # noqa: E402
 from abf_ros.units import PAPER_UNITS, UnitSystem  # noqa: E402
 
 #: Trajectory colour per episode (the first red, as in the paper).

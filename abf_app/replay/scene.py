@@ -19,9 +19,9 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from abf_app.replay.mesh import vessel_mesh
 from abf_ros.geometry.world import CapillaryFlow
-from abf_ros.replay.mesh import vessel_mesh
-from abf_ros.replay.recording import SPEED_WINDOW_STEPS, Recording
+from abf_ros.recording.reader import SPEED_WINDOW_STEPS, Recording
 from abf_ros.units import PAPER_UNITS, UnitSystem
 from msgs_schema import contract
 

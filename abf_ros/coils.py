@@ -14,7 +14,7 @@ field keeps its direction and the swimmer keeps its heading; the scale s is repo
 allows, and the report says the direction was not kept.
 
 Built in: three orthogonal Helmholtz pairs, derived from radius and turns below. Others load from a JSON or
-YAML file; ``field_node/data/octomag_illustrative.json`` is an eight-coil example (illustrative numbers, not a
+YAML file; ``abf_ros/data/octomag_illustrative.json`` is an eight-coil example (illustrative numbers, not a
 real device's calibration).
 """
 
@@ -30,7 +30,7 @@ from scipy.constants import mu_0
 from scipy.special import ellipe, ellipk
 
 from abf_ros.errors import ConfigError, check_range
-from field_node.field import rotation_from_x
+from abf_ros.field import rotation_from_x
 
 DATA_DIR = Path(__file__).parent / "data"
 
@@ -167,7 +167,7 @@ def helmholtz_pairs(radii_m: tuple[float, float, float] = (0.04, 0.05, 0.06), tu
 
 
 def load_coil_model(path: str | Path) -> CoilModel:
-    """Read a calibration file (.json, .yaml or .yml); see ``field_node/data/octomag_illustrative.json``.
+    """Read a calibration file (.json, .yaml or .yml); see ``abf_ros/data/octomag_illustrative.json``.
 
     Top level: ``name``, ``description``, ``coils``: a list of {``name``, ``field_per_ampere_t_a`` (3 numbers),
     ``max_current_a``, ``inductance_h``, ``supply_voltage_v``}.

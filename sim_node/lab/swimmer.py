@@ -1,6 +1,6 @@
 """The swimmer in the emulated lab: B at the swimmer from the coil currents, the ABF following its rotation.
 
-The coil actuation matrix (``field_node.coils``) turns the amplifier's true currents into B at the swimmer.
+The coil actuation matrix (``abf_ros.coils``) turns the amplifier's true currents into B at the swimmer.
 ``FieldObserver`` reads the rotation out of successive samples of B: the instantaneous angular velocity
 (b0 x b1 / |b0 x b1| times the angle between them over dt), smoothed over ``smoothing_s`` as the helix's own
 inertia-free alignment would, and |B|. The ABF swims along that axis at the step-out model's speed for that
@@ -15,8 +15,8 @@ import math
 
 import numpy as np
 
+from abf_ros.coils import CoilModel
 from abf_ros.geometry.world import CapillaryFlow
-from field_node.coils import CoilModel
 from sim_node.worlds.sde import SDEParams, SDEWorld
 from sim_node.worlds.stepout import StepOutModel
 

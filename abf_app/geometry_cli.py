@@ -210,7 +210,7 @@ def _run(args: argparse.Namespace) -> int:
             print(summary(world))
         return 0
     if args.command == "figures":
-        from abf_ros.geometry.figures import world_figures
+        from abf_app.geometry_figures import world_figures
 
         for p in world_figures(load_any(args.world), args.out, args.z):
             print(f"wrote {p}")

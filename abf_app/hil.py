@@ -5,7 +5,7 @@ Each part is its own process from its entry point, as in a lab: the emulated lab
 with no ABF in view, the homography fitted from its fiducials), the tracker (``abf-track``), the policy, the
 field node on the system clock (``time_source wall``, streaming set points at ``HIL_COIL_RATE_HZ``), the coil
 driver (``abf-coils --backend tcp``) and the recorder. A lab replaces ``abf-lab`` by its camera driver (publishing
-/camera/image) and its amplifier (the line protocol of ``coil_node.protocol``) and nothing else changes. The
+/camera/image) and its amplifier (the line protocol of ``abf_ros.amplifier.protocol``) and nothing else changes. The
 lab's JSON summary is the run's; the first process to exit early stops the run and is named.
 """
 
@@ -17,9 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from abf_app.launch import _flags, _start, _stop_all, _watch, finish_run
 from abf_ros.errors import LoopError
-from abf_ros.launch import _flags, _start, _stop_all, _watch, finish_run
-from lab.config import LAB_FREQUENCY_HZ
+from sim_node.lab.config import LAB_FREQUENCY_HZ
 
 #: Coil set points per second from the field node, and coil-driver ticks: 20 samples per turn of a 10 Hz field.
 HIL_COIL_RATE_HZ = 200.0
@@ -60,7 +60,8 @@ def run_hil(values: dict, lab_flags: dict, output: Path | None, fault_time_s: fl
     failed = None
     try:
         lab = procs["abf-lab"] = _start([
-            "lab.node", "--geometry", geometry, "--seed", str(values["seed"]), "--episodes", str(values["episodes"]),
+            "sim_node.lab.node", "--geometry", geometry, "--seed", str(values["seed"]),
+            "--episodes", str(values["episodes"]),
             "--noise-D", str(values["noise_D"]), "--swim-speed", str(values["swim_speed"]),
             "--coil-model", str(values["coil_model"]), "--amp-port", "0", "--ready-file", str(ready),
             *_flags(lab_flags, lab_flags)], stdout=subprocess.PIPE, text=True)

@@ -38,8 +38,8 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
+        from abf_app.geometry_cli import summary
         from abf_ros.flow import StokesConfig, solve_world
-        from abf_ros.geometry.cli import summary
         from abf_ros.geometry.world import CapillaryFlow
 
         cfg = StokesConfig(viscosity=args.viscosity, inlet_profile="max" if args.unit_max else "mean",

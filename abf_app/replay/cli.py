@@ -13,10 +13,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+from abf_app.replay.scene import recording_id, write_rrd
 from abf_ros.cli import Parser, add_geometry_argument, fail, writable_file
 from abf_ros.errors import AbfError
-from abf_ros.replay.recording import load_world, newest_recording, read_recording, world_of
-from abf_ros.replay.scene import recording_id, write_rrd
+from abf_ros.recording.reader import load_world, newest_recording, read_recording, world_of
 
 #: The only address a viewer of ours listens on.
 BIND = "127.0.0.1"

@@ -25,10 +25,10 @@ from abf_ros.ros.domain import claim_domain
 from abf_ros.ros.network import configure_network, parse_domain
 from abf_ros.ros.runtime import split_ros_args
 from field_node.config import FIELD_NODE, FIELD_PARAMS
-from lab.config import LAB_PARAMS
 from msgs_schema.contract import POSE
 from policy_node.config import POLICY_NODE, POLICY_PARAMS
 from sim_node.config import SIM_NODE, SIM_PARAMS
+from sim_node.lab.config import LAB_PARAMS
 
 SHARED = {"geometry"}
 #: abf-lab's own flags on abf-run, prefixed lab_ (the world's flags, seed, episodes, noise_D, come from the run's).
@@ -75,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--hil", choices=("emulated",), default=None,
                         help="Hardware in the loop in wall-clock time: the emulated lab (amplifier, swimmer, "
                              "camera) with tracker, policy, field node and coil driver, each a process "
-                             "(lab/launch.py); --lab-* flags set the lab (abf-lab --help)")
+                             "(abf_app/hil.py); --lab-* flags set the lab (abf-lab --help)")
     add_arguments(parser.add_argument_group("emulated lab (with --hil)"), LAB_FLAGS)
     add_arguments(parser, ALL_PARAMS)
     return parser
@@ -300,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
         from_ros, ros_args = ros_arg_overrides(ros_args, NODE_TABLES)
         values = resolve(ALL_PARAMS, {**from_ros, **overrides_from_args(args, ALL_PARAMS)})
         if args.hil and args.log_time != "stamp":
-            raise ConfigError("--log-time", args.log_time, "stamp with --hil (lab/launch.py starts its own recorder)")
+            raise ConfigError("--log-time", args.log_time, "stamp with --hil (abf_app/hil.py starts its own recorder)")
         output = None
         if args.record:
             output = writable_file("--output", args.output) if args.output else recording_path(
@@ -321,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     try:
         if args.hil:
-            from lab.launch import run_hil
+            from abf_app.hil import run_hil
 
             lab = resolve(LAB_FLAGS, overrides_from_args(args, LAB_FLAGS))
             summary = run_hil(values, {k[len("lab_"):]: v for k, v in lab.items()}, output)

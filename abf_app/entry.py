@@ -15,7 +15,7 @@ def _run(prog: str, module: str) -> int:
 
 
 def abf_run() -> int:
-    return _run("abf-run", "abf_ros.launch")
+    return _run("abf-run", "abf_app.launch")
 
 
 def abf_sim() -> int:

@@ -2,7 +2,7 @@
 
 Each figure is a PNG plus the numbers behind it (CSV/JSON), and ``index.json`` / ``index.md`` list them all
 with the comparison to the paper's number, or say which figure is missing and why. The figures of one run
-come from a recording (``abf_ros.replay.figures``); the others come from the parts that own them (the world's
+come from a recording (``abf_app.replay.figures``); the others come from the parts that own them (the world's
 SDF and velocity slices, the evaluation, the training curves, the DPD validation), called or read here, never
 recomputed here.
 """
@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
+from abf_app.replay.figures import FigureResult, comparison_figure, recording_figures
 from abf_ros.cli import Parser, add_geometry_argument, fail, writable_folder
 from abf_ros.errors import AbfError
 from abf_ros.geometry.world import CapillaryFlow
-from abf_ros.replay.figures import FigureResult, comparison_figure, recording_figures
-from abf_ros.replay.recording import Recording, load_world, newest_recording, read_recording, world_of
+from abf_ros.recording.reader import Recording, load_world, newest_recording, read_recording, world_of
 
 #: Where the parts that own a figure leave their results.
 BENCH_RESULTS = Path("bench/results")
@@ -85,9 +85,9 @@ def _world_slices(ctx: Context) -> list[FigureResult]:
     if ctx.world is None:
         raise Missing(f"no world to slice ({ctx.world_note})")
     try:
-        from abf_ros.geometry.figures import slice_z, world_figures
+        from abf_app.geometry_figures import slice_z, world_figures
     except ImportError as e:
-        raise Missing(f"abf_ros.geometry.figures is not available ({e})") from e
+        raise Missing(f"abf_app.geometry_figures is not available ({e})") from e
     world = ctx.world
     z = float(np.clip(12.0, world.grid.lower[2], world.grid.upper[2]))
     paths = world_figures(world, ctx.out, z=z)
@@ -429,7 +429,7 @@ SOURCES: tuple[Source, ...] = (
 def _make_recording(out: Path, geometry: str, policy: str | None) -> Path:
     """One episode with abf-run, in a child process (this library never imports rclpy)."""
     path = out / f"run_{geometry}.mcap"
-    cmd = [sys.executable, "-m", "abf_ros.launch", "--geometry", geometry, "--output", str(path), "--quiet"]
+    cmd = [sys.executable, "-m", "abf_app.launch", "--geometry", geometry, "--output", str(path), "--quiet"]
     if policy:
         cmd += ["--policy", policy]
     print(f"abf-figures: no recording given: running `abf-run {' '.join(cmd[3:])}` (up to minutes in the retina)",

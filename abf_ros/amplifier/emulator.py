@@ -3,7 +3,7 @@
 ``AmplifierModel`` is the physics: each coil's current follows its set point as a first-order L/R lag (time
 constant ``tau_s``), no faster than the rail allows (``max_slew_a_s`` = V / L) and never beyond the amplifier's
 own rating; readings are quantised to ``lsb_a``. A stuck coil keeps the current it had when it stuck (an open
-coil is one stuck at 0 A). ``AmplifierEndpoint`` speaks ``coil_node.protocol`` on top of it, with the link's
+coil is one stuck at 0 A). ``AmplifierEndpoint`` speaks ``abf_ros.amplifier.protocol`` on top of it, with the link's
 latency and faults (dropped and delayed packets, a cut link) and the amplifier's own watchdog: no SET or ZERO
 for ``watchdog_s`` and every current goes to zero. The servers only move bytes, in a thread of their own, so the
 amplifier keeps its own time whatever the rest of the lab process does. No rclpy here.
@@ -24,13 +24,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from abf_ros.amplifier.protocol import LineBuffer, ProtocolError, encode_meas, parse_host_line
 from abf_ros.errors import check_range
-from coil_node.protocol import LineBuffer, ProtocolError, encode_meas, parse_host_line
 
 
 @dataclass(frozen=True)
 class AmplifierSpec:
-    """What the emulated amplifier and coils are like; defaults suit ``field_node.coils.helmholtz_pairs``."""
+    """What the emulated amplifier and coils are like; defaults suit ``abf_ros.coils.helmholtz_pairs``."""
 
     n_coils: int = 3
     max_current_a: float = 5.0
