@@ -1,11 +1,8 @@
 """sim_node: runs a world and publishes the ABF pose; the simulation clock is its own.
 
-Wiring only: ``sim_node.loop.SimLoop`` holds the episode and clock logic, ``sim_node.config`` the parameters.
-Lockstep: after publishing the pose stamped t_k it waits for the field command that answers it (answer = true,
-stamped t_k), then advances; if nothing answers it re-sends the pose (answers are idempotent) and, after
-``answer_timeout``, stops the run naming the node that went silent (it listens to the directions to tell which).
-Free mode: a command older than max(2 control periods, 50 ms) of wall time no longer drives the swimmer (the
-field is off), as a coil driver whose controller went quiet would have it.
+Wiring only: ``sim_node.loop.SimLoop`` holds the episode and clock logic, ``sim_node.lockstep`` the handshake
+with the policy and field nodes (start, answer matching, resend, timeout; free mode's stale commands),
+``sim_node.config`` the parameters.
 """
 
 from __future__ import annotations
@@ -23,23 +20,19 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from abf_ros import interrupt
 from abf_ros.acceptance import StampWindow
-from abf_ros.errors import AbfError, Interrupted, LoopError, MessageRejected
+from abf_ros.errors import AbfError, Interrupted, LoopError
 from abf_ros.ros import convert
 from abf_ros.ros.guard import Guard
 from abf_ros.ros.params import declare
 from abf_ros.ros.qos import profile
 from abf_ros.ros.runtime import run_node
+from field_node.field import RotatingField
 from msgs_schema import contract
 from sim_node.config import SIM_NODE, SIM_PARAMS, build_loop
+from sim_node.lockstep import FreeRunWatch, Lockstep, StartGate
 
-#: A pose that got no answer within max(this, 4 round trips) of wall time is sent again (a lost message, or one
-#: refused by the time rule): each loss costs that wait, so under a flood it sets the loop's rate.
-RESEND_AFTER_S = 0.02
-#: Free mode: a command this much older (wall clock) than max(2 control periods, this) drives the swimmer no more.
-STALE_COMMAND_S = 0.05
-#: Wall-clock wait between every reader matching our pose and the first pose: a reader whose side of discovery is
-#: a little late would miss the first poses (they leave the writer's history of 10 within 10 steps).
-START_SETTLE_S = 0.1
+#: Wall-clock period of the supervision timer: start condition, resends, timeouts.
+SUPERVISE_S = 0.02
 #: Wall-clock period of the check for a second simulator on the domain (a graph query).
 FOREIGN_CHECK_S = 0.5
 
@@ -61,39 +54,42 @@ class SimNode(Node):
         self._target_pub = self.create_publisher(PointStamped, contract.TARGET.name, profile(contract.TARGET.qos))
         self._episode_pub = self.create_publisher(EpisodeEvent, contract.EPISODE.name,
                                                   profile(contract.EPISODE.qos))
-        self._free = self.values["mode"] == "free"
+        free = self.values["mode"] == "free"
+        period_s = float(self.values["dt"]) * self.loop.units.time_s / float(self.values["real_time_factor"])
+        timeout_s = float(self.values["answer_timeout"])
+        self.gate = StartGate(int(self.values["min_subscribers"]), needs_command_publisher=not free)
+        self.lockstep = Lockstep(timeout_s)
+        self.free_run = FreeRunWatch(period_s, timeout_s) if free else None
+        """Free mode's command watch; None in lockstep mode."""
         self._commands = StampWindow(contract.COMMAND.name, contract.MAX_LEAD_SIM_NS)
         self.guard.subscribe(RotatingFieldMsg, contract.COMMAND, self._on_command)
         self.guard.subscribe(Vector3Stamped, contract.DIRECTION, self._on_direction)
-        self._command = None
-        self._command_at = 0.0  # steady time of the latest accepted command
-        self._direction_stamp: int | None = None  # the latest direction heard: who went silent, policy or field?
-        self._answered = True  # no pose is waiting for an answer until the loop starts
-        self._started = False
-        self._ready_at: float | None = None
-        self._sent_at = self._first_sent_at = self._foreign_checked = 0.0
-        self._refused_at_send = 0
-        self._round_trip_s = 0.0  # smoothed wall time from a pose to its answer
-        self._period_s = float(self.values["dt"]) * self.loop.units.time_s / float(self.values["real_time_factor"])
-        self._stale_warned = False
+        self._foreign_checked = 0.0
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(0.02, self._supervise, clock=steady)
-        if self._free:
-            self.create_timer(self._period_s, self._free_step, clock=steady)
+        self.create_timer(SUPERVISE_S, self._supervise, clock=steady)
+        if free:
+            self.create_timer(period_s, self._free_step, clock=steady)
 
     @property
     def finished(self) -> bool:
         return self.loop.finished
 
+    @property
+    def started(self) -> bool:
+        return self.gate.open
+
     # -- publishing ----------------------------------------------------------------------------------------
-    def _publish_state(self) -> None:
+    def _publish_pose(self) -> None:
+        """The clock too: a node whose /clock was lost (a flood) refuses the pose as ahead of its clock."""
         t = self.loop.t_ns
         self._clock_pub.publish(convert.clock_msg(t))
         position, quaternion = self.loop.pose_si()
         self._pose_pub.publish(convert.pose_msg(position, quaternion, t))
-        self._answered = False
-        self._sent_at = self._first_sent_at = time.monotonic()
-        self._refused_at_send = self.guard.rejections.total
+
+    def _publish_state(self) -> None:
+        self._publish_pose()
+        if self.free_run is None:
+            self.lockstep.sent(self.loop.t_ns, time.monotonic(), self.guard.rejections.total)
 
     def _publish_events(self, events) -> None:
         for ev in events:
@@ -116,58 +112,22 @@ class SimNode(Node):
             self._refuse_foreign_simulators()
             if self.loop.finished:
                 return
-        if not self._started:
-            ready = self._pose_pub.get_subscription_count() >= int(self.values["min_subscribers"]) and (
-                self.count_publishers(contract.COMMAND.name) >= 1 or self._free)
-            if not ready:
-                self._ready_at = None
-            elif self._ready_at is None:
-                self._ready_at = now  # matched on our side; the readers' side of discovery may lag behind
-            elif now - self._ready_at >= START_SETTLE_S:
-                self._started = True
+        if not self.gate.open:
+            if self.gate.poll(now, self._pose_pub.get_subscription_count(),
+                              self.count_publishers(contract.COMMAND.name)):
                 if not self._resumed:
                     self._publish_events([self.loop.start_next()])
                 self._publish_state()
             return
-        if self._free:
-            self._check_command_fresh(now)
-            return
-        if self._answered:
-            return
-        if now - self._first_sent_at > float(self.values["answer_timeout"]):
-            refused = self.guard.rejections.total - self._refused_at_send
-            flood = (f"; meanwhile this node refused {refused} bad messages, which can push the loop's own out "
-                     "of the readers' queues (see /diagnostics)") if refused > 100 else ""
-            self._fail(LoopError(f"{self._silent_node()} went silent: no field command answered the pose stamped "
-                                 f"{self.loop.t_ns} ns within answer_timeout={self.values['answer_timeout']} s{flood}"))
-        elif now - self._sent_at > max(RESEND_AFTER_S, 4.0 * self._round_trip_s):
-            # The clock too: a node whose /clock was lost (a flood) refuses the pose as ahead of its clock.
-            self._clock_pub.publish(convert.clock_msg(self.loop.t_ns))
-            position, quaternion = self.loop.pose_si()
-            self._pose_pub.publish(convert.pose_msg(position, quaternion, self.loop.t_ns))
-            self._sent_at = now
-
-    def _silent_node(self) -> str:
-        """Which node stopped answering the pose stamped t_k: the policy (no direction for it) or the field node."""
-        if self._direction_stamp is not None and self._direction_stamp >= self.loop.t_ns:
-            return "field_node (the policy's direction for it arrived)"
-        return "policy_node (no direction answered it)"
-
-    def _check_command_fresh(self, now: float) -> None:
-        """Free mode: the field goes off when commands stop, and the run stops if they stay away (a simulator with
-        no field node at all, the field never on, keeps running: nothing went silent)."""
-        if not self._command_at:
-            return
-        silent = now - self._command_at
-        if self._command is not None and silent > max(2 * self._period_s, STALE_COMMAND_S):
-            self._command = None
-            if not self._stale_warned:
-                self._stale_warned = True
-                self.get_logger().warning(f"no field command for {silent * 1e3:.0f} ms: the field is off")
-        if silent > float(self.values["answer_timeout"]):
-            who = "field_node" if self._direction_stamp is not None else "policy_node and field_node"
-            self._fail(LoopError(f"{who} went silent: no field command for answer_timeout="
-                                 f"{self.values['answer_timeout']} s"))
+        try:
+            if self.free_run is not None:
+                silent = self.free_run.check(now)
+                if silent is not None:
+                    self.get_logger().warning(f"no field command for {silent * 1e3:.0f} ms: the field is off")
+            elif self.lockstep.resend_due(now, self.guard.rejections.total):
+                self._publish_pose()
+        except LoopError as e:
+            self._fail(e)
 
     def _refuse_foreign_simulators(self) -> None:
         """Two simulators on one domain would answer each other's nodes: stop loudly rather than run wrong."""
@@ -181,35 +141,27 @@ class SimNode(Node):
 
     def _on_direction(self, cdr: bytes) -> None:
         stamp, _ = convert.direction_from_cdr(cdr)
-        self._direction_stamp = stamp if self._direction_stamp is None else max(self._direction_stamp, stamp)
+        self.lockstep.heard_direction(stamp)
+        if self.free_run is not None:
+            self.free_run.heard_direction()
 
     def _on_command(self, cdr: bytes) -> None:
         stamp, command, answer = convert.rotating_field_from_cdr(cdr)
-        if not self._started or self.loop.finished:
+        if not self.gate.open or self.loop.finished:
             return
-        if self._free:
+        if self.free_run is not None:
             self._commands.accept(stamp, self.loop.t_ns)
-            self._command, self._command_at, self._stale_warned = command, time.monotonic(), False
-            return
-        if self._answered or not answer:
-            return  # not an answer (a watchdog ramp), or nothing is waiting for one
-        if stamp != self.loop.t_ns:
-            if stamp > self.loop.t_ns:
-                raise MessageRejected(f"command stamped {stamp} ns is ahead of the clock ({self.loop.t_ns} "
-                                              "ns)", "ahead of the clock")
-            return  # an answer to an older pose (a resend's duplicate): nothing to do
-        self._command = command
-        self._round_trip_s += 0.1 * (time.monotonic() - self._first_sent_at - self._round_trip_s)
-        self._step()
+            self.free_run.heard(command, time.monotonic())
+        elif self.lockstep.answers(stamp, answer, time.monotonic()):
+            self._step(command)
 
     def _free_step(self) -> None:
-        if self._started and not self.loop.finished:
-            self._step()
+        if self.gate.open and not self.loop.finished:
+            self._step(self.free_run.command)
 
-    def _step(self) -> None:
-        self._answered = True
+    def _step(self, command: RotatingField | None) -> None:
         try:
-            events = self.loop.advance(self._command)
+            events = self.loop.advance(command)
         except Interrupted as e:  # Ctrl-C between two DPD steps of a long control step
             self._fail(e)
             return

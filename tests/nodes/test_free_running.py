@@ -47,9 +47,9 @@ def test_a_silent_field_node_turns_the_field_off_and_stops_the_run():
         sim = ros.add(SimNode(parameter_overrides({"geometry": "toy-bifurcation", "mode": "free", "min_subscribers": 2,
                                                    "real_time_factor": 0.01, "answer_timeout": 1.0,
                                                    "episodes": 1000}), flow=flow, context=ros.context))
-        assert ros.spin_until(lambda: sim._command is not None, 20.0)  # the field is on and drives the swimmer
+        assert ros.spin_until(lambda: sim.free_run.command is not None, 20.0)  # the field is on and drives the swimmer
         ros.executor.remove_node(field)  # the field node hangs: alive, silent (its stop would send an e-stop)
-        assert ros.spin_until(lambda: sim._command is None, 2.0)
+        assert ros.spin_until(lambda: sim.free_run.command is None, 2.0)
         assert ros.spin_until(lambda: sim.finished, 5.0)
         assert sim.error.startswith("field_node went silent")
     finally:
@@ -63,7 +63,7 @@ def test_a_second_simulator_on_the_domain_stops_the_run_loudly():
     try:
         params = {"geometry": "toy-bifurcation", "mode": "free", "min_subscribers": 0, "episodes": 1000}
         first = ros.add(SimNode(parameter_overrides(params), flow=flow, context=ros.context))
-        assert ros.spin_until(lambda: first._started, 10.0)
+        assert ros.spin_until(lambda: first.started, 10.0)
         ros.add(SimNode(parameter_overrides(params), flow=flow, context=ros.context))
         assert ros.spin_until(lambda: first.finished, 10.0)
         assert "another simulator publishes /abf/pose" in first.error

@@ -85,7 +85,7 @@ def test_sim_node_rejects_bad_commands(ros, capfd):
                           context=ros.context))
     probe = ros.add(rclpy.create_node("probe", context=ros.context))
     pub = probe.create_publisher(RotatingFieldMsg, contract.COMMAND.name, profile(contract.COMMAND.qos))
-    assert ros.spin_until(lambda: sim._started, 5.0)
+    assert ros.spin_until(lambda: sim.started, 5.0)
     m = convert.rotating_field_msg(None, 0)
     m.enabled, m.magnitude, m.frequency = True, 3e-3, math.nan
     wrong_frame = convert.rotating_field_msg(None, 0, frame="map")
