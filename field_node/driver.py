@@ -3,7 +3,9 @@
 ``FieldDriver`` is assembled from three named parts: ``FieldSynthesizer`` (directions -> phase-continuous
 commands), ``CoilModel`` + ``CurrentAllocator`` (field -> currents within limits) and ``Safety`` (input checks,
 watchdog, enable / e-stop). The ROS node only moves messages: ``on_direction`` for each direction,
-``on_pose`` for each pose, ``sample`` whenever it publishes B(t) and the currents, and the four services.
+``on_pose`` for each pose, ``sample`` whenever it publishes B(t) and the currents, ``watchdog_tick`` on a steady
+timer (it says when the world must hear the field ramp down), ``command_at`` for what to tell it, and the four
+services.
 
 Every command it hands out is within the limits: the magnitude is at most ``max_field_t`` and at most what the
 coils can sustain as a rotating field about that axis at that frequency (peak current and slew,
@@ -114,6 +116,8 @@ class FieldDriver:
         self._last_wall_s: float | None = None
         self._command: RotatingField | None = None  # the synthesised command at its feasible magnitude
         self._clamping = {"axis": False, "magnitude": False}  # so a lasting clamp is reported once, not per step
+        self.told_state = self.safety.state
+        """The safety state the world last heard of (the latest sample or watchdog tick)."""
 
     @property
     def state(self) -> FieldState:
@@ -203,8 +207,18 @@ class FieldDriver:
             self.allocator.reset(t_coils)
         b = g * self._command.sample(t) if self._command is not None and g > 0.0 else np.zeros(3)
         a = self.allocator.allocate(b, t_coils)
+        self.told_state = state
         return FieldSample(t_s=t, b_commanded=b, currents=a.currents_a, b_actual=a.b_actual_t, scale=a.scale,
                            state=state)
+
+    def watchdog_tick(self, t_s: float, wall_s: float) -> bool:
+        """Whether the world must hear the field now, between directions: on every tick of a ramp down (so a
+        free-running simulator or real coils follow it, even where the stamps' clock stopped), and once when the
+        field goes to another state that is not ACTIVE (idle, disabled, e-stop)."""
+        _, state = self.envelope(t_s, wall_s)
+        due = state is FieldState.RAMPING_DOWN or (state is not FieldState.ACTIVE and state is not self.told_state)
+        self.told_state = state
+        return due
 
     # -- services (std_srvs/Trigger-like: (success, message)) ----------------------------------------------
     def enable(self) -> tuple[bool, str]:

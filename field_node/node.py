@@ -1,11 +1,11 @@
 """field_node: turns each swimming direction into a rotating-field command and coil currents, as a coil driver.
 
 Wiring only: ``field_node.driver.FieldDriver`` holds the synthesis (phase-continuous B(t)), the coil model
-(currents within current and slew limits) and the safety logic (watchdogs, enable / disable / emergency stop).
-Each accepted direction is answered with a command stamped like it (lockstep needs that answer even with the
-field off). A steady wall-clock timer drives both watchdogs, so the field ramps down when directions stop even
-where simulation time stops with them, and publishes the weakened command (answer = false) so a free-running
-simulator or real coils follow it. Stamps are checked by the contract's time rule against ``time_source``.
+(currents within current and slew limits), the safety logic (watchdogs, enable / disable / emergency stop) and
+the ramp envelope (``command_at``, ``watchdog_tick``). Each accepted direction is answered with a command stamped
+like it (lockstep needs that answer even with the field off). A steady wall-clock timer ticks the watchdogs, and
+when the driver says so the node publishes the weakened command (answer = false) so a free-running simulator or
+real coils follow it. Stamps are checked by the contract's time rule against ``time_source``.
 """
 
 from __future__ import annotations
@@ -29,7 +29,6 @@ from abf_ros.ros.qos import profile
 from abf_ros.ros.runtime import run_node
 from field_node.config import FIELD_NODE, FIELD_PARAMS, driver_config
 from field_node.driver import FieldDriver
-from field_node.safety import FieldState
 from msgs_schema import contract
 
 #: Steady-clock period of the watchdog tick: a fraction of the wall watchdog's shortest timeout (25 ms).
@@ -42,8 +41,7 @@ class FieldNode(Node):
         self.values = declare(self, FIELD_PARAMS)
         self.driver = FieldDriver(driver_config(self.values))
         self._t_ns = 0  # latest time sampled, on the stamps' clock: samples never go back
-        self._last_state = self.driver.state
-        self.guard = Guard(self, stamp_ns=lambda: self._t_ns, state=lambda: self._last_state.value)
+        self.guard = Guard(self, stamp_ns=lambda: self._t_ns, state=lambda: self.driver.told_state.value)
         self.clock = NodeClock(self, self.guard, str(self.values["time_source"]))
         self._directions = StampWindow(contract.DIRECTION.name, self.clock.max_lead_ns)
         self._poses = StampWindow(contract.POSE.name, self.clock.max_lead_ns)
@@ -101,7 +99,6 @@ class FieldNode(Node):
         self._b_pub.publish(convert.magnetic_field_msg(s.b_actual, self._t_ns))
         self._coil_pub.publish(convert.coil_state_msg(coils.coil_names, s.currents, coils.max_current_a,
                                                       s.b_commanded, s.b_actual, s.scale, s.state.value, self._t_ns))
-        self._last_state = s.state
         self._log_events()
 
     def _publish_now(self) -> None:
@@ -120,10 +117,8 @@ class FieldNode(Node):
         super().destroy_node()
 
     def _on_watchdog_tick(self) -> None:
-        _, state = self.driver.envelope(self._now_ns() / convert.NS, time.monotonic())
-        if state is FieldState.RAMPING_DOWN or (state is not FieldState.ACTIVE and state is not self._last_state):
+        if self.driver.watchdog_tick(self._now_ns() / convert.NS, time.monotonic()):
             self._publish_now()
-        self._last_state = state
 
 
 def main(argv: list[str] | None = None) -> int:

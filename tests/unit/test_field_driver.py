@@ -92,6 +92,28 @@ def test_watchdog_through_the_driver_ramps_the_currents_to_zero():
     assert end.state is FieldState.IDLE and np.all(end.currents == 0.0)
 
 
+def test_watchdog_ticks_announce_every_step_of_the_ramp_and_then_the_idle_field_once():
+    """A lockstep loop whose policy died: the stamps' clock stands still, the steady clock goes on. The ticks say
+    when the node must tell the world, and command_at is what it tells: the ramp, then a field of zero."""
+    d = FieldDriver()
+    for k in range(100):  # directions every 1 ms of wall time
+        d.on_direction([0.0, 1.0, 0.0], k * DT, wall_s=k * 1e-3)
+        assert not d.watchdog_tick(k * DT, k * 1e-3 + 5e-4), "an active field needs no announcement"
+    frozen, last = 99 * DT, 99e-3
+    full = d.command.magnitude_t
+    told = [(w, d.watchdog_tick(frozen, w)) for w in last + np.arange(0.0, 0.08, 0.005)]
+    ramp = [w for w, due in told if 0.02 < w - last < 0.04]
+    assert ramp and all(due for w, due in told if w in ramp)
+    magnitudes = [d.command_at(frozen, w).magnitude_t for w in ramp]
+    assert magnitudes == sorted(magnitudes, reverse=True) and 0.0 < magnitudes[-1] < magnitudes[0] < full
+    after = [due for w, due in told if w - last >= 0.04]
+    assert after == [True] + [False] * (len(after) - 1), "the idle field once, then quiet"
+    assert d.told_state is FieldState.IDLE and d.command_at(frozen, last + 0.08).magnitude_t == 0.0
+    d.estop()
+    assert d.watchdog_tick(frozen, last + 0.1) and not d.watchdog_tick(frozen, last + 0.105)
+    assert d.told_state is FieldState.ESTOP
+
+
 def test_estop_zeroes_the_currents_at_once_and_commands_carry_zero_field():
     d = FieldDriver()
     for k in range(10):
