@@ -18,7 +18,7 @@ import numpy as np
 from abf_ros.errors import ConfigError
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.units import UnitSystem
-from field_node.field import RotatingField, rotation_from_x
+from field_node.field import RotatingField
 
 
 class LoopWorld(Protocol):
@@ -73,22 +73,6 @@ class LoopCheckpoint:
             raise ConfigError("checkpoint path", self.path, "a file path")
         if self.every < 1:
             raise ConfigError("checkpoint every", self.every, "an integer >= 1 (control steps)")
-
-
-def quaternion_from_x(p: np.ndarray) -> np.ndarray:
-    """Quaternion (x, y, z, w) of R_x(p): the body whose axis is e_x, turned to swim along p."""
-    r = rotation_from_x(p)
-    w = np.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2.0
-    if w > 1e-6:
-        q = np.array([(r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w), w])
-    else:  # rotation by pi: axis from the diagonal
-        axis = np.sqrt(np.clip((np.diag(r) + 1.0) / 2.0, 0.0, None))
-        i = int(np.argmax(axis))
-        for j in range(3):
-            if j != i and r[i, j] < 0:
-                axis[j] = -axis[j]
-        q = np.array([*axis, 0.0])
-    return q / np.linalg.norm(q)
 
 
 @dataclass

@@ -11,10 +11,10 @@ from collections.abc import Callable
 
 import numpy as np
 
+from abf_ros.frames import quaternion_from_x
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.units import UnitSystem
 from field_node.field import RotatingField
-from sim_node.loop import quaternion_from_x
 from sim_node.worlds.sde import SDEParams, SDEWorld
 
 #: Maps a field command (None: field off) to the swimming speed U, simulation units.

@@ -31,7 +31,13 @@ def test_the_pre_move_recording_is_reproduced_bit_for_bit(name: str, tmp_path: P
                  "coils_t", "currents"):
         a, b = getattr(golden, attr), getattr(fresh, attr)
         assert a.shape == b.shape, f"{attr}: {a.shape} before the move, {b.shape} now"
-        np.testing.assert_array_equal(a, b, err_msg=attr)
+        if attr == "orientation":
+            # The pose quaternion of e_x -> p is scipy's Rotation now (abf_ros.frames), not a hand-written
+            # matrix-to-quaternion: the same rotation, rounded differently (measured: 3.3e-16 at most). Nothing
+            # downstream reads it back (the swimmer moves along the command's axis), so the trajectory is exact.
+            np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-12, err_msg=attr)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=attr)
     for key, a in golden.command.items():
         np.testing.assert_array_equal(a, fresh.command[key], err_msg=f"command.{key}")
     assert golden.events == fresh.events

@@ -9,6 +9,7 @@ import pytest
 import warp as wp
 
 from abf_ros.errors import ConfigError
+from abf_ros.frames import matrix_from_quaternion, quaternion_from_x
 from field_node.field import RotatingField
 from sim_node.worlds.dpd import kernels as K
 from sim_node.worlds.dpd.abf import HelixShape, fig2_abf
@@ -20,7 +21,7 @@ from sim_node.worlds.dpd.experiments import (
     stokes_units,
     tube_poiseuille,
 )
-from sim_node.worlds.dpd.loop import DPDLoopWorld, quat_from_x_to
+from sim_node.worlds.dpd.loop import DPDLoopWorld
 from sim_node.worlds.dpd.simulation import (
     DPD,
     Domain,
@@ -30,7 +31,6 @@ from sim_node.worlds.dpd.simulation import (
     Solvent,
     Stats,
     VelocityVerlet,
-    quat_to_matrix,
     uniform_positions,
 )
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem, conservative_from_compressibility, kinetic_viscosity
@@ -139,7 +139,7 @@ def test_tube_flow_with_the_calibrated_wall_is_poiseuille_without_slip():
 def test_magnetic_torque_is_m_cross_field_command_on_device():
     units = DPDUnitSystem(params=SMALL)
     rng = np.random.default_rng(0)
-    q0 = quat_from_x_to(np.array([0.3, 0.9, -0.2]))
+    q0 = quaternion_from_x(np.array([0.3, 0.9, -0.2]))
     sim = Simulation(Domain((10.0, 10.0, 10.0)), dt=SMALL.dt, device="cpu", seed=1)
     abf = sim.register(RigidBodies("abf", TINY_ABF, [[5.0, 5.0, 5.0]], [q0], SMALL.number_density, rng))
     m_body = np.array([0.0, 1e-14, 0.0])
@@ -148,7 +148,7 @@ def test_magnetic_torque_is_m_cross_field_command_on_device():
                         phase_rad=0.4)
     sim.set_field(cmd)
     sim.run(1)
-    expected = np.cross(quat_to_matrix(q0) @ m_body, cmd.sample(0.0)) / units.torque_n_m
+    expected = np.cross(matrix_from_quaternion(q0) @ m_body, cmd.sample(0.0)) / units.torque_n_m
     np.testing.assert_allclose(sim.body_magnetic_torque.numpy()[0], expected, rtol=1e-6)
     np.testing.assert_allclose(sim.body_angmom.numpy()[0], expected * SMALL.dt, rtol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(sim.body_quat.numpy()[0]), 1.0, atol=1e-12)

@@ -11,10 +11,10 @@ import pytest
 import warp as wp
 
 from abf_ros.errors import ConfigError
+from abf_ros.frames import matrix_from_quaternion
 from sim_node.worlds.dpd.membrane import MembraneModel, run
 from sim_node.worlds.dpd.membrane_kernels import ENERGY_TERMS
 from sim_node.worlds.dpd.rbc_mesh import RBCMesh, geodesic_sphere, mesh_tables, rbc_mesh
-from sim_node.worlds.dpd.simulation import quat_to_matrix
 from sim_node.worlds.dpd.units import DPDUnitSystem, MembraneSimParams, RBCParameters, rbc_sim_params
 
 DEVICES = ["cpu"] + (["cuda:0"] if wp.get_cuda_device_count() > 0 else [])
@@ -77,7 +77,7 @@ def test_energies_are_invariant_under_rigid_motion_and_forces_balance(device):
     mesh, x = _deformed(2)
     allon = replace(OFF, **{k: v for kw in TERMS.values() for k, v in kw.items()})
     model = _model(mesh, allon, device)
-    rot = quat_to_matrix(np.array([0.3, -0.5, 0.2, 0.8]))
+    rot = matrix_from_quaternion(np.array([0.3, -0.5, 0.2, 0.8]))
     y = x @ rot.T + np.array([3.0, -7.0, 12.5])
     ex, ey = _energy(model, x, device), _energy(model, y, device)
     for term in ENERGY_TERMS:

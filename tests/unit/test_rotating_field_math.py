@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from abf_ros.errors import ConfigError
+from abf_ros.frames import quaternion_from_x
 from field_node.field import RotatingField, rotation_from_x
-from sim_node.loop import quaternion_from_x
 
 DIRECTIONS = [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, 0, -1), (0.3, -0.2, 0.9), (-0.999999, 1e-4, 0), (1, 1e-9, 0)]
 

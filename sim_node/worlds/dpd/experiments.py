@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from abf_ros.frames import matrix_from_quaternion
 from abf_ros.geometry.grid import Grid
 from field_node.field import RotatingField
 from sim_node.worlds.dpd.abf import FIG2_ABF, GriddedShape
@@ -30,7 +31,6 @@ from sim_node.worlds.dpd.simulation import (
     Trajectory,
     VelocityProfile,
     VelocityVerlet,
-    quat_to_matrix,
     uniform_positions,
 )
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem
@@ -210,7 +210,7 @@ def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[flo
     d -= np.asarray(dom.box) * np.round(d / np.asarray(dom.box))
     near = np.flatnonzero(np.einsum("ij,ij->i", d, d) < shape.bounding_radius**2)  # only these can be inside
     keep = np.ones(len(pts), dtype=bool)
-    keep[near] = shape.grid_sdf_at(d[near] @ quat_to_matrix(np.asarray(quat))) > 0
+    keep[near] = shape.grid_sdf_at(d[near] @ matrix_from_quaternion(np.asarray(quat))) > 0
     s = sim.register(Solvent("solvent", pts[keep], params.mass, params.kBT))
     abf = sim.register(RigidBodies("abf", shape, com[None], np.asarray(quat)[None], params.number_density, rng,
                                    params.mass))
@@ -276,7 +276,7 @@ class SwimResult:
 
 def rotation_angle(quats: np.ndarray) -> np.ndarray:
     """Unwrapped angle of the body's e_y about the world x axis (for a body swimming along x)."""
-    ey = np.array([quat_to_matrix(q)[:, 1] for q in quats])
+    ey = np.array([matrix_from_quaternion(q)[:, 1] for q in quats])
     return np.unwrap(np.arctan2(ey[:, 2], ey[:, 1]))
 
 
@@ -310,7 +310,7 @@ def abf_swimming(frequency_hz: float, params: DPDParams, units: DPDUnitSystem,
     ang = rotation_angle(quats)
     w = slice(k0, None)
     rot = (ang[-1] - ang[k0]) / (2 * math.pi) / (t[-1] - t[k0])
-    m_world = np.einsum("nij,j->ni", np.array([quat_to_matrix(q) for q in quats]), [0.0, 1.0, 0.0])
+    m_world = np.einsum("nij,j->ni", np.array([matrix_from_quaternion(q) for q in quats]), [0.0, 1.0, 0.0])
     b = np.array([command.sample(ti) for ti in t]) / field_t
     lag = float(np.mean(np.cross(m_world, b)[w, 0]))
     re = rotation_reynolds(params, rate, shape.axial_radius)

@@ -28,26 +28,15 @@ import numpy as np
 
 from abf_ros import interrupt
 from abf_ros.errors import ConfigError, GeometryError
+from abf_ros.frames import quaternion_from_x
 from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.progress import progress
-from field_node.field import RotatingField, unit_direction
+from field_node.field import RotatingField
 from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape
 from sim_node.worlds.dpd.experiments import FIG2_CALIBRATED_MOMENT_N_M_PER_T, build_abf_simulation
 from sim_node.worlds.dpd.simulation import PressureGradientForce, SDFWall, Simulation
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem
-
-
-def quat_from_x_to(axis: np.ndarray) -> np.ndarray:
-    """Quaternion (xyzw) of the shortest rotation taking e_x to the unit ``axis``."""
-    a = unit_direction(np.asarray(axis, dtype=float), "axis")
-    ex = np.array([1.0, 0.0, 0.0])
-    c = float(ex @ a)
-    if c < -1 + 1e-12:
-        return np.array([0.0, 0.0, 1.0, 0.0])
-    v = np.cross(ex, a)
-    q = np.array([v[0], v[1], v[2], 1.0 + c])
-    return q / np.linalg.norm(q)
 
 
 def _fields(obj) -> dict:
@@ -109,7 +98,7 @@ class DPDLoopWorld:
                             "axis": [float(v) for v in np.ravel(axis)], "seed": self.seed}
         self.sim, self._abf, _ = build_abf_simulation(
             self.params, self.units, self.box, self.shape, com=None if com is None else tuple(com),
-            quat=tuple(quat_from_x_to(np.asarray(axis))), moment_n_m_per_t=self.moment, device=self.device,
+            quat=tuple(quaternion_from_x(np.asarray(axis))), moment_n_m_per_t=self.moment, device=self.device,
             seed=self.seed, trajectory_every=10**9, wall=self._wall, forcing=self._forcing)
         self.sim.build()
         return self.pose()

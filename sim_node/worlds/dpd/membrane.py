@@ -19,9 +19,10 @@ import numpy as np
 import warp as wp
 
 from abf_ros.errors import ConfigError, GeometryError, check_range
+from abf_ros.frames import matrix_from_quaternion
 from sim_node.worlds.dpd import membrane_kernels as MK
 from sim_node.worlds.dpd.rbc_mesh import DEFAULT_VERTICES, RBCMesh, rbc_mesh
-from sim_node.worlds.dpd.simulation import BondedSet, Simulation, quat_to_matrix
+from sim_node.worlds.dpd.simulation import BondedSet, Simulation
 from sim_node.worlds.dpd.units import DPDUnitSystem, MembraneSimParams, RBCParameters, rbc_sim_params
 
 #: Mixed into the simulation's seed for the edges' random forces, so that they are not the DPD pair's numbers of
@@ -153,7 +154,7 @@ class Membranes(BondedSet):
         if q.shape != (self.ncells, 4):
             raise ConfigError("quats", q.shape, f"({self.ncells}, 4), one per cell")
         local = mesh.vertices - mesh.vertices.mean(axis=0)
-        pos = np.concatenate([c + local @ quat_to_matrix(qi).T for c, qi in zip(self.centers, q, strict=True)])
+        pos = np.concatenate([c + local @ matrix_from_quaternion(qi).T for c, qi in zip(self.centers, q, strict=True)])
         super().__init__(name, pos, mass, kBT, velocities)
         self.model: MembraneModel | None = None
 

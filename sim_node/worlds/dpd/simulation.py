@@ -38,6 +38,7 @@ import numpy as np
 import warp as wp
 
 from abf_ros.errors import ConfigError, FlowError, GeometryError, check_range
+from abf_ros.frames import matrix_from_quaternion
 from abf_ros.geometry.grid import Grid, trilinear
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.parallel import LaunchPool, resolve_threads, split_range
@@ -175,14 +176,7 @@ class RigidBodies(ParticleSet):
 
 def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors v (..., 3) by the unit quaternion q = (x, y, z, w)."""
-    return v @ quat_to_matrix(q).T
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return v @ matrix_from_quaternion(q).T
 
 
 # -- interactions, walls, forcing, integrators ------------------------------------------------------------------
