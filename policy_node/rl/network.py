@@ -30,8 +30,6 @@ import numpy as np
 import torch
 from torch import nn
 
-from abf_ros.geometry.world import CapillaryFlow
-
 if TYPE_CHECKING:
     from policy_node.rl.config import VRacerConfig
 
@@ -52,13 +50,6 @@ def fourier_periods(lengths: np.ndarray, octaves: int, shortest_period: float) -
             k[axis] = 1.0 / period
             rows.append(k)
     return np.asarray(rows, dtype=np.float32).reshape(-1, 3)
-
-
-def observation_normalisation(flow: CapillaryFlow) -> tuple[np.ndarray, np.ndarray]:
-    """(centre, half_length) of the flow's grid box, each (3,): s = (x - centre) / half_length lies in [-1, 1]."""
-    g = flow.grid
-    half = 0.5 * np.asarray(g.lengths, dtype=float)
-    return g.lower + half, half
 
 
 class PolicyValueNet(nn.Module):

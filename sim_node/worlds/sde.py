@@ -510,20 +510,3 @@ class SDEWorld:
 
     def _as_float(self, a) -> wp.array:
         return a if isinstance(a, wp.array) else wp.from_torch(a.detach().contiguous().float())
-
-    # -- older callers reached into these; prefer state() / load_state() / reseed() ------------------------
-    @property
-    def _done(self) -> np.ndarray:
-        return self.done
-
-    @_done.setter
-    def _done(self, value: np.ndarray) -> None:
-        self._done_flags.assign(np.asarray(value, dtype=np.int32))
-
-    @property
-    def _dist(self) -> np.ndarray:
-        return self._distance.numpy().astype(float)
-
-    @_dist.setter
-    def _dist(self, value: np.ndarray) -> None:
-        self._distance.assign(np.asarray(value, dtype=np.float32))
