@@ -8,6 +8,9 @@ from pathlib import Path
 
 import pytest
 
+#: The golden recording of ``abf-run --geometry toy-bifurcation --policy greedy`` (seed 0), made before issue 21.
+TOY_RECORDING = Path(__file__).resolve().parent / "data" / "toy_greedy_seed0.mcap"
+
 # Before anything can import rclpy: localhost-only discovery and a domain of this test run's own.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(60 + os.getpid() % 40))
@@ -24,12 +27,7 @@ def toy_world():
 
 
 @pytest.fixture(scope="session")
-def toy_recording(toy_world, tmp_path_factory) -> Path:
-    """One real closed-loop episode in the toy world (greedy policy), recorded; shared by replay and figures."""
-    from abf_ros.launch import ALL_PARAMS, run_in_process
-    from abf_ros.params import resolve
-
-    path = tmp_path_factory.mktemp("toy-recording") / "run.mcap"
-    values = resolve(ALL_PARAMS, {"geometry": "toy-bifurcation", "policy": "greedy"})
-    assert run_in_process(values, path, flow=toy_world)["error"] is None
-    return path
+def toy_recording() -> Path:
+    """The golden recording of one closed-loop episode in the toy world (greedy policy, seed 0; tests/data/README.md):
+    replay and figures read it instead of running the loop. Read only: a test that writes beside it copies it."""
+    return TOY_RECORDING

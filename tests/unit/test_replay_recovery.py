@@ -1,4 +1,6 @@
-"""Replaying files the recorder never closed (a killed run) and recordings whose world is unavailable."""
+"""Replaying files the recorder never closed (a killed run) and recordings whose world is unavailable.
+
+The files are made from the golden toy recording (tests/data), rewritten into a temporary folder."""
 
 from __future__ import annotations
 
@@ -7,9 +9,6 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from abf_ros.geometry.toy import bifurcation
-from abf_ros.launch import ALL_PARAMS, run_in_process
-from abf_ros.params import resolve
 from abf_ros.recording.mcap_ros2 import McapRecorder
 from abf_ros.replay.cli import main
 from abf_ros.replay.recording import read_recording
@@ -19,11 +18,8 @@ from tests.unit.test_replay_rrd import temporal_rows
 
 
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("recovery") / "run.mcap"
-    values = resolve(ALL_PARAMS, {"geometry": "toy-bifurcation", "policy": "greedy"})
-    assert run_in_process(values, path, flow=bifurcation())["error"] is None
-    return path
+def recording(toy_recording) -> Path:
+    return toy_recording
 
 
 def rerecord(source: Path, dest: Path, config: dict, max_messages: int | None = None, close: bool = True) -> int:

@@ -11,6 +11,7 @@ import subprocess
 import threading
 import time
 from collections import Counter
+from datetime import datetime, timedelta
 from pathlib import Path
 
 import numpy as np
@@ -135,8 +136,10 @@ def test_without_a_file_it_replays_the_newest_finished_run_and_names_it(recordin
 
 def test_a_recording_is_dated_by_the_wall_clock(recording):
     run = read_recording(recording).metadata["run"]
-    assert abs(run["start_time_ns"] / 1e9 - recording.stat().st_mtime) < 3600
-    assert run["start_time"].endswith("+00:00") and run["start_time"][:4] >= "2024"
+    dated = datetime.fromisoformat(run["start_time"])
+    assert dated.utcoffset() == timedelta(0)
+    assert abs(dated.timestamp() - run["start_time_ns"] / 1e9) < 1e-3
+    assert dated.year >= 2024, "a wall-clock date, not the simulation clock's (which starts at the epoch)"
 
 
 def test_camera_frames_of_a_hardware_run_show_beside_the_3d_view(recording, tmp_path):
