@@ -1,9 +1,10 @@
-"""The simulator's side of the closed loop, without ROS: episodes, the control-step clock, lockstep matching.
+"""The simulator's side of the closed loop, without ROS: episodes and the control-step clock.
 
-The node (``sim_node/node.py``) only moves messages in and out of a ``SimLoop``. A ``SimLoop`` owns the
-simulation clock: step k has stamp t_k = k * dt exactly (integer nanoseconds), it advances the world over
-[t_k, t_k + dt] with the field command that answers the pose stamped t_k, and it decides when an episode ends
-(within target_radius of the target: reached; at t_max: timed out). Worlds plug in through ``LoopWorld``, so the
+The node (``sim_node/node.py``) only moves messages in and out of a ``SimLoop``; which command answers which pose
+is ``sim_node.lockstep``'s to say. A ``SimLoop`` owns the simulation clock: step k has stamp t_k = k * dt exactly
+(integer nanoseconds), it advances the world over [t_k, t_k + dt] with the field command that answers the pose
+stamped t_k, and it decides when an episode ends (within target_radius of the target: reached; at t_max: timed
+out). Worlds plug in through ``LoopWorld``, so the
 SDE world, the DPD world and, later, a hardware bridge are interchangeable.
 """
 
