@@ -27,8 +27,8 @@ def test_the_pre_move_recording_is_reproduced_bit_for_bit(name: str, tmp_path: P
     assert summary["error"] is None
     fresh = read_recording(out, progress=False)
     assert golden.complete and fresh.complete
-    for attr in ("pose_t", "position", "orientation", "direction_t", "direction", "command_t", "target", "field_t", "field_b",
-                 "coils_t", "currents"):
+    for attr in ("pose_t", "position", "orientation", "direction_t", "direction", "command_t", "target", "field_t",
+                 "field_b", "coils_t", "currents"):
         a, b = getattr(golden, attr), getattr(fresh, attr)
         assert a.shape == b.shape, f"{attr}: {a.shape} before the move, {b.shape} now"
         if attr == "orientation":
