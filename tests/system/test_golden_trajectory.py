@@ -52,5 +52,12 @@ def test_the_pre_move_recording_is_reproduced_bit_for_bit(name: str, tmp_path: P
         np.testing.assert_array_equal(getattr(golden, stamps)[kept[0]], getattr(fresh, stamps)[kept[1]],
                                       err_msg=stamps)
         for name in names:
-            np.testing.assert_array_equal(_get(golden, name)[kept[0]], _get(fresh, name)[kept[1]], err_msg=name)
+            a, b = _get(golden, name)[kept[0]], _get(fresh, name)[kept[1]]
+            if name == "orientation":
+                # The pose quaternion of e_x -> p is scipy's Rotation now (abf_ros.frames), not a hand-written
+                # matrix-to-quaternion: the same rotation, rounded differently (measured: 3.3e-16 at most).
+                # Nothing downstream reads it back (the swimmer moves along the command's axis).
+                np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-12, err_msg=name)
+            else:
+                np.testing.assert_array_equal(a, b, err_msg=name)
     assert golden.events == fresh.events
