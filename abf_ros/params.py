@@ -1,9 +1,11 @@
 """Parameter tables shared by a node's ROS parameters and its command line.
 
-A node lists its parameters once as ``Param`` rows (name, default, description with units, range). The ROS side
+A node declares its configuration once, as a dataclass of ``setting`` fields (nested config dataclasses give
+dotted names such as ``sde.swim_speed``); ``params_of`` turns it into ``Param`` rows. The ROS side
 (``abf_ros.ros.params``) declares them with descriptors so rclpy itself enforces the ranges; the command line
-(``add_arguments``) offers the same names as ``--flags`` so ``abf-sim --swim-speed 0.3`` and
-``abf-sim --ros-args -p swim_speed:=0.3`` mean the same. Plain data: no rclpy here.
+(``add_arguments``) offers the same names as ``--flags`` and a params file the same keys, nested or dotted, so
+``abf-sim --sde.swim-speed 0.3``, ``abf-sim --ros-args -p sde.swim_speed:=0.3`` and
+``sim_node: {ros__parameters: {sde: {swim_speed: 0.3}}}`` mean the same. Plain data: no rclpy here.
 """
 
 from __future__ import annotations
@@ -30,6 +32,13 @@ class Param:
     """Inclusive [lo, hi] for numbers."""
     choices: tuple[str, ...] | None = None
     """Allowed values for strings."""
+    unit: str = ""
+    """The unit of a number ("" where it has none or the description says it)."""
+
+    @property
+    def flag(self) -> str:
+        """The command-line spelling: ``sde.swim_speed`` is ``--sde.swim-speed``."""
+        return "--" + self.name.replace("_", "-")
 
     def validate(self, value: object) -> float | int | str | bool:
         kind = type(self.default)
@@ -64,48 +73,71 @@ class Param:
         return "" if self.range is None else f" in [{self.range[0]:g}, {self.range[1]:g}]"
 
 
-def setting(default: float | int | str | bool, description: str, unit: str = "",
-            range: tuple[float, float] | None = None, choices: tuple[str, ...] | None = None) -> Any:  # noqa: A002
+def setting(default: Any, description: str, unit: str = "", range: tuple[float, float] | None = None,  # noqa: A002
+            choices: tuple[str, ...] | None = None) -> Any:
     """A config dataclass field that is also a parameter: its metadata is what ``params_of`` turns into a
     ``Param`` row (the ROS descriptor, the ``--flag`` and the params-file key all come from it)."""
     metadata = {"description": description, "unit": unit, "range": range, "choices": choices}
     return dataclasses.field(default=default, metadata=metadata)
 
 
-def params_of(cls: type, prefix: str = "") -> tuple[Param, ...]:
+def setting_of(cls: type, name: str) -> Any:
+    """The ``setting`` field ``name`` of the config dataclass ``cls`` again (its default, description, unit and
+    range), for a config that must keep a flat field of its own (a saved file's format) without repeating it."""
+    f = next(f for f in dataclasses.fields(cls) if f.name == name)
+    return setting(f.default, **f.metadata)
+
+
+def params_of(cls: type, prefix: str = "", defaults: object | None = None) -> tuple[Param, ...]:
     """One ``Param`` per ``setting`` field of the config dataclass ``cls``; a field whose default is itself a
-    config dataclass contributes its own rows under ``name.`` (ROS 2 params files nest those keys)."""
+    config dataclass contributes its own rows under ``name.`` with that default's values (ROS 2 params files
+    nest those keys). ``defaults``: the instance whose values are the rows' defaults (``cls()``)."""
     rows: list[Param] = []
-    defaults = cls()
+    defaults = cls() if defaults is None else defaults
     for f in dataclasses.fields(cls):
         value = getattr(defaults, f.name)
         if dataclasses.is_dataclass(value):
-            rows += params_of(type(value), f"{prefix}{f.name}.")
+            rows += params_of(type(value), f"{prefix}{f.name}.", value)
         elif "description" in f.metadata:
-            rows.append(Param(prefix + f.name, value, f.metadata["description"], f.metadata.get("range"),
-                              f.metadata.get("choices")))
+            m = f.metadata
+            rows.append(Param(prefix + f.name, value, m["description"], m.get("range"), m.get("choices"),
+                              m.get("unit", "")))
     return tuple(rows)
 
 
-def build(cls: type, values: dict[str, object], prefix: str = "") -> Any:
-    """The config dataclass ``cls`` from ``resolve``d values keyed as ``params_of(cls, prefix)`` names them."""
+def build(cls: type, values: dict[str, object], prefix: str = "", defaults: object | None = None) -> Any:
+    """The config dataclass ``cls`` from ``resolve``d values keyed as ``params_of(cls, prefix)`` names them; a
+    name not in ``values`` keeps its default."""
+    defaults = cls() if defaults is None else defaults
     kwargs: dict[str, object] = {}
-    defaults = cls()
     for f in dataclasses.fields(cls):
         value = getattr(defaults, f.name)
         if dataclasses.is_dataclass(value):
-            kwargs[f.name] = build(type(value), values, f"{prefix}{f.name}.")
+            kwargs[f.name] = build(type(value), values, f"{prefix}{f.name}.", value)
         elif prefix + f.name in values:
             kwargs[f.name] = values[prefix + f.name]
-    return cls(**kwargs)
+    return dataclasses.replace(defaults, **kwargs)
+
+
+def values_of(config: object, prefix: str = "") -> dict[str, object]:
+    """The inverse of ``build``: a config dataclass as the dotted name -> value mapping of its settings."""
+    out: dict[str, object] = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            out.update(values_of(value, f"{prefix}{f.name}."))
+        elif "description" in f.metadata:
+            out[prefix + f.name] = value
+    return out
 
 
 def add_arguments(parser: argparse.ArgumentParser, params: Sequence[Param]) -> None:
     """One ``--flag`` per parameter, with its description, default and range in the help."""
     for p in params:
-        flag = "--" + p.name.replace("_", "-")
+        flag = p.flag
         extra = p._range_text() if p.range else (f" (one of: {', '.join(p.choices)})" if p.choices else "")
-        help_text = f"{p.description}{extra}. Default: {p.default if p.default != '' else 'empty'}."
+        unit = f", {p.unit}" if p.unit else ""
+        help_text = f"{p.description}{unit}{extra}. Default: {p.default if p.default != '' else 'empty'}."
         if isinstance(p.default, bool):
             parser.add_argument(flag, dest=p.name, action=argparse.BooleanOptionalAction, default=None,
                                 help=help_text)
@@ -141,7 +173,7 @@ ROS_OWN_PARAMS = ("use_sim_time",)
 def ros_arg_overrides(argv: Sequence[str], tables: dict[str, Sequence[Param]]) -> tuple[dict[str, object], list[str]]:
     """Validated values for the nodes' parameters (``tables``: node name -> its Param table) from the
     ``--ros-args`` part of ``argv``: ``--params-file FILE`` first, then each ``-p [node:]name:=value``, as rcl
-    applies them; and ``argv`` without the ``-p`` items so read.
+    applies them; and the ``--ros-args`` part without the ``-p`` items so read (what rclpy still gets).
 
     Checked here, against the tables, so that a wrong type or range is one line naming the parameter instead of
     rclpy's 25-line exception; the values are of the declared type and reach the nodes as overrides, which take
@@ -156,7 +188,12 @@ def ros_arg_overrides(argv: Sequence[str], tables: dict[str, Sequence[Param]]) -
     for arg in it:
         if arg in ("--ros-args", "--"):
             in_ros = arg == "--ros-args"
-        elif in_ros and arg in ("-p", "--param"):
+            if in_ros:
+                rest.append(arg)
+            continue
+        if not in_ros:
+            continue  # the node's own flags: argparse reads those
+        if arg in ("-p", "--param"):
             item = next(it, "")
             name, sep, text = item.partition(":=")
             node, _, name = name.rpartition(":")
@@ -174,7 +211,7 @@ def ros_arg_overrides(argv: Sequence[str], tables: dict[str, Sequence[Param]]) -
             except yaml.YAMLError:
                 from_p[name] = text
             continue
-        elif in_ros and arg == "--params-file":
+        elif arg == "--params-file":
             path = next(it, "")
             rest += [arg, path]
             for n, table in tables.items():
@@ -187,7 +224,8 @@ def ros_arg_overrides(argv: Sequence[str], tables: dict[str, Sequence[Param]]) -
 
 
 def _params_file(path: str, node: str) -> dict[str, object]:
-    """The ``ros__parameters`` of the file's sections that apply to ``node`` (``/**``, ``node``, ``/ns/node``)."""
+    """The ``ros__parameters`` of the file's sections that apply to ``node`` (``/**``, ``node``, ``/ns/node``),
+    nested keys flattened to dotted names as rcl does (``sde: {swim_speed: 0.3}`` is ``sde.swim_speed``)."""
     allowed = "a readable YAML file of '<node or /**>: ros__parameters: {name: value}'"
     try:
         data = yaml.safe_load(Path(path).read_text())
@@ -203,5 +241,15 @@ def _params_file(path: str, node: str) -> dict[str, object]:
             values = section.get("ros__parameters", {})
             if not isinstance(values, dict):
                 raise ConfigError("--params-file", path, allowed)
-            out.update(values)
+            out.update(_flatten(values))
+    return out
+
+
+def _flatten(values: dict, prefix: str = "") -> dict[str, object]:
+    out: dict[str, object] = {}
+    for k, v in values.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
     return out

@@ -103,7 +103,8 @@ def poiseuille() -> dict:
 
 def task(world, walkers: int, seed: int = 1) -> dict:
     """Fraction of walkers reaching the default target: passive (U = 0) and steered along meta["target_path"]."""
-    from sim_node.worlds.sde import SDEParams, SDEWorld
+    from abf_ros.sde_params import SDEParams
+    from sim_node.worlds.sde import SDEWorld
 
     path = np.asarray(world.meta["target_path"])
     params = SDEParams()

@@ -24,7 +24,8 @@ import warp as wp
 from abf_ros import warp_init
 from abf_ros.benchmarking import describe_machine
 from abf_ros.geometry.toy import bifurcation
-from sim_node.worlds.sde import SDEParams, SDEWorld
+from abf_ros.sde_params import SDEParams
+from sim_node.worlds.sde import SDEWorld
 
 RESULTS = Path(__file__).resolve().parent / "results" / "sde_throughput.json"
 

@@ -16,8 +16,9 @@ import math
 import numpy as np
 
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.sde_params import SDEParams
 from field_node.coils import CoilModel
-from sim_node.worlds.sde import SDEParams, SDEWorld
+from sim_node.worlds.sde import SDEWorld
 from sim_node.worlds.stepout import StepOutModel
 
 #: Below this |B| the swimmer feels no field (tesla): it does not swim and the observer holds its axis.

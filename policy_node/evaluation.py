@@ -32,9 +32,10 @@ from abf_ros.errors import AbfError, ConfigError, check_range
 from abf_ros.geometry.catalog import get_world
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.progress import progress as progress_bar
+from abf_ros.sde_params import SDEParams
 from abf_ros.units import D_SIM
 from policy_node.policies.base import POLICY_NAMES, Policy, load_policy
-from sim_node.worlds.sde import SDEParams, SDEWorld
+from sim_node.worlds.sde import SDEWorld
 from sim_node.worlds.starts import StartSampler
 
 EVAL_SEED_BASE = 10**6

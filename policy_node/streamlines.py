@@ -46,9 +46,9 @@ from abf_ros.cli import Parser, add_geometry_argument
 from abf_ros.errors import AbfError, GeometryError
 from abf_ros.geometry.figures import slice_z
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.sde_params import SDEParams
 from abf_ros.units import PAPER_UNITS
 from policy_node.policies.base import Policy
-from sim_node.worlds.sde import SDEParams
 
 #: Radius of the circle about a route point that tells a junction from a single vessel, in local lumen radii.
 CIRCLE_RADII = 2.5

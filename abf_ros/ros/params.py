@@ -14,7 +14,8 @@ _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEG
 
 
 def descriptor(p: Param, read_only: bool = True) -> ParameterDescriptor:
-    d = ParameterDescriptor(name=p.name, type=_TYPES[type(p.default)], description=p.description,
+    unit = f" [{p.unit}]" if p.unit else ""
+    d = ParameterDescriptor(name=p.name, type=_TYPES[type(p.default)], description=p.description + unit,
                             read_only=read_only)
     if p.range is not None and isinstance(p.default, float):
         d.floating_point_range = [FloatingPointRange(from_value=float(p.range[0]), to_value=float(p.range[1]))]

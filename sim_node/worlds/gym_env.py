@@ -17,7 +17,8 @@ from gymnasium.vector.utils import batch_space
 
 from abf_ros.errors import ConfigError
 from abf_ros.geometry.world import CapillaryFlow
-from sim_node.worlds.sde import SDEParams, SDEWorld
+from abf_ros.sde_params import SDEParams
+from sim_node.worlds.sde import SDEWorld
 from sim_node.worlds.starts import StartSampler
 
 

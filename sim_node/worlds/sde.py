@@ -32,49 +32,15 @@ import numpy as np
 import warp as wp
 
 from abf_ros import warp_init
-from abf_ros.errors import ConfigError, check_range
+from abf_ros.errors import ConfigError
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.parallel import LaunchPool, resolve_threads, split_range
+from abf_ros.sde_params import SDEParams
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 #: Below this many walkers per thread, splitting a CPU launch costs more than it saves.
 MIN_WALKERS_PER_THREAD = 256
-
-
-@dataclass(frozen=True)
-class SDEParams:
-    """The reduced-order model's parameters; defaults are the paper's training values (simulation units)."""
-
-    swim_speed: float = 0.2
-    """U: self-propulsion speed along p, in units of the mean inlet velocity."""
-    noise_D: float = 0.1
-    """D of eq. sde:rl, the noise variance per axis and time unit (paper: 0.1 for training, about 8.14 D_sim)."""
-    dt: float = 0.1
-    """Control step: p is held constant over dt (paper: 0.1)."""
-    substeps: int = 10
-    """Euler-Maruyama substeps per control step."""
-    target_radius: float = 5.0
-    """delta: an episode succeeds once the walker is closer than this to the target (paper: 5). Zero: never (a
-    release from the target, as the start sampler does)."""
-    t_max: float = 500.0
-    """T_max: episode time limit (paper: 500)."""
-    time_penalty: float = 1.0
-    """C in the reward r_t = -C dt + |x_{t-1} - x_T| - |x_t - x_T| (paper: C = U_in = 1)."""
-
-    def __post_init__(self) -> None:
-        check_range("swim_speed", self.swim_speed, 0.0, 100.0)
-        check_range("noise_D", self.noise_D, 0.0, 1e3)
-        check_range("dt", self.dt, 0.0, 1e3, lo_open=True)
-        if not isinstance(self.substeps, (int, np.integer)) or not 1 <= self.substeps <= 10_000:
-            raise ConfigError("substeps", self.substeps, "an integer in [1, 10000]")
-        check_range("target_radius", self.target_radius, 0.0, 1e6)
-        check_range("t_max", self.t_max, 0.0, 1e9, lo_open=True)
-        check_range("time_penalty", self.time_penalty, 0.0, 1e6)
-
-    @property
-    def max_steps(self) -> int:
-        return int(np.ceil(self.t_max / self.dt - 1e-9))
 
 
 # -- grid sampling (shared with the DPD walls and the travel-time solver) ---------------------------------------

@@ -12,10 +12,11 @@ from collections.abc import Callable
 import numpy as np
 
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.sde_params import SDEParams
 from abf_ros.units import UnitSystem
 from field_node.field import RotatingField
 from sim_node.loop import quaternion_from_x
-from sim_node.worlds.sde import SDEParams, SDEWorld
+from sim_node.worlds.sde import SDEWorld
 
 #: Maps a field command (None: field off) to the swimming speed U, simulation units.
 SpeedModel = Callable[[RotatingField | None], float]

@@ -10,8 +10,8 @@ import pytest
 
 from abf_ros.figures import main
 from abf_ros.geometry.toy import bifurcation
+from abf_ros.sde_params import SDEParams
 from policy_node.evaluation import EvalConfig, evaluate, plot_trajectories
-from sim_node.worlds.sde import SDEParams
 
 REPO = Path(__file__).resolve().parents[2]
 

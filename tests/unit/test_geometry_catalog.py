@@ -81,7 +81,8 @@ def test_target_is_in_the_vessel_of_least_flux_that_keeps_clear_of_perfused_ones
 
 
 def test_passive_tracers_from_the_inlet_flow_past_the_target_and_rarely_reach_it(small_world):
-    from sim_node.worlds.sde import SDEParams, SDEWorld
+    from abf_ros.sde_params import SDEParams
+    from sim_node.worlds.sde import SDEWorld
 
     n, params = 256, SDEParams(swim_speed=0.0, noise_D=0.0123, t_max=250.0)
     world = SDEWorld(small_world, params, n, seed=7)

@@ -8,9 +8,10 @@ import pytest
 from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.toy import bifurcation
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.sde_params import SDEParams
 from policy_node.policies.base import load_policy
 from policy_node.policies.optimal import cache_dir, solve_travel_time
-from sim_node.worlds.sde import SDEParams, SDEWorld
+from sim_node.worlds.sde import SDEWorld
 
 RADIUS = 8.0
 DELTA = 3.0

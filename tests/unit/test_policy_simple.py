@@ -7,8 +7,9 @@ import pytest
 
 from abf_ros.errors import ConfigError
 from abf_ros.geometry.toy import bifurcation
+from abf_ros.sde_params import SDEParams
 from policy_node.policies.base import Policy, load_policy
-from sim_node.worlds.sde import SDEParams, SDEWorld
+from sim_node.worlds.sde import SDEWorld
 
 
 @pytest.fixture(scope="module")

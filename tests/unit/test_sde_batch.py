@@ -10,7 +10,8 @@ from abf_ros.errors import ConfigError
 from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.toy import bifurcation
 from abf_ros.geometry.world import CapillaryFlow
-from sim_node.worlds.sde import SDEParams, SDEWorld
+from abf_ros.sde_params import SDEParams
+from sim_node.worlds.sde import SDEWorld
 
 DEVICES = ["cpu"] + (["cuda:0"] if wp.get_cuda_device_count() > 0 else [])
 

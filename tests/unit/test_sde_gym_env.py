@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from abf_ros.geometry.toy import bifurcation
+from abf_ros.sde_params import SDEParams
 from sim_node.worlds.gym_env import SDEVectorEnv
-from sim_node.worlds.sde import SDEParams
 from sim_node.worlds.starts import StartConfig, StartSampler
 
 

@@ -7,10 +7,10 @@ import pytest
 
 from abf_ros.errors import ConfigError
 from abf_ros.geometry.toy import bifurcation
+from abf_ros.sde_params import SDEParams
 from abf_ros.units import UnitSystem
 from field_node.field import RotatingField
 from sim_node.loop import SimLoop
-from sim_node.worlds.sde import SDEParams
 from sim_node.worlds.sde_loop import SDELoopWorld
 
 

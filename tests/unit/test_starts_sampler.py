@@ -7,7 +7,7 @@ import pytest
 
 from abf_ros.errors import ConfigError
 from abf_ros.geometry.toy import bifurcation
-from sim_node.worlds.sde import SDEParams
+from abf_ros.sde_params import SDEParams
 from sim_node.worlds.starts import StartConfig, StartSampler, farthest_points, release_trajectories
 
 

@@ -10,9 +10,10 @@ import pytest
 
 from abf_ros.errors import ConfigError
 from abf_ros.geometry.toy import bifurcation
+from abf_ros.sde_params import SDEParams
 from field_node.driver import FieldDriver, FieldDriverConfig
 from field_node.field import RotatingField
-from sim_node.worlds.sde import SDEParams, SDEWorld
+from sim_node.worlds.sde import SDEWorld
 from sim_node.worlds.stepout import StepOutModel, fit_step_out, rotation_rate, swim_speed
 
 MHANNA = Path("/work/shared/reference/mhanna2014_speed_vs_frequency.csv")
