@@ -15,25 +15,16 @@ through step-out, the swimmer; ``sim_node.worlds.stepout``).
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 
 from abf_ros.errors import ConfigError, MessageRejected
+from abf_ros.params import setting
 from field_node.coils import BUILTIN_MODELS, CoilModel, CurrentAllocator, coil_model
 from field_node.field import PAPER_FREQUENCY_HZ, PAPER_MAGNITUDE_T, RotatingField
 from field_node.safety import FieldState, Safety, SafetyEvent, SilenceWatchdog, checked_direction, checked_time
 from field_node.synthesis import FieldSynthesizer
-
-
-def _setting(default: float | str | bool, description: str, unit: str = "",
-             allowed: tuple[float, float] | None = None) -> Any:
-    """A config field whose metadata carries what a ROS parameter descriptor needs: description, unit, range."""
-    metadata: dict[str, object] = {"description": description, "unit": unit}
-    if allowed is not None:
-        metadata["range"] = allowed
-    return field(default=default, metadata=metadata)
 
 
 @dataclass(frozen=True)
@@ -41,26 +32,26 @@ class FieldDriverConfig:
     """The field node's settings. Metadata per field: ``description``, ``unit`` and, for numbers, ``range``
     (inclusive), so the node can declare typed, ranged ROS parameters straight from ``dataclasses.fields``."""
 
-    magnitude_t: float = _setting(PAPER_MAGNITUDE_T, "Rotating field magnitude B, tesla (paper: 3 mT)", "T",
-                                  (0.0, 0.1))
+    magnitude_t: float = setting(PAPER_MAGNITUDE_T, "Rotating field magnitude B, tesla (paper: 3 mT)", "T",
+                                 (0.0, 0.1))
     """Lowered automatically, and reported, where the coils cannot sustain it at this frequency and axis."""
-    frequency_hz: float = _setting(PAPER_FREQUENCY_HZ, "Rotation frequency f, Hz (paper: 1 kHz)", "Hz", (0.0, 1e5))
+    frequency_hz: float = setting(PAPER_FREQUENCY_HZ, "Rotation frequency f, Hz (paper: 1 kHz)", "Hz", (0.0, 1e5))
     """omega = 2 pi f. Above step-out the ABF slows down (sim_node.worlds.stepout), and high f costs field."""
-    max_field_t: float = _setting(0.02, "Hard cap on |B| whatever is asked, tesla", "T", (0.0, 1.0))
+    max_field_t: float = setting(0.02, "Hard cap on |B| whatever is asked, tesla", "T", (0.0, 1.0))
     """A workspace safety limit independent of the coils; must be >= magnitude_t."""
-    max_axis_rate_rad_s: float = _setting(0.0, "Fastest turn of the rotation axis, rad/s (0: no limit)", "rad/s",
-                                          (0.0, 1e9))
+    max_axis_rate_rad_s: float = setting(0.0, "Fastest turn of the rotation axis, rad/s (0: no limit)", "rad/s",
+                                         (0.0, 1e9))
     """0 follows each direction at once, the paper's reduced model (the swimmer reorients instantly)."""
-    watchdog_timeout_s: float = _setting(0.1, "Silence (no direction, or no pose once poses arrive) before the "
-                                              "field ramps down, seconds", "s", (1e-6, 1e3))
+    watchdog_timeout_s: float = setting(0.1, "Silence (no direction, or no pose once poses arrive) before the "
+                                             "field ramps down, seconds", "s", (1e-6, 1e3))
     """0.1 s suits a lab tracker at tens of Hz; the simulated loop's step is 1e-4 s, so 1000 missed steps there."""
-    ramp_time_s: float = _setting(0.05, "Time for the field to fall from full to zero after the watchdog trips "
-                                        "or on disable, seconds (0: at once)", "s", (0.0, 1e3))
+    ramp_time_s: float = setting(0.05, "Time for the field to fall from full to zero after the watchdog trips "
+                                       "or on disable, seconds (0: at once)", "s", (0.0, 1e3))
     """Ramping rather than cutting limits the inductive voltage spike and the kick to the swimmer."""
-    coil_model: str = _setting("helmholtz", "Coil model: helmholtz, octomag-illustrative, or a .json/.yaml "
-                                            "calibration file path")
+    coil_model: str = setting("helmholtz", "Coil model: helmholtz, octomag-illustrative, or a .json/.yaml "
+                                           "calibration file path")
     """Built-ins: three Helmholtz pairs (field_node.coils.helmholtz_pairs) and an illustrative 8-coil example."""
-    start_enabled: bool = _setting(True, "Whether the field may come on without an enable call")
+    start_enabled: bool = setting(True, "Whether the field may come on without an enable call")
     """True suits the simulated loop; on hardware start disabled and enable deliberately."""
 
     def __post_init__(self) -> None:

@@ -27,6 +27,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_srvs.srv import SetBool
 
+from abf_ros.params import build
 from abf_ros.ros import convert, convert_hil
 from abf_ros.ros.guard import Guard
 from abf_ros.ros.params import declare
@@ -37,10 +38,9 @@ from field_node.coils import coil_model
 from field_node.field import PAPER_MAGNITUDE_T
 from lab.amplifier import AmplifierEndpoint, AmplifierSpec, PtyAmplifierServer, TcpAmplifierServer
 from lab.camera import Camera, CameraSpec
-from lab.config import LAB_PARAMS
+from lab.config import LAB_PARAMS, LabConfig
 from lab.swimmer import LabSwimmer
 from msgs_schema import contract
-from sim_node.worlds.sde import SDEParams
 from sim_node.worlds.stepout import StepOutModel
 
 #: Wall seconds between physics ticks at most (the tick catches up on as many SDE steps as wall time asks).
@@ -68,9 +68,8 @@ class LabNode(Node):
         self.endpoint.faults.extra_delay_s = v["extra_delay"]
         self.server = (TcpAmplifierServer(self.endpoint, int(v["amp_port"])) if v["amp_link"] == "tcp"
                        else PtyAmplifierServer(self.endpoint))
-        params = SDEParams(swim_speed=v["swim_speed"], noise_D=v["noise_D"], dt=v["dt"], substeps=int(v["substeps"]),
-                           target_radius=v["target_radius"], t_max=v["t_max"])
-        stepout = StepOutModel(swim_speed=v["swim_speed"], operating_frequency_hz=v["field_frequency"],
+        params = build(LabConfig, v).sde
+        stepout = StepOutModel(swim_speed=params.swim_speed, operating_frequency_hz=v["field_frequency"],
                                operating_magnitude_t=PAPER_MAGNITUDE_T, step_out_frequency_hz=v["step_out_frequency"])
         self.swimmer = LabSwimmer(flow, coils, params, stepout, seed=int(v["seed"]))
         self.camera = Camera(flow, CameraSpec(exposure=v["exposure"], blob_sigma_um=v["blob_sigma"],
@@ -162,7 +161,7 @@ class LabNode(Node):
                 self.finished = True
             self._path.append((time.time(), self.swimmer.position.copy()))
             return
-        step_wall = self.values["dt"] * self.values["time_unit"]
+        step_wall = self.values["sde.dt"] * self.values["time_unit"]
         due = min(int((now - self._t0) / step_wall) - self._steps, MAX_CATCH_UP)
         for _ in range(max(due, 0)):
             reached, timed_out = self.swimmer.step()
@@ -177,7 +176,7 @@ class LabNode(Node):
         return float(np.linalg.norm(self.swimmer.position - self.flow.target))
 
     def _event(self, outcome: str, reason: str = "") -> None:
-        elapsed = self._steps * self.values["dt"] * self.values["time_unit"]
+        elapsed = self._steps * self.values["sde.dt"] * self.values["time_unit"]
         self._episode_pub.publish(convert.episode_msg(self._episode, outcome, time.time_ns(), elapsed,
                                                       self._distance_um() * self.units.length_m, self._steps,
                                                       reason=reason))

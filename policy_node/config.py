@@ -1,15 +1,24 @@
-"""The policy node's parameters."""
+"""The policy node's configuration (its ROS parameters and flags)."""
 
 from __future__ import annotations
 
-from abf_ros.params import Param
+from dataclasses import dataclass
+
+from abf_ros.params import Param, params_of, setting
 
 POLICY_NODE = "policy_node"
 """The node's ROS name (params files address it)."""
 
-POLICY_PARAMS: tuple[Param, ...] = (
-    Param("policy", "vracer", "Policy: a registered name (passive, greedy, geodesic, optimal-control, "
-          "max-success, vracer = the learned policy shipped for the world) or a learned-policy file (*.pt)"),
-    Param("geometry", "retina", "Capillary world the policy navigates: a name or a .npz file (must match the "
-          "simulator's)"),
-)
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """Which policy steers, in which network."""
+
+    policy: str = setting("vracer", "Policy: a registered name (passive, greedy, geodesic, optimal-control, "
+                          "max-success, vracer = the learned policy shipped for the world) or a learned-policy file "
+                          "(*.pt)")
+    geometry: str = setting("retina", "Capillary world the policy navigates: a name or a .npz file (must match the "
+                            "simulator's)")
+
+
+POLICY_PARAMS: tuple[Param, ...] = params_of(PolicyConfig)

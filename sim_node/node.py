@@ -24,13 +24,14 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from abf_ros import interrupt
 from abf_ros.acceptance import StampWindow
 from abf_ros.errors import AbfError, Interrupted, LoopError, MessageRejected
+from abf_ros.params import build
 from abf_ros.ros import convert
 from abf_ros.ros.guard import Guard
 from abf_ros.ros.params import declare
 from abf_ros.ros.qos import profile
 from abf_ros.ros.runtime import run_node
 from msgs_schema import contract
-from sim_node.config import SIM_NODE, SIM_PARAMS, build_loop
+from sim_node.config import SIM_NODE, SIM_PARAMS, SimConfig, build_loop
 
 #: A pose that got no answer within max(this, 4 round trips) of wall time is sent again (a lost message, or one
 #: refused by the time rule): each loss costs that wait, so under a flood it sets the loop's rate.
@@ -48,7 +49,7 @@ class SimNode(Node):
     def __init__(self, parameter_overrides: list | None = None, flow=None, **node_options) -> None:
         super().__init__(SIM_NODE, parameter_overrides=parameter_overrides or [], **node_options)
         self.values = declare(self, SIM_PARAMS)
-        self.loop = build_loop(self.values, flow=flow)
+        self.loop = build_loop(build(SimConfig, self.values), flow=flow)
         self.get_logger().info(self.loop.world.describe(self.loop.dt_ns * 1e-9))
         self._resumed = self.loop.resume()
         if self._resumed:
@@ -74,7 +75,7 @@ class SimNode(Node):
         self._sent_at = self._first_sent_at = self._foreign_checked = 0.0
         self._refused_at_send = 0
         self._round_trip_s = 0.0  # smoothed wall time from a pose to its answer
-        self._period_s = float(self.values["dt"]) * self.loop.units.time_s / float(self.values["real_time_factor"])
+        self._period_s = float(self.values["sde.dt"]) * self.loop.units.time_s / float(self.values["real_time_factor"])
         self._stale_warned = False
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.02, self._supervise, clock=steady)

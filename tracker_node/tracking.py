@@ -36,6 +36,7 @@ from skimage.measure import label, regionprops
 from skimage.transform import ProjectiveTransform
 
 from abf_ros.errors import ConfigError, MessageRejected
+from abf_ros.params import setting
 
 FORMAT = "abf-ros-camera-calibration"
 FORMAT_VERSION = 1
@@ -130,12 +131,11 @@ class Spot:
 
 @dataclass(frozen=True)
 class TrackerConfig:
-    blob_sigma_px: float = 3.3
-    """The ABF's expected image width (Gaussian sigma, pixels), PSF included."""
-    min_snr: float = 8.0
-    """A spot counts when its response exceeds this many robust noise levels."""
-    ambiguity_ratio: float = 0.5
-    """A second spot at least this strong (relative to the first) makes the frame ambiguous."""
+    blob_sigma_px: float = setting(3.3, "Expected width of the ABF's image (Gaussian sigma), PSF included",
+                                   "px", (0.3, 100.0))
+    min_snr: float = setting(8.0, "A spot counts above this many robust noise levels", "", (1.0, 1e4))
+    ambiguity_ratio: float = setting(0.5, "A second spot this strong relative to the first makes a frame "
+                                     "ambiguous (nothing published)", "", (0.01, 1.0))
     fiducial_mask_px: float = 7.0
     """Spots within this distance of a fiducial are the fiducial's."""
 

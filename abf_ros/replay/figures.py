@@ -101,7 +101,7 @@ def trajectory_figure(rec: Recording, world: CapillaryFlow | None, out_dir: Path
         return res
     x = rec.position * UM
     tgt = rec.target[-1] * UM if len(rec.target) else None
-    radius = units.to_si_length(float(rec.config.get("target_radius", 5.0))) * UM
+    radius = units.to_si_length(float(rec.setting("sde.target_radius", 5.0))) * UM
     paper = "paper: the RL swimmer reaches the target (100% at D = D_sim)"
     res.comparison = f"Trajectory ({rec.config.get('policy', '?')}): {_outcome_phrase(rec)}; {paper}"
     fig, ax = plt.subplots(figsize=(7, 5.5))
@@ -147,8 +147,8 @@ def distance_figure(rec: Recording, out_dir: Path, units: UnitSystem = PAPER_UNI
         res.status, res.reason = "skipped", "no pose was recorded after a target"
         return res
     t_ms = rec.pose_t * 1e3
-    radius = units.to_si_length(float(rec.config.get("target_radius", 5.0))) * UM
-    t_max_ms = units.to_si_time(float(rec.config.get("t_max", 500.0))) * 1e3
+    radius = units.to_si_length(float(rec.setting("sde.target_radius", 5.0))) * UM
+    t_max_ms = units.to_si_time(float(rec.setting("sde.t_max", 500.0))) * 1e3
     res.comparison = (f"Distance to target: {d[ok][0]:.0f} -> {d[ok][-1]:.1f} um, {_outcome_phrase(rec)} "
                       f"(T_max = {t_max_ms:.0f} ms); paper: DPD and reduced order take similar times")
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -269,7 +269,7 @@ def speed_figure(rec: Recording, world: CapillaryFlow | None, out_dir: Path,
     if not len(ts):
         res.status, res.reason = "skipped", "fewer than two poses in one episode"
         return res
-    swim = float(rec.config.get("swim_speed", 0.2))
+    swim = float(rec.setting("sde.swim_speed", 0.2))
     u_in = units.velocity_m_s * MM_S  # the mean inlet velocity, mm/s
     t_ms = rec.pose_t * 1e3
     w = SPEED_WINDOW_STEPS

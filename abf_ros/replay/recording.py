@@ -86,6 +86,14 @@ class Recording:
     def config(self) -> dict[str, object]:
         return self.metadata.get("config", {})
 
+    def setting(self, name: str, default: object) -> object:
+        """The run's setting ``name`` (dotted, ``sde.t_max``), also from a recording made before settings had
+        dotted names (``t_max``), else ``default``."""
+        for key in (name, name.rpartition(".")[2]):
+            if key in self.config:
+                return self.config[key]
+        return default
+
     def distance_to_target(self) -> np.ndarray:
         """|x - x_target| per pose, m (NaN before any target was heard)."""
         out = np.full(len(self.pose_t), np.nan)

@@ -173,8 +173,9 @@ def _info_markdown(rec: Recording, world_note: str, scales: SceneScales) -> str:
     lines += [f"- policy **{run.get('policy', cfg.get('policy', '?'))}**, world **{run.get('world', '?')}** in "
               f"geometry **{cfg.get('geometry', '?')}**",
               f"- {world_note}",
-              f"- swim_speed {cfg.get('swim_speed', '?')}, noise_D {cfg.get('noise_D', '?')}, "
-              f"target_radius {cfg.get('target_radius', '?')}, dt {cfg.get('dt', '?')} (simulation units)",
+              f"- sde.swim_speed {rec.setting('sde.swim_speed', '?')}, sde.noise_D {rec.setting('sde.noise_D', '?')}, "
+              f"sde.target_radius {rec.setting('sde.target_radius', '?')}, sde.dt {rec.setting('sde.dt', '?')} "
+              "(simulation units)",
               f"- field: {_field_summary(rec)}", ""]
     lines += ["## Outcome", *[f"- {s}" for s in rec.outcome_lines() or ["no episode ended in this recording"]], ""]
     lines += ["## Drawing scales",
@@ -215,7 +216,7 @@ def _log_scene(rec: Recording, stream: rr.RecordingStream, world: CapillaryFlow 
         rr.log(ENTITIES["vessel"], rr.Mesh3D(vertex_positions=mesh.vertices, triangle_indices=mesh.triangles,
                                              vertex_normals=mesh.normals, albedo_factor=[205, 90, 90, 70]),
                static=True, recording=stream)
-    radius_m = units.to_si_length(float(rec.config.get("target_radius", 5.0)))
+    radius_m = units.to_si_length(float(rec.setting("sde.target_radius", 5.0)))
     if len(rec.target_t):
         rr.send_columns(ENTITIES["target"], indexes=_times(rec.target_t), columns=rr.Ellipsoids3D.columns(
             centers=rec.target, half_sizes=np.full((len(rec.target), 3), radius_m),
@@ -256,7 +257,7 @@ def _log_plots(rec: Recording, stream: rr.RecordingStream, units: UnitSystem) ->
     dist = rec.distance_to_target()
     ok = np.isfinite(dist)
     if ok.any():
-        radius_um = units.to_si_length(float(rec.config.get("target_radius", 5.0))) * 1e6
+        radius_um = units.to_si_length(float(rec.setting("sde.target_radius", 5.0))) * 1e6
         series("distance", rec.pose_t[ok], dist[ok] * 1e6, names="distance to target", colors=[230, 60, 40])
         series("target_radius", rec.pose_t[ok], np.full(ok.sum(), radius_um), names="target radius",
                colors=[40, 200, 60])

@@ -24,6 +24,7 @@ from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.units import UnitSystem
 from field_node.field import RotatingField
 from sim_node.worlds.dpd.abf import NETWORK_ABF
+from sim_node.worlds.dpd.config import DPDWorldConfig
 from sim_node.worlds.dpd.loop import DPDLoopWorld, checkpoint_extra
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem, plasma_reynolds
 
@@ -120,6 +121,7 @@ class DPDLoopAdapter:
         return self._reached
 
 
-def make_loop_world(flow: CapillaryFlow, values: dict, units: UnitSystem) -> DPDLoopAdapter:
-    return DPDLoopAdapter(flow, float(values["target_radius"]), int(values["seed"]), str(values["dpd_device"]),
-                          str(values["dpd_box"]), float(values["dpd_density"]), units, float(values["dpd_reynolds"]))
+def make_loop_world(flow: CapillaryFlow, config: DPDWorldConfig, target_radius: float, seed: int,
+                    units: UnitSystem) -> DPDLoopAdapter:
+    return DPDLoopAdapter(flow, target_radius, seed, config.device, config.box, config.density, units,
+                          config.reynolds)
