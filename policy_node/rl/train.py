@@ -31,11 +31,12 @@ from abf_ros.cli import Parser, add_geometry_argument
 from abf_ros.errors import AbfError, ConfigError
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.progress import progress as progress_bar
+from abf_ros.sde_params import SDEParams
 from policy_node.rl.config import SHAPINGS, TIME_LIMITS, VRacerConfig, field_docs
 from policy_node.rl.policy import initial_weights, load_weights_only, read_policy_file, save_policy, world_identity
 from policy_node.rl.vracer import CONTINUES, TERMINAL, TRUNCATED, VRacer
-from sim_node.worlds.sde import SDEParams, SDEWorld
-from sim_node.worlds.starts import StartSampler
+from sim_node.worlds.sde import SDEWorld
+from sim_node.worlds.starts import StartConfig, StartSampler
 
 EVAL_ID_OFFSET = 1 << 40
 """Evaluation episodes draw SDE noise from walker ids at and above this; training episodes use ids below it."""
@@ -107,7 +108,8 @@ class Trainer:
             self.agent.net.load_state_dict(initial_weights(config, self.flow))
         # The supplementary's starts: around the inlet (inlet_probability, paper 20 %) or seeds along the vessels
         # leading to the target.
-        self.starts = StartSampler(self.flow, self.params, config.seed, config.start_config())
+        starts = StartConfig(inlet_probability=config.inlet_probability)
+        self.starts = StartSampler(self.flow, self.params, config.seed, starts)
         # SDEWorld draws a walker's noise from (seed, walker id, step): one id per episode (its global number)
         # gives every episode fresh noise.
         self.episode_ids = np.arange(n, dtype=np.int64)

@@ -18,25 +18,23 @@ import numpy as np
 
 from abf_ros.errors import ConfigError, GeometryError, check_range
 from abf_ros.geometry.world import CapillaryFlow
-from sim_node.worlds.sde import SDEParams, SDEWorld
+from abf_ros.params import setting
+from abf_ros.sde_params import SDEParams
+from sim_node.worlds.sde import SDEWorld
 
 
 @dataclass(frozen=True)
 class StartConfig:
     """The start distribution's parameters; defaults are the supplementary's."""
 
-    num_particles: int = 400
-    """Brownian particles released at the target into the reversed flow."""
-    num_seeds: int = 20
-    """Seeds picked from their trajectories by farthest-point sampling."""
-    sigma: float = 8.7
-    """Standard deviation of a start around its mean, simulation length units."""
-    inlet_probability: float = 0.2
-    """Probability that a start's mean is the network inlet rather than a seed."""
-    max_sigmas: float = 2.0
-    """A start farther than this many sigma from its mean is resampled."""
-    record_every: int = 10
-    """Control steps between the trajectory points that farthest-point sampling chooses from."""
+    num_particles: int = setting(400, "Brownian particles released at the target into the reversed flow")
+    num_seeds: int = setting(20, "Seeds picked from their trajectories by farthest-point sampling")
+    sigma: float = setting(8.7, "Standard deviation of a start around its mean", "length")
+    inlet_probability: float = setting(0.2, "Probability that a start's mean is the network inlet rather than a "
+                                       "seed", "", (0.0, 1.0))
+    max_sigmas: float = setting(2.0, "A start farther than this many sigma from its mean is resampled")
+    record_every: int = setting(10, "Control steps between the trajectory points that farthest-point sampling "
+                                "chooses from")
 
     def __post_init__(self) -> None:
         for name in ("num_particles", "num_seeds", "record_every"):
