@@ -8,6 +8,7 @@ is replaced by hardware. Either way the run is recorded to MCAP and the outcome 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import signal
@@ -19,11 +20,11 @@ from pathlib import Path
 from abf_ros import interrupt
 from abf_ros.cli import Parser, fail, writable_file, writable_folder
 from abf_ros.errors import AbfError, ConfigError
-from abf_ros.params import Param, add_arguments, overrides_from_args, resolve, ros_arg_overrides
+from abf_ros.params import add_arguments, overrides_from_args, resolve, ros_arg_overrides
 from abf_ros.recording.mcap_ros2 import close_as_aborted, recording_path, recording_state
 from abf_ros.ros.domain import claim_domain
 from abf_ros.ros.network import configure_network, parse_domain
-from abf_ros.ros.runtime import split_ros_args
+from abf_ros.ros.runtime import own_args
 from field_node.config import FIELD_NODE, FIELD_PARAMS
 from lab.config import LAB_PARAMS
 from msgs_schema.contract import POSE
@@ -31,9 +32,10 @@ from policy_node.config import POLICY_NODE, POLICY_PARAMS
 from sim_node.config import SIM_NODE, SIM_PARAMS
 
 SHARED = {"geometry"}
-#: abf-lab's own flags on abf-run, prefixed lab_ (the world's flags, seed, episodes, noise_D, come from the run's).
-LAB_FLAGS = tuple(Param("lab_" + p.name, p.default, p.description, p.range, p.choices) for p in LAB_PARAMS
-                  if p.name not in {"geometry", "seed", "episodes", "noise_D", "swim_speed", "coil_model",
+#: abf-lab's own settings on abf-run, prefixed lab. (the world, seed, episodes, sde.noise_D and sde.swim_speed come
+#: from the run's).
+LAB_FLAGS = tuple(dataclasses.replace(p, name="lab." + p.name) for p in LAB_PARAMS
+                  if p.name not in {"geometry", "seed", "episodes", "sde.noise_D", "sde.swim_speed", "coil_model",
                                     "amp_port", "ready_file", "amp_link"})
 ALL_PARAMS = SIM_PARAMS + tuple(p for p in POLICY_PARAMS if p.name not in SHARED) + FIELD_PARAMS
 NODE_TABLES = {SIM_NODE: SIM_PARAMS, POLICY_NODE: POLICY_PARAMS, FIELD_NODE: FIELD_PARAMS}
@@ -75,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--hil", choices=("emulated",), default=None,
                         help="Hardware in the loop in wall-clock time: the emulated lab (amplifier, swimmer, "
                              "camera) with tracker, policy, field node and coil driver, each a process "
-                             "(lab/launch.py); --lab-* flags set the lab (abf-lab --help)")
+                             "(lab/launch.py); --lab.* flags set the lab (abf-lab --help)")
     add_arguments(parser.add_argument_group("emulated lab (with --hil)"), LAB_FLAGS)
     add_arguments(parser, ALL_PARAMS)
     return parser
@@ -181,9 +183,9 @@ def _flags(values: dict, names) -> list[str]:
     out = []
     for k in names:
         v = values[k]
-        flag = "--" + k.replace("_", "-")
+        flag = "--" + k.replace("_", "-")  # Param.flag
         if isinstance(v, bool):
-            out.append(flag if v else "--no-" + k.replace("_", "-"))
+            out.append(flag if v else "--no-" + flag[2:])
         else:
             out += [flag, str(v)]
     return out
@@ -294,10 +296,14 @@ def _stop_all(procs: dict[str, subprocess.Popen], timeout_s: float = 10.0) -> No
 def main(argv: list[str] | None = None) -> int:
     interrupt.install()  # from the first instant: Ctrl-C during the world's build stops it too
     parser = build_parser()
-    ours, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        from_ros, ros_args = ros_arg_overrides(argv, NODE_TABLES)  # first: one line for a bad file
+        ours = own_args(argv)
+    except AbfError as e:
+        fail("abf-run", e)
     args = parser.parse_args(ours)
     try:
-        from_ros, ros_args = ros_arg_overrides(ros_args, NODE_TABLES)
         values = resolve(ALL_PARAMS, {**from_ros, **overrides_from_args(args, ALL_PARAMS)})
         if args.hil and args.log_time != "stamp":
             raise ConfigError("--log-time", args.log_time, "stamp with --hil (lab/launch.py starts its own recorder)")
@@ -324,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
             from lab.launch import run_hil
 
             lab = resolve(LAB_FLAGS, overrides_from_args(args, LAB_FLAGS))
-            summary = run_hil(values, {k[len("lab_"):]: v for k, v in lab.items()}, output)
+            summary = run_hil(values, {k[len("lab."):]: v for k, v in lab.items()}, output)
         elif args.processes:
             summary = run_processes(values, output, ros_args, args.log_time)
         else:

@@ -122,7 +122,7 @@ def _values(policy: str, seed: int, episodes: int, noise_d: float, t_max: float)
     from abf_ros.params import resolve
 
     return resolve(ALL_PARAMS, {"geometry": "toy-bifurcation", "policy": policy, "seed": seed, "episodes": episodes,
-                                "noise_D": noise_d, "t_max": t_max, "answer_timeout": 20.0})
+                                "sde.noise_D": noise_d, "sde.t_max": t_max, "answer_timeout": 20.0})
 
 
 def lockstep(values: dict) -> list[str]:
@@ -142,9 +142,9 @@ def hil(values: dict, fps: float, latency_s: float, domain: int, fault_time_s: f
     from abf_ros.params import resolve
     from lab.launch import run_hil
 
-    lab = {k[len("lab_"):]: v for k, v in resolve(LAB_FLAGS, {
-        "lab_fps": fps, "lab_camera_latency": latency_s, "lab_t_max": values["t_max"],
-        "lab_start_timeout": START_TIMEOUT_S}).items()}
+    lab = {k[len("lab."):]: v for k, v in resolve(LAB_FLAGS, {
+        "lab.fps": fps, "lab.camera_latency": latency_s, "lab.sde.t_max": values["sde.t_max"],
+        "lab.start_timeout": START_TIMEOUT_S}).items()}
     probe = Probe(domain)
     try:
         t0 = time.perf_counter()

@@ -61,7 +61,7 @@ def run_hil(values: dict, lab_flags: dict, output: Path | None, fault_time_s: fl
     try:
         lab = procs["abf-lab"] = _start([
             "lab.node", "--geometry", geometry, "--seed", str(values["seed"]), "--episodes", str(values["episodes"]),
-            "--noise-D", str(values["noise_D"]), "--swim-speed", str(values["swim_speed"]),
+            "--sde.noise-D", str(values["sde.noise_D"]), "--sde.swim-speed", str(values["sde.swim_speed"]),
             "--coil-model", str(values["coil_model"]), "--amp-port", "0", "--ready-file", str(ready),
             *_flags(lab_flags, lab_flags)], stdout=subprocess.PIPE, text=True)
         cal = subprocess.run([_python(), "-m", "tracker_node.calibrate", "--emulated", "--geometry", geometry,

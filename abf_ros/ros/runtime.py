@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 
 from abf_ros import interrupt
 from abf_ros.cli import Parser, fail
-from abf_ros.errors import AbfError
+from abf_ros.errors import AbfError, ConfigError
 from abf_ros.params import Param, add_arguments, overrides_from_args, ros_arg_overrides
 from abf_ros.ros.network import configure_network, parse_domain
 
@@ -22,7 +22,8 @@ from abf_ros.ros.network import configure_network, parse_domain
 def node_parser(prog: str, description: str, params: Sequence[Param]) -> argparse.ArgumentParser:
     parser = Parser(
         prog=prog, description=description,
-        epilog="Every flag is also a ROS parameter (e.g. --ros-args -p name:=value). Discovery stays on "
+        epilog="Every flag is also a ROS parameter (--sde.swim-speed 0.3 is --ros-args -p sde.swim_speed:=0.3, "
+               "and sde: {swim_speed: 0.3} under ros__parameters in a --params-file). Discovery stays on "
                "localhost; ROS_DOMAIN_ID or --domain-id picks the domain.")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS domain id (default: $ROS_DOMAIN_ID or 42)")
     add_arguments(parser, params)
@@ -43,11 +44,16 @@ def init_context(context=None, **kwargs) -> None:
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO, **kwargs)
 
 
-def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
-    """(our flags, the ``--ros-args`` part) of a command line."""
-    argv = list(argv)
-    ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
-    return argv[: len(argv) - len(ros_args)], ros_args
+def own_args(argv: Sequence[str]) -> list[str]:
+    """A command line without its ``--ros-args ... [--]`` parts: the flags argparse reads. rcl parses the ROS
+    part to find its end; what it cannot parse is a ConfigError (one line), not rcl's traceback."""
+    from rclpy.utilities import remove_ros_args
+
+    try:
+        return remove_ros_args(list(argv))
+    except RuntimeError as e:  # rclpy's RCLInvalidROSArgsError
+        ros = " ".join(argv[list(argv).index("--ros-args"):]) if "--ros-args" in argv else ""
+        raise ConfigError("--ros-args", ros, f"arguments rcl can parse ({str(e).split(', at ')[0]})") from None
 
 
 def run_node(prog: str, node_name: str, description: str, params: Sequence[Param],
@@ -57,11 +63,15 @@ def run_node(prog: str, node_name: str, description: str, params: Sequence[Param
 
     Flags win over ``--ros-args`` values, which are checked against ``params`` before rclpy reads them."""
     interrupt.install()
-    ours, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser = node_parser(prog, description, params)
+    try:
+        from_ros, ros_args = ros_arg_overrides(argv, {node_name: params})  # first: one line for a bad file
+        ours = own_args(argv)
+    except AbfError as e:
+        fail(prog, e)
     args = parser.parse_args(ours)
     try:
-        from_ros, ros_args = ros_arg_overrides(ros_args, {node_name: params})
         overrides = {**from_ros, **overrides_from_args(args, params)}
         configure_network(None if args.domain_id is None else parse_domain(args.domain_id, "--domain-id"))
     except AbfError as e:

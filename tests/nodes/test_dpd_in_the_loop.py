@@ -14,8 +14,8 @@ from abf_ros.params import resolve
 
 def test_dpd_world_runs_the_loop_and_the_helix_turns_with_the_field(tmp_path):
     values = resolve(ALL_PARAMS, {"world": "dpd", "geometry": "toy-bifurcation", "policy": "greedy",
-                                  "dpd_box": "24,16,16", "dpd_density": 3.0, "t_max": 0.4,
-                                  "dpd_reynolds": 40.0})  # 4 DPD steps per control step (0.016: about 5000)
+                                  "dpd.box": "24,16,16", "dpd.density": 3.0, "sde.t_max": 0.4,
+                                  "dpd.reynolds": 40.0})  # 4 DPD steps per control step (0.016: about 5000)
     path = tmp_path / "dpd.mcap"
     summary = run_in_process(values, path, flow=bifurcation())
     assert summary["error"] is None
@@ -32,7 +32,7 @@ def test_dpd_world_runs_the_loop_and_the_helix_turns_with_the_field(tmp_path):
 def test_dpd_run_leaves_a_checkpoint_that_refuses_to_resume_a_finished_run(tmp_path):
     ckpt = tmp_path / "run.npz"
     values = resolve(ALL_PARAMS, {"world": "dpd", "geometry": "toy-bifurcation", "policy": "greedy",
-                                  "dpd_box": "24,16,16", "dpd_density": 3.0, "t_max": 0.2, "dpd_reynolds": 40.0,
+                                  "dpd.box": "24,16,16", "dpd.density": 3.0, "sde.t_max": 0.2, "dpd.reynolds": 40.0,
                                   "checkpoint": str(ckpt), "checkpoint_every": 1})
     summary = run_in_process(values, tmp_path / "first.mcap", flow=bifurcation())
     assert summary["error"] is None and ckpt.is_file()

@@ -12,10 +12,11 @@ from mcap_ros2.reader import read_ros2_messages
 
 from abf_ros.geometry.toy import bifurcation
 from abf_ros.launch import ALL_PARAMS, run_in_process
-from abf_ros.params import resolve
+from abf_ros.params import build, resolve
 from msgs_schema import contract
 from policy_node.policies import load_policy
-from sim_node.worlds.sde import SDEParams, SDEWorld
+from sim_node.config import SimConfig
+from sim_node.worlds.sde import SDEWorld
 
 
 @pytest.fixture(scope="module")
@@ -100,8 +101,7 @@ def test_ros_run_equals_batch_run_walker_for_walker(run, flow):
         if t != last:  # a pose re-sent for a lost answer is the same state again
             poses.setdefault(episode, []).append(np.array([p.x, p.y, p.z]) / 1e-6)
         last = t
-    params = SDEParams(swim_speed=values["swim_speed"], noise_D=values["noise_D"], dt=values["dt"],
-                       substeps=values["substeps"], target_radius=values["target_radius"], t_max=values["t_max"])
+    params = build(SimConfig, values).sde
     policy = load_policy("greedy", flow)
     batch = SDEWorld(flow, params, num_walkers=2, seed=values["seed"])
     x = batch.reset()

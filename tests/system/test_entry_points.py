@@ -50,7 +50,7 @@ def test_every_entry_point_explains_itself(name):
 
 
 def test_bad_parameter_is_named_with_its_range():
-    out = subprocess.run([*RUN, "--swim-speed", "-1"], capture_output=True, text=True, timeout=60, env=_env())
+    out = subprocess.run([*RUN, "--sde.swim-speed", "-1"], capture_output=True, text=True, timeout=60, env=_env())
     assert out.returncode == 2
     assert "swim_speed=" in out.stderr and "[0, 100]" in out.stderr
 

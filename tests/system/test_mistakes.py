@@ -24,11 +24,19 @@ CASES = {
     "run --domain-id": ([*RUN, "--domain-id", "300"], "--domain-id=300 is not allowed: expected an integer in [0, "),
     "sim --domain-id": ([*PY, "sim_node.node", "--domain-id", "300"], "--domain-id=300"),
     "integer": ([*RUN, "--episodes", "2.5"], "episodes='2.5' is not allowed: expected an integer in [1, "),
-    "ros-args type": ([*RUN, "--ros-args", "-p", "swim_speed:=fast"], "swim_speed='fast' is not allowed: expected a"),
-    "ros-args range": ([*PY, "sim_node.node", "--ros-args", "-p", "swim_speed:=-1"], "swim_speed=-1 is not allowed"),
-    "ros-args name": ([*PY, "policy_node.node", "--ros-args", "-p", "swim_speed:=1"], "parameter='swim_speed'"),
+    "flag type": ([*RUN, "--sde.swim-speed", "fast"], "sde.swim_speed='fast' is not allowed: expected a number in "
+                  "[0, 100]"),
+    "ros-args type": ([*RUN, "--ros-args", "-p", "sde.swim_speed:=fast"],
+                      "sde.swim_speed='fast' is not allowed: expected a"),
+    "ros-args range": ([*PY, "sim_node.node", "--ros-args", "-p", "sde.swim_speed:=-1"],
+                       "sde.swim_speed=-1 is not allowed"),
+    "ros-args name": ([*PY, "policy_node.node", "--ros-args", "-p", "sde.swim_speed:=1"],
+                      "parameter='sde.swim_speed'"),
+    "ros-args old name": ([*PY, "sim_node.node", "--ros-args", "-p", "swim_speed:=1"], "parameter='swim_speed'"),
     "ros-args int": ([*PY, "field_node.node", "--ros-args", "-p", "watchdog_timeout_s:=x"], "watchdog_timeout_s='x'"),
-    "params file": ([*PY, "sim_node.node", "--ros-args", "--params-file", "PARAMS"], "noise_D='loud'"),
+    "params file": ([*PY, "sim_node.node", "--ros-args", "--params-file", "PARAMS"], "sde.noise_D='loud'"),
+    "ros-args unparsable": ([*PY, "sim_node.node", "--ros-args", "-r"], "--ros-args='--ros-args -r' is not allowed: "
+                            "expected arguments rcl can parse"),
     "params file missing": ([*RUN, "--ros-args", "--params-file", "no-such.yaml"], "--params-file='no-such.yaml'"),
     "unknown flag": ([*RUN, "--no-such-flag"], "unrecognized arguments: --no-such-flag (see abf-run --help)"),
 }
@@ -38,7 +46,7 @@ CASES = {
 def test_a_mistake_is_one_line_and_exit_2(name, tmp_path):
     cmd, expected = CASES[name]
     params = tmp_path / "params.yaml"
-    params.write_text("/**:\n  ros__parameters:\n    noise_D: loud\n")
+    params.write_text("/**:\n  ros__parameters:\n    sde:\n      noise_D: loud\n")
     cmd = [str(params) if c == "PARAMS" else c for c in cmd]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path,
                          env={**os.environ, "PYTHONPATH": str(ROOT)})

@@ -29,3 +29,15 @@ def test_the_old_spelling_works_for_one_release_and_says_so(capsys):
     assert "abf-x: warning: --world for the network is deprecated" in capsys.readouterr().err
     assert parser.parse_args(["--geometry", "retina-small"]).geometry == "retina-small"
     assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize(("name", "flags"), [("abf-run", ["--sde.swim-speed", "--sde.t-max", "--dpd.box", "--lab.fps",
+                                                          "--lab.sde.dt"]),
+                                             ("abf-sim", ["--sde.swim-speed", "--sde.noise-D", "--dpd.reynolds"]),
+                                             ("abf-lab", ["--sde.noise-D", "--sde.dt", "--fps"])])
+def test_a_nested_setting_has_one_dotted_spelling(name, flags):
+    """sde.swim_speed is --sde.swim-speed on every command line (and -p sde.swim_speed:=... in --ros-args); the
+    flat names of before (--swim-speed, --dpd-box, --lab-fps) are gone, not a second spelling."""
+    out = subprocess.run([str(BIN / name), "--help"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and all(f in out.stdout for f in flags), out.stdout
+    assert not any(f in out.stdout for f in ("--swim-speed", "--noise-D", "--dpd-box", "--lab-fps", "--t-max"))
