@@ -119,6 +119,15 @@ def build(cls: type, values: dict[str, object], prefix: str = "", defaults: obje
     return dataclasses.replace(defaults, **kwargs)
 
 
+def check_settings(config: object) -> None:
+    """ConfigError (one line) for the first ``setting`` field of ``config`` outside its type, range or choices:
+    a config dataclass's ``__post_init__``, so a config built in code is held to its parameters' rules."""
+    for f in dataclasses.fields(config):
+        if "description" in f.metadata:  # nested configs check themselves
+            m = f.metadata
+            Param(f.name, f.default, m["description"], m["range"], m["choices"]).validate(getattr(config, f.name))
+
+
 def values_of(config: object, prefix: str = "") -> dict[str, object]:
     """The inverse of ``build``: a config dataclass as the dotted name -> value mapping of its settings."""
     out: dict[str, object] = {}

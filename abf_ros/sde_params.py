@@ -7,8 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from abf_ros.errors import ConfigError, check_range
-from abf_ros.params import setting
+from abf_ros.params import check_settings, setting
 
 
 @dataclass(frozen=True)
@@ -30,14 +29,7 @@ class SDEParams:
                                   "U_in = 1)", "", (0.0, 1e6))
 
     def __post_init__(self) -> None:
-        check_range("swim_speed", self.swim_speed, 0.0, 100.0)
-        check_range("noise_D", self.noise_D, 0.0, 1e3)
-        check_range("dt", self.dt, 0.0, 1e3, lo_open=True)
-        if not isinstance(self.substeps, (int, np.integer)) or not 1 <= self.substeps <= 10_000:
-            raise ConfigError("substeps", self.substeps, "an integer in [1, 10000]")
-        check_range("target_radius", self.target_radius, 0.0, 1e6)
-        check_range("t_max", self.t_max, 0.0, 1e9, lo_open=True)
-        check_range("time_penalty", self.time_penalty, 0.0, 1e6)
+        check_settings(self)
 
     @property
     def max_steps(self) -> int:

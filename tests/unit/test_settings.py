@@ -139,3 +139,15 @@ def test_a_policy_file_loads_without_the_simulator():
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120,
                          env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
     assert out.returncode == 0, out.stderr[-2000:]
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"dt": 0.0}, "dt=0.0 is not allowed: expected a number in [1e-06, 1000]"),
+    ({"substeps": 2.5}, "substeps=2.5 is not allowed: expected an integer in [1, 10000]"),
+    ({"noise_D": "loud"}, "noise_D='loud' is not allowed: expected a number in [0, 1000]"),
+])
+def test_a_config_built_in_code_is_held_to_its_settings(kwargs, message):
+    with pytest.raises(ConfigError) as e:
+        SDEParams(**kwargs)
+    assert str(e.value) == message
+    assert SDEParams(target_radius=0.0).target_radius == 0.0  # a release from the target: allowed
