@@ -39,9 +39,9 @@ from abf_ros.cli import Parser, add_geometry_argument
 from abf_ros.errors import AbfError
 from abf_ros.geometry.routes import centre_heights, find_bifurcations, target_route
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.sde_params import SDEParams
 from abf_ros.units import PAPER_UNITS
 from policy_node.policies.base import Policy
-from sim_node.worlds.sde import SDEParams
 
 #: Half-width of a bifurcation panel, in circle radii.
 PANEL_CIRCLES = 2.6

@@ -22,13 +22,14 @@ from abf_ros import interrupt
 from abf_ros.acceptance import StampWindow
 from abf_ros.errors import AbfError, Interrupted, LoopError
 from abf_ros.field import RotatingField
+from abf_ros.params import build
 from abf_ros.ros import convert
 from abf_ros.ros.guard import Guard
 from abf_ros.ros.params import declare
 from abf_ros.ros.qos import profile
 from abf_ros.ros.runtime import run_node
 from msgs_schema import contract
-from sim_node.config import SIM_NODE, SIM_PARAMS, build_loop
+from sim_node.config import SIM_NODE, SIM_PARAMS, SimConfig, build_loop
 from sim_node.lockstep import FreeRunWatch, Lockstep, StartGate
 
 #: Wall-clock period of the supervision timer: start condition, resends, timeouts.
@@ -41,7 +42,7 @@ class SimNode(Node):
     def __init__(self, parameter_overrides: list | None = None, flow=None, **node_options) -> None:
         super().__init__(SIM_NODE, parameter_overrides=parameter_overrides or [], **node_options)
         self.values = declare(self, SIM_PARAMS)
-        self.loop = build_loop(self.values, flow=flow)
+        self.loop = build_loop(build(SimConfig, self.values), flow=flow)
         self.get_logger().info(self.loop.world.describe(self.loop.dt_ns * 1e-9))
         self._resumed = self.loop.resume()
         if self._resumed:
@@ -55,7 +56,7 @@ class SimNode(Node):
         self._episode_pub = self.create_publisher(EpisodeEvent, contract.EPISODE.name,
                                                   profile(contract.EPISODE.qos))
         free = self.values["mode"] == "free"
-        period_s = float(self.values["dt"]) * self.loop.units.time_s / float(self.values["real_time_factor"])
+        period_s = float(self.values["sde.dt"]) * self.loop.units.time_s / float(self.values["real_time_factor"])
         timeout_s = float(self.values["answer_timeout"])
         self.gate = StartGate(int(self.values["min_subscribers"]), needs_command_publisher=not free)
         self.lockstep = Lockstep(timeout_s)

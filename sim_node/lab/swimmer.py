@@ -17,7 +17,8 @@ import numpy as np
 
 from abf_ros.coils import CoilModel
 from abf_ros.geometry.world import CapillaryFlow
-from sim_node.worlds.sde import SDEParams, SDEWorld
+from abf_ros.sde_params import SDEParams
+from sim_node.worlds.sde import SDEWorld
 from sim_node.worlds.stepout import StepOutModel
 
 #: Below this |B| the swimmer feels no field (tesla): it does not swim and the observer holds its axis.

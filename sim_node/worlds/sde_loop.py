@@ -14,8 +14,9 @@ import numpy as np
 from abf_ros.field import RotatingField
 from abf_ros.frames import quaternion_from_x
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.sde_params import SDEParams
 from abf_ros.units import UnitSystem
-from sim_node.worlds.sde import SDEParams, SDEWorld
+from sim_node.worlds.sde import SDEWorld
 
 #: Maps a field command (None: field off) to the swimming speed U, simulation units.
 SpeedModel = Callable[[RotatingField | None], float]

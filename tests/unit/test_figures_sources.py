@@ -11,7 +11,7 @@ import pytest
 from abf_app.evaluation import EvalConfig, evaluate, plot_trajectories
 from abf_app.figures import main
 from abf_ros.geometry.toy import bifurcation
-from sim_node.worlds.sde import SDEParams
+from abf_ros.sde_params import SDEParams
 
 REPO = Path(__file__).resolve().parents[2]
 
