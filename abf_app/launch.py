@@ -24,7 +24,7 @@ from abf_ros.params import add_arguments, overrides_from_args, resolve, ros_arg_
 from abf_ros.recording.mcap_ros2 import close_as_aborted, recording_path, recording_state
 from abf_ros.ros.domain import claim_domain
 from abf_ros.ros.network import configure_network, parse_domain
-from abf_ros.ros.runtime import own_args
+from abf_ros.ros.params import own_args
 from field_node.config import FIELD_NODE, FIELD_PARAMS
 from msgs_schema.contract import POSE
 from policy_node.config import POLICY_NODE, POLICY_PARAMS

@@ -1,4 +1,5 @@
-"""Declare a node's ``Param`` table as ROS parameters whose descriptors carry description, units and range."""
+"""A node's ``Param`` table as ROS parameters (descriptors with description, units and range), and the command line
+without its ``--ros-args`` part."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from collections.abc import Sequence
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.node import Node
 
+from abf_ros.errors import ConfigError
 from abf_ros.params import Param
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
@@ -33,3 +35,15 @@ def declare(node: Node, params: Sequence[Param], read_only: bool = True) -> dict
         node.declare_parameter(p.name, p.default, descriptor(p, read_only))
         values[p.name] = p.validate(node.get_parameter(p.name).value)
     return values
+
+
+def own_args(argv: Sequence[str]) -> list[str]:
+    """A command line without its ``--ros-args ... [--]`` parts: the flags argparse reads. rcl parses the ROS
+    part to find its end; what it cannot parse is a ConfigError (one line), not rcl's traceback."""
+    from rclpy.utilities import remove_ros_args
+
+    try:
+        return remove_ros_args(list(argv))
+    except RuntimeError as e:  # rclpy's RCLInvalidROSArgsError
+        ros = " ".join(argv[list(argv).index("--ros-args"):]) if "--ros-args" in argv else ""
+        raise ConfigError("--ros-args", ros, f"arguments rcl can parse ({str(e).split(', at ')[0]})") from None

@@ -14,9 +14,10 @@ from collections.abc import Callable, Sequence
 
 from abf_ros import interrupt
 from abf_ros.cli import Parser, fail
-from abf_ros.errors import AbfError, ConfigError
+from abf_ros.errors import AbfError
 from abf_ros.params import Param, add_arguments, overrides_from_args, ros_arg_overrides
 from abf_ros.ros.network import configure_network, parse_domain
+from abf_ros.ros.params import own_args
 
 
 def node_parser(prog: str, description: str, params: Sequence[Param]) -> argparse.ArgumentParser:
@@ -42,18 +43,6 @@ def init_context(context=None, **kwargs) -> None:
     from rclpy.signals import SignalHandlerOptions
 
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO, **kwargs)
-
-
-def own_args(argv: Sequence[str]) -> list[str]:
-    """A command line without its ``--ros-args ... [--]`` parts: the flags argparse reads. rcl parses the ROS
-    part to find its end; what it cannot parse is a ConfigError (one line), not rcl's traceback."""
-    from rclpy.utilities import remove_ros_args
-
-    try:
-        return remove_ros_args(list(argv))
-    except RuntimeError as e:  # rclpy's RCLInvalidROSArgsError
-        ros = " ".join(argv[list(argv).index("--ros-args"):]) if "--ros-args" in argv else ""
-        raise ConfigError("--ros-args", ros, f"arguments rcl can parse ({str(e).split(', at ')[0]})") from None
 
 
 def run_node(prog: str, node_name: str, description: str, params: Sequence[Param],

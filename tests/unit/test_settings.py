@@ -95,7 +95,7 @@ def test_descriptors_carry_unit_and_range():
 
 
 def test_own_args_leave_out_every_ros_args_part():
-    from abf_ros.ros.runtime import own_args
+    from abf_ros.ros.params import own_args
 
     argv = ["--episodes", "2", "--ros-args", "-p", "sde.dt:=1", "--", "--seed", "3", "--ros-args", "-r", "a:=b"]
     assert own_args(argv) == ["--episodes", "2", "--seed", "3"]
