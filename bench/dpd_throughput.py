@@ -47,16 +47,16 @@ from abf_ros import warp_init  # noqa: E402
 from abf_ros.benchmarking import describe_machine  # noqa: E402
 from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape  # noqa: E402
 from sim_node.worlds.dpd.experiments import build_abf_simulation, tube_grid  # noqa: E402
-from sim_node.worlds.dpd.simulation import (  # noqa: E402
+from sim_node.worlds.dpd.parts import (  # noqa: E402
     DPD,
     ConstantForce,
     Domain,
     SDFWall,
-    Simulation,
     Solvent,
     VelocityVerlet,
     uniform_positions,
 )
+from sim_node.worlds.dpd.simulation import Simulation  # noqa: E402
 from sim_node.worlds.dpd.units import PLASMA_VISCOSITY_PA_S, DPDParams, DPDUnitSystem, plasma_reynolds  # noqa: E402
 
 
@@ -67,7 +67,7 @@ def timed(sim: Simulation, steps: int, warm: int) -> float:
     t = time.perf_counter()
     sim.run(steps)
     wp.synchronize_device(sim.device)
-    return sim.n * steps / (time.perf_counter() - t)
+    return sim.model.n * steps / (time.perf_counter() - t)
 
 
 def solvent(params: DPDParams, box, device, threads: int | None = None) -> Simulation:
@@ -145,7 +145,7 @@ def lammps_rate(lmp: list[str], params: DPDParams, style: str, coeff: str, edge:
 def our_rate(params: DPDParams, edge: int, n: int, threads: int, steps: int, warm: int) -> float:
     sim = solvent(params, (edge, edge, edge), "cpu", threads=threads)
     sim.build()
-    assert sim.n == n and sim.skin == 0.3 and sim.threads == threads
+    assert sim.model.n == n and sim.skin == 0.3 and sim.threads == threads
     return timed(sim, steps, warm)
 
 
@@ -252,9 +252,9 @@ def network_loop(name: str, device, steps: int, warm: int, checkpoint_dir: str) 
     t = time.perf_counter()
     world.world.load(path)
     load_s = time.perf_counter() - t
-    return {"network": name, "description": world.describe(control_s), "particles": sim.n, "threads": sim.threads,
+    return {"network": name, "description": world.describe(control_s), "particles": sim.model.n, "threads": sim.threads,
             "particles_by_set": {p.name: p.count for p in sim.sets}, "build_s": build_s, "timed_steps": steps,
-            "particle_steps_per_s": sim.n / seconds, "s_per_dpd_step": seconds,
+            "particle_steps_per_s": sim.model.n / seconds, "s_per_dpd_step": seconds,
             "dpd_steps_per_control_step": world.world.steps_for(control_s), "s_per_control_step": per_control,
             "hours_per_episode": episode_steps * per_control / 3600.0, "episode_control_steps": episode_steps,
             "checkpoint_mb": path.stat().st_size / 1e6, "checkpoint_save_s": save_s, "checkpoint_load_s": load_s}
@@ -286,23 +286,23 @@ def main(argv: list[str] | None = None) -> None:
     for box in boxes:
         sim = solvent(params, box, dev)
         rate = timed(sim, steps, warm)
-        cases[f"solvent_rho10_{box[0]}x{box[1]}x{box[2]}"] = {"particles": sim.n, "threads": sim.threads,
+        cases[f"solvent_rho10_{box[0]}x{box[1]}x{box[2]}"] = {"particles": sim.model.n, "threads": sim.threads,
                                                               "particle_steps_per_s": rate}
-        print(f"solvent {box}: {sim.n} particles, {rate:.3e} particle-steps/s", flush=True)
+        print(f"solvent {box}: {sim.model.n} particles, {rate:.3e} particle-steps/s", flush=True)
     r, length = (3.0, 8.0) if args.small else (12.0, 64.0)
     sim = tube(params, r, length, dev)
     rate = timed(sim, steps, warm)
-    cases[f"tube_walls_R{r:g}_L{length:g}"] = {"particles": sim.n, "threads": sim.threads,
+    cases[f"tube_walls_R{r:g}_L{length:g}"] = {"particles": sim.model.n, "threads": sim.threads,
                                                "particle_steps_per_s": rate}
-    print(f"tube walls: {sim.n} particles, {rate:.3e} particle-steps/s", flush=True)
+    print(f"tube walls: {sim.model.n} particles, {rate:.3e} particle-steps/s", flush=True)
     shape, box = (HelixShape(2.0, 4.0, 1.0, (0.8, 1.2)), (10.0, 8.0, 8.0)) if args.small else (FIG2_ABF,
                                                                                                 (40.0, 24.0, 24.0))
     sim, _, _ = build_abf_simulation(params, DPDUnitSystem(params=params), box, shape, device=dev,
                                      trajectory_every=10**9)
     rate = timed(sim, steps, warm)
-    cases[f"abf_box_{box[0]:g}x{box[1]:g}x{box[2]:g}"] = {"particles": sim.n, "threads": sim.threads,
+    cases[f"abf_box_{box[0]:g}x{box[1]:g}x{box[2]:g}"] = {"particles": sim.model.n, "threads": sim.threads,
                                                           "particle_steps_per_s": rate}
-    print(f"abf: {sim.n} particles, {rate:.3e} particle-steps/s", flush=True)
+    print(f"abf: {sim.model.n} particles, {rate:.3e} particle-steps/s", flush=True)
     if args.network:
         with tempfile.TemporaryDirectory() as tmp:
             net = network_loop(args.network, dev, steps, warm, tmp)

@@ -21,18 +21,18 @@ from sim_node.worlds.dpd.experiments import (
     tube_poiseuille,
 )
 from sim_node.worlds.dpd.loop import DPDLoopWorld, quat_from_x_to
-from sim_node.worlds.dpd.simulation import (
+from sim_node.worlds.dpd.parts import (
     DPD,
     Domain,
     MagneticTorque,
     RigidBodies,
-    Simulation,
     Solvent,
-    Stats,
     VelocityVerlet,
     quat_to_matrix,
     uniform_positions,
 )
+from sim_node.worlds.dpd.plugins import Stats
+from sim_node.worlds.dpd.simulation import Simulation
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem, conservative_from_compressibility, kinetic_viscosity
 
 SMALL = DPDParams(number_density=5.0)
@@ -87,7 +87,7 @@ def test_pair_forces_match_brute_force_minimum_image(power):
     ev = np.einsum("ijk,ijk->ij", e, v[:, None, :] - v[None, :, :])
     mag = dpd.a * q - dpd.gamma * q ** (2 * power) * ev
     ref = np.sum(np.where(near, mag, 0.0)[..., None] * e, axis=1)
-    got = sim.f.numpy()[s.indices]
+    got = sim.state.f.numpy()[s.indices]
     assert near.sum() > 300 * 10
     np.testing.assert_allclose(got, ref, atol=2e-4 * np.abs(ref).max())
 
@@ -149,9 +149,9 @@ def test_magnetic_torque_is_m_cross_field_command_on_device():
     sim.set_field(cmd)
     sim.run(1)
     expected = np.cross(quat_to_matrix(q0) @ m_body, cmd.sample(0.0)) / units.torque_n_m
-    np.testing.assert_allclose(sim.body_magnetic_torque.numpy()[0], expected, rtol=1e-6)
-    np.testing.assert_allclose(sim.body_angmom.numpy()[0], expected * SMALL.dt, rtol=1e-6)
-    np.testing.assert_allclose(np.linalg.norm(sim.body_quat.numpy()[0]), 1.0, atol=1e-12)
+    np.testing.assert_allclose(sim.state.body_magnetic_torque.numpy()[0], expected, rtol=1e-6)
+    np.testing.assert_allclose(sim.state.body_angmom.numpy()[0], expected * SMALL.dt, rtol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(sim.state.body_quat.numpy()[0]), 1.0, atol=1e-12)
 
 
 def test_helix_sdf_and_volume():

@@ -12,16 +12,9 @@ from field_node.field import RotatingField
 from sim_node.worlds.dpd import simulation
 from sim_node.worlds.dpd.abf import HelixShape
 from sim_node.worlds.dpd.experiments import build_abf_simulation, tube_grid
-from sim_node.worlds.dpd.simulation import (
-    DPD,
-    ConstantForce,
-    Domain,
-    SDFWall,
-    Simulation,
-    Solvent,
-    VelocityVerlet,
-    uniform_positions,
-)
+from sim_node.worlds.dpd.model import State
+from sim_node.worlds.dpd.parts import DPD, ConstantForce, Domain, SDFWall, Solvent, VelocityVerlet, uniform_positions
+from sim_node.worlds.dpd.simulation import Simulation
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem
 
 SMALL = DPDParams(number_density=5.0)
@@ -61,8 +54,8 @@ def test_threaded_step_is_bitwise_the_one_thread_step(threads, skin, min_share, 
     many.run(40)
     assert (one.threads, many.threads) == (1, threads)
     assert many._ranges == (8 if min_share == 64 else threads)
-    a, b = one.state_dict(), many.state_dict()
-    for key in Simulation._STATE:
+    a, b = one.save_state(), many.save_state()
+    for key in State.SAVED:
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     assert one.bounce_counts() == many.bounce_counts()
     assert one.bounce_counts()[0] > 0
@@ -76,18 +69,18 @@ def test_verlet_list_forces_are_the_cell_walks_between_builds(cap):
     if cap is not None:
         listed.build()
         listed._cap = cap  # far below the ~90 neighbours within r_c + skin at density 10
-        listed._neighbors = listed._neighbors[: listed.n * cap]
+        listed._neighbors = listed._neighbors[: listed.model.n * cap]
         listed._stages = listed._record_step()
     listed.run(57)
-    state = listed.state_dict()
+    state = listed.save_state()
     assert not np.array_equal(state["x"], state["x_build"])
     walk = _abf_in_tube(1, skin=0.0)
-    walk.load_state_dict(state)
+    walk.load_state(state)
     listed.run(1)
     walk.run(1)
     assert listed._cap > 40
-    f = walk.f.numpy()
-    np.testing.assert_allclose(listed.f.numpy(), f, rtol=0, atol=1e-5 * np.abs(f).max())
+    f = walk.state.f.numpy()
+    np.testing.assert_allclose(listed.state.f.numpy(), f, rtol=0, atol=1e-5 * np.abs(f).max())
 
 
 def test_verlet_list_resumes_from_a_checkpoint_exactly():
@@ -95,14 +88,14 @@ def test_verlet_list_resumes_from_a_checkpoint_exactly():
     uninterrupted one bit for bit across rebuilds."""
     ref = _solvent(0.3, threads=2)
     ref.run(13)
-    saved = {k: v.copy() for k, v in ref.state_dict().items()}
+    saved = {k: v.copy() for k, v in ref.save_state().items()}
     ref.run(40)
     resumed = _solvent(0.3)
-    resumed.load_state_dict(saved)
+    resumed.load_state(saved)
     resumed.run(40)
     assert not np.array_equal(saved["x_build"], saved["x"])  # saved between two builds
     for key in ("x", "v", "f"):
-        np.testing.assert_array_equal(ref.state_dict()[key], resumed.state_dict()[key], err_msg=key)
+        np.testing.assert_array_equal(ref.save_state()[key], resumed.save_state()[key], err_msg=key)
 
 
 def test_default_threads_follow_the_cpus_but_not_below_a_minimum_share():

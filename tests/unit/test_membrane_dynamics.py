@@ -11,8 +11,9 @@ import warp as wp
 
 from abf_ros.errors import ConfigError, GeometryError
 from sim_node.worlds.dpd.membrane import MembraneModel, Membranes, relax, run
+from sim_node.worlds.dpd.parts import Domain, VelocityVerlet
 from sim_node.worlds.dpd.rbc_mesh import RBC_DIAMETER_UM, evans_fung_height, rbc_mesh
-from sim_node.worlds.dpd.simulation import Domain, Simulation, VelocityVerlet
+from sim_node.worlds.dpd.simulation import Simulation
 from sim_node.worlds.dpd.units import DPDUnitSystem, MembraneSimParams, RBCParameters, rbc_sim_params
 
 DEVICES = ["cpu"] + (["cuda:0"] if wp.get_cuda_device_count() > 0 else [])
@@ -88,12 +89,12 @@ def test_without_noise_the_viscosity_only_dissipates():
 def test_membranes_resume_from_a_checkpoint_bit_for_bit():
     sim, _ = _cell_sim("cpu", kBT=1.0)
     sim.run(100)
-    state = {k: v.copy() for k, v in sim.state_dict().items()}  # on the CPU, views of the live arrays
+    state = {k: v.copy() for k, v in sim.save_state().items()}  # on the CPU, views of the live arrays
     sim.run(100)
     again, _ = _cell_sim("cpu", kBT=1.0)
-    again.load_state_dict(state)
+    again.load_state(state)
     again.run(100)
-    assert np.array_equal(again.x.numpy(), sim.x.numpy())
+    assert np.array_equal(again.state.x.numpy(), sim.state.x.numpy())
 
 
 def test_a_cell_needs_a_box_twice_its_size_and_an_integrator():

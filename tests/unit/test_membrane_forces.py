@@ -13,8 +13,8 @@ import warp as wp
 from abf_ros.errors import ConfigError
 from sim_node.worlds.dpd.membrane import MembraneModel, run
 from sim_node.worlds.dpd.membrane_kernels import ENERGY_TERMS
+from sim_node.worlds.dpd.parts import quat_to_matrix
 from sim_node.worlds.dpd.rbc_mesh import RBCMesh, geodesic_sphere, mesh_tables, rbc_mesh
-from sim_node.worlds.dpd.simulation import quat_to_matrix
 from sim_node.worlds.dpd.units import DPDUnitSystem, MembraneSimParams, RBCParameters, rbc_sim_params
 
 DEVICES = ["cpu"] + (["cuda:0"] if wp.get_cuda_device_count() > 0 else [])

@@ -17,7 +17,7 @@ import numpy as np
 from abf_ros.geometry.grid import Grid
 from field_node.field import RotatingField
 from sim_node.worlds.dpd.abf import FIG2_ABF, GriddedShape
-from sim_node.worlds.dpd.simulation import (
+from sim_node.worlds.dpd.parts import (
     DPD,
     ConstantForce,
     Domain,
@@ -25,14 +25,13 @@ from sim_node.worlds.dpd.simulation import (
     ReversePoiseuilleForce,
     RigidBodies,
     SDFWall,
-    Simulation,
     Solvent,
-    Trajectory,
-    VelocityProfile,
     VelocityVerlet,
     quat_to_matrix,
     uniform_positions,
 )
+from sim_node.worlds.dpd.plugins import Trajectory, VelocityProfile
+from sim_node.worlds.dpd.simulation import Simulation
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem
 from sim_node.worlds.stepout import fit_step_out as stepout_fit
 from sim_node.worlds.stepout import rotation_rate

@@ -34,7 +34,8 @@ from abf_ros.progress import progress
 from field_node.field import RotatingField, unit_direction
 from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape
 from sim_node.worlds.dpd.experiments import FIG2_CALIBRATED_MOMENT_N_M_PER_T, build_abf_simulation
-from sim_node.worlds.dpd.simulation import PressureGradientForce, SDFWall, Simulation
+from sim_node.worlds.dpd.parts import PressureGradientForce, SDFWall
+from sim_node.worlds.dpd.simulation import Simulation
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem
 
 
@@ -152,7 +153,7 @@ class DPDLoopWorld:
         identically configured world resumes the run exactly on the CPU (to rounding on CUDA, where force sums
         are reordered)."""
         sim = self._require()
-        d = sim.state_dict()
+        d = sim.save_state()
         for key, value in (("config", self._config), ("reset", self._reset_args), ("extra", extra or {})):
             d[key] = np.frombuffer(json.dumps(value).encode(), dtype=np.uint8)
         path = Path(path)
@@ -173,7 +174,7 @@ class DPDLoopWorld:
             raise ConfigError("checkpoint config", cfg, f"this world's configuration {self._config}")
         reset, _ = _json(d.pop("reset")), d.pop("extra")
         self.reset(position=reset["position"], axis=reset["axis"], seed=reset["seed"])
-        self._require().load_state_dict(d)
+        self._require().load_state(d)
         return self.pose()
 
 

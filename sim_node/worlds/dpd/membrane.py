@@ -20,8 +20,9 @@ import warp as wp
 
 from abf_ros.errors import ConfigError, GeometryError, check_range
 from sim_node.worlds.dpd import membrane_kernels as MK
+from sim_node.worlds.dpd.parts import BondedSet, quat_to_matrix
 from sim_node.worlds.dpd.rbc_mesh import DEFAULT_VERTICES, RBCMesh, rbc_mesh
-from sim_node.worlds.dpd.simulation import BondedSet, Simulation, quat_to_matrix
+from sim_node.worlds.dpd.simulation import Simulation
 from sim_node.worlds.dpd.units import DPDUnitSystem, MembraneSimParams, RBCParameters, rbc_sim_params
 
 #: Mixed into the simulation's seed for the edges' random forces, so that they are not the DPD pair's numbers of
@@ -172,11 +173,13 @@ class Membranes(BondedSet):
         self.model = MembraneModel(self.mesh, self.ncells, self.indices, self.params, self.kBT, sim.device)
 
     def bonded_stages(self, sim: Simulation) -> list[list[Callable[[], None]]]:
-        return self.model.force_stages(sim.x, sim.vt, sim.pid, sim.f, sim._box, sim._step, sim.seed, sim.dt)
+        st = sim.state
+        return self.model.force_stages(st.x, st.vt, sim.model.pid, st.f, sim.model.box, st.step_counter, sim.seed,
+                                       sim.dt)
 
     def energy(self, sim: Simulation) -> dict[str, np.ndarray]:
         sim.build()
-        return self.model.energy(sim.x, sim._box)
+        return self.model.energy(sim.state.x, sim.model.box)
 
 
 def relax(model: MembraneModel, positions: np.ndarray, box: Sequence[float], max_steps: int = 20000,
