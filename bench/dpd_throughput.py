@@ -42,11 +42,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import warp as wp  # noqa: E402
+from sim_node.worlds.dpd.experiments import build_abf_simulation, tube_grid  # noqa: E402
 
 from abf_ros import warp_init  # noqa: E402
 from abf_ros.benchmarking import describe_machine  # noqa: E402
 from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape  # noqa: E402
-from sim_node.worlds.dpd.experiments import build_abf_simulation, tube_grid  # noqa: E402
 from sim_node.worlds.dpd.parts import (  # noqa: E402
     DPD,
     ConstantForce,
@@ -226,17 +226,19 @@ def network_loop(name: str, device, steps: int, warm: int, checkpoint_dir: str) 
     from abf_ros.geometry.catalog import get_world
     from abf_ros.units import UnitSystem
     from field_node.field import RotatingField
-    from sim_node.worlds.dpd_loop import DPDLoopAdapter
+    from sim_node.worlds.dpd.config import DPDWorldConfig
+    from sim_node.worlds.dpd_loop import DPDLoopWorld
 
     flow, units = get_world(name), UnitSystem()
     t = time.perf_counter()
-    world = DPDLoopAdapter(flow, 5.0, 0, str(device), "", DPDParams().number_density, units)
+    world = DPDLoopWorld(flow, DPDWorldConfig(device=str(device), box="", density=DPDParams().number_density), 5.0,
+                         0, units)
     world.reset(0, flow.inlet)
     wp.synchronize_device(device)
     build_s = time.perf_counter() - t
-    sim = world.world.sim
+    sim = world.sim
     command = RotatingField(axis=(1.0, 0.0, 0.0), frequency_hz=1000.0)
-    step_s = world.dpd_units.to_si_time(world.dpd_units.params.dt)
+    step_s = world.units.to_si_time(world.params.dt)
     world.advance(command, 0.0, warm * step_s)
     wp.synchronize_device(device)
     t = time.perf_counter()
@@ -244,18 +246,19 @@ def network_loop(name: str, device, steps: int, warm: int, checkpoint_dir: str) 
     wp.synchronize_device(device)
     seconds = (time.perf_counter() - t) / steps
     control_s = units.time_s * 0.1  # the paper's control step, dt = 0.1 time units
-    per_control = world.world.steps_for(control_s) * seconds
+    per_control = world.steps_for(control_s) * seconds
     episode_steps = 3370  # the shipped policy's mean episode at D_sim: 337 time units (README main job)
     t = time.perf_counter()
-    path = world.world.save(Path(checkpoint_dir, "network.ckpt.npz"))
+    path = world.save_state(Path(checkpoint_dir, "network.ckpt.npz"), {})
     save_s = time.perf_counter() - t
     t = time.perf_counter()
-    world.world.load(path)
+    world.load_state(path)
     load_s = time.perf_counter() - t
-    return {"network": name, "description": world.describe(control_s), "particles": sim.model.n, "threads": sim.threads,
-            "particles_by_set": {p.name: p.count for p in sim.sets}, "build_s": build_s, "timed_steps": steps,
+    return {"network": name, "description": world.describe(control_s), "particles": sim.model.n,
+            "threads": sim.threads, "particles_by_set": {p.name: p.count for p in sim.sets},
+            "build_s": build_s, "timed_steps": steps,
             "particle_steps_per_s": sim.model.n / seconds, "s_per_dpd_step": seconds,
-            "dpd_steps_per_control_step": world.world.steps_for(control_s), "s_per_control_step": per_control,
+            "dpd_steps_per_control_step": world.steps_for(control_s), "s_per_control_step": per_control,
             "hours_per_episode": episode_steps * per_control / 3600.0, "episode_control_steps": episode_steps,
             "checkpoint_mb": path.stat().st_size / 1e6, "checkpoint_save_s": save_s, "checkpoint_load_s": load_s}
 
@@ -287,13 +290,13 @@ def main(argv: list[str] | None = None) -> None:
         sim = solvent(params, box, dev)
         rate = timed(sim, steps, warm)
         cases[f"solvent_rho10_{box[0]}x{box[1]}x{box[2]}"] = {"particles": sim.model.n, "threads": sim.threads,
-                                                              "particle_steps_per_s": rate}
+            "particle_steps_per_s": rate}
         print(f"solvent {box}: {sim.model.n} particles, {rate:.3e} particle-steps/s", flush=True)
     r, length = (3.0, 8.0) if args.small else (12.0, 64.0)
     sim = tube(params, r, length, dev)
     rate = timed(sim, steps, warm)
     cases[f"tube_walls_R{r:g}_L{length:g}"] = {"particles": sim.model.n, "threads": sim.threads,
-                                               "particle_steps_per_s": rate}
+            "particle_steps_per_s": rate}
     print(f"tube walls: {sim.model.n} particles, {rate:.3e} particle-steps/s", flush=True)
     shape, box = (HelixShape(2.0, 4.0, 1.0, (0.8, 1.2)), (10.0, 8.0, 8.0)) if args.small else (FIG2_ABF,
                                                                                                 (40.0, 24.0, 24.0))
@@ -301,7 +304,7 @@ def main(argv: list[str] | None = None) -> None:
                                      trajectory_every=10**9)
     rate = timed(sim, steps, warm)
     cases[f"abf_box_{box[0]:g}x{box[1]:g}x{box[2]:g}"] = {"particles": sim.model.n, "threads": sim.threads,
-                                                          "particle_steps_per_s": rate}
+            "particle_steps_per_s": rate}
     print(f"abf: {sim.model.n} particles, {rate:.3e} particle-steps/s", flush=True)
     if args.network:
         with tempfile.TemporaryDirectory() as tmp:

@@ -1,10 +1,10 @@
-"""Full-length DPD validations (meant for one GPU): viscosity, tube Poiseuille, and the Fig. 2 ABF sweep.
+"""Full-length DPD validations (meant for one GPU), one subcommand per experiment (``EXPERIMENT --help``):
 
-    python bench/dpd_validation.py --part flow --out bench/results     # viscosity, wall calibration, tube
-    python bench/dpd_validation.py --part abf --params-from bench/results/dpd_flow_validation.json
-    python bench/dpd_validation.py --part figure --out bench/results   # fit, compare with experiments, plot
-    python bench/dpd_validation.py --part sphere --params-from bench/results/dpd_flow_validation.json
-    python bench/dpd_validation.py --part stokes --out bench/results   # continuum ABF per reading of the geometry
+    python bench/dpd_validation.py flow --out bench/results       # viscosity, wall calibration, tube
+    python bench/dpd_validation.py abf --params-from bench/results/dpd_flow_validation.json
+    python bench/dpd_validation.py figure --out bench/results     # fit, compare with experiments, plot
+    python bench/dpd_validation.py sphere --params-from bench/results/dpd_flow_validation.json
+    python bench/dpd_validation.py stokes --out bench/results     # continuum ABF per reading of the geometry
 
 flow: reverse-Poiseuille viscosity, the solvent-wall dissipation that puts no slip at the wall of a tube, and a
 validation tube of another radius. abf: the moment that puts the ABF's step-out at the experiments' (one run with
@@ -35,8 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from abf_ros.benchmarking import describe_machine  # noqa: E402
 from abf_ros.errors import ConfigError  # noqa: E402
-from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape, SphereShape, fig2_abf  # noqa: E402
-from sim_node.worlds.dpd.experiments import (  # noqa: E402
+from bench.dpd.experiments import (  # noqa: E402
     FIG2_FIELD_T,
     SwimResult,
     abf_swimming,
@@ -48,11 +47,12 @@ from sim_node.worlds.dpd.experiments import (  # noqa: E402
     step_out_speed,
     tube_poiseuille,
 )
-from sim_node.worlds.dpd.experiments import FIG2_MOMENT_N_M_PER_T as FIG2_MOMENT  # noqa: E402
-from sim_node.worlds.dpd.stokeslets import StokesReference, swimmer_reference  # noqa: E402
+from bench.dpd.experiments import FIG2_MOMENT_N_M_PER_T as FIG2_MOMENT  # noqa: E402
+from bench.dpd.stokeslets import StokesReference, swimmer_reference  # noqa: E402
+from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape, SphereShape, fig2_abf  # noqa: E402
 from sim_node.worlds.dpd.units import WATER_VISCOSITY_PA_S, DPDParams, DPDUnitSystem  # noqa: E402
 
-DATA = Path(__file__).resolve().parents[1] / "sim_node/worlds/dpd/data/mhanna2014_speed_vs_frequency.csv"
+DATA = Path(__file__).resolve().parent / "dpd/data/mhanna2014_speed_vs_frequency.csv"
 
 
 def _slip_crossing(gammas: list[float], slip: list[float], radius: float) -> float:
@@ -293,7 +293,7 @@ _SAME_SETUP = ("params", "field_t", "rotation_rate", "box", "rc_um", "cross_sect
 
 
 def _merge_runs(paths: list[Path]) -> dict:
-    """One runs record from several ``--part abf`` files of the same DPD setup and ABF (points run on different
+    """One runs record from several ``abf`` files of the same DPD setup and ABF (points run on different
     machines or sittings); a file that differs in any of ``_SAME_SETUP`` is refused with the differing values."""
     records = [json.loads(Path(p).read_text()) for p in paths]
     first = records[0]
@@ -420,75 +420,111 @@ def part_figure(args: argparse.Namespace) -> dict:
     return out
 
 
-def main(argv: list[str] | None = None) -> None:
+def _common(p: argparse.ArgumentParser, device: bool = False, params: bool = False) -> None:
+    p.add_argument("--out", default="bench/results", help="folder for JSON and figures (default: bench/results)")
+    if device:
+        p.add_argument("--device", default=None, help="warp device (default: cuda:0 if present, else cpu)")
+    if params:
+        p.add_argument("--params-from", default=None,
+                       help="a dpd_flow_validation.json whose params (measured viscosity, wall_gamma) to use "
+                            "(default: DPDParams())")
+
+
+def _abf_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--frequencies", type=float, nargs="*", default=[2, 4, 6, 8, 9, 10, 11, 13],
+                   help="field frequencies (Hz) of the sweep")
+    p.add_argument("--rotation-rate", type=float, default=0.2,
+                   help="DPD rotation rate of the field, rad per DPD time (sets each run's time unit and Re)")
+    p.add_argument("--periods", type=int, default=6, help="measured field periods below step-out")
+    p.add_argument("--periods-above", type=int, default=9, help="measured field periods above step-out")
+    p.add_argument("--moment", type=float, default=None,
+                   help="magnetic moment of the sweep, N m/T: skips the calibration run (default: calibrate)")
+    p.add_argument("--trial-moment", type=float, default=3e-14, help="moment of the calibration run, N m/T")
+    p.add_argument("--calibration-hz", type=float, default=5.0, help="field frequency of the calibration run")
+    p.add_argument("--calibration-periods", type=int, default=4, help="measured periods of the calibration run")
+    p.add_argument("--reynolds-check-hz", type=float, default=6.0,
+                   help="frequency rerun at half the rotation rate (0: none)")
+    p.add_argument("--box", type=float, nargs=3, default=[40.0, 24.0, 24.0],
+                   help="periodic box of the ABF runs, um (r_c at --rc-um 1); the helix is 15.75 x 5.3")
+    p.add_argument("--surface-gamma", type=float, default=None,
+                   help="solvent-ABF dissipation (default: the wall's no-slip value wall_gamma; the sphere "
+                        "subcommand shows where a frozen-particle body's surface lies against it)")
+    p.add_argument("--cross-section", type=float, nargs=2, default=None, metavar=("NORMAL", "BINORMAL"),
+                   help="the Fig. 2 ABF's cross-section diameters along the centreline's normal and binormal, um "
+                        "(default: FIG2_ABF's)")
+    p.add_argument("--dimensions", choices=["centreline", "envelope"], default="envelope",
+                   help="what the paper's 5.294 um diameter and 15.75 um length of the Fig. 2 ABF measure: the "
+                        "body's outer envelope (FIG2_ABF's reading) or its centreline helix")
+    p.add_argument("--rc-um", type=float, default=1.0,
+                   help="um per DPD length (resolution study: 0.7 has 2.9x the particles; keep Re with "
+                        "--rotation-rate times rc_um^2)")
+    p.add_argument("--budget-s", type=float, default=1e9, help="wall-clock budget, s")
+
+
+def _stokes_spacings(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--stokes-spacings", type=float, nargs="+", default=[0.3, 0.25, 0.2],
+                   help="point spacings (um, coarse to fine) of the continuum Stokes reference")
+
+
+def parser() -> argparse.ArgumentParser:
+    """One subcommand per experiment, each with its own flags; ``--help`` after one explains it."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--part", choices=["flow", "abf", "figure", "sphere", "stokes"], required=True,
-                    help="flow: viscosity and tube runs; abf: moment calibration and swimming runs; figure: fit and "
-                         "plot the abf runs (no GPU); sphere: hydrodynamic radius against surface dissipation; "
-                         "stokes: the continuum ABF for each reading of the paper's geometry (no GPU)")
-    ap.add_argument("--device", default=None, help="warp device (default: cuda:0 if present, else cpu)")
-    ap.add_argument("--out", default="bench/results", help="folder for JSON and figures")
-    ap.add_argument("--flow-steps", type=int, default=6000, help="sampling steps of the flow validations")
-    ap.add_argument("--viscosity-steps", type=int, default=30000, help="sampling steps of the viscosity run")
-    ap.add_argument("--wall-gammas", type=float, nargs="*", default=[10.0, 15.0, 20.0, 30.0],
-                    help="solvent-wall dissipation values of the wall calibration (--part flow)")
-    ap.add_argument("--frequencies", type=float, nargs="*", default=[2, 4, 6, 8, 9, 10, 11, 13],
-                    help="field frequencies (Hz) of the sweep")
-    ap.add_argument("--rotation-rate", type=float, default=0.2,
-                    help="DPD rotation rate of the field, rad per DPD time (sets each run's time unit and Re)")
-    ap.add_argument("--periods", type=int, default=6, help="measured field periods below step-out")
-    ap.add_argument("--periods-above", type=int, default=9, help="measured field periods above step-out")
-    ap.add_argument("--moment", type=float, default=None,
-                    help="magnetic moment of the sweep, N m/T: skips the calibration run (default: calibrate)")
-    ap.add_argument("--trial-moment", type=float, default=3e-14, help="moment of the calibration run, N m/T")
-    ap.add_argument("--calibration-hz", type=float, default=5.0, help="field frequency of the calibration run")
-    ap.add_argument("--calibration-periods", type=int, default=4, help="measured periods of the calibration run")
-    ap.add_argument("--reynolds-check-hz", type=float, default=6.0,
-                    help="frequency rerun at half the rotation rate (0: none)")
-    ap.add_argument("--box", type=float, nargs=3, default=[40.0, 24.0, 24.0],
-                    help="periodic box of the ABF runs, um (r_c at --rc-um 1); the helix is 15.75 x 5.3")
-    ap.add_argument("--surface-gamma", type=float, default=None,
-                    help="solvent-ABF dissipation (default: the wall's no-slip value wall_gamma; --part sphere "
-                         "shows where a frozen-particle body's surface lies against it)")
-    ap.add_argument("--cross-section", type=float, nargs=2, default=None, metavar=("NORMAL", "BINORMAL"),
-                    help="the Fig. 2 ABF's cross-section diameters along the centreline's normal and binormal, um "
-                         "(default: FIG2_ABF's)")
-    ap.add_argument("--dimensions", choices=["centreline", "envelope"], default="envelope",
-                    help="what the paper's 5.294 um diameter and 15.75 um length of the Fig. 2 ABF measure: the "
-                         "body's outer envelope (FIG2_ABF's reading) or its centreline helix")
-    ap.add_argument("--rc-um", type=float, default=1.0,
-                    help="um per DPD length of --part abf (resolution study: 0.7 has 2.9x the particles; keep Re "
-                         "with --rotation-rate times rc_um^2)")
-    ap.add_argument("--surface-gammas", type=float, nargs="*", default=[0.0, 5.0, 10.0, 17.4],
-                    help="solvent-body dissipation values of --part sphere")
-    ap.add_argument("--sphere-radius", type=float, default=2.5, help="radius of the sphere of --part sphere, um")
-    ap.add_argument("--sphere-box", type=float, default=24.0, help="edge of the cubic box of --part sphere, um")
-    ap.add_argument("--sphere-periods", type=int, default=3, help="measured field periods of each sphere run")
-    ap.add_argument("--runs", type=Path, nargs="+", default=None,
-                    help="--part abf JSON files that --part figure combines (one DPD setup and ABF; default: "
-                         "OUT/dpd_abf_runs.json)")
-    ap.add_argument("--stokes-spacings", type=float, nargs="+", default=[0.3, 0.25, 0.2],
-                    help="point spacings (um, coarse to fine) of the continuum Stokes reference of --part figure")
-    ap.add_argument("--budget-s", type=float, default=1e9, help="wall-clock budget of --part abf, s")
-    ap.add_argument("--params-from", default=None,
-                    help="a dpd_flow_validation.json whose params (measured viscosity) the abf part uses")
+    sub = ap.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
+
+    def add(name: str, fn, summary: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=summary, description=fn.__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+
+    p = add("flow", part_flow, "viscosity and tube runs -> dpd_flow_validation.json/.png")
+    _common(p, device=True)
+    p.add_argument("--flow-steps", type=int, default=6000, help="sampling steps of the tube runs")
+    p.add_argument("--viscosity-steps", type=int, default=30000, help="sampling steps of the viscosity run")
+    p.add_argument("--wall-gammas", type=float, nargs="*", default=[10.0, 15.0, 20.0, 30.0],
+                   help="solvent-wall dissipation values of the wall calibration")
+    p = add("abf", part_abf, "moment calibration and the ABF frequency sweep -> dpd_abf_runs.json")
+    _common(p, device=True, params=True)
+    _abf_flags(p)
+    p = add("figure", part_figure, "fit and plot abf runs (no GPU) -> dpd_abf_validation.json, "
+            "dpd_abf_speed_vs_frequency.png")
+    _common(p)
+    p.add_argument("--runs", type=Path, nargs="+", default=None,
+                   help="abf JSON files to combine (one DPD setup and ABF; default: OUT/dpd_abf_runs.json)")
+    _stokes_spacings(p)
+    p = add("sphere", part_sphere, "hydrodynamic radius against surface dissipation -> dpd_sphere_drag.json")
+    _common(p, device=True, params=True)
+    p.add_argument("--rotation-rate", type=float, default=0.2, help="DPD rotation rate of the field, rad per DPD "
+                   "time")
+    p.add_argument("--surface-gammas", type=float, nargs="*", default=[0.0, 5.0, 10.0, 17.4],
+                   help="solvent-body dissipation values")
+    p.add_argument("--sphere-radius", type=float, default=2.5, help="radius of the sphere, um")
+    p.add_argument("--sphere-box", type=float, default=24.0, help="edge of the cubic box, um")
+    p.add_argument("--sphere-periods", type=int, default=3, help="measured field periods of each run")
+    p = add("stokes", part_stokes, "the continuum ABF for each reading of the paper's geometry (no GPU) -> "
+            "dpd_abf_stokes_readings.json")
+    _common(p)
+    _stokes_spacings(p)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = parser()
     args = ap.parse_args(argv)
-    if args.moment is not None and not args.moment > 0:
+    if getattr(args, "moment", None) is not None and not args.moment > 0:
         ap.error(f"--moment={args.moment} is not allowed: expected a magnetic moment > 0 N m/T")
     Path(args.out).mkdir(parents=True, exist_ok=True)
     params = DPDParams()
-    if args.params_from:
+    if getattr(args, "params_from", None):
         params = DPDParams(**json.loads(Path(args.params_from).read_text())["params"])
-    if args.part == "flow":
+    if args.experiment == "flow":
         out = part_flow(args, params)
         Path(args.out, "dpd_flow_validation.json").write_text(json.dumps(out, indent=1, default=float))
         _plot_flow(out, Path(args.out, "dpd_flow_validation.png"))
-    elif args.part == "abf":
+    elif args.experiment == "abf":
         part_abf(args, params)
-    elif args.part == "stokes":
+    elif args.experiment == "stokes":
         out = part_stokes(args)
         Path(args.out, "dpd_abf_stokes_readings.json").write_text(json.dumps(out, indent=1, default=float))
-    elif args.part == "sphere":
+    elif args.experiment == "sphere":
         out = part_sphere(args, params)
         Path(args.out, "dpd_sphere_drag.json").write_text(json.dumps(out, indent=1, default=float))
     else:

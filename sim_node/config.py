@@ -65,9 +65,12 @@ def build_loop(values: dict, flow: CapillaryFlow | None = None, units: UnitSyste
                        substeps=int(values["substeps"]), target_radius=values["target_radius"],
                        t_max=values["t_max"])
     if values["world"] == "dpd":
+        from sim_node.worlds.dpd.config import DPDWorldConfig
         from sim_node.worlds.dpd_loop import make_loop_world  # heavy; only when asked for
 
-        world = make_loop_world(flow, values, units)
+        config = DPDWorldConfig(device=values["dpd_device"], box=values["dpd_box"], density=values["dpd_density"],
+                                reynolds=values["dpd_reynolds"])
+        world = make_loop_world(flow, config, params.target_radius, int(values["seed"]), units)
     else:
         from sim_node.worlds.sde_loop import SDELoopWorld
 

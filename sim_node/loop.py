@@ -17,6 +17,7 @@ import numpy as np
 
 from abf_ros.errors import ConfigError
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.periodic import minimum_image
 from abf_ros.units import UnitSystem
 from field_node.field import RotatingField, rotation_from_x
 
@@ -156,12 +157,8 @@ class SimLoop:
         return self.flow.target * self.units.length_m
 
     def distance(self) -> float:
-        d = self.world.position - self.flow.target
         g = self.flow.grid
-        for a in range(3):
-            if g.periodic[a]:
-                d[a] -= g.lengths[a] * np.round(d[a] / g.lengths[a])
-        return float(np.linalg.norm(d))
+        return float(np.linalg.norm(minimum_image(self.world.position - self.flow.target, g.lengths, g.periodic)))
 
     # -- episodes ------------------------------------------------------------------------------------------
     def start_next(self) -> Event:

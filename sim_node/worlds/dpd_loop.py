@@ -1,14 +1,25 @@
 """The DPD world as a ``LoopWorld``, so ``abf-sim --world dpd`` closes the same ROS loop as the SDE world.
 
-Two set-ups. With ``dpd_box`` empty the ABF swims inside the capillary network itself: frozen-particle walls from
+    world = make_loop_world(flow, DPDWorldConfig(box="24,16,16"), target_radius=1.0, seed=0, units=UnitSystem())
+    world.reset(episode=0, start=flow.inlet)
+    world.advance(latest_command_or_None, t0_s, duration_s)     # world.position, .orientation, .reached
+    world.save_state("run.ckpt.npz", loop_state)                # now and then; load_state() resumes
+
+Two set-ups. With ``dpd.box`` empty the ABF swims inside the capillary network itself: frozen-particle walls from
 its periodic SDF and a body force from its Stokes pressure gradient (the paper's set-up; GPU-sized, so use
-``dpd_device cuda:0``). With ``dpd_box "Lx,Ly,Lz"`` (um) it swims in a periodic box of quiescent plasma, small
+``dpd.device cuda:0``). With ``dpd.box "Lx,Ly,Lz"`` (um) it swims in a periodic box of quiescent plasma, small
 enough for a CPU: the pose it publishes is the box displacement added to the episode's start in the network,
 so the policy still reads network coordinates while the physics (m x B torque, rigid-body helix, DPD solvent) is
 the fine-grained one. The ABF is the paper's navigating swimmer (helical tail, spherical head, m = 1e-11 N m/T).
 
+``position`` is the ABF's centre of mass (unwrapped across the periodic box) in the SDE world's length units
+(``abf_ros.units``), so the policies trained on the SDE world read it unchanged; ``orientation`` is the body
+quaternion (x, y, z, w) whose body e_x is the helix axis. B(t) is evaluated on the device at every DPD step from
+the command (``RotatingField.sample`` semantics, times in seconds on the simulation clock, which starts at 0 on
+``reset``).
+
 One DPD time scale serves both set-ups, the paper's: the one at which the DPD flow through the inlet has the inlet
-Reynolds number ``dpd_reynolds`` (0: the real plasma flow's, about 0.016 on the retina). Matching viscosity and
+Reynolds number ``dpd.reynolds`` (0: the real plasma flow's, about 0.016 on the retina). Matching viscosity and
 speed directly instead would make the inlet flow supersonic in DPD units and the 1 kHz field turn the helix by
 0.16 rad per DPD step; at the real Reynolds number a 0.1 ms control step is about 5000 DPD steps, which is why
 the network set-up wants a GPU and why this world reports its cost when it starts.
@@ -16,92 +27,161 @@ the network set-up wants a GPU and why this world reports its cost when it start
 
 from __future__ import annotations
 
+import json
+from dataclasses import fields
+from pathlib import Path
+
 import numpy as np
 
-from abf_ros import warp_init
-from abf_ros.errors import ConfigError
+from abf_ros import interrupt, warp_init
+from abf_ros.errors import ConfigError, GeometryError
+from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.periodic import minimum_image
+from abf_ros.progress import progress
 from abf_ros.units import UnitSystem
-from field_node.field import RotatingField
-from sim_node.worlds.dpd.abf import NETWORK_ABF
-from sim_node.worlds.dpd.loop import DPDLoopWorld, checkpoint_extra
+from field_node.field import RotatingField, unit_direction
+from sim_node.worlds.dpd.abf import NETWORK_ABF, HelixShape
+from sim_node.worlds.dpd.config import DPDWorldConfig
+from sim_node.worlds.dpd.parts import PressureGradientForce, SDFWall
+from sim_node.worlds.dpd.simulation import Simulation
+from sim_node.worlds.dpd.swimmer import build_abf_simulation
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem, plasma_reynolds
 
 #: The navigating ABF's magnetic moment (main text: 1e-11 N m/T, a nickel head).
 NETWORK_MOMENT_N_M_PER_T = 1e-11
 
 
-def parse_box(text: str) -> tuple[float, float, float] | None:
-    if not text.strip():
-        return None
-    try:
-        box = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise ConfigError("dpd_box", text, "empty or three comma-separated lengths in um, e.g. 24,16,16") from None
-    if len(box) != 3 or not all(np.isfinite(b) and b > 0 for b in box):
-        raise ConfigError("dpd_box", text, "three positive lengths in um, e.g. 24,16,16")
-    return box
+def quat_from_x_to(axis: np.ndarray) -> np.ndarray:
+    """Quaternion (xyzw) of the shortest rotation taking e_x to the unit ``axis``."""
+    a = unit_direction(np.asarray(axis, dtype=float), "axis")
+    ex = np.array([1.0, 0.0, 0.0])
+    c = float(ex @ a)
+    if c < -1 + 1e-12:
+        return np.array([0.0, 0.0, 1.0, 0.0])
+    v = np.cross(ex, a)
+    q = np.array([v[0], v[1], v[2], 1.0 + c])
+    return q / np.linalg.norm(q)
 
 
-class DPDLoopAdapter:
-    def __init__(self, flow: CapillaryFlow, target_radius: float, seed: int, device: str, box: str,
-                 number_density: float, units: UnitSystem, reynolds: float = 0.0) -> None:
-        warp_init.init(device)
+def _fields(obj) -> dict:
+    return {f.name: getattr(obj, f.name) for f in fields(obj)}
+
+
+class DPDLoopWorld:
+    """One rigid ABF in a DPD simulation, advanced in control periods by the latest rotating-field command.
+
+    ``shape``, ``moment_n_m_per_t`` and ``params`` (default: ``DPDParams`` at ``config.density``) are the
+    swimmer and the fluid; the tests pass small ones."""
+
+    def __init__(self, flow: CapillaryFlow, config: DPDWorldConfig, target_radius: float, seed: int,
+                 units: UnitSystem, shape: HelixShape = NETWORK_ABF,
+                 moment_n_m_per_t: float = NETWORK_MOMENT_N_M_PER_T, params: DPDParams | None = None) -> None:
+        warp_init.init(config.device)
         self.flow = flow
-        self.target_radius = target_radius
-        self.box = parse_box(box)
-        params = DPDParams(number_density=number_density)
+        self.config = config
+        self.target_radius = float(target_radius)
+        self.seed = int(seed)
+        self.shape = shape
+        self.moment = float(moment_n_m_per_t)
+        self.box = config.box_lengths()
+        self.params = params or DPDParams(number_density=config.density)
         diameter_m = -2.0 * float(flow.sdf_at(flow.inlet)) * units.length_m
-        self.reynolds = reynolds if reynolds > 0 else plasma_reynolds(diameter_m, units.velocity_m_s)
-        self.dpd_units = DPDUnitSystem.for_reynolds(params, self.reynolds, diameter_m, units.velocity_m_s,
-                                                    sde=units)
-        kwargs = {"params": params, "units": self.dpd_units, "shape": NETWORK_ABF,
-                  "moment_n_m_per_t": NETWORK_MOMENT_N_M_PER_T, "device": device, "seed": seed}
-        if self.box:
-            self.world = DPDLoopWorld(**kwargs, box=self.box)
-        else:
-            inlet = self.dpd_units.to_sim_velocity(units.velocity_m_s)
-            self.world = DPDLoopWorld(flow=flow, inlet_velocity=inlet, **kwargs)
+        self.reynolds = config.reynolds if config.reynolds > 0 else plasma_reynolds(diameter_m, units.velocity_m_s)
+        self.units = DPDUnitSystem.for_reynolds(self.params, self.reynolds, diameter_m, units.velocity_m_s, sde=units)
+        self.inlet_velocity = 0.0 if self.box else self.units.to_sim_velocity(units.velocity_m_s)
+        self.sim: Simulation | None = None
+        self._wall: SDFWall | None = None
+        self._forcing = None
+        if not self.box:
+            g = flow.grid
+            if not all(g.periodic):
+                raise GeometryError(f"the DPD world needs a periodic flow grid (got periodic={g.periodic})")
+            s = self.units.to_dpd_from_sde_length(1.0)  # DPD lengths per flow length unit
+            grid = Grid(g.shape, g.spacing * s, tuple((g.lower * s).tolist()), g.periodic)
+            self._wall = SDFWall("vessels", grid, flow.sdf * s)
+            if flow.pressure is None:
+                raise ConfigError("dpd.box", config.box, f"a box: the flow {flow.name} has no pressure to drive it")
+            self._forcing = PressureGradientForce(flow, self.params, self.inlet_velocity, grid_unit_length=s)
+        self._config = {"box": self.box or (40.0, 24.0, 24.0), "shape": _fields(shape),
+                        "moment_n_m_per_t": self.moment, "params": _fields(self.params),
+                        "time_s": self.units.time_s, "seed": self.seed, "inlet_velocity": self.inlet_velocity,
+                        "flow": None if self.box else flow.name}
         self._offset = np.zeros(3)
         self._position = flow.inlet.copy()
         self._orientation = np.array([0.0, 0.0, 0.0, 1.0])
         self._reached = False
 
     def describe(self, control_step_s: float) -> str:
-        u, p = self.dpd_units, self.dpd_units.params
-        steps = self.world.steps_for(control_step_s)
+        u, p = self.units, self.params
+        steps = self.steps_for(control_step_s)
         where = (f"a periodic {'x'.join(f'{b:g}' for b in self.box)} um plasma box" if self.box else
                  f"the {self.flow.name} network (frozen-particle walls, Stokes body force)")
-        return (f"DPD world in {where} at number density {p.number_density:g} on {self.world.device or 'cpu'}: "
+        return (f"DPD world in {where} at number density {p.number_density:g} on {self.config.device}: "
                 f"inlet Reynolds number {self.reynolds:.3g}, one DPD time unit = {u.time_s:.3g} s, so a control "
                 f"step of {control_step_s * 1e3:.3g} ms is {steps} DPD steps")
 
+    # -- the LoopWorld protocol -------------------------------------------------------------------------------
     def reset(self, episode: int, start: np.ndarray) -> None:
-        self.world.seed = self.world.seed + episode
+        """A new episode (seed advanced by ``episode``): fresh fluid and the ABF at ``start`` (SDE units; in a
+        box, at its centre, the offset mapping it to ``start``), helix along e_x, clock at 0, no field."""
+        self.seed = self.seed + episode
         if self.box:
-            pos, self._orientation = self.world.reset(position=None)
+            pos, self._orientation = self._reset_simulation(position=None)
             self._offset = np.asarray(start, dtype=float) - pos
         else:
-            pos, self._orientation = self.world.reset(position=start)
+            pos, self._orientation = self._reset_simulation(position=start)
         self._position = pos + self._offset
         self._reached = False
 
     def advance(self, command: RotatingField | None, t0_s: float, duration_s: float) -> None:
-        pos, self._orientation = self.world.advance(command, duration_s)
+        """Apply ``command`` (None: no field) for ``duration_s`` seconds of simulated time."""
+        sim = self._require()
+        if not (duration_s >= 0 and np.isfinite(duration_s)):
+            raise ConfigError("duration_s", duration_s, "a finite number >= 0")
+        sim.set_field(command)
+        steps = self.steps_for(duration_s)
+        with progress(total=steps, desc="DPD steps", unit="step") as bar:
+            for start in range(0, steps, sim.graph_steps):  # a stop asked for (Ctrl-C) is heard between chunks
+                interrupt.check()
+                chunk = min(sim.graph_steps, steps - start)
+                sim.run(chunk)
+                bar.update(chunk)
+        pos, self._orientation = self._pose()
         self._position = pos + self._offset
-        d = self._position - self.flow.target
-        g = self.flow.grid
-        for a in range(3):
-            if g.periodic[a]:
-                d[a] -= g.lengths[a] * np.round(d[a] / g.lengths[a])
+        d = minimum_image(self._position - self.flow.target, self.flow.grid.lengths, self.flow.grid.periodic)
         self._reached = float(np.linalg.norm(d)) <= self.target_radius
 
-    def save_state(self, path: str, loop_state: dict) -> None:
-        self.world.save(path, extra={"loop": loop_state, "offset": self._offset.tolist()})
+    def save_state(self, path: str | Path, loop_state: dict) -> Path:
+        """Checkpoint (the simulation's ``State``, this world's configuration, how the episode was reset, the box
+        offset and the loop's JSON-able ``loop_state``) to ``path`` (.npz, written aside and renamed, so a kill
+        mid-save keeps the previous one). ``load_state`` on an identically configured world resumes the run
+        exactly on the CPU (to rounding on CUDA, where force sums are reordered)."""
+        d = self._require().save_state()
+        extra = {"loop": loop_state, "offset": self._offset.tolist()}
+        for key, value in (("config", self._config), ("reset", self._reset_args), ("extra", extra)):
+            d[key] = np.frombuffer(json.dumps(value).encode(), dtype=np.uint8)
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".part")
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **d)
+        tmp.replace(path)
+        return path
 
-    def load_state(self, path: str) -> dict:
-        extra = checkpoint_extra(path)
-        pos, self._orientation = self.world.load(path)
+    def load_state(self, path: str | Path) -> dict:
+        """Rebuild the checkpointed episode (same start and seed, so the same particle sets), take its state and
+        return the loop's ``loop_state``."""
+        with np.load(Path(path), allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+        cfg = _json(d.pop("config"))
+        if cfg != json.loads(json.dumps(self._config)):
+            raise ConfigError("checkpoint config", cfg, f"this world's configuration {self._config}")
+        reset, extra = _json(d.pop("reset")), _json(d.pop("extra"))
+        self.seed = reset["seed"]
+        self._reset_simulation(position=reset["position"])
+        self._require().load_state(d)
+        pos, self._orientation = self._pose()
         self._offset = np.asarray(extra["offset"], dtype=float)
         self._position = pos + self._offset
         self._reached = False
@@ -119,7 +199,49 @@ class DPDLoopAdapter:
     def reached(self) -> bool:
         return self._reached
 
+    # -- the simulation ---------------------------------------------------------------------------------------
+    @property
+    def time_s(self) -> float:
+        """Simulated seconds since the episode's reset."""
+        return self.units.to_si_time(self._require().time)
 
-def make_loop_world(flow: CapillaryFlow, values: dict, units: UnitSystem) -> DPDLoopAdapter:
-    return DPDLoopAdapter(flow, float(values["target_radius"]), int(values["seed"]), str(values["dpd_device"]),
-                          str(values["dpd_box"]), float(values["dpd_density"]), units, float(values["dpd_reynolds"]))
+    def steps_for(self, duration_s: float) -> int:
+        """DPD steps that make ``duration_s`` seconds of simulated time."""
+        return int(round(self.units.to_sim_time(duration_s) / self.params.dt))
+
+    def _reset_simulation(self, position: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """New fluid and ABF at ``position`` (SDE units; None: the box centre), helix axis along e_x."""
+        axis = (1.0, 0.0, 0.0)
+        com = None if position is None else np.array(
+            [self.units.to_dpd_from_sde_length(float(v)) for v in np.asarray(position).reshape(3)])
+        if self._wall is not None and com is not None and self.flow.sdf_at(
+                np.array([self.units.to_sde_length(v) for v in com])) >= 0:
+            raise ConfigError("position", list(position), "a point inside the vessels")
+        self._reset_args = {"position": None if position is None else [float(v) for v in np.ravel(position)],
+                            "axis": list(axis), "seed": self.seed}
+        self.sim, self._abf, _ = build_abf_simulation(
+            self.params, self.units, self._config["box"], self.shape, com=None if com is None else tuple(com),
+            quat=tuple(quat_from_x_to(np.asarray(axis))), moment_n_m_per_t=self.moment,
+            device=self.config.device, seed=self.seed, trajectory_every=10**9, wall=self._wall,
+            forcing=self._forcing)
+        self.sim.build()
+        return self._pose()
+
+    def _require(self) -> Simulation:
+        if self.sim is None:
+            raise ConfigError("world", "not reset", "reset() before advance/save/load")
+        return self.sim
+
+    def _pose(self) -> tuple[np.ndarray, np.ndarray]:
+        com, quat = self._require().body_pose()
+        return np.array([self.units.to_sde_length(v) for v in com[0]]), quat[0].astype(float)
+
+
+def make_loop_world(flow: CapillaryFlow, config: DPDWorldConfig, target_radius: float, seed: int,
+                    units: UnitSystem) -> DPDLoopWorld:
+    """The DPD world ``abf-sim --world dpd`` drives (``sim_node.config.build_loop``)."""
+    return DPDLoopWorld(flow, config, target_radius, seed, units)
+
+
+def _json(buf: np.ndarray) -> dict:
+    return json.loads(bytes(buf).decode())

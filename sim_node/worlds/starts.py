@@ -18,6 +18,7 @@ import numpy as np
 
 from abf_ros.errors import ConfigError, GeometryError, check_range
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.periodic import minimum_image
 from sim_node.worlds.sde import SDEParams, SDEWorld
 
 
@@ -50,12 +51,7 @@ class StartConfig:
 
 def _offsets(flow: CapillaryFlow, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a - b by the nearest periodic image."""
-    d = a - b
-    g = flow.grid
-    for ax in range(3):
-        if g.periodic[ax]:
-            d[..., ax] -= g.lengths[ax] * np.round(d[..., ax] / g.lengths[ax])
-    return d
+    return minimum_image(a - b, flow.grid.lengths, flow.grid.periodic)
 
 
 def release_trajectories(flow: CapillaryFlow, params: SDEParams, seed: int, config: StartConfig) -> np.ndarray:

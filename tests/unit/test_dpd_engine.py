@@ -9,18 +9,11 @@ import pytest
 import warp as wp
 
 from abf_ros.errors import ConfigError
+from bench.dpd.experiments import fit_step_out, reverse_poiseuille, step_out_speed, stokes_units, tube_poiseuille
 from field_node.field import RotatingField
-from sim_node.worlds.dpd import kernels as K
+from sim_node.worlds.dpd import pair_random as R
 from sim_node.worlds.dpd.abf import HelixShape, fig2_abf
-from sim_node.worlds.dpd.experiments import (
-    build_abf_simulation,
-    fit_step_out,
-    reverse_poiseuille,
-    step_out_speed,
-    stokes_units,
-    tube_poiseuille,
-)
-from sim_node.worlds.dpd.loop import DPDLoopWorld, quat_from_x_to
+from sim_node.worlds.dpd.config import DPDWorldConfig
 from sim_node.worlds.dpd.parts import (
     DPD,
     Domain,
@@ -33,7 +26,9 @@ from sim_node.worlds.dpd.parts import (
 )
 from sim_node.worlds.dpd.plugins import Stats
 from sim_node.worlds.dpd.simulation import Simulation
+from sim_node.worlds.dpd.swimmer import build_abf_simulation
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem, conservative_from_compressibility, kinetic_viscosity
+from sim_node.worlds.dpd_loop import DPDLoopWorld, quat_from_x_to
 
 SMALL = DPDParams(number_density=5.0)
 TINY_ABF = HelixShape(helix_diameter=2.0, length=4.0, turns=1.0, cross_section=(0.8, 1.2))
@@ -43,9 +38,9 @@ TINY_ABF = HelixShape(helix_diameter=2.0, length=4.0, turns=1.0, cross_section=(
 def _pairs(a: wp.array(dtype=int), b: wp.array(dtype=int), step: int, out_ab: wp.array(dtype=float),
            out_ba: wp.array(dtype=float)):
     i = wp.tid()
-    h = K.step_seed(step, 7)
-    out_ab[i] = K.pair_random(a[i], b[i], h)
-    out_ba[i] = K.pair_random(b[i], a[i], h)
+    h = R.step_seed(step, 7)
+    out_ab[i] = R.pair_random(a[i], b[i], h)
+    out_ba[i] = R.pair_random(b[i], a[i], h)
 
 
 def test_pair_random_is_symmetric_with_unit_variance():
@@ -201,24 +196,40 @@ def test_step_out_fit_recovers_parameters():
     assert a == pytest.approx(0.15, rel=1e-3) and wc / (2 * math.pi) == pytest.approx(9.3, rel=1e-3)
 
 
+def _box_world(box: str) -> DPDLoopWorld:
+    from abf_ros.geometry.toy import bifurcation
+    from abf_ros.units import UnitSystem
+
+    return DPDLoopWorld(bifurcation(), DPDWorldConfig(box=box, density=5.0, reynolds=1.0), 1.0, 2, UnitSystem(),
+                        shape=TINY_ABF, moment_n_m_per_t=1.57e-14)
+
+
 def test_loop_world_advances_and_resumes_from_checkpoint(tmp_path):
-    world = DPDLoopWorld(params=SMALL, shape=TINY_ABF, box=(10.0, 8.0, 8.0), device="cpu", seed=2)
-    pos, quat = world.reset(axis=(1.0, 0.0, 0.0))
-    assert pos.shape == (3,) and quat.shape == (4,)
+    world = _box_world("10,8,8")
+    world.reset(0, world.flow.inlet)
+    assert world.position.shape == (3,) and world.orientation.shape == (4,)
+    np.testing.assert_allclose(world.position, world.flow.inlet)  # the box's centre is the episode's start
     cmd = RotatingField(axis=(1.0, 0.0, 0.0), frequency_hz=50.0)
     dt_s = world.units.to_si_time(SMALL.dt)
-    world.advance(cmd, 40 * dt_s)
+    world.advance(cmd, 0.0, 40 * dt_s)
     assert world.time_s == pytest.approx(40 * dt_s)
-    path = world.save(tmp_path / "ckpt.npz")
-    a = world.advance(cmd, 30 * dt_s)
-    b = world.load(path)
-    assert not np.allclose(a[1], b[1])
-    c = world.advance(cmd, 30 * dt_s)
-    np.testing.assert_array_equal(a[0], c[0])
-    np.testing.assert_array_equal(a[1], c[1])
-    other = DPDLoopWorld(params=SMALL, shape=TINY_ABF, box=(10.0, 9.0, 8.0), device="cpu", seed=2)
+    path = world.save_state(tmp_path / "ckpt.npz", {"k": 40})
+    world.advance(cmd, 40 * dt_s, 30 * dt_s)
+    a = world.position, world.orientation
+    assert world.load_state(path) == {"k": 40}
+    assert not np.allclose(a[1], world.orientation)
+    world.advance(cmd, 40 * dt_s, 30 * dt_s)
+    np.testing.assert_array_equal(a[0], world.position)
+    np.testing.assert_array_equal(a[1], world.orientation)
     with pytest.raises(ConfigError, match="checkpoint"):
-        other.load(path)
+        _box_world("10,9,8").load_state(path)
+
+
+def test_loop_world_box_is_checked_where_it_is_set():
+    for box in ("10,8", "10,x,8", "10,-8,8"):
+        with pytest.raises(ConfigError, match="dpd.box"):
+            DPDWorldConfig(box=box)
+    assert DPDWorldConfig(box=" ").box_lengths() is None and DPDWorldConfig().box_lengths() == (24.0, 16.0, 16.0)
 
 
 @pytest.mark.slow
@@ -231,23 +242,26 @@ def test_reverse_poiseuille_viscosity_matches_unit_conversion():
 
 def test_loop_world_in_vessel_walls_reports_sde_positions():
     from abf_ros.geometry.world import CapillaryFlow
-    from sim_node.worlds.dpd.experiments import tube_grid
+    from abf_ros.units import UnitSystem
+    from bench.dpd.experiments import tube_grid
 
     grid, sdf = tube_grid(radius=3.0, length=8.0, thickness=1.5, spacing=0.5)
     centre = np.array([4.0, 5.0, 5.0])
+    x = grid.lower[0] + grid.spacing * np.arange(grid.shape[0])
+    pressure = np.broadcast_to(-x[:, None, None], grid.shape).copy()
     flow = CapillaryFlow(grid=grid, sdf=sdf, velocity=np.zeros((*grid.shape, 3)), inlet=centre,
-                         target=centre + [2.0, 0.0, 0.0], meta={"name": "test-tube"})
-    world = DPDLoopWorld(flow=flow, params=SMALL, shape=TINY_ABF, device="cpu", seed=1)
-    pos, _ = world.reset()
-    np.testing.assert_allclose(pos, centre, atol=0.2)  # the com of random frozen particles, near the inlet
-    pos, quat = world.advance(RotatingField(axis=(1.0, 0.0, 0.0), frequency_hz=20.0),
-                              60 * world.units.to_si_time(SMALL.dt))
-    assert flow.sdf_at(pos) < 0 and np.linalg.norm(quat) == pytest.approx(1.0)
+                         target=centre + [2.0, 0.0, 0.0], pressure=pressure, meta={"name": "test-tube"})
+    world = DPDLoopWorld(flow, DPDWorldConfig(box="", density=5.0, reynolds=1.0), 1.0, 1, UnitSystem(),
+                         shape=TINY_ABF, moment_n_m_per_t=1.57e-14)
+    world.reset(0, centre)
+    np.testing.assert_allclose(world.position, centre, atol=0.2)  # the com of random frozen particles
+    world.advance(RotatingField(axis=(1.0, 0.0, 0.0), frequency_hz=20.0), 0.0, 60 * world.units.to_si_time(SMALL.dt))
+    assert flow.sdf_at(world.position) < 0 and np.linalg.norm(world.orientation) == pytest.approx(1.0)
     sim = world.sim
     solvent = next(p for p in sim.sets if p.name == "solvent")
     assert np.all(flow.sdf_at(sim.positions(solvent)) < 0)
     with pytest.raises(ConfigError, match="position"):
-        world.reset(position=np.array([4.0, 0.5, 0.5]))
+        world.reset(1, np.array([4.0, 0.5, 0.5]))
 
 
 def test_abf_surface_dissipation_is_its_own_interaction():
@@ -266,9 +280,8 @@ def test_loop_adapter_takes_its_time_scale_from_the_inlet_reynolds_number():
     force drives it at that speed, and the box set-up keeps the same time scale (or the one dpd_reynolds asks)."""
     from abf_ros.geometry.world import CapillaryFlow
     from abf_ros.units import UnitSystem
-    from sim_node.worlds.dpd.experiments import tube_grid
+    from bench.dpd.experiments import tube_grid
     from sim_node.worlds.dpd.units import plasma_reynolds
-    from sim_node.worlds.dpd_loop import DPDLoopAdapter
 
     grid, sdf = tube_grid(radius=3.0, length=8.0, thickness=1.5, spacing=0.5)
     centre = np.array([4.0, 5.0, 5.0])
@@ -277,20 +290,20 @@ def test_loop_adapter_takes_its_time_scale_from_the_inlet_reynolds_number():
     flow = CapillaryFlow(grid=grid, sdf=sdf, velocity=np.zeros((*grid.shape, 3)), inlet=centre,
                          target=centre + [2.0, 0.0, 0.0], pressure=pressure, meta={"name": "test-tube"})
     units = UnitSystem()
-    net = DPDLoopAdapter(flow, 1.0, 0, "cpu", "", 5.0, units)
+    net = DPDLoopWorld(flow, DPDWorldConfig(box="", density=5.0), 1.0, 0, units)
     d = -2 * float(flow.sdf_at(centre))
     assert net.reynolds == pytest.approx(plasma_reynolds(d * units.length_m, units.velocity_m_s))
-    u_in = net.world.inlet_velocity
-    assert u_in == pytest.approx(net.dpd_units.to_sim_velocity(units.velocity_m_s))
-    assert net.dpd_units.reynolds(u_in, d) == pytest.approx(net.reynolds)
-    assert u_in < 0.01 * net.dpd_units.params.sound_speed
-    steps = net.world.steps_for(1e-4)
-    assert steps == round(1e-4 / net.dpd_units.time_s / SMALL.dt) and steps > 1000
+    u_in = net.inlet_velocity
+    assert u_in == pytest.approx(net.units.to_sim_velocity(units.velocity_m_s))
+    assert net.units.reynolds(u_in, d) == pytest.approx(net.reynolds)
+    assert u_in < 0.01 * net.params.sound_speed
+    steps = net.steps_for(1e-4)
+    assert steps == round(1e-4 / net.units.time_s / SMALL.dt) and steps > 1000
     assert f"{steps} DPD steps" in net.describe(1e-4) and "test-tube network" in net.describe(1e-4)
-    box = DPDLoopAdapter(flow, 1.0, 0, "cpu", "10,8,8", 5.0, units)
-    assert box.world.inlet_velocity == 0.0 and box.dpd_units.time_s == pytest.approx(net.dpd_units.time_s)
-    fast = DPDLoopAdapter(flow, 1.0, 0, "cpu", "10,8,8", 5.0, units, reynolds=40 * net.reynolds)
-    assert fast.world.steps_for(1e-4) == pytest.approx(steps / 40, abs=1)
+    box = DPDLoopWorld(flow, DPDWorldConfig(box="10,8,8", density=5.0), 1.0, 0, units)
+    assert box.inlet_velocity == 0.0 and box.units.time_s == pytest.approx(net.units.time_s)
+    fast = DPDLoopWorld(flow, DPDWorldConfig(box="10,8,8", density=5.0, reynolds=40 * net.reynolds), 1.0, 0, units)
+    assert fast.steps_for(1e-4) == pytest.approx(steps / 40, abs=1)
 
 
 def test_a_stopped_dpd_loop_resumes_from_its_checkpoint_exactly(tmp_path):
@@ -299,12 +312,11 @@ def test_a_stopped_dpd_loop_resumes_from_its_checkpoint_exactly(tmp_path):
     from abf_ros.geometry.toy import bifurcation
     from abf_ros.units import UnitSystem
     from sim_node.loop import LoopCheckpoint, SimLoop
-    from sim_node.worlds.dpd_loop import DPDLoopAdapter
 
     flow, units = bifurcation(), UnitSystem()
 
     def loop(checkpoint=None):
-        world = DPDLoopAdapter(flow, 1.0, 3, "cpu", "24,16,16", 3.0, units, reynolds=40.0)
+        world = DPDLoopWorld(flow, DPDWorldConfig(box="24,16,16", density=3.0, reynolds=40.0), 1.0, 3, units)
         return SimLoop(world=world, flow=flow, dt=0.1, t_max=0.3, target_radius=1.0, episodes=2, units=units,
                        checkpoint=checkpoint)
 
@@ -334,8 +346,8 @@ def test_a_stopped_dpd_loop_resumes_from_its_checkpoint_exactly(tmp_path):
 
 def test_sphere_drag_gives_back_its_radius():
     """--part sphere reads where the fluid sees a frozen-particle body's surface from a turned sphere's lag."""
+    from bench.dpd.experiments import SwimResult, hydrodynamic_radius, rotational_drag
     from sim_node.worlds.dpd.abf import SphereShape
-    from sim_node.worlds.dpd.experiments import SwimResult, hydrodynamic_radius, rotational_drag
 
     sphere = SphereShape(2.5)
     assert sphere.volume == pytest.approx(4 / 3 * math.pi * 2.5**3, rel=0.02)

@@ -8,13 +8,14 @@ import pytest
 
 from abf_ros.errors import ConfigError
 from abf_ros.parallel import LaunchPool, resolve_threads, split_range
+from bench.dpd.experiments import tube_grid
 from field_node.field import RotatingField
 from sim_node.worlds.dpd import simulation
 from sim_node.worlds.dpd.abf import HelixShape
-from sim_node.worlds.dpd.experiments import build_abf_simulation, tube_grid
 from sim_node.worlds.dpd.model import State
 from sim_node.worlds.dpd.parts import DPD, ConstantForce, Domain, SDFWall, Solvent, VelocityVerlet, uniform_positions
 from sim_node.worlds.dpd.simulation import Simulation
+from sim_node.worlds.dpd.swimmer import build_abf_simulation
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem
 
 SMALL = DPDParams(number_density=5.0)

@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 
 from abf_ros.errors import ConfigError
-from sim_node.worlds.dpd.abf import HelixShape, SphereShape
-from sim_node.worlds.dpd.stokeslets import (
+from bench.dpd.stokeslets import (
     EPS_PER_SPACING,
     resistance_matrix,
     surface_points,
     swimmer,
     swimmer_reference,
 )
+from sim_node.worlds.dpd.abf import HelixShape, SphereShape
 
 
 def test_sphere_drags_are_stokes_laws():
@@ -68,9 +68,9 @@ def test_reference_extrapolates_linearly_to_zero_spacing():
 
 
 def test_bench_reports_every_reading_of_the_fig2_geometry(tmp_path):
-    # the --part stokes command at coarse points (seconds): the four readings and what tells them apart
+    # the stokes subcommand at coarse points (seconds): the four readings and what tells them apart
     bench = Path(__file__).resolve().parents[2] / "bench/dpd_validation.py"
-    subprocess.run([sys.executable, str(bench), "--part", "stokes", "--stokes-spacings", "0.6", "0.5", "--out",
+    subprocess.run([sys.executable, str(bench), "stokes", "--stokes-spacings", "0.6", "0.5", "--out",
                     str(tmp_path)], check=True, capture_output=True)
     out = json.loads((tmp_path / "dpd_abf_stokes_readings.json").read_text())
     rows = {(r["dimensions"], r["cross_section"][0] > r["cross_section"][1]): r for r in out["readings"]}
@@ -100,7 +100,7 @@ def _runs_file(path: Path, rows: list[dict], box: list[float]) -> Path:
 
 
 def test_bench_figure_combines_runs_of_one_setup(tmp_path):
-    # --part figure --runs on runs made from the step-out model itself: the fit gives its a and f_c back, an
+    # figure --runs on runs made from the step-out model itself: the fit gives its a and f_c back, an
     # in-step calibration run at another moment counts as a speed point, and another setup is refused
     a, fc, m, trial = 0.14, 9.5, 1.6e-14, 3e-14
 
@@ -114,7 +114,7 @@ def test_bench_figure_combines_runs_of_one_setup(tmp_path):
     first = _runs_file(tmp_path / "a.json", [row("calibration", 4.0, trial)], [32.0, 16.0, 16.0])
     second = _runs_file(tmp_path / "b.json", [row("sweep", f, m) for f in (8.0, 10.7, 12.43)], [32.0, 16.0, 16.0])
     bench = Path(__file__).resolve().parents[2] / "bench/dpd_validation.py"
-    cmd = [sys.executable, str(bench), "--part", "figure", "--stokes-spacings", "0.6", "0.5", "--out", str(tmp_path),
+    cmd = [sys.executable, str(bench), "figure", "--stokes-spacings", "0.6", "0.5", "--out", str(tmp_path),
            "--runs"]
     subprocess.run([*cmd, str(first), str(second)], check=True, capture_output=True)
     out = json.loads((tmp_path / "dpd_abf_validation.json").read_text())

@@ -1,6 +1,8 @@
 """Dissipative particle dynamics world: solvent, SDF walls, flow forcing and a magnetically driven rigid ABF.
 
-Modules: ``units`` (DPD parameters from physical ones), ``simulation`` (the engine, assembled from named parts),
-``kernels`` (Warp kernels), ``abf`` (helix shape and SDF), ``experiments`` (validation set-ups), ``loop``
-(``DPDLoopWorld``, what the ROS sim node drives).
+Modules: ``units`` (DPD parameters from physical ones), ``parts`` (the named parts a simulation is assembled
+from), ``plugins`` (what runs on a cadence), ``model`` (the engine's ``Model`` and ``State``), ``simulation``
+(the engine), ``kernels``, ``membrane_kernels`` and ``pair_random`` (Warp), ``abf`` (helix shape and SDF),
+``swimmer`` (solvent and one ABF), ``membrane`` and ``rbc_mesh`` (red cell membranes), ``config`` (the loop's
+settings). The loop world is ``sim_node.worlds.dpd_loop``; the validation experiments are in ``bench/dpd``.
 """

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+from abf_ros.errors import ConfigError
 from abf_ros.params import setting
 
 
@@ -17,3 +19,19 @@ class DPDWorldConfig:
     density: float = setting(10.0, "Number density of DPD particles per um^3 (paper: 10)", "1/um^3", (1.0, 30.0))
     reynolds: float = setting(0.0, "Inlet Reynolds number rho U_in D_in / eta of the DPD flow, which sets the DPD "
                               "time scale (0: the real plasma flow's, about 0.016 on the retina)", "", (0.0, 100.0))
+
+    def __post_init__(self) -> None:
+        self.box_lengths()
+
+    def box_lengths(self) -> tuple[float, float, float] | None:
+        """``box`` as three lengths in um, or None for the network set-up."""
+        if not self.box.strip():
+            return None
+        try:
+            box = tuple(float(v) for v in self.box.split(","))
+        except ValueError:
+            raise ConfigError("dpd.box", self.box, "empty or three comma-separated lengths in um, e.g. 24,16,16") \
+                from None
+        if len(box) != 3 or not all(math.isfinite(b) and b > 0 for b in box):
+            raise ConfigError("dpd.box", self.box, "three positive lengths in um, e.g. 24,16,16")
+        return box

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from abf_ros.periodic import minimum_image_wp
+from sim_node.worlds.dpd.pair_random import pair_random, step_seed
 from sim_node.worlds.sde import sample_scalar, sample_vec3
 
 # Per-kind flags (bit field in the ``kind_flags`` table).
@@ -32,43 +34,6 @@ FLAG_RIGID = 4  # moved by a rigid body
 FLAG_BOUNCED = 8  # bounced back from the wall
 FLAG_NEEDS_FORCE = 16  # pair forces are computed for it
 FLAG_BOUNCED_RIGID = 32  # bounced back from rigid surfaces
-
-
-# Hash multipliers as typed constants: a literal above 2^31 in a kernel is emitted as an int32 and wrapped, the
-# same bits but a compiler warning per use.
-_MIX_A = wp.constant(wp.uint32(0x7FEB352D))
-_MIX_B = wp.constant(wp.uint32(0x846CA68B))
-_GOLDEN = wp.constant(wp.uint32(0x9E3779B1))
-_PAIR_LO = wp.constant(wp.uint32(0x85EBCA77))
-_PAIR_HI = wp.constant(wp.uint32(0xC2B2AE3D))
-
-
-@wp.func
-def _mix32(h: wp.uint32) -> wp.uint32:
-    """A 32-bit avalanche finaliser (lowbias32): every input bit affects every output bit."""
-    h = h ^ (h >> wp.uint32(16))
-    h = h * _MIX_A
-    h = h ^ (h >> wp.uint32(15))
-    h = h * _MIX_B
-    h = h ^ (h >> wp.uint32(16))
-    return h
-
-
-@wp.func
-def step_seed(step: int, seed: int) -> wp.uint32:
-    """The per-step part of the pair hash, computed once per particle instead of once per pair."""
-    return _mix32(wp.uint32(seed) ^ _mix32(wp.uint32(step) * _GOLDEN))
-
-
-@wp.func
-def pair_random(pid_i: int, pid_j: int, h_step: wp.uint32) -> float:
-    """xi_ij = xi_ji, uniform with zero mean and unit variance, from (sorted pair ids, ``step_seed``) only."""
-    lo = wp.uint32(wp.min(pid_i, pid_j))
-    hi = wp.uint32(wp.max(pid_i, pid_j))
-    h = _mix32(h_step ^ (lo * _PAIR_LO))
-    h = _mix32(h ^ (hi * _PAIR_HI))
-    u = float(h >> wp.uint32(8)) * (1.0 / 16777216.0)
-    return (2.0 * u - 1.0) * 1.7320508075688772
 
 
 @wp.func
@@ -103,12 +68,6 @@ def cell_coords(x: wp.vec3, lower: wp.vec3, cell: wp.vec3, ncell: wp.vec3i) -> w
     return wp.vec3i(wp.clamp(int(wp.floor((x[0] - lower[0]) / cell[0])), 0, ncell[0] - 1),
                     wp.clamp(int(wp.floor((x[1] - lower[1]) / cell[1])), 0, ncell[1] - 1),
                     wp.clamp(int(wp.floor((x[2] - lower[2]) / cell[2])), 0, ncell[2] - 1))
-
-
-@wp.func
-def min_image(d: wp.vec3, box: wp.vec3) -> wp.vec3:
-    return wp.vec3(d[0] - box[0] * wp.round(d[0] / box[0]), d[1] - box[1] * wp.round(d[1] / box[1]),
-                   d[2] - box[2] * wp.round(d[2] / box[2]))
 
 
 @wp.func
@@ -208,7 +167,7 @@ def eval_gather(start: int, order: wp.array(dtype=wp.int32), x: wp.array(dtype=w
     s = start + wp.tid()
     i = order[s]
     xr = x_ref[i]
-    dx = min_image(x[i] - xr, box)
+    dx = minimum_image_wp(x[i] - xr, box)
     xi = xr + dx
     if wp.dot(dx, dx) > moved2:
         moved[moved_slot] = 1
@@ -555,7 +514,7 @@ def bounce_rigid(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.
         return
     for b in range(nbodies):
         c = wp.vec3(com[b])
-        d1 = min_image(x[i] - c, box)
+        d1 = minimum_image_wp(x[i] - c, box)
         if wp.length(d1) < radius[b]:
             q = wp.quat(quat[b])
             qi = wp.quat_inverse(q)

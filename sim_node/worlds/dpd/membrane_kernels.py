@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import warp as wp
 
-from sim_node.worlds.dpd.kernels import min_image, pair_random, step_seed
+from abf_ros.periodic import minimum_image_wp
+from sim_node.worlds.dpd.pair_random import pair_random, step_seed
 
 #: Energy terms, in the order of a cell's row of ``energies``.
 ENERGY_TERMS = ("bending", "area_difference", "lim", "local_area", "area", "volume")
@@ -58,7 +59,7 @@ class MembraneParams:
 def rel_position(x: wp.array(dtype=wp.vec3), vertex_index: wp.array(dtype=wp.int32), v: int, origin: wp.vec3,
                  box: wp.vec3) -> wp.vec3:
     """Vertex v's position relative to ``origin`` (its cell's reference vertex), by minimum image."""
-    return min_image(x[vertex_index[v]] - origin, box)
+    return minimum_image_wp(x[vertex_index[v]] - origin, box)
 
 
 @wp.func

@@ -1,4 +1,4 @@
-"""Validation set-ups of the DPD world, shared by the tests (tiny, CPU), the benchmark script and the loop world.
+"""Validation set-ups of the DPD world, shared by the tests (tiny, CPU) and ``bench/dpd_validation.py`` (full).
 
 - ``reverse_poiseuille``: viscosity from two counter-flowing Poiseuille profiles in a periodic box.
 - ``tube_poiseuille``: flow in a periodic tube with frozen-particle walls and bounce-back; profile, slip, leaks.
@@ -21,17 +21,16 @@ from sim_node.worlds.dpd.parts import (
     DPD,
     ConstantForce,
     Domain,
-    MagneticTorque,
     ReversePoiseuilleForce,
-    RigidBodies,
     SDFWall,
     Solvent,
     VelocityVerlet,
     quat_to_matrix,
     uniform_positions,
 )
-from sim_node.worlds.dpd.plugins import Trajectory, VelocityProfile
+from sim_node.worlds.dpd.plugins import VelocityProfile
 from sim_node.worlds.dpd.simulation import Simulation
+from sim_node.worlds.dpd.swimmer import FIG2_CALIBRATED_MOMENT_N_M_PER_T, build_abf_simulation, wall_interaction
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem
 from sim_node.worlds.stepout import fit_step_out as stepout_fit
 from sim_node.worlds.stepout import rotation_rate
@@ -39,15 +38,6 @@ from sim_node.worlds.stepout import rotation_rate
 #: Magnetic moment and field of the paper's Fig. 2 validation, as the paper states them.
 FIG2_MOMENT_N_M_PER_T = 1e-14
 FIG2_FIELD_T = 3e-3
-#: The moment FIG2_ABF needs for the experiments' step-out (9.26 Hz, the step-out model fitted to Mhanna et al.
-#: 2014) at 3 mT in water (1 mPa s). The paper set 1e-14 N m/T "tuned to match the experimental data", a tuning done
-#: in its own unit mapping: with the continuum Stokes drag of this shape (``stokeslets``, 8.7e-19 N m s) 1e-14 gives
-#: a step-out of 5.5 Hz, and with our DPD drag 5.9 Hz, so 1e-14 cannot give 9-10 Hz in water. We repeat the paper's
-#: procedure with our own drag instead: ``calibrate_moment`` (one run with a trial moment; omega_c is linear in m)
-#: at the default no-slip ABF surface gave 1.56e-14 and 1.58e-14 from in-step runs at 4 and 8 Hz (CPU,
-#: ``bench/results/fig2_envelope_cpu/``); continuum Stokes would need 1.7e-14. (The centreline reading of the
-#: paper's numbers needed 3.47e-14 in DPD and 3.6e-14 in Stokes.)
-FIG2_CALIBRATED_MOMENT_N_M_PER_T = 1.57e-14
 
 
 @dataclass
@@ -171,61 +161,6 @@ def tube_poiseuille(params: DPDParams, radius: float = 4.0, length: float = 8.0,
     density = cnt / (samples * math.pi * (edges[1:] ** 2 - edges[:-1] ** 2) * dom.box[0])
     return TubeResult(r, u, analytic, eta, slip, err, inside, (len(pts), len(x)), sim.bounce_counts()[0],
                       density)
-
-
-def wall_interaction(params: DPDParams) -> DPD:
-    """Solvent-wall DPD: the solvent's parameters with the calibrated wall dissipation ``params.wall_gamma``."""
-    return DPD("wall", params, gamma=params.wall_gamma)
-
-
-# -- the ABF ------------------------------------------------------------------------------------------------------
-
-
-def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[float, float, float],
-                         shape: GriddedShape = FIG2_ABF, com: tuple[float, float, float] | None = None,
-                         quat: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0),
-                         moment_n_m_per_t: float = FIG2_CALIBRATED_MOMENT_N_M_PER_T, device: str | None = None,
-                         seed: int = 0, trajectory_every: int = 50, wall: SDFWall | None = None,
-                         forcing=None, wall_thickness: float = 1.5,
-                         surface_gamma: float | None = None,
-                         threads: int | None = None) -> tuple[Simulation, RigidBodies, Trajectory]:
-    """Solvent + one rigid ABF (moment along body e_y, perpendicular to the helix axis e_x), optionally in a
-    wall with a body force. Solvent particles inside the ABF or the wall are removed.
-
-    ``surface_gamma`` is the dissipation of solvent-ABF pairs; the default is the wall's calibrated no-slip value
-    ``params.wall_gamma``, since the ABF is frozen particles like a wall. With the solvent's own gamma (10) the
-    fluid slips on it: a frozen-particle sphere turns with the drag of one 0.91 times its radius (0.97 at 17.4,
-    ``bench/results/dpd_sphere_drag.json``), and the Fig. 2 ABF with 0.84 of its continuum Stokes drag (0.96 at
-    17.4; ``stokeslets``). ``threads``: see ``Simulation``."""
-    rng = np.random.default_rng(seed)
-    dom = Domain(box) if wall is None else Domain.of_grid(wall.grid)
-    com = np.asarray(dom.lower) + 0.5 * np.asarray(dom.box) if com is None else np.asarray(com, dtype=float)
-    sim = Simulation(dom, dt=params.dt, device=device, seed=seed, threads=threads)
-    if wall is None:
-        pts, frozen = uniform_positions(dom, params.number_density, rng), None
-    else:
-        pts, frozen = wall.fill(params.number_density, wall_thickness, rng, dom)
-    d = pts - com
-    d -= np.asarray(dom.box) * np.round(d / np.asarray(dom.box))
-    near = np.flatnonzero(np.einsum("ij,ij->i", d, d) < shape.bounding_radius**2)  # only these can be inside
-    keep = np.ones(len(pts), dtype=bool)
-    keep[near] = shape.grid_sdf_at(d[near] @ quat_to_matrix(np.asarray(quat))) > 0
-    s = sim.register(Solvent("solvent", pts[keep], params.mass, params.kBT))
-    abf = sim.register(RigidBodies("abf", shape, com[None], np.asarray(quat)[None], params.number_density, rng,
-                                   params.mass))
-    dpd = DPD("dpd", params)
-    surface = DPD("surface", params, gamma=params.wall_gamma if surface_gamma is None else surface_gamma)
-    sim.set_interaction(dpd, s, s)
-    sim.set_interaction(surface, s, abf)
-    if wall is not None:
-        frozen = sim.register(frozen)
-        sim.set_interaction(wall_interaction(params), s, frozen)
-        sim.set_interaction(dpd, abf, frozen)
-        sim.register_wall(wall, bounce=[s])
-    sim.set_integrator(VelocityVerlet("vv", forcing), s)
-    sim.register_actuator(MagneticTorque("magnet", abf, (0.0, moment_n_m_per_t, 0.0), units))
-    traj = sim.register_plugin(Trajectory("trajectory", abf, every=trajectory_every))
-    return sim, abf, traj
 
 
 def stokes_units(units: DPDUnitSystem, frequency_hz: float, rotation_rate: float) -> DPDUnitSystem:
