@@ -149,7 +149,7 @@ def _copy(src: Path, dst_dir: Path) -> str:
     return str(dst)
 
 
-#: The Fig. 2 result the README's status table states (bench/dpd_validation.py --part figure --runs ...).
+#: The Fig. 2 result the README's status table states (bench/dpd_validation.py figure --runs ...).
 FIG2_RESULTS = BENCH_RESULTS / "fig2_envelope_cpu"
 
 
@@ -157,15 +157,15 @@ def _dpd_fig2(ctx: Context) -> list[FigureResult]:
     results = ctx.root / FIG2_RESULTS
     numbers, png = results / "dpd_abf_validation.json", results / "dpd_abf_speed_vs_frequency.png"
     if not numbers.is_file() or not png.is_file():
-        raise Missing(f"no DPD Fig. 2 results ({numbers} and {png}): run `bench/dpd_validation.py --part abf`, "
-                      f"then `bench/dpd_validation.py --part figure --runs RUNS.json` into {results}")
+        raise Missing(f"no DPD Fig. 2 results ({numbers} and {png}): run `bench/dpd_validation.py abf`, "
+                      f"then `bench/dpd_validation.py figure --runs RUNS.json` into {results}")
     d = json.loads(numbers.read_text())
     try:
         dpd_hz, exp_hz = d["dpd_fit"]["step_out_hz"], d["experiment_fit"]["step_out_hz"]
         errors = {float(k): v for k, v in d["relative_error_below_step_out"].items()}
     except (KeyError, TypeError, ValueError) as e:
         raise Missing(f"{numbers} lacks the step-out fits or the errors below step-out ({e!r}): written by another "
-                      f"version of bench/dpd_validation.py --part figure") from e
+                      f"version of bench/dpd_validation.py figure") from e
     at = " / ".join(f"{100 * errors[f]:.1f}%" for f in sorted(errors))
     freqs = " / ".join(f"{f:g}" for f in sorted(errors))
     cmp = (f"ABF speed vs frequency (DPD, {d.get('dimensions', '?')} reading): {at} under the experiments at {freqs} "

@@ -255,7 +255,7 @@ def fig2_abf(cross_section: tuple[float, float] = (2.231, 1.192), dimensions: st
     ABFs measure), nor which diameter of the cross-section is radial (the first: along the centreline's normal).
     The default is FIG2_ABF's reading: the one of the four whose continuum speed (1.12 of the experiments' slope)
     and DPD speed (0.99 at 4 Hz) match the experiments and whose drag is nearest to what the paper's moment implies
-    (1.7 times it; the others 2.1-4.2: ``bench/dpd_validation.py --part stokes``)."""
+    (1.7 times it; the others 2.1-4.2: ``bench/dpd_validation.py stokes``)."""
     if dimensions == "centreline":
         return HelixShape(cross_section=tuple(cross_section))
     if dimensions == "envelope":

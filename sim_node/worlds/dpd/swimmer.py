@@ -25,7 +25,7 @@ from sim_node.worlds.dpd.simulation import Simulation
 from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem
 
 #: The moment FIG2_ABF needs for the experiments' step-out (9.26 Hz) at 3 mT in water, from our own DPD drag
-#: (``bench/dpd``'s moment calibration; ``sim_node/worlds/dpd/data/README.md`` tells how it was found).
+#: (``bench/dpd``'s moment calibration; ``README.md`` beside this file tells how it was found).
 FIG2_CALIBRATED_MOMENT_N_M_PER_T = 1.57e-14
 
 

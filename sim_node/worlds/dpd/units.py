@@ -14,11 +14,10 @@ What comes from physics, and how:
   equation of state p = rho k_B T + alpha a rho^2 (alpha = 0.101): a = (kappa^-1 - 1) k_B T / (2 alpha rho).
 - The viscosity eta follows from (rho, gamma, k_B T, s) by kinetic theory (Marsh; Groot & Warren 1997, eq. 38,
   generalised to any s): eta = 3 m k_B T / (2 gamma Int w_D) + gamma rho^2 Int r^2 w_D / 30, the integrals over
-  the ball of radius r_c. ``bench/dpd_validation.py --part flow`` measures eta by reverse Poiseuille flow;
+  the ball of radius r_c. ``bench/dpd_validation.py flow`` measures eta by reverse Poiseuille flow;
   ``DPDParams.viscosity_correction`` carries the measured ratio to kinetic theory (0.960 at the defaults), so the
-  viscosity every conversion below uses is ``DPDParams.viscosity`` = kinetic theory x correction. (An earlier
-  1.086 came from sampling a reverse-Poiseuille flow that was still accelerating: 1000 steps are one decay time
-  of its slowest mode in a 32-long box; the measurement now waits six.)
+  viscosity every conversion below uses is ``DPDParams.viscosity`` = kinetic theory x correction (history:
+  ``README.md`` beside this file).
 - Walls of frozen particles exert the solvent's DPD forces, except for the dissipative coefficient
   ``DPDParams.wall_gamma``, calibrated so that tube flow has no slip at the wall's zero level.
 - Scales: one r_c is ``length_m`` metres; the mass scale is set by matching the fluid's physical viscosity, and
@@ -35,6 +34,7 @@ import math
 from dataclasses import dataclass, field, replace
 
 from abf_ros.errors import check_range
+from abf_ros.params import setting
 from abf_ros.units import PAPER_UNITS, UnitSystem
 
 #: Groot & Warren's coefficient of the excess pressure, p = rho kT + ALPHA a rho^2 (valid for rho > 2).
@@ -75,36 +75,24 @@ def kinetic_viscosity(number_density: float, gamma: float, kBT: float, power: fl
 
 @dataclass(frozen=True)
 class DPDParams:
-    """Solvent parameters in DPD units. Defaults: a blood-model solvent (Mirheo-style) at number density 10."""
+    """Solvent parameters in DPD units. Defaults: a blood-model solvent (Mirheo-style) at number density 10;
+    ``README.md`` beside this file says where the measured ones come from."""
 
-    number_density: float = 10.0
-    """rho: particles per r_c^3 (blood models: 10)."""
-    kBT: float = 1.0
-    """k_B T, the energy unit."""
-    gamma: float = 10.0
-    """gamma: dissipative coefficient; sets the viscosity (see ``viscosity``) and limits dt (gamma rho dt small)."""
-    power: float = 0.125
-    """s: w_R = (1 - r/r_c)^s, w_D = w_R^2 (Mirheo's ``power``; blood models 0.125; Groot-Warren 1)."""
-    compressibility: float = WATER_COMPRESSIBILITY
-    """kappa^-1, from which the conservative repulsion a is derived."""
-    rc: float = 1.0
-    """Cutoff radius, the length unit."""
-    mass: float = 1.0
-    """Particle mass, the mass unit."""
-    dt: float = 0.005
-    """Time step in DPD time units."""
-    viscosity_correction: float = 0.9595
-    """Measured eta / kinetic-theory eta at these defaults: reverse Poiseuille gave eta = 47.35 on an H200 (box
-    16 x 16 x 32, 82k particles, 20000 sampled steps after 6 decay times) against 49.35 from kinetic theory
-    (``bench/results/dpd_flow_validation.json``; a 6000-step run gave 48.04, and the tubes fit within 2% with
-    47.35). Re-measure with ``bench/dpd_validation.py --part flow`` when changing number_density, gamma, power or
-    kBT, and pass the new ratio here."""
-    wall_gamma: float = 17.4
-    """Dissipative coefficient between solvent and frozen wall particles. With the solvent's gamma (10) the flow
-    slips at a wall of random frozen particles (no-slip radius 6.21 in a tube of radius 6, 20% above Poiseuille at
-    the centre with the old viscosity); calibrated by ``bench/dpd_validation.py --part flow`` (tube R = 6: the
-    wall_gamma whose no-slip radius is the wall radius; checked on a tube of R = 8 at another force: no-slip
-    radius 7.96, within 1.9% of Poiseuille)."""
+    number_density: float = setting(10.0, "rho: particles per r_c^3 (blood models: 10)", "1/r_c^3")
+    kBT: float = setting(1.0, "k_B T, the energy unit", "k_B T")
+    gamma: float = setting(10.0, "Dissipative coefficient: sets the viscosity and limits dt (gamma rho dt small)",
+                           "m/t")
+    power: float = setting(0.125, "s in w_R = (1 - r/r_c)^s, w_D = w_R^2 (blood models 0.125; Groot-Warren 1)")
+    compressibility: float = setting(WATER_COMPRESSIBILITY, "kappa^-1, from which the conservative repulsion a "
+                                     "is derived")
+    rc: float = setting(1.0, "Cutoff radius, the length unit", "r_c")
+    mass: float = setting(1.0, "Particle mass, the mass unit", "m")
+    dt: float = setting(0.005, "Time step", "DPD time")
+    viscosity_correction: float = setting(0.9595, "Measured eta / kinetic-theory eta at these defaults "
+                                          "(re-measure with bench/dpd_validation.py flow when changing rho, gamma, "
+                                          "s or kBT)")
+    wall_gamma: float = setting(17.4, "Solvent-wall dissipative coefficient that puts no slip at the wall "
+                                "(calibrated by bench/dpd_validation.py flow)", "m/t")
 
     def __post_init__(self) -> None:
         check_range("number_density", self.number_density, 0.0, 100.0, lo_open=True)
@@ -153,13 +141,9 @@ class DPDUnitSystem:
 
     params: DPDParams = field(default_factory=DPDParams)
     """The solvent in DPD units."""
-    length_m: float = 1e-6
-    """Metres per r_c (1 um: the Fig. 2 ABF's 1.19 um thin cross-section is then 2.6 particle spacings across at
-    number density 10)."""
-    time_s: float = 5e-3
-    """Seconds per DPD time unit."""
-    viscosity_pa_s: float = WATER_VISCOSITY_PA_S
-    """The physical fluid's dynamic viscosity."""
+    length_m: float = setting(1e-6, "Metres per r_c", "m")
+    time_s: float = setting(5e-3, "Seconds per DPD time unit", "s")
+    viscosity_pa_s: float = setting(WATER_VISCOSITY_PA_S, "The physical fluid's dynamic viscosity", "Pa s")
     sde: UnitSystem = PAPER_UNITS
     """The SDE world's units: how DPD lengths map to the lengths the policies see."""
 
@@ -239,33 +223,24 @@ class RBCParameters:
     """Published Juelicher-Lim red blood cell parameters in SI (``../shared/reference/README.md``; Lim et al.
     2008, Evans & Fung 1972), the membrane model's physical input."""
 
-    shear_modulus_n_m: float = 4.99e-6
-    """mu, the Lim shear modulus."""
-    dilation_modulus_n_m: float = 4.99e-6
-    """K_alpha, the Lim dilation modulus (= mu)."""
-    bending_modulus_j: float = 2.10e-19
-    """kappa_b (about 50 k_B T)."""
-    a3: float = -2.0
-    a4: float = 8.0
-    b1: float = 0.7
-    b2: float = 1.84
-    area_penalty_j_m2: float = 0.5
-    """k_A of U_area = k_A (A - A0)^2 / A0, the global area."""
-    local_area_penalty_j_m2: float = 0.0
-    """k_d of sum_t k_d (A_t - A_t0)^2 / A_t0: off in the published set, whose local dilation is Lim's alpha
-    terms; Fedosov's WLC models use it."""
-    volume_penalty_j_m3: float = 7.23e5
-    """k_V of U_volume = k_V (V - V0)^2 / V0."""
-    membrane_viscosity_pa_s_m: float = 0.42e-6
-    """eta_m: the edge pairs' dissipation is 4 eta_m / sqrt(3)."""
-    area_um2: float = 135.0
-    volume_um3: float = 94.0
-    diameter_um: float = 7.82
-    ade_ratio: float = 0.0
-    """k_AD / kappa_b of the area-difference term (Lim et al. 2008 use 2 / pi; 0: off, as in the published set)."""
-    ade_m0: float = 0.0
-    """Reduced preferred area difference m0: Delta A_0 = 2 m0 R_A D (R_A = sqrt(A0 / 4 pi), D the leaflets'
-    distance), so the term's target is sum_e l_e theta_e = Delta A_0 / D = 2 m0 R_A."""
+    shear_modulus_n_m: float = setting(4.99e-6, "mu, the Lim shear modulus", "N/m")
+    dilation_modulus_n_m: float = setting(4.99e-6, "K_alpha, the Lim dilation modulus (= mu)", "N/m")
+    bending_modulus_j: float = setting(2.10e-19, "kappa_b (about 50 k_B T)", "J")
+    a3: float = setting(-2.0, "Lim's alpha^3 coefficient")
+    a4: float = setting(8.0, "Lim's alpha^4 coefficient")
+    b1: float = setting(0.7, "Lim's alpha beta coefficient")
+    b2: float = setting(1.84, "Lim's beta^2 coefficient")
+    area_penalty_j_m2: float = setting(0.5, "k_A of U_area = k_A (A - A0)^2 / A0, the global area", "J/m^2")
+    local_area_penalty_j_m2: float = setting(0.0, "k_d of sum_t k_d (A_t - A_t0)^2 / A_t0 (off in the published "
+                                             "set)", "J/m^2")
+    volume_penalty_j_m3: float = setting(7.23e5, "k_V of U_volume = k_V (V - V0)^2 / V0", "J/m^3")
+    membrane_viscosity_pa_s_m: float = setting(0.42e-6, "eta_m: the edge pairs' dissipation is 4 eta_m / sqrt(3)",
+                                               "Pa s m")
+    area_um2: float = setting(135.0, "Stress-free membrane area", "um^2")
+    volume_um3: float = setting(94.0, "Enclosed volume", "um^3")
+    diameter_um: float = setting(7.82, "Diameter of the resting cell", "um")
+    ade_ratio: float = setting(0.0, "k_AD / kappa_b of the area-difference term (Lim et al. 2008: 2 / pi; 0: off)")
+    ade_m0: float = setting(0.0, "Reduced preferred area difference m0: Delta A_0 = 2 m0 R_A D")
 
     def __post_init__(self) -> None:
         for name in ("shear_modulus_n_m", "dilation_modulus_n_m", "bending_modulus_j", "area_um2", "volume_um3",
