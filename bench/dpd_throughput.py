@@ -42,10 +42,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import warp as wp  # noqa: E402
-from sim_node.worlds.dpd.experiments import build_abf_simulation, tube_grid  # noqa: E402
 
 from abf_ros import warp_init  # noqa: E402
 from abf_ros.benchmarking import describe_machine  # noqa: E402
+from bench.dpd.experiments import tube_grid  # noqa: E402
 from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape  # noqa: E402
 from sim_node.worlds.dpd.parts import (  # noqa: E402
     DPD,
@@ -57,6 +57,7 @@ from sim_node.worlds.dpd.parts import (  # noqa: E402
     uniform_positions,
 )
 from sim_node.worlds.dpd.simulation import Simulation  # noqa: E402
+from sim_node.worlds.dpd.swimmer import build_abf_simulation  # noqa: E402
 from sim_node.worlds.dpd.units import PLASMA_VISCOSITY_PA_S, DPDParams, DPDUnitSystem, plasma_reynolds  # noqa: E402
 
 
@@ -290,13 +291,13 @@ def main(argv: list[str] | None = None) -> None:
         sim = solvent(params, box, dev)
         rate = timed(sim, steps, warm)
         cases[f"solvent_rho10_{box[0]}x{box[1]}x{box[2]}"] = {"particles": sim.model.n, "threads": sim.threads,
-            "particle_steps_per_s": rate}
+                                                              "particle_steps_per_s": rate}
         print(f"solvent {box}: {sim.model.n} particles, {rate:.3e} particle-steps/s", flush=True)
     r, length = (3.0, 8.0) if args.small else (12.0, 64.0)
     sim = tube(params, r, length, dev)
     rate = timed(sim, steps, warm)
     cases[f"tube_walls_R{r:g}_L{length:g}"] = {"particles": sim.model.n, "threads": sim.threads,
-            "particle_steps_per_s": rate}
+                                               "particle_steps_per_s": rate}
     print(f"tube walls: {sim.model.n} particles, {rate:.3e} particle-steps/s", flush=True)
     shape, box = (HelixShape(2.0, 4.0, 1.0, (0.8, 1.2)), (10.0, 8.0, 8.0)) if args.small else (FIG2_ABF,
                                                                                                 (40.0, 24.0, 24.0))
@@ -304,7 +305,7 @@ def main(argv: list[str] | None = None) -> None:
                                      trajectory_every=10**9)
     rate = timed(sim, steps, warm)
     cases[f"abf_box_{box[0]:g}x{box[1]:g}x{box[2]:g}"] = {"particles": sim.model.n, "threads": sim.threads,
-            "particle_steps_per_s": rate}
+                                                          "particle_steps_per_s": rate}
     print(f"abf: {sim.model.n} particles, {rate:.3e} particle-steps/s", flush=True)
     if args.network:
         with tempfile.TemporaryDirectory() as tmp:

@@ -22,6 +22,7 @@ experiments' slope and the drag that the paper's moment implies.
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
 import sys
@@ -472,7 +473,7 @@ def parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
 
     def add(name: str, fn, summary: str) -> argparse.ArgumentParser:
-        return sub.add_parser(name, help=summary, description=fn.__doc__,
+        return sub.add_parser(name, help=summary, description=inspect.cleandoc(fn.__doc__),
                               formatter_class=argparse.RawDescriptionHelpFormatter)
 
     p = add("flow", part_flow, "viscosity and tube runs -> dpd_flow_validation.json/.png")

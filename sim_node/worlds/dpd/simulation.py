@@ -248,8 +248,7 @@ class Simulation:
             images = np.stack([codes % 3 - 1, codes // 3 % 3 - 1, codes // 9 - 1], axis=1) * np.asarray(dom.box)
             m.image_shifts = wp.array(images.astype(np.float32), dtype=wp.vec3, device=dev)
             self._needs_build = True
-        self._build_tables()
-        self._build_forcing()
+        self._build_forcing(self._build_tables())
         self._build_rigid()
         for b in self.bonded:
             b.build_bonded(self)
@@ -258,7 +257,8 @@ class Simulation:
         for p in self.plugins:
             p.setup(self)
 
-    def _build_tables(self) -> None:
+    def _build_tables(self) -> np.ndarray:
+        """The per-kind tables; returns the kinds' flags before the body force marks the driven ones."""
         m = self.model
         nk = len(self.sets)
         tab = np.zeros((nk, nk, 4), dtype=np.float32)  # (a, gamma, sigma, s); s = 0: no interaction
@@ -276,19 +276,18 @@ class Simulation:
                 fl &= ~K.FLAG_BOUNCED
             flags[p.kind] = fl
         m.lam = lam
-        self._flags_np = flags
         dev = self.device
         m.nkinds = nk
         m.pair = wp.array(tab.reshape(-1, 4), dtype=wp.vec4, device=dev)
         m.kind_mass = wp.array(np.array([p.mass for p in self.sets], dtype=np.float32), dtype=float, device=dev)
+        return flags
 
-    def _build_forcing(self) -> None:
+    def _build_forcing(self, flags: np.ndarray) -> None:
         m = self.model
         forcings = {id(it.forcing): it.forcing for it in self.integrators.values() if it.forcing is not None}
         if len(forcings) > 1:
             raise ConfigError("forcing", len(forcings), "one body force shared by all integrated sets")
         self.forcing = next(iter(forcings.values()), None)
-        flags = self._flags_np.copy()
         if self.forcing is not None:
             for k, it in self.integrators.items():
                 if it.forcing is not None:
