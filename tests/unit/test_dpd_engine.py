@@ -231,7 +231,7 @@ def test_abf_surface_dissipation_is_its_own_interaction():
 
 def test_loop_adapter_takes_its_time_scale_from_the_inlet_reynolds_number():
     """abf-sim --world dpd: the flow through the inlet has the plasma's Reynolds number in DPD units, the body
-    force drives it at that speed, and the box set-up keeps the same time scale (or the one dpd_reynolds asks)."""
+    force drives it at that speed, and the box set-up keeps the same time scale (or the one dpd.reynolds asks)."""
     from abf_ros.geometry.world import CapillaryFlow
     from abf_ros.units import UnitSystem
     from bench.dpd.experiments import tube_grid

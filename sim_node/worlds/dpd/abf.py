@@ -86,7 +86,7 @@ class GriddedShape:
 @dataclass(frozen=True)
 class SphereShape(GriddedShape):
     """A solid sphere about the body origin: the shape whose Stokes drag is known exactly (rotation 8 pi eta R^3),
-    for checking where the DPD surface of a frozen-particle body lies (``experiments.hydrodynamic_radius``)."""
+    for checking where the DPD surface of a frozen-particle body lies (``hydrodynamic_radius`` in ``bench/dpd``)."""
 
     radius: float = 2.5
     sdf_spacing: float = 0.1

@@ -50,7 +50,7 @@ def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[flo
     ``params.wall_gamma``, since the ABF is frozen particles like a wall. With the solvent's own gamma (10) the
     fluid slips on it: a frozen-particle sphere turns with the drag of one 0.91 times its radius (0.97 at 17.4,
     ``bench/results/dpd_sphere_drag.json``), and the Fig. 2 ABF with 0.84 of its continuum Stokes drag (0.96 at
-    17.4; ``stokeslets``). ``threads``: see ``Simulation``."""
+    17.4; ``bench/dpd/stokeslets.py``). ``threads``: see ``Simulation``."""
     rng = np.random.default_rng(seed)
     dom = Domain(box) if wall is None else Domain.of_grid(wall.grid)
     com = np.asarray(dom.lower) + 0.5 * np.asarray(dom.box) if com is None else np.asarray(com, dtype=float)
