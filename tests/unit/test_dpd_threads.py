@@ -69,8 +69,8 @@ def test_verlet_list_forces_are_the_cell_walks_between_builds(cap):
     listed = _abf_in_tube(1)
     if cap is not None:
         listed.build()
-        listed._cap = cap  # far below the ~90 neighbours within r_c + skin at density 10
-        listed._neighbors = listed._neighbors[: listed.model.n * cap]
+        listed.cells.cap = cap  # far below the ~90 neighbours within r_c + skin at density 10
+        listed.cells.neighbors = listed.cells.neighbors[: listed.model.n * cap]
         listed._stages = listed._record_step()
     listed.run(57)
     state = listed.save_state()
@@ -79,7 +79,7 @@ def test_verlet_list_forces_are_the_cell_walks_between_builds(cap):
     walk.load_state(state)
     listed.run(1)
     walk.run(1)
-    assert listed._cap > 40
+    assert listed.cells.cap > 40
     f = walk.state.f.numpy()
     np.testing.assert_allclose(listed.state.f.numpy(), f, rtol=0, atol=1e-5 * np.abs(f).max())
 

@@ -1,5 +1,6 @@
 """The DPD engine's data, split as in NVIDIA Warp's simulator: a ``Model`` (what no step changes) and a ``State``
-(what a step changes), both structure-of-arrays on the simulation's device, filled by ``Simulation.build``.
+(what a step changes), both structure-of-arrays on the simulation's device, filled by ``Simulation.build``; and
+``CellLists``, the pair search's scratch.
 
 N is the number of particles of all sets, in the engine's fixed order (a particle's index never changes; a set's
 ``indices`` say where its particles are); B is the number of rigid bodies, at least 1 (one unused slot without a
@@ -143,3 +144,31 @@ class State:
         self.step_counter.assign(np.array([self.step], dtype=np.int32))
         if self.x_build is not None:
             self.x_build.assign(d["x_build"] if "x_build" in d else d["x"])
+
+
+class CellLists:
+    """The engine's scratch for finding pairs: cell lists (every step on CUDA) and the CPU's Verlet list, all
+    rebuilt from the ``State``, so no checkpoint holds them. C cells, R particle ranges (``Simulation``)."""
+
+    keys: wp.array
+    """(2N,) int32: each particle's cell (the radix sort needs 2N)."""
+    order: wp.array
+    """(2N,) int32: particle indices in cell order."""
+    cell_start: wp.array
+    """(C + 1,) int32: each cell's first slot in ``order``."""
+    xs: wp.array
+    """(N,) vec4: positions with the kind as 4th component, in cell order."""
+    vs: wp.array
+    """(N,) vec3: predicted velocities in cell order."""
+    ps: wp.array
+    """(N,) int32: particle ids in cell order."""
+    moved: wp.array
+    """(R,) int32: a flag per range, set where a particle moved skin/2 from the list's build."""
+    count: wp.array
+    """(N,) int32: listed candidates per particle (Verlet list only)."""
+    neighbors: wp.array
+    """(N cap,) int32: the listed candidates, image coded (Verlet list only)."""
+    cap: int
+    """Candidates a particle's list holds; grown when one overflows."""
+    needs_build: bool
+    """The Verlet list must be built before the next step."""

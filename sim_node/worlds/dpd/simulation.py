@@ -40,7 +40,7 @@ from abf_ros.errors import ConfigError, GeometryError, check_range
 from abf_ros.parallel import LaunchPool, resolve_threads, split_range
 from field_node.field import RotatingField
 from sim_node.worlds.dpd import kernels as K
-from sim_node.worlds.dpd.model import Model, State
+from sim_node.worlds.dpd.model import CellLists, Model, State
 from sim_node.worlds.dpd.parts import (
     DPD,
     BondedSet,
@@ -100,6 +100,7 @@ class Simulation:
         self.plugins: list[Plugin] = []
         self.model = Model()  # filled by build
         self.state = State()
+        self.cells = CellLists()
         self._built = False
         self._graph = None
         self._capture_failed = False
@@ -221,14 +222,14 @@ class Simulation:
         m.body_of = wp.array(np.concatenate(body_of)[order].astype(np.int32), dtype=wp.int32, device=dev)
         m.local = wp.array(np.concatenate(local)[order].astype(f32), dtype=wp.vec3, device=dev)
         # cell list buffers (radix sort needs 2n)
-        self._keys = wp.zeros(2 * n, dtype=wp.int32, device=dev)
-        self._order = wp.zeros(2 * n, dtype=wp.int32, device=dev)
+        self.cells.keys = wp.zeros(2 * n, dtype=wp.int32, device=dev)
+        self.cells.order = wp.zeros(2 * n, dtype=wp.int32, device=dev)
         nc = int(np.prod(bins))
         m.ncells = nc
-        self._cell_start = wp.zeros(nc + 1, dtype=wp.int32, device=dev)
-        self._xs = wp.zeros(n, dtype=wp.vec4, device=dev)  # x and kind, in cell order
-        self._vs = wp.zeros(n, dtype=wp.vec3, device=dev)
-        self._ps = wp.zeros(n, dtype=wp.int32, device=dev)
+        self.cells.cell_start = wp.zeros(nc + 1, dtype=wp.int32, device=dev)
+        self.cells.xs = wp.zeros(n, dtype=wp.vec4, device=dev)  # x and kind, in cell order
+        self.cells.vs = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.cells.ps = wp.zeros(n, dtype=wp.int32, device=dev)
         st.step_counter = wp.zeros(1, dtype=wp.int32, device=dev)
         self.threads = resolve_threads(self._threads_arg, n, MIN_PARTICLES_PER_THREAD) if dev.is_cpu else 1
         self._pool = LaunchPool(self.threads)
@@ -236,18 +237,18 @@ class Simulation:
                                                         max(self.threads, n // (MIN_PARTICLES_PER_THREAD // 2)))
         # bounce counts: [rigid, wall (one slot per particle range)]
         self._bounces = wp.zeros(1 + self._ranges, dtype=wp.int32, device=dev)
-        self._moved = wp.zeros(self._ranges, dtype=wp.int32, device=dev)  # a flag per range: rebuild the list
+        self.cells.moved = wp.zeros(self._ranges, dtype=wp.int32, device=dev)  # a flag per range: rebuild the list
         if self.skin > 0:
             if n >= 2**31 // K.IMAGE_CODES:
                 raise ConfigError("particles", n, f"< {2**31 // K.IMAGE_CODES} with a Verlet list (skin 0 for more)")
             st.x_build = wp.clone(st.x)
-            self._count = wp.zeros(n, dtype=wp.int32, device=dev)
-            self._cap = int(1.5 * n / dom.volume * 4.0 / 3.0 * math.pi * (1.0 + self.skin) ** 3) + 16
-            self._neighbors = wp.zeros(n * self._cap, dtype=wp.int32, device=dev)
+            self.cells.count = wp.zeros(n, dtype=wp.int32, device=dev)
+            self.cells.cap = int(1.5 * n / dom.volume * 4.0 / 3.0 * math.pi * (1.0 + self.skin) ** 3) + 16
+            self.cells.neighbors = wp.zeros(n * self.cells.cap, dtype=wp.int32, device=dev)
             codes = np.arange(27)
             images = np.stack([codes % 3 - 1, codes // 3 % 3 - 1, codes // 9 - 1], axis=1) * np.asarray(dom.box)
             m.image_shifts = wp.array(images.astype(np.float32), dtype=wp.vec3, device=dev)
-            self._needs_build = True
+            self.cells.needs_build = True
         self._build_forcing(self._build_tables())
         self._build_rigid()
         for b in self.bonded:
@@ -362,33 +363,33 @@ class Simulation:
         changes between steps lives in device arrays (the step counter, the field command); ``t0`` re-records.
         With a Verlet list, the step's gather and the list's build are ``_gather`` and ``_build_list`` (run by
         ``_launch_step``) and the returned groups start at the pair forces."""
-        m, st = self.model, self.state
+        m, st, c = self.model, self.state, self.cells
         n = m.n
         pieces, whole = self._pieces, self._whole
         listed = self.skin > 0
         x_ref = st.x_build if listed else st.x
         bin_cells = [
-            pieces(K.eval_cell_keys, n, [x_ref, m.lower, m.cell, m.ncell, self._keys, self._order]),
-            [lambda: wp.utils.radix_sort_pairs(self._keys, self._order, n)],
-            pieces(K.eval_cell_starts, m.ncells + 1, [self._keys, n, self._cell_start])]
+            pieces(K.eval_cell_keys, n, [x_ref, m.lower, m.cell, m.ncell, c.keys, c.order]),
+            [lambda: wp.utils.radix_sort_pairs(c.keys, c.order, n)],
+            pieces(K.eval_cell_starts, m.ncells + 1, [c.keys, n, c.cell_start])]
         moved2 = (0.5 * self.skin) ** 2 if listed else math.inf
 
         def gather(x: wp.array) -> list[Callable[[], None]]:
-            return pieces(K.eval_gather, n, [self._order, x, x_ref, st.vt, m.kind, m.pid, m.box, moved2,
-                                             self._xs, self._vs, self._ps, self._moved], extra=lambda p: [p])
+            return pieces(K.eval_gather, n, [c.order, x, x_ref, st.vt, m.kind, m.pid, m.box, moved2,
+                                             c.xs, c.vs, c.ps, c.moved], extra=lambda p: [p])
 
-        forces = [self._xs, self._vs, self._ps, self._order]
+        forces = [c.xs, c.vs, c.ps, c.order]
         tables = [m.nkinds, m.pair, m.kind_flags, 1.0, st.step_counter, self.seed, 1.0 / math.sqrt(self.dt)]
         if listed:  # the list from the build's positions (as saved in checkpoints), the forces from the current
             self._gather = [gather(st.x)]
             self._build_list = [*bin_cells, gather(x_ref), pieces(K.eval_neighbor_list, n, [
-                self._xs, self._cell_start, m.lower, m.box, m.cell, m.ncell, m.kind_flags,
-                1.0 + self.skin, 2, self._cap, self._count, self._neighbors])]
+                c.xs, c.cell_start, m.lower, m.box, m.cell, m.ncell, m.kind_flags,
+                1.0 + self.skin, 2, c.cap, c.count, c.neighbors])]
             stages = [pieces(K.eval_pair_forces_listed, n, [
-                *forces, self._count, self._neighbors, self._cap, m.image_shifts, *tables, st.f])]
+                *forces, c.count, c.neighbors, c.cap, m.image_shifts, *tables, st.f])]
         else:
             stages = [*bin_cells, gather(st.x), pieces(K.eval_pair_forces, n, [
-                *forces, self._cell_start, m.lower, m.box, m.cell, m.ncell, *tables, 9, st.f])]
+                *forces, c.cell_start, m.lower, m.box, m.cell, m.ncell, *tables, 9, st.f])]
         fz = self.forcing
         if fz is not None:
             stages.append(pieces(K.eval_body_forces, n, [
@@ -425,10 +426,10 @@ class Simulation:
 
     def _launch_step(self) -> None:
         if self.skin > 0:
-            if self._needs_build:
+            if self.cells.needs_build:
                 self._rebuild_list()
             self._run(self._gather)
-            moved = self._moved.numpy()  # a view on the CPU
+            moved = self.cells.moved.numpy()  # a view on the CPU
             if moved.any():
                 moved[:] = 0
                 wp.copy(self.state.x_build, self.state.x)
@@ -439,13 +440,13 @@ class Simulation:
     def _rebuild_list(self) -> None:
         """Bin and gather the build positions and list them; where a list overflows, grow all and list again."""
         self._run(self._build_list)
-        most = int(self._count.numpy().max(initial=0))
-        if most > self._cap:
-            self._cap = int(1.2 * most) + 8
-            self._neighbors = wp.zeros(self.model.n * self._cap, dtype=wp.int32, device=self.device)
+        most = int(self.cells.count.numpy().max(initial=0))
+        if most > self.cells.cap:
+            self.cells.cap = int(1.2 * most) + 8
+            self.cells.neighbors = wp.zeros(self.model.n * self.cells.cap, dtype=wp.int32, device=self.device)
             self._stages = self._record_step()
             self._run(self._build_list)
-        self._needs_build = False
+        self.cells.needs_build = False
 
     def _run_chunk(self, k: int) -> None:
         if self.device.is_cuda and k == self.graph_steps and not self._capture_failed:
@@ -535,7 +536,7 @@ class Simulation:
         self.build()
         self.state.assign(d)
         if self.skin > 0:  # the same list as the saved run's
-            self._moved.zero_()
-            self._needs_build = True
+            self.cells.moved.zero_()
+            self.cells.needs_build = True
         self._stages = self._record_step()  # t0 is a launch argument
         self._graph = None
