@@ -49,8 +49,9 @@ def test_the_matrix_normalises_and_follows_xyzw():
 
 def test_the_dpd_world_starts_the_helix_along_the_axis_with_a_unit_quaternion():
     """The DPD world publishes the rigid body's quaternion; at reset it is the one of e_x -> axis."""
-    from sim_node.worlds.dpd.abf import HelixShape
     from sim_node.worlds.dpd.loop import DPDLoopWorld
+
+    from sim_node.worlds.dpd.abf import HelixShape
     from sim_node.worlds.dpd.units import DPDParams
 
     shape = HelixShape(helix_diameter=2.0, length=4.0, turns=1.0, cross_section=(0.8, 1.2))
