@@ -27,8 +27,16 @@ def minimum_image(d: np.ndarray, lengths: Sequence[float] | np.ndarray,
     return d
 
 
+#: The flags of a box that wraps along every axis (the DPD box), ``minimum_image_wp``'s default.
+EVERY_AXIS = wp.vec3i(1, 1, 1)
+
+
 @wp.func
-def minimum_image_wp(d: wp.vec3, box: wp.vec3) -> wp.vec3:
-    """``d`` by its nearest image in a box of edge lengths ``box`` that wraps along every axis."""
-    return wp.vec3(d[0] - box[0] * wp.round(d[0] / box[0]), d[1] - box[1] * wp.round(d[1] / box[1]),
-                   d[2] - box[2] * wp.round(d[2] / box[2]))
+def minimum_image_wp(d: wp.vec3, box: wp.vec3, periodic: wp.vec3i = EVERY_AXIS) -> wp.vec3:
+    """``d`` by its nearest image along the axes ``periodic`` marks (1; default: all) of a box of edge lengths
+    ``box``."""
+    y = d
+    for a in range(3):
+        if periodic[a] != 0:
+            y[a] = d[a] - box[a] * wp.round(d[a] / box[a])
+    return y

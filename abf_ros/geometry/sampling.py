@@ -1,10 +1,10 @@
 """Grid sampling in Warp: one ``Grid`` struct for the device and the ``@wp.func`` samplers every kernel shares.
 
-The SDE world, the time-optimal and success-optimal solvers and the DPD walls all read fields on the same kind
-of grid as ``abf_ros.geometry.grid.Grid`` describes on the host (samples at ``lower + i h``; a periodic axis
-wraps, a bounded one clamps to its outer samples). ``warp_grid`` packs that grid into ``Grid``, so a kernel takes
-one argument instead of the five of (lower, length, h, shape, periodic). No simulator here: the policies that
-sample a field on a hardware host import this module, not the SDE world.
+The SDE world, the time-optimal and success-optimal solvers and the DPD walls, bodies and force fields all read
+fields on the same kind of grid as ``abf_ros.geometry.grid.Grid`` describes on the host (samples at
+``lower + i h``; a periodic axis wraps, a bounded one clamps to its outer samples). ``warp_grid`` packs that grid
+into ``Grid``, so a kernel takes one argument instead of the five of (lower, length, h, shape, periodic). No
+simulator here: the policies that sample a field on a hardware host import this module, not the SDE world.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from typing import Any
 import warp as wp
 
 from abf_ros.geometry import grid as host
+from abf_ros.periodic import minimum_image_wp
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -64,16 +65,12 @@ def stencil_axis(x: float, lower: float, h: float, n: int, periodic: int):
 
 
 @wp.func
-def trilinear(field: wp.array3d(dtype=Any), x: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i,
-              periodic: wp.vec3i):
-    """Trilinear value of a scalar or vector field at x (one generic body; Warp specialises it per dtype).
-
-    The grid as separate parts, for a caller that samples one grid with another periodicity (the DPD walls);
-    kernels on a whole grid call ``sample``.
-    """
-    x0, x1, fx = stencil_axis(x[0], lower[0], h, shape[0], periodic[0])
-    y0, y1, fy = stencil_axis(x[1], lower[1], h, shape[1], periodic[1])
-    z0, z1, fz = stencil_axis(x[2], lower[2], h, shape[2], periodic[2])
+def sample(grid: Grid, field: wp.array3d(dtype=Any), x: wp.vec3):
+    """Trilinear value at x of a field on ``grid``: the SDF (float), the velocity (vec3) or a packed vec4 (one
+    generic body; Warp specialises it per dtype)."""
+    x0, x1, fx = stencil_axis(x[0], grid.lower[0], grid.h, grid.shape[0], grid.periodic[0])
+    y0, y1, fy = stencil_axis(x[1], grid.lower[1], grid.h, grid.shape[1], grid.periodic[1])
+    z0, z1, fz = stencil_axis(x[2], grid.lower[2], grid.h, grid.shape[2], grid.periodic[2])
     gx = 1.0 - fx
     gy = 1.0 - fy
     gz = 1.0 - fz
@@ -81,12 +78,6 @@ def trilinear(field: wp.array3d(dtype=Any), x: wp.vec3, lower: wp.vec3, h: float
                   + fy * (gz * field[x0, y1, z0] + fz * field[x0, y1, z1]))
             + fx * (gy * (gz * field[x1, y0, z0] + fz * field[x1, y0, z1])
                     + fy * (gz * field[x1, y1, z0] + fz * field[x1, y1, z1])))
-
-
-@wp.func
-def sample(grid: Grid, field: wp.array3d(dtype=Any), x: wp.vec3):
-    """Trilinear value at x of a field on ``grid``: the SDF (float), the velocity (vec3) or a packed vec4."""
-    return trilinear(field, x, grid.lower, grid.h, grid.shape, grid.periodic)
 
 
 @wp.func
@@ -114,8 +105,4 @@ def in_domain(grid: Grid, x: wp.vec3) -> bool:
 @wp.func
 def offset_to(grid: Grid, x: wp.vec3, target: wp.vec3) -> wp.vec3:
     """x - target, by the nearest periodic image."""
-    d = x - target
-    for a in range(3):
-        if grid.periodic[a] != 0:
-            d[a] = d[a] - grid.length[a] * wp.round(d[a] / grid.length[a])
-    return d
+    return minimum_image_wp(x - target, grid.length, grid.periodic)

@@ -35,6 +35,7 @@ from abf_ros.errors import ConfigError, check_range
 from abf_ros.geometry.grid import trilinear
 from abf_ros.geometry.sampling import Grid, in_domain, offset_to, sample, stencil_axis, warp_grid, wrap_position
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.periodic import minimum_image
 from abf_ros.progress import progress as progress_bar
 
 #: Bump when the solver changes, so cached fields computed by an older one are not reused.
@@ -63,10 +64,7 @@ def target_ball(flow: CapillaryFlow, target: np.ndarray, radius: float) -> tuple
     none), with each sample's offset from the target by the nearest periodic image and its length."""
     g = flow.grid
     fluid = flow.sdf < 0
-    d = g.points() - target
-    for a in range(3):
-        if g.periodic[a]:
-            d[..., a] -= g.lengths[a] * np.round(d[..., a] / g.lengths[a])
+    d = minimum_image(g.points() - target, g.lengths, g.periodic)
     dist = np.linalg.norm(d, axis=-1)
     inside = fluid & (dist < radius)
     if not inside.any():  # the ball is smaller than a cell: seed the sample nearest the target

@@ -11,6 +11,7 @@ import numpy as np
 
 from abf_ros.errors import ConfigError
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.periodic import minimum_image
 from policy_node.policies.optimal import solve_travel_time
 
 
@@ -50,11 +51,8 @@ class GreedyPolicy:
         self.target = _target(flow, target)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        d = self.target - _positions(x)
         g = self.flow.grid
-        for a in range(3):
-            if g.periodic[a]:
-                d[:, a] -= g.lengths[a] * np.round(d[:, a] / g.lengths[a])
+        d = minimum_image(self.target - _positions(x), g.lengths, g.periodic)
         n = np.linalg.norm(d, axis=1, keepdims=True)
         return np.where(n > 0, d / np.where(n > 0, n, 1.0), 0.0)
 

@@ -35,6 +35,7 @@ from abf_ros.errors import ConfigError
 from abf_ros.geometry.sampling import Grid, in_domain, offset_to, sample, warp_grid, wrap_position
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.parallel import LaunchPool, resolve_threads, split_range
+from abf_ros.periodic import minimum_image
 from abf_ros.sde_params import SDEParams
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -306,12 +307,9 @@ class SDEWorld:
         return self._done_flags.numpy() != 0
 
     def distance_to_target(self, x: np.ndarray) -> np.ndarray:
-        d = np.asarray(x, dtype=float) - self.flow.target
         g = self.flow.grid
-        for a in range(3):
-            if g.periodic[a]:
-                d[..., a] -= g.lengths[a] * np.round(d[..., a] / g.lengths[a])
-        return np.linalg.norm(d, axis=-1)
+        return np.linalg.norm(minimum_image(np.asarray(x, dtype=float) - self.flow.target, g.lengths, g.periodic),
+                              axis=-1)
 
     # -- control -------------------------------------------------------------------------------------------
     def reset(self, x0: np.ndarray | None = None, mask: np.ndarray | None = None) -> np.ndarray:

@@ -11,6 +11,7 @@ import warp as wp
 from abf_ros.errors import ConfigError
 from abf_ros.field import RotatingField
 from abf_ros.frames import matrix_from_quaternion, quaternion_from_x
+from abf_ros.periodic import minimum_image
 from sim_node.worlds.dpd import pair_random as R
 from sim_node.worlds.dpd.abf import HelixShape, fig2_abf
 from sim_node.worlds.dpd.config import DPDWorldConfig
@@ -71,8 +72,7 @@ def test_pair_forces_match_brute_force_minimum_image(power):
     sim.set_interaction(dpd, s, s)
     sim.set_integrator(VelocityVerlet("vv"), s)
     sim.run(1)
-    d = x[:, None, :] - x[None, :, :]
-    d -= box * np.round(d / box)
+    d = minimum_image(x[:, None, :] - x[None, :, :], box)
     r = np.linalg.norm(d, axis=-1)
     np.fill_diagonal(r, np.inf)
     near = r < 1.0

@@ -10,6 +10,7 @@ from abf_ros.errors import ConfigError
 from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.toy import bifurcation
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.periodic import minimum_image
 from abf_ros.sde_params import SDEParams
 from sim_node.worlds.sde import SDEWorld
 
@@ -156,8 +157,7 @@ def test_free_diffusion_and_drift():
     x0 = w.reset(np.broadcast_to(box.inlet, (n, 3)))
     for _ in range(int(round(t / 0.1))):
         res = w.step(np.tile([0.0, 1.0, 0.0], (n, 1)))
-    disp = res.position - x0
-    disp -= box.grid.lengths * np.round(disp / box.grid.lengths)  # displacements stay well under a period
+    disp = minimum_image(res.position - x0, box.grid.lengths, box.grid.periodic)  # well under a period
     drift = (u + U * np.array([0.0, 1.0, 0.0])) * t
     np.testing.assert_allclose(disp.mean(axis=0), drift, atol=4 * np.sqrt(D * t / n))
     msd = np.mean(np.sum((disp - drift) ** 2, axis=1))

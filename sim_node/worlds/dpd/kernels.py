@@ -23,8 +23,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from abf_ros.geometry.sampling import trilinear as sample_scalar
-from abf_ros.geometry.sampling import trilinear as sample_vec3
+from abf_ros.geometry.sampling import Grid, sample
 from abf_ros.periodic import minimum_image_wp
 from sim_node.worlds.dpd.pair_random import pair_random, step_seed
 
@@ -35,6 +34,34 @@ FLAG_RIGID = 4  # moved by a rigid body
 FLAG_BOUNCED = 8  # bounced back from the wall
 FLAG_NEEDS_FORCE = 16  # pair forces are computed for it
 FLAG_BOUNCED_RIGID = 32  # bounced back from rigid surfaces
+
+
+@wp.struct
+class GriddedSDF:
+    """A signed distance field sampled on a grid (the wall's, periodic; a rigid body's, bounded, in its frame)."""
+
+    values: wp.array3d(dtype=float)
+    """(Gx, Gy, Gz) float32 samples."""
+    grid: Grid
+    """Where the samples sit."""
+
+
+@wp.struct
+class BodyForce:
+    """The force per unit mass on the driven particles (``body_force``)."""
+
+    mode: int
+    """0: none; 1: uniform g; 2: reverse Poiseuille along ``axis``; 3: ``scale`` times the gridded ``field``."""
+    g: wp.vec3
+    """The acceleration of modes 1 and 2."""
+    axis: int
+    """Mode 2: the axis whose lower half of the box is driven by +g, the upper by -g."""
+    field: wp.array3d(dtype=wp.vec3)
+    """Mode 3: the acceleration on ``grid`` (a 2^3 dummy in the other modes)."""
+    grid: Grid
+    """Mode 3: where ``field``'s samples sit."""
+    scale: float
+    """Mode 3: the factor on ``field``."""
 
 
 @wp.func
@@ -302,35 +329,29 @@ def eval_pair_forces_listed(start: int, xs: wp.array(dtype=wp.vec4), vs: wp.arra
 
 
 @wp.func
-def body_force(x: wp.vec3, mode: int, g: wp.vec3, axis: int, lower: wp.vec3, box: wp.vec3) -> wp.vec3:
-    """Force per unit mass. mode 0: none; 1: uniform g; 2: reverse Poiseuille, +g where the coordinate along
-    ``axis`` lies in the lower half of the box and -g in the upper half."""
-    if mode == 1:
-        return g
-    if mode == 2:
-        if x[axis] - lower[axis] < 0.5 * box[axis]:
-            return g
-        return -g
+def body_force(x: wp.vec3, force: BodyForce, lower: wp.vec3, box: wp.vec3) -> wp.vec3:
+    """Force per unit mass at x (``BodyForce`` tells the modes); ``lower`` and ``box`` are the periodic box's."""
+    if force.mode == 1:
+        return force.g
+    if force.mode == 2:
+        if x[force.axis] - lower[force.axis] < 0.5 * box[force.axis]:
+            return force.g
+        return -force.g
+    if force.mode == 3:
+        return force.scale * sample(force.grid, force.field, x)
     return wp.vec3(0.0, 0.0, 0.0)
 
 
 @wp.kernel
 def eval_body_forces(start: int, x: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32),
-                     kind_flags: wp.array(dtype=wp.int32), kind_mass: wp.array(dtype=float), mode: int, g: wp.vec3,
-                     axis: int, lower: wp.vec3, box: wp.vec3, field: wp.array3d(dtype=wp.vec3),
-                     field_lower: wp.vec3, field_h: float, field_shape: wp.vec3i, field_periodic: wp.vec3i,
-                     field_scale: float, f: wp.array(dtype=wp.vec3)):
-    """Adds m g(x) (analytic modes) or m * field_scale * field(x) (mode 3: a gridded acceleration field)."""
+                     kind_flags: wp.array(dtype=wp.int32), kind_mass: wp.array(dtype=float), force: BodyForce,
+                     lower: wp.vec3, box: wp.vec3, f: wp.array(dtype=wp.vec3)):
+    """Adds m times the body force per unit mass to the driven particles."""
     i = start + wp.tid()
     k = kind[i]
     if (kind_flags[k] & FLAG_DRIVEN) == 0:
         return
-    acc = wp.vec3(0.0, 0.0, 0.0)
-    if mode == 3:
-        acc = field_scale * sample_vec3(field, x[i], field_lower, field_h, field_shape, field_periodic)
-    else:
-        acc = body_force(x[i], mode, g, axis, lower, box)
-    f[i] = f[i] + kind_mass[k] * acc
+    f[i] = f[i] + kind_mass[k] * body_force(x[i], force, lower, box)
 
 
 @wp.func
@@ -347,14 +368,13 @@ def wrap_box(x: wp.vec3, lower: wp.vec3, box: wp.vec3) -> wp.vec3:
 
 
 @wp.func
-def crossing_fraction(sdf: wp.array3d(dtype=float), x0: wp.vec3, x1: wp.vec3, lower: wp.vec3, h: float,
-                      shape: wp.vec3i, periodic: wp.vec3i, sign: float) -> float:
+def crossing_fraction(sdf: GriddedSDF, x0: wp.vec3, x1: wp.vec3, sign: float) -> float:
     """Fraction alpha in [0, 1] along x0 -> x1 where sign * sdf changes from < 0 to >= 0 (bisection)."""
     lo = 0.0
     hi = 1.0
     for _it in range(12):
         mid = 0.5 * (lo + hi)
-        if sign * sample_scalar(sdf, x0 + mid * (x1 - x0), lower, h, shape, periodic) < 0.0:
+        if sign * sample(sdf.grid, sdf.values, x0 + mid * (x1 - x0)) < 0.0:
             lo = mid
         else:
             hi = mid
@@ -365,11 +385,10 @@ def crossing_fraction(sdf: wp.array3d(dtype=float), x0: wp.vec3, x1: wp.vec3, lo
 def integrate_particles(start: int, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
                         f: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32),
                         kind_flags: wp.array(dtype=wp.int32), kind_mass: wp.array(dtype=float), dt: float,
-                        lam: float, lower: wp.vec3, box: wp.vec3, has_wall: int, wall_sdf: wp.array3d(dtype=float),
-                        wall_lower: wp.vec3, wall_h: float, wall_shape: wp.vec3i, wall_periodic: wp.vec3i,
+                        lam: float, lower: wp.vec3, box: wp.vec3, has_wall: int, wall: GriddedSDF,
                         bounces: wp.array(dtype=wp.int32), bounce_slot: int):
     """Leapfrog velocity-Verlet (v holds v(t - dt/2)) with Groot-Warren's predicted velocity
-    vt = v(t) + lam dt f/m, then bounce-back from the wall (solid where wall_sdf >= 0), counted in
+    vt = v(t) + lam dt f/m, then bounce-back from the wall (solid where its sdf >= 0), counted in
     bounces[bounce_slot] (a slot per concurrent piece: CPU atomics are not atomic across threads)."""
     i = start + wp.tid()
     k = kind[i]
@@ -382,13 +401,13 @@ def integrate_particles(start: int, x: wp.array(dtype=wp.vec3), v: wp.array(dtyp
     x1 = x0 + dt * vh
     vpred = v_full + lam * dt * a
     if has_wall != 0 and (kind_flags[k] & FLAG_BOUNCED) != 0:
-        if sample_scalar(wall_sdf, x1, wall_lower, wall_h, wall_shape, wall_periodic) >= 0.0:
-            alpha = crossing_fraction(wall_sdf, x0, x1, wall_lower, wall_h, wall_shape, wall_periodic, 1.0)
+        if sample(wall.grid, wall.values, x1) >= 0.0:
+            alpha = crossing_fraction(wall, x0, x1, 1.0)
             xc = x0 + alpha * (x1 - x0)
             vh = -vh
             vpred = -vpred
             x1 = xc + (1.0 - alpha) * dt * vh
-            if sample_scalar(wall_sdf, x1, wall_lower, wall_h, wall_shape, wall_periodic) >= 0.0:
+            if sample(wall.grid, wall.values, x1) >= 0.0:
                 x1 = x0
             wp.atomic_add(bounces, bounce_slot, 1)
     x[i] = wrap_box(x1, lower, box)
@@ -485,16 +504,14 @@ def integrate_rigid_particles(start: int, x: wp.array(dtype=wp.vec3), v: wp.arra
 
 
 @wp.func
-def sdf_gradient(sdf: wp.array3d(dtype=float), y: wp.vec3, lower: wp.vec3, h: float, shape: wp.vec3i) -> wp.vec3:
-    """Central-difference gradient of a non-periodic gridded sdf."""
-    e = 0.5 * h
-    nper = wp.vec3i(0, 0, 0)
+def sdf_gradient(sdf: GriddedSDF, y: wp.vec3) -> wp.vec3:
+    """Central-difference gradient of a gridded sdf."""
+    e = 0.5 * sdf.grid.h
     g = wp.vec3(0.0, 0.0, 0.0)
     for a in range(3):
         de = wp.vec3(0.0, 0.0, 0.0)
         de[a] = e
-        g[a] = (sample_scalar(sdf, y + de, lower, h, shape, nper) - sample_scalar(sdf, y - de, lower, h, shape, nper)) \
-            / (2.0 * e)
+        g[a] = (sample(sdf.grid, sdf.values, y + de) - sample(sdf.grid, sdf.values, y - de)) / (2.0 * e)
     return g
 
 
@@ -503,12 +520,13 @@ def bounce_rigid(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.
                  kind: wp.array(dtype=wp.int32), kind_flags: wp.array(dtype=wp.int32),
                  kind_mass: wp.array(dtype=float), nbodies: int, com: wp.array(dtype=wp.vec3d),
                  quat: wp.array(dtype=wp.quatd), vel: wp.array(dtype=wp.vec3d), omega: wp.array(dtype=wp.vec3d),
-                 radius: wp.array(dtype=float), sdf: wp.array3d(dtype=float), sdf_lower: wp.vec3, sdf_h: float,
-                 sdf_shape: wp.vec3i, dt: float, lower: wp.vec3, box: wp.vec3, force: wp.array(dtype=wp.vec3d),
+                 radius: wp.array(dtype=float), shape: GriddedSDF, dt: float, lower: wp.vec3, box: wp.vec3,
+                 force: wp.array(dtype=wp.vec3d),
                  torque: wp.array(dtype=wp.vec3d), bounces: wp.array(dtype=wp.int32)):
     """Bounce particles back from rigid surfaces (solid where the body-frame sdf < 0), at the body's new pose.
     The momentum a particle loses goes to the body, as force and torque for its next step. All bodies share
-    one shape (one body-frame sdf grid). Stays one launch: its force, torque and count sums are shared."""
+    one ``shape`` (its sdf on a bounded grid in the body frame, relative to the com). Stays one launch: its
+    force, torque and count sums are shared."""
     i = wp.tid()
     k = kind[i]
     if (kind_flags[k] & FLAG_BOUNCED_RIGID) == 0:
@@ -519,30 +537,29 @@ def bounce_rigid(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.
         if wp.length(d1) < radius[b]:
             q = wp.quat(quat[b])
             qi = wp.quat_inverse(q)
-            nper = wp.vec3i(0, 0, 0)
             y1 = wp.quat_rotate(qi, d1)
-            if sample_scalar(sdf, y1, sdf_lower, sdf_h, sdf_shape, nper) < 0.0:
+            if sample(shape.grid, shape.values, y1) < 0.0:
                 vh = v[i]
                 y0 = wp.quat_rotate(qi, d1 - dt * vh)
                 alpha = 1.0
                 yc = y1
-                if sample_scalar(sdf, y0, sdf_lower, sdf_h, sdf_shape, nper) < 0.0:
+                if sample(shape.grid, shape.values, y0) < 0.0:
                     # inside already at the old position (the body moved onto it): leave along the gradient
                     for _it in range(8):
-                        phi = sample_scalar(sdf, yc, sdf_lower, sdf_h, sdf_shape, nper)
+                        phi = sample(shape.grid, shape.values, yc)
                         if phi < 0.0:
-                            g = sdf_gradient(sdf, yc, sdf_lower, sdf_h, sdf_shape)
+                            g = sdf_gradient(shape, yc)
                             gl = wp.length(g)
                             if gl > 1.0e-12:
-                                yc = yc - (phi - 0.02 * sdf_h) * g / gl
+                                yc = yc - (phi - 0.02 * shape.grid.h) * g / gl
                 else:
-                    alpha = crossing_fraction(sdf, y0, y1, sdf_lower, sdf_h, sdf_shape, nper, -1.0)
+                    alpha = crossing_fraction(shape, y0, y1, -1.0)
                     yc = y0 + alpha * (y1 - y0)
                 rc_world = wp.quat_rotate(q, yc)
                 u = wp.vec3(vel[b] + wp.cross(omega[b], wp.vec3d(rc_world)))
                 vnew = 2.0 * u - vh
                 xn = rc_world + (1.0 - alpha) * dt * vnew
-                if sample_scalar(sdf, wp.quat_rotate(qi, xn), sdf_lower, sdf_h, sdf_shape, nper) < 0.0:
+                if sample(shape.grid, shape.values, wp.quat_rotate(qi, xn)) < 0.0:
                     xn = rc_world
                 m = kind_mass[k]
                 dp = wp.vec3d(m * (vh - vnew) / dt)

@@ -14,6 +14,7 @@ import numpy as np
 import warp as wp
 
 from abf_ros.errors import ConfigError
+from sim_node.worlds.dpd import kernels
 
 
 class Model:
@@ -50,14 +51,10 @@ class Model:
     """Cells along each axis."""
     ncells: int
     """Cells in all."""
-    wall_sdf: wp.array
-    """(Gx, Gy, Gz) float32: the wall's SDF (a 2^3 dummy without a wall); ``wall_args`` its grid's (lower,
-    spacing, shape, periodic)."""
-    wall_args: tuple
-    field: wp.array
-    """(Gx, Gy, Gz) vec3: the pressure-gradient body force per unit mass (a 2^3 dummy without one);
-    ``field_args`` its grid's (lower, spacing, shape, periodic) and scale."""
-    field_args: tuple
+    wall: kernels.GriddedSDF
+    """The wall's SDF on its periodic grid (a 2^3 dummy without a wall)."""
+    body_force: kernels.BodyForce
+    """The body force per unit mass of the driven sets (mode 0 without one)."""
     num_bodies: int
     """B's used slots: 0 without a ``RigidBodies`` set."""
     body_inv_inertia: wp.array
@@ -66,10 +63,9 @@ class Model:
     """(B,) float64."""
     body_moment: wp.array
     """(B,) vec3d: magnetic moment in the body frame, simulation units."""
-    body_sdf: wp.array
-    """(Sx, Sy, Sz) float32: the body shape's SDF in its frame; ``body_sdf_args`` its grid's (lower relative to
-    the com, spacing, shape)."""
-    body_sdf_args: tuple
+    body_shape: kernels.GriddedSDF
+    """The body shape's SDF in its frame, on a bounded grid whose origin is relative to the com (set only with a
+    ``RigidBodies`` set)."""
     body_radius: wp.array
     """(B,) float32: radius around the com beyond which no particle can be inside the body."""
     image_shifts: wp.array

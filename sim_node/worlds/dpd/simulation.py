@@ -32,12 +32,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 import warp as wp
 
 from abf_ros.errors import ConfigError, GeometryError, check_range
 from abf_ros.field import RotatingField
+from abf_ros.geometry.grid import Grid
+from abf_ros.geometry.sampling import warp_grid
 from abf_ros.parallel import LaunchPool, resolve_threads, split_range
 from sim_node.worlds.dpd import kernels as K
 from sim_node.worlds.dpd.model import CellLists, Model, State
@@ -64,6 +67,8 @@ MIN_PARTICLES_PER_THREAD = 2048
 RANGES_PER_THREAD = 4
 #: Verlet-list skin on the CPU (DPD length units): about 1/3 of the 27-cell candidates, a rebuild every ~10 steps.
 CPU_SKIN = 0.3
+#: The grid of the 2^3 dummy arrays that stand in for an absent wall or force field (kernels take arrays anyway).
+DUMMY_GRID = Grid((2, 2, 2), 1.0, periodic=(True, True, True))
 
 
 class Simulation:
@@ -297,21 +302,25 @@ class Simulation:
                 flags[self.rigid.kind] |= K.FLAG_DRIVEN  # neutrally buoyant: the body feels the pressure gradient
         m.kind_flags = wp.array(flags, dtype=wp.int32, device=self.device)
         fz = self.forcing
+        m.body_force = K.BodyForce()
+        m.body_force.mode = 0 if fz is None else fz.mode
+        m.body_force.g = wp.vec3(0.0, 0.0, 0.0) if fz is None else wp.vec3(*fz.g)
+        m.body_force.axis = getattr(fz, "axis", 0)
         if isinstance(fz, PressureGradientForce):
-            m.field = wp.array(fz.field, dtype=wp.vec3, device=self.device)
-            g = fz.grid
-            m.field_args = (wp.vec3(*g.lower), float(g.spacing), wp.vec3i(*g.shape),
-                                wp.vec3i(*(int(p) for p in g.periodic)), float(fz.scale))
+            m.body_force.field = wp.array(fz.field, dtype=wp.vec3, device=self.device)
+            m.body_force.grid = warp_grid(fz.grid)
+            m.body_force.scale = float(fz.scale)
         else:
-            m.field = wp.zeros((2, 2, 2), dtype=wp.vec3, device=self.device)
-            m.field_args = (wp.vec3(0.0, 0.0, 0.0), 1.0, wp.vec3i(2, 2, 2), wp.vec3i(1, 1, 1), 0.0)
+            m.body_force.field = wp.zeros((2, 2, 2), dtype=wp.vec3, device=self.device)
+            m.body_force.grid = warp_grid(DUMMY_GRID)
+            m.body_force.scale = 0.0
+        m.wall = K.GriddedSDF()
         if self.wall is not None:
-            g = self.wall.grid
-            m.wall_sdf = wp.array(self.wall.sdf, dtype=float, device=self.device)
-            m.wall_args = (wp.vec3(*g.lower), float(g.spacing), wp.vec3i(*g.shape), wp.vec3i(1, 1, 1))
+            m.wall.values = wp.array(self.wall.sdf, dtype=float, device=self.device)
+            m.wall.grid = warp_grid(self.wall.grid)
         else:
-            m.wall_sdf = wp.zeros((2, 2, 2), dtype=float, device=self.device)
-            m.wall_args = (wp.vec3(0.0, 0.0, 0.0), 1.0, wp.vec3i(2, 2, 2), wp.vec3i(1, 1, 1))
+            m.wall.values = wp.zeros((2, 2, 2), dtype=float, device=self.device)
+            m.wall.grid = warp_grid(DUMMY_GRID)
 
     def _build_rigid(self) -> None:
         m, st = self.model, self.state
@@ -340,9 +349,9 @@ class Simulation:
         if rb is not None:
             grid, sdf = rb.shape.sdf_grid()
             # the body-frame sdf is sampled at offsets from the com: shift its origin by the com's position
-            m.body_sdf = wp.array(np.ascontiguousarray(sdf, dtype=np.float32), dtype=float, device=dev)
-            m.body_sdf_args = (wp.vec3(*(grid.lower - rb.body_origin)), float(grid.spacing),
-                                   wp.vec3i(*grid.shape))
+            m.body_shape = K.GriddedSDF()
+            m.body_shape.values = wp.array(np.ascontiguousarray(sdf, dtype=np.float32), dtype=float, device=dev)
+            m.body_shape.grid = warp_grid(replace(grid, origin=tuple(grid.lower - rb.body_origin)))
             m.body_radius = wp.array(np.full(nb1, rb.shape.bounding_radius + np.linalg.norm(rb.body_origin)
                                                  + 0.5), dtype=float, device=dev)
 
@@ -390,11 +399,9 @@ class Simulation:
         else:
             stages = [*bin_cells, gather(st.x), pieces(K.eval_pair_forces, n, [
                 *forces, c.cell_start, m.lower, m.box, m.cell, m.ncell, *tables, 9, st.f])]
-        fz = self.forcing
-        if fz is not None:
+        if self.forcing is not None:
             stages.append(pieces(K.eval_body_forces, n, [
-                st.x, m.kind, m.kind_flags, m.kind_mass, fz.mode, wp.vec3(*fz.g), getattr(fz, "axis", 0),
-                m.lower, m.box, m.field, *m.field_args, st.f]))
+                st.x, m.kind, m.kind_flags, m.kind_mass, m.body_force, m.lower, m.box, st.f]))
         for b in self.bonded:
             stages.extend(b.bonded_stages(self))
         if self.rigid is not None:
@@ -406,7 +413,7 @@ class Simulation:
                 st.step_counter, st.t0, self.dt, st.body_magnetic_torque]))
         stages.append(pieces(K.integrate_particles, n, [
             st.x, st.v, st.vt, st.f, m.kind, m.kind_flags, m.kind_mass, self.dt, m.lam,
-            m.lower, m.box, int(self.wall is not None), m.wall_sdf, *m.wall_args, self._bounces],
+            m.lower, m.box, int(self.wall is not None), m.wall, self._bounces],
             extra=lambda p: [1 + p]))
         if self.rigid is not None:
             stages.append(pieces(K.integrate_rigid_particles, n, [
@@ -414,9 +421,8 @@ class Simulation:
                 st.body_omega, m.lower, m.box]))
             stages.append(whole(K.bounce_rigid, n, [
                 st.x, st.v, st.vt, m.kind, m.kind_flags, m.kind_mass, m.num_bodies,
-                st.body_com, st.body_quat, st.body_vel, st.body_omega, m.body_radius, m.body_sdf,
-                *m.body_sdf_args, self.dt, m.lower, m.box, st.body_force, st.body_torque,
-                self._bounces]))
+                st.body_com, st.body_quat, st.body_vel, st.body_omega, m.body_radius, m.body_shape,
+                self.dt, m.lower, m.box, st.body_force, st.body_torque, self._bounces]))
         stages.append(whole(K.advance_step, 1, [st.step_counter]))
         return stages
 
