@@ -14,6 +14,12 @@ def _images(d: wp.array(dtype=wp.vec3), box: wp.vec3, out: wp.array(dtype=wp.vec
     out[i] = minimum_image_wp(d[i], box)
 
 
+@wp.kernel
+def _images_along(d: wp.array(dtype=wp.vec3), box: wp.vec3, periodic: wp.vec3i, out: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    out[i] = minimum_image_wp(d[i], box, periodic)
+
+
 def test_numpy_and_warp_take_the_same_nearest_image():
     rng = np.random.default_rng(0)
     box = np.array([3.0, 5.0, 7.5], dtype=np.float32)
@@ -33,3 +39,15 @@ def test_only_periodic_axes_wrap_and_the_input_stays():
     np.testing.assert_array_equal(got, [[-1.0, 4.0, 1.0]])
     np.testing.assert_array_equal(d, [[4.0, 4.0, -4.0]])
     assert minimum_image(np.array([1, 3, 0]), (4.0, 4.0, 4.0)).tolist() == [1.0, -1.0, 0.0]
+
+
+def test_warp_wraps_only_the_flagged_axes_as_numpy_does():
+    rng = np.random.default_rng(1)
+    box = np.array([3.0, 5.0, 7.5], dtype=np.float32)
+    d = (rng.uniform(-3, 3, (500, 3)) * box).astype(np.float32)
+    out = wp.zeros(len(d), dtype=wp.vec3, device="cpu")
+    wp.launch(_images_along, dim=len(d), inputs=[wp.array(d, dtype=wp.vec3, device="cpu"), wp.vec3(*box),
+                                                  wp.vec3i(1, 0, 1), out], device="cpu")
+    got = out.numpy()
+    np.testing.assert_array_equal(got, minimum_image(d, box, (True, False, True)))
+    np.testing.assert_array_equal(got[:, 1], d[:, 1])
