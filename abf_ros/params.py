@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,11 +30,13 @@ class Param:
     description: str
     """What it means, with units."""
     range: tuple[float, float] | None = None
-    """Inclusive [lo, hi] for numbers."""
+    """[lo, hi] for numbers, inclusive unless ``low_open``; hi = math.inf for no upper bound."""
     choices: tuple[str, ...] | None = None
     """Allowed values for strings."""
     unit: str = ""
     """The unit of a number ("" where it has none or the description says it)."""
+    low_open: bool = False
+    """The range leaves out its low end, (lo, hi]: a rate, a step or a scale that must be positive."""
 
     @property
     def flag(self) -> str:
@@ -54,14 +57,16 @@ class Param:
                 if isinstance(value, bool):
                     raise TypeError
                 x = float(value)  # "2.0" and 2.0 are the integer 2; 2.5 is no integer
-                v = kind(x) if kind is float or x.is_integer() else None
+                v = x if kind is float else None if not x.is_integer() else \
+                    int(value) if hasattr(value, "__index__") else int(x)  # an integer stays exact
             except (TypeError, ValueError, OverflowError):
                 v = None
             if v is None:
                 raise ConfigError(self.name, value, f"{what}{self._range_text()}")
             if kind is float and v != v:
                 raise ConfigError(self.name, value, f"a finite number{self._range_text()}")
-            if self.range is not None and not self.range[0] <= v <= self.range[1]:
+            lo, hi = self.range or (-math.inf, math.inf)
+            if not (lo < v if self.low_open else lo <= v) or v > hi:
                 raise ConfigError(self.name, value, f"{what}{self._range_text()}")
             return v
         v = str(value)
@@ -70,14 +75,18 @@ class Param:
         return v
 
     def _range_text(self) -> str:
-        return "" if self.range is None else f" in [{self.range[0]:g}, {self.range[1]:g}]"
+        if self.range is None:
+            return ""
+        lo, hi = self.range
+        return f" in {'(' if self.low_open else '['}{lo:g}, {hi:g}{')' if hi == math.inf else ']'}"
 
 
 def setting(default: Any, description: str, unit: str = "", range: tuple[float, float] | None = None,  # noqa: A002
-            choices: tuple[str, ...] | None = None) -> Any:
+            choices: tuple[str, ...] | None = None, low_open: bool = False) -> Any:
     """A config dataclass field that is also a parameter: its metadata is what ``params_of`` turns into a
-    ``Param`` row (the ROS descriptor, the ``--flag`` and the params-file key all come from it)."""
-    metadata = {"description": description, "unit": unit, "range": range, "choices": choices}
+    ``Param`` row (the ROS descriptor, the ``--flag`` and the params-file key all come from it). ``range``:
+    [lo, hi] (hi = math.inf: no upper bound), (lo, hi] with ``low_open``."""
+    metadata = {"description": description, "unit": unit, "range": range, "choices": choices, "low_open": low_open}
     return dataclasses.field(default=default, metadata=metadata)
 
 
@@ -101,7 +110,7 @@ def params_of(cls: type, prefix: str = "", defaults: object | None = None) -> tu
         elif "description" in f.metadata:
             m = f.metadata
             rows.append(Param(prefix + f.name, value, m["description"], m.get("range"), m.get("choices"),
-                              m.get("unit", "")))
+                              m.get("unit", ""), m.get("low_open", False)))
     return tuple(rows)
 
 
@@ -121,11 +130,14 @@ def build(cls: type, values: dict[str, object], prefix: str = "", defaults: obje
 
 def check_settings(config: object) -> None:
     """ConfigError (one line) for the first ``setting`` field of ``config`` outside its type, range or choices:
-    a config dataclass's ``__post_init__``, so a config built in code is held to its parameters' rules."""
+    a config dataclass's ``__post_init__``, so a config built in code is held to its parameters' rules. A value
+    is kept as its setting's type (an integer setting given 2.0 holds 2). Nested configs check themselves; a
+    setting of a tuple (layer widths, noise levels) is its config's own rule."""
     for f in dataclasses.fields(config):
-        if "description" in f.metadata:  # nested configs check themselves
-            m = f.metadata
-            Param(f.name, f.default, m["description"], m["range"], m["choices"]).validate(getattr(config, f.name))
+        m = f.metadata
+        if "description" in m and isinstance(f.default, (bool, int, float, str)):
+            p = Param(f.name, f.default, m["description"], m["range"], m["choices"], m["unit"], m["low_open"])
+            object.__setattr__(config, f.name, p.validate(getattr(config, f.name)))
 
 
 def values_of(config: object, prefix: str = "") -> dict[str, object]:

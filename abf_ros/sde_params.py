@@ -19,12 +19,12 @@ class SDEParams:
     noise_D: float = setting(0.1, "D of eq. sde:rl, noise variance per axis and time unit (paper: 0.1 for "
                              "training, D_sim = 0.0123 in blood)", "length^2/time", (0.0, 1000.0))
     dt: float = setting(0.1, "Control step: p is held constant over dt, simulation time units (1 unit = 1 ms "
-                        "by default)", "time", (1e-6, 1000.0))
+                        "by default)", "time", (0.0, 1000.0), low_open=True)
     substeps: int = setting(10, "Euler-Maruyama substeps per control step", "", (1, 10_000))
     target_radius: float = setting(5.0, "delta: success distance to the target, simulation length units (1 unit = "
                                    "1 um; 0: never, a release from the target)", "length", (0.0, 1e6))
     t_max: float = setting(500.0, "T_max: episode time limit, simulation time units (paper: 500)", "time",
-                           (1e-6, 1e9))
+                           (0.0, 1e9), low_open=True)
     time_penalty: float = setting(1.0, "C in the reward r_t = -C dt + |x_{t-1} - x_T| - |x_t - x_T| (paper: C = "
                                   "U_in = 1)", "", (0.0, 1e6))
 

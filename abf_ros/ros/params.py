@@ -17,6 +17,8 @@ def descriptor(p: Param, read_only: bool = True) -> ParameterDescriptor:
     unit = f" [{p.unit}]" if p.unit else ""
     d = ParameterDescriptor(name=p.name, type=_TYPES[type(p.default)], description=p.description + unit,
                             read_only=read_only)
+    # A descriptor's range is inclusive: a low_open (lo, hi] is declared [lo, hi], and ``declare`` refuses lo
+    # itself when it validates the value in force.
     if p.range is not None and isinstance(p.default, float):
         d.floating_point_range = [FloatingPointRange(from_value=float(p.range[0]), to_value=float(p.range[1]))]
     elif p.range is not None and isinstance(p.default, int) and not isinstance(p.default, bool):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -12,7 +13,16 @@ from pathlib import Path
 import pytest
 
 from abf_ros.errors import ConfigError
-from abf_ros.params import add_arguments, build, overrides_from_args, params_of, resolve, ros_arg_overrides, values_of
+from abf_ros.params import (
+    Param,
+    add_arguments,
+    build,
+    overrides_from_args,
+    params_of,
+    resolve,
+    ros_arg_overrides,
+    values_of,
+)
 from abf_ros.sde_params import SDEParams
 from abf_ros.units import D_SIM
 from sim_node.config import SIM_NODE, SIM_PARAMS, SimConfig
@@ -142,7 +152,7 @@ def test_a_policy_file_loads_without_the_simulator():
 
 
 @pytest.mark.parametrize(("kwargs", "message"), [
-    ({"dt": 0.0}, "dt=0.0 is not allowed: expected a number in [1e-06, 1000]"),
+    ({"dt": 0.0}, "dt=0.0 is not allowed: expected a number in (0, 1000]"),
     ({"substeps": 2.5}, "substeps=2.5 is not allowed: expected an integer in [1, 10000]"),
     ({"noise_D": "loud"}, "noise_D='loud' is not allowed: expected a number in [0, 1000]"),
 ])
@@ -151,3 +161,49 @@ def test_a_config_built_in_code_is_held_to_its_settings(kwargs, message):
         SDEParams(**kwargs)
     assert str(e.value) == message
     assert SDEParams(target_radius=0.0).target_radius == 0.0  # a release from the target: allowed
+
+
+def test_a_low_open_range_leaves_out_its_low_end():
+    from abf_ros.ros.params import descriptor
+
+    rate = Param("rate", 0.5, "A rate", (0.0, 1.0), low_open=True)
+    assert rate.validate(1.0) == 1.0 and rate.validate("1e-9") == 1e-9
+    with pytest.raises(ConfigError) as e:
+        rate.validate(0.0)
+    assert str(e.value) == "rate=0.0 is not allowed: expected a number in (0, 1]"
+    d = descriptor(rate)  # a descriptor's range is inclusive; declare() refuses 0 when it validates
+    assert (d.floating_point_range[0].from_value, d.floating_point_range[0].to_value) == (0.0, 1.0)
+    count = Param("count", 1, "A count", (1, math.inf))
+    assert count.validate(2**60 + 1) == 2**60 + 1  # exact, not through a float
+    with pytest.raises(ConfigError, match=r"count=0 is not allowed: expected an integer in \[1, inf\)"):
+        count.validate(0)
+
+
+def test_a_config_holds_its_settings_types():
+    assert type(SDEParams(substeps=10.0).substeps) is int and type(SDEParams(dt=1).dt) is float
+
+
+def _configs():
+    from abf_app.evaluation import EvalConfig
+    from policy_node.rl.config import VRacerConfig
+    from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem, RBCParameters
+    from sim_node.worlds.starts import StartConfig
+
+    return (SDEParams, VRacerConfig, StartConfig, EvalConfig, DPDParams, DPDUnitSystem, RBCParameters)
+
+
+@pytest.mark.parametrize("cls", _configs(), ids=lambda c: c.__name__)
+def test_every_range_of_a_config_is_its_settings(cls):
+    """Just outside each setting's range (its low end itself where that is open) is refused, in one line naming
+    the field, the value and the range: the rule lives in the setting, not in a hand-written check."""
+    ranged = [f for f in dataclasses.fields(cls) if f.metadata.get("range")]
+    assert ranged
+    for f in ranged:
+        lo, hi = f.metadata["range"]
+        bad = [lo if f.metadata["low_open"] else lo - 1] + ([hi + 1] if hi < math.inf else [])
+        for value in bad:
+            with pytest.raises(ConfigError) as e:
+                cls(**{f.name: value})
+            assert e.value.field == f.name and e.value.value == value and "\n" not in str(e.value), f.name
+            assert f"{lo:g}, {hi:g}" in str(e.value), str(e.value)
+        assert "\n" not in f.metadata["description"], f.name
