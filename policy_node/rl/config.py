@@ -9,10 +9,11 @@ SDEParams' own (``setting_of``), kept flat because a learned-policy file stores 
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields
 
-from abf_ros.errors import ConfigError, check_range
-from abf_ros.params import setting, setting_of
+from abf_ros.errors import ConfigError
+from abf_ros.params import check_settings, setting, setting_of
 from abf_ros.sde_params import SDEParams
 
 SHAPINGS = ("euclidean", "lumen")
@@ -47,83 +48,65 @@ class VRacerConfig:
 
     # -- V-RACER and ReF-ER --------------------------------------------------------------------------------
     gamma: float = setting(1.0, "Discount factor per control step (paper: 1)", "", (0.0, 1.0))
-    learning_rate: float = setting(1e-4, "Adam learning rate, also the step eta of the beta update (paper: 1e-4)")
-    batch_size: int = setting(128, "Mini-batch size of each update (paper: 128)")
+    learning_rate: float = setting(1e-4, "Adam learning rate, also the step eta of the beta update (paper: 1e-4)",
+                                  "", (0.0, 1.0), low_open=True)
+    batch_size: int = setting(128, "Mini-batch size of each update (paper: 128)", "", (1, math.inf))
     updates_per_experience: float = setting(1.0, "Gradient updates per new experience (paper: 1); below 1 trades "
-                                            "sample efficiency for wall time")
-    replay_size: int = setting(131072, "Capacity of the FIFO replay memory, in experiences (paper: 131072)")
+                                            "sample efficiency for wall time", "", (0.0, 64.0), low_open=True)
+    replay_size: int = setting(131072, "Capacity of the FIFO replay memory, in experiences (paper: 131072)",
+                                "", (1, math.inf))
     beta: float = setting(0.3, "Initial ReF-ER beta: weight of the policy gradient against the KL penalty "
                           "(paper: 0.3)", "", (0.0, 1.0))
-    c_max: float = setting(4.0, "ReF-ER cut-off: a sample is near-policy iff 1/c_max < rho < c_max (paper: 4)")
+    c_max: float = setting(4.0, "ReF-ER cut-off: a sample is near-policy iff 1/c_max < rho < c_max (paper: 4)",
+                          "", (1.0, 1e6), low_open=True)
     far_policy_tolerance: float = setting(0.1, "ReF-ER D: the largest fraction of far-policy samples in the replay "
-                                          "before beta shrinks (paper: 0.1)")
+                                          "before beta shrinks (paper: 0.1)", "", (0.0, 1.0), low_open=True)
     annealing: float = setting(0.0, "ReF-ER A: c_max and eta are annealed as 1/(1 + A t), t the number of updates "
                                "(paper: 0, none)", "", (0.0, 1.0))
     initial_sigma: float = setting(0.1, "Initial exploration noise: the policy's standard deviation per action "
-                                   "component (paper: 0.1)")
+                                   "component (paper: 0.1)", "", (0.0, 100.0), low_open=True)
     hidden: tuple[int, ...] = setting((64, 64), "Hidden layer widths of the one network that outputs V, mu and "
                                       "sigma, tanh between (paper: 64 64)")
     position_octaves: int = setting(0, "Octaves of periodic position features sin/cos(2 pi x / P), P = L / 2^j, "
-                                    "beside the normalised position (not in the paper: 0)")
+                                    "beside the normalised position (not in the paper: 0)", "", (0, math.inf))
     shortest_period: float = setting(16.0, "The shortest feature period P kept (with position_octaves > 0)",
-                                     "length")
+                                     "length", (0.0, math.inf), low_open=True)
     mean_bound: float = setting(0.0, "b > 0 bounds the policy mean, mu = b tanh(.) per component (not in the "
-                                "paper: 0, unbounded)")
+                                "paper: 0, unbounded)", "", (0.0, 1e3))
     sigma_max: float = setting(0.0, "c > 0 caps the policy's standard deviation, sigma = floor + (c - floor) "
-                               "sigmoid(.); must exceed initial_sigma (not in the paper: 0, uncapped)")
+                               "sigmoid(.); must exceed initial_sigma (not in the paper: 0, uncapped)", "",
+                               (0.0, 1e3))
     reward_scale: float = setting(10.0, "Rewards are divided by this before learning (not in the paper); V(s) is "
-                                  "reported in reward units")
+                                  "reported in reward units", "", (0.0, 1e9), low_open=True)
     retrace_interval: int = setting(256, "Updates between two backward Retrace sweeps over the whole replay (not "
-                                    "in the paper)")
+                                    "in the paper)", "", (1, math.inf))
 
     # -- the run -------------------------------------------------------------------------------------------
     num_walkers: int = setting(256, "Swimmers simulated in parallel by the batch SDE engine; each is one stream of "
-                               "episodes")
+                               "episodes", "", (1, math.inf))
     total_experiences: int = setting(5_000_000, "Length of the run in experiences (paper: about 10000 episodes of "
-                                     "about 500 experiences)")
+                                     "about 500 experiences)", "", (1, math.inf))
     seed: int = setting(0, "Seeds the network initialisation, the exploration noise, the mini-batches and the SDE "
-                        "noise")
+                        "noise", "", (0, math.inf))
     device: str = setting("cpu", "Where the SDE engine runs (cpu or cuda:0); the small network always trains on "
                           "the CPU")
-    torch_threads: int = setting(1, "Threads torch and numpy's BLAS may use")
+    torch_threads: int = setting(1, "Threads torch and numpy's BLAS may use", "", (1, math.inf))
     eval_interval: int = setting(250_000, "Experiences between two evaluations of the deterministic policy mu(s) "
-                                 "(0: never)")
-    eval_walkers: int = setting(128, "Episodes per evaluation, on SDE seeds disjoint from training")
+                                 "(0: never)", "", (0, math.inf))
+    eval_walkers: int = setting(128, "Episodes per evaluation, on SDE seeds disjoint from training", "",
+                                 (1, math.inf))
     checkpoint_interval: int = setting(500_000, "Experiences between two checkpoints (resume starts from the "
-                                       "latest)")
-    log_interval: int = setting(25_000, "Experiences between two lines of the metrics log")
+                                       "latest)", "", (1, math.inf))
+    log_interval: int = setting(25_000, "Experiences between two lines of the metrics log", "",
+                                (1, math.inf))
 
     def __post_init__(self) -> None:
-        self.sde_params()  # validates the environment fields
-        check_range("inlet_probability", self.inlet_probability, 0.0, 1.0)
-        if self.shaping not in SHAPINGS:
-            raise ConfigError("shaping", self.shaping, f"one of {', '.join(SHAPINGS)}")
-        if self.time_limit not in TIME_LIMITS:
-            raise ConfigError("time_limit", self.time_limit, f"one of {', '.join(TIME_LIMITS)}")
-        check_range("gamma", self.gamma, 0.0, 1.0)
-        check_range("learning_rate", self.learning_rate, 0.0, 1.0, lo_open=True)
-        check_range("updates_per_experience", self.updates_per_experience, 0.0, 64.0, lo_open=True)
-        check_range("beta", self.beta, 0.0, 1.0)
-        check_range("c_max", self.c_max, 1.0, 1e6, lo_open=True)
-        check_range("far_policy_tolerance", self.far_policy_tolerance, 0.0, 1.0, lo_open=True)
-        check_range("annealing", self.annealing, 0.0, 1.0)
-        check_range("initial_sigma", self.initial_sigma, 0.0, 100.0, lo_open=True)
-        check_range("reward_scale", self.reward_scale, 0.0, 1e9, lo_open=True)
-        check_range("shortest_period", self.shortest_period, 0.0, None, lo_open=True)
-        check_range("mean_bound", self.mean_bound, 0.0, 1e3)
-        check_range("sigma_max", self.sigma_max, 0.0, 1e3)
+        check_settings(self)
         if 0.0 < self.sigma_max <= self.initial_sigma:
             raise ConfigError("sigma_max", self.sigma_max, f"0 (no cap) or above initial_sigma = {self.initial_sigma}")
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ConfigError("hidden", self.hidden, "one or more positive layer widths")
-        for name, lo in (("batch_size", 1), ("position_octaves", 0), ("replay_size", 1), ("retrace_interval", 1),
-                         ("num_walkers", 1),
-                         ("total_experiences", 1), ("torch_threads", 1), ("eval_interval", 0),
-                         ("eval_walkers", 1), ("checkpoint_interval", 1), ("log_interval", 1), ("seed", 0)):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
-                raise ConfigError(name, v, f"an integer >= {lo}")
         if self.replay_size < 2 * self.num_walkers:
             raise ConfigError("replay_size", self.replay_size, f"at least 2 * num_walkers = {2 * self.num_walkers}")
         if self.batch_size > self.replay_size:

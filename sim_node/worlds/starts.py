@@ -12,13 +12,14 @@ sampler draws from its own numpy generator seeded by it, so the n-th start of a 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from abf_ros.errors import ConfigError, GeometryError, check_range
+from abf_ros.errors import ConfigError, GeometryError
 from abf_ros.geometry.world import CapillaryFlow
-from abf_ros.params import setting
+from abf_ros.params import check_settings, setting
 from abf_ros.periodic import minimum_image
 from abf_ros.sde_params import SDEParams
 from sim_node.worlds.sde import SDEWorld
@@ -28,23 +29,20 @@ from sim_node.worlds.sde import SDEWorld
 class StartConfig:
     """The start distribution's parameters; defaults are the supplementary's."""
 
-    num_particles: int = setting(400, "Brownian particles released at the target into the reversed flow")
-    num_seeds: int = setting(20, "Seeds picked from their trajectories by farthest-point sampling")
-    sigma: float = setting(8.7, "Standard deviation of a start around its mean", "length")
+    num_particles: int = setting(400, "Brownian particles released at the target into the reversed flow", "",
+                                 (1, math.inf))
+    num_seeds: int = setting(20, "Seeds picked from their trajectories by farthest-point sampling", "", (1, math.inf))
+    sigma: float = setting(8.7, "Standard deviation of a start around its mean", "length", (0.0, math.inf),
+                           low_open=True)
     inlet_probability: float = setting(0.2, "Probability that a start's mean is the network inlet rather than a "
                                        "seed", "", (0.0, 1.0))
-    max_sigmas: float = setting(2.0, "A start farther than this many sigma from its mean is resampled")
+    max_sigmas: float = setting(2.0, "A start farther than this many sigma from its mean is resampled", "",
+                                (0.0, math.inf), low_open=True)
     record_every: int = setting(10, "Control steps between the trajectory points that farthest-point sampling "
-                                "chooses from")
+                                "chooses from", "", (1, math.inf))
 
     def __post_init__(self) -> None:
-        for name in ("num_particles", "num_seeds", "record_every"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v < 1:
-                raise ConfigError(name, v, "an integer >= 1")
-        check_range("sigma", self.sigma, 0.0, None, lo_open=True)
-        check_range("inlet_probability", self.inlet_probability, 0.0, 1.0)
-        check_range("max_sigmas", self.max_sigmas, 0.0, None, lo_open=True)
+        check_settings(self)
 
 
 def _offsets(flow: CapillaryFlow, a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -26,7 +26,13 @@ from sim_node.worlds.dpd.parts import (
 from sim_node.worlds.dpd.plugins import Stats
 from sim_node.worlds.dpd.simulation import Simulation
 from sim_node.worlds.dpd.swimmer import build_abf_simulation
-from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem, conservative_from_compressibility, kinetic_viscosity
+from sim_node.worlds.dpd.units import (
+    DPDParams,
+    DPDUnitSystem,
+    RBCParameters,
+    conservative_from_compressibility,
+    kinetic_viscosity,
+)
 from sim_node.worlds.dpd_loop import DPDLoopWorld
 
 SMALL = DPDParams(number_density=5.0)
@@ -111,6 +117,14 @@ def test_units_reproduce_groot_warren_and_round_trip():
     assert u.viscosity_pa_s == pytest.approx(p.viscosity * u.mass_kg / (u.length_m * u.time_s))
     with pytest.raises(ConfigError, match="gamma"):
         DPDParams(gamma=-1.0)
+    with pytest.raises(ConfigError, match=r"^dt=0.0 is not allowed: expected a number in \(0, 0.1\]$"):
+        DPDParams(dt=0.0)
+    with pytest.raises(ConfigError, match=r"^time_s=0.0 is not allowed: expected a number in \(0, 1000\]$"):
+        DPDUnitSystem(time_s=0.0)
+    with pytest.raises(ConfigError, match=r"^a3=-101.0 is not allowed: expected a number in \[-100, 100\]$"):
+        RBCParameters(a3=-101.0)
+    with pytest.raises(ConfigError, match=r"^area_um2=0.0 is not allowed: expected a number in \(0, inf\)$"):
+        RBCParameters(area_um2=0.0)
 
 
 def test_magnetic_torque_is_m_cross_field_command_on_device():

@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 import torch
 
+from abf_ros.errors import ConfigError
 from policy_node.rl.config import VRacerConfig
+from policy_node.rl.policy import SHIPPED_DIR, read_policy_file
 from policy_node.rl.vracer import (
     CONTINUES,
     TERMINAL,
@@ -181,3 +183,15 @@ def test_config_validates_and_round_trips():
         VRacerConfig(num_walkers=64, replay_size=100)
     with pytest.raises(ValueError, match="config"):
         VRacerConfig.from_dict({"no_such_field": 1})
+    with pytest.raises(ConfigError, match=r"^learning_rate=0.0 is not allowed: expected a number in \(0, 1\]$"):
+        VRacerConfig(learning_rate=0.0)
+    with pytest.raises(ConfigError, match=r"^batch_size=0 is not allowed: expected an integer in \[1, inf\)$"):
+        VRacerConfig(batch_size=0)
+
+
+@pytest.mark.parametrize("path", sorted(SHIPPED_DIR.glob("*.pt")), ids=lambda p: p.name)
+def test_shipped_policy_configs_validate(path):
+    """Each shipped policy's stored config is a VRacerConfig within its settings' ranges, unchanged by loading."""
+    stored = read_policy_file(path)["config"]
+    config = VRacerConfig.from_dict(stored)
+    assert config.to_dict() == {**config.to_dict(), **stored}

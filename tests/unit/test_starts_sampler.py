@@ -85,3 +85,6 @@ def test_bad_config_is_named():
         StartConfig(sigma=0.0)
     with pytest.raises(ConfigError, match="inlet_probability"):
         StartConfig(inlet_probability=1.5)
+    with pytest.raises(ConfigError, match=r"^num_seeds=0 is not allowed: expected an integer in \[1, inf\)$"):
+        StartConfig(num_seeds=0)
+    assert type(StartConfig(num_particles=np.int64(8)).num_particles) is int

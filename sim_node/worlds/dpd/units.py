@@ -34,7 +34,7 @@ import math
 from dataclasses import dataclass, field, replace
 
 from abf_ros.errors import check_range
-from abf_ros.params import setting
+from abf_ros.params import check_settings, setting
 from abf_ros.units import PAPER_UNITS, UnitSystem
 
 #: Groot & Warren's coefficient of the excess pressure, p = rho kT + ALPHA a rho^2 (valid for rho > 2).
@@ -78,33 +78,26 @@ class DPDParams:
     """Solvent parameters in DPD units. Defaults: a blood-model solvent (Mirheo-style) at number density 10;
     ``README.md`` beside this file says where the measured ones come from."""
 
-    number_density: float = setting(10.0, "rho: particles per r_c^3 (blood models: 10)", "1/r_c^3")
-    kBT: float = setting(1.0, "k_B T, the energy unit", "k_B T")
+    number_density: float = setting(10.0, "rho: particles per r_c^3 (blood models: 10)", "1/r_c^3", (0.0, 100.0),
+                                    low_open=True)
+    kBT: float = setting(1.0, "k_B T, the energy unit", "k_B T", (0.0, 100.0), low_open=True)
     gamma: float = setting(10.0, "Dissipative coefficient: sets the viscosity and limits dt (gamma rho dt small)",
-                           "m/t")
-    power: float = setting(0.125, "s in w_R = (1 - r/r_c)^s, w_D = w_R^2 (blood models 0.125; Groot-Warren 1)")
+                           "m/t", (0.0, 1e4), low_open=True)
+    power: float = setting(0.125, "s in w_R = (1 - r/r_c)^s, w_D = w_R^2 (blood models 0.125; Groot-Warren 1)", "",
+                           (0.0, 4.0), low_open=True)
     compressibility: float = setting(WATER_COMPRESSIBILITY, "kappa^-1, from which the conservative repulsion a "
-                                     "is derived")
-    rc: float = setting(1.0, "Cutoff radius, the length unit", "r_c")
-    mass: float = setting(1.0, "Particle mass, the mass unit", "m")
-    dt: float = setting(0.005, "Time step", "DPD time")
+                                     "is derived", "", (1.0, 1e4))
+    rc: float = setting(1.0, "Cutoff radius, the length unit", "r_c", (0.0, math.inf), low_open=True)
+    mass: float = setting(1.0, "Particle mass, the mass unit", "m", (0.0, math.inf), low_open=True)
+    dt: float = setting(0.005, "Time step", "DPD time", (0.0, 0.1), low_open=True)
     viscosity_correction: float = setting(0.9595, "Measured eta / kinetic-theory eta at these defaults "
                                           "(re-measure with bench/dpd_validation.py flow when changing rho, gamma, "
-                                          "s or kBT)")
+                                          "s or kBT)", "", (0.1, 10.0))
     wall_gamma: float = setting(17.4, "Solvent-wall dissipative coefficient that puts no slip at the wall "
-                                "(calibrated by bench/dpd_validation.py flow)", "m/t")
+                                "(calibrated by bench/dpd_validation.py flow)", "m/t", (0.0, 1e4))
 
     def __post_init__(self) -> None:
-        check_range("number_density", self.number_density, 0.0, 100.0, lo_open=True)
-        check_range("wall_gamma", self.wall_gamma, 0.0, 1e4)
-        check_range("kBT", self.kBT, 0.0, 100.0, lo_open=True)
-        check_range("gamma", self.gamma, 0.0, 1e4, lo_open=True)
-        check_range("power", self.power, 0.0, 4.0, lo_open=True)
-        check_range("compressibility", self.compressibility, 1.0, 1e4)
-        check_range("rc", self.rc, 0.0, None, lo_open=True)
-        check_range("mass", self.mass, 0.0, None, lo_open=True)
-        check_range("dt", self.dt, 0.0, 0.1, lo_open=True)
-        check_range("viscosity_correction", self.viscosity_correction, 0.1, 10.0)
+        check_settings(self)
 
     @property
     def a(self) -> float:
@@ -141,16 +134,15 @@ class DPDUnitSystem:
 
     params: DPDParams = field(default_factory=DPDParams)
     """The solvent in DPD units."""
-    length_m: float = setting(1e-6, "Metres per r_c", "m")
-    time_s: float = setting(5e-3, "Seconds per DPD time unit", "s")
-    viscosity_pa_s: float = setting(WATER_VISCOSITY_PA_S, "The physical fluid's dynamic viscosity", "Pa s")
+    length_m: float = setting(1e-6, "Metres per r_c", "m", (0.0, 1.0), low_open=True)
+    time_s: float = setting(5e-3, "Seconds per DPD time unit", "s", (0.0, 1e3), low_open=True)
+    viscosity_pa_s: float = setting(WATER_VISCOSITY_PA_S, "The physical fluid's dynamic viscosity", "Pa s",
+                                    (0.0, 10.0), low_open=True)
     sde: UnitSystem = PAPER_UNITS
     """The SDE world's units: how DPD lengths map to the lengths the policies see."""
 
     def __post_init__(self) -> None:
-        check_range("length_m", self.length_m, 0.0, 1.0, lo_open=True)
-        check_range("time_s", self.time_s, 0.0, 1e3, lo_open=True)
-        check_range("viscosity_pa_s", self.viscosity_pa_s, 0.0, 10.0, lo_open=True)
+        check_settings(self)
 
     @classmethod
     def for_reynolds(cls, params: DPDParams, reynolds: float, diameter_m: float, velocity_m_s: float,
@@ -223,34 +215,30 @@ class RBCParameters:
     """Published Juelicher-Lim red blood cell parameters in SI (``../shared/reference/README.md``; Lim et al.
     2008, Evans & Fung 1972), the membrane model's physical input."""
 
-    shear_modulus_n_m: float = setting(4.99e-6, "mu, the Lim shear modulus", "N/m")
-    dilation_modulus_n_m: float = setting(4.99e-6, "K_alpha, the Lim dilation modulus (= mu)", "N/m")
-    bending_modulus_j: float = setting(2.10e-19, "kappa_b (about 50 k_B T)", "J")
-    a3: float = setting(-2.0, "Lim's alpha^3 coefficient")
-    a4: float = setting(8.0, "Lim's alpha^4 coefficient")
-    b1: float = setting(0.7, "Lim's alpha beta coefficient")
-    b2: float = setting(1.84, "Lim's beta^2 coefficient")
-    area_penalty_j_m2: float = setting(0.5, "k_A of U_area = k_A (A - A0)^2 / A0, the global area", "J/m^2")
+    shear_modulus_n_m: float = setting(4.99e-6, "mu, the Lim shear modulus", "N/m", (0.0, math.inf), low_open=True)
+    dilation_modulus_n_m: float = setting(4.99e-6, "K_alpha, the Lim dilation modulus (= mu)", "N/m",
+                                          (0.0, math.inf), low_open=True)
+    bending_modulus_j: float = setting(2.10e-19, "kappa_b (about 50 k_B T)", "J", (0.0, math.inf), low_open=True)
+    a3: float = setting(-2.0, "Lim's alpha^3 coefficient", "", (-100.0, 100.0))
+    a4: float = setting(8.0, "Lim's alpha^4 coefficient", "", (-100.0, 100.0))
+    b1: float = setting(0.7, "Lim's alpha beta coefficient", "", (-100.0, 100.0))
+    b2: float = setting(1.84, "Lim's beta^2 coefficient", "", (-100.0, 100.0))
+    area_penalty_j_m2: float = setting(0.5, "k_A of U_area = k_A (A - A0)^2 / A0, the global area", "J/m^2",
+                                       (0.0, math.inf))
     local_area_penalty_j_m2: float = setting(0.0, "k_d of sum_t k_d (A_t - A_t0)^2 / A_t0 (off in the published "
-                                             "set)", "J/m^2")
-    volume_penalty_j_m3: float = setting(7.23e5, "k_V of U_volume = k_V (V - V0)^2 / V0", "J/m^3")
+                                             "set)", "J/m^2", (0.0, math.inf))
+    volume_penalty_j_m3: float = setting(7.23e5, "k_V of U_volume = k_V (V - V0)^2 / V0", "J/m^3", (0.0, math.inf))
     membrane_viscosity_pa_s_m: float = setting(0.42e-6, "eta_m: the edge pairs' dissipation is 4 eta_m / sqrt(3)",
-                                               "Pa s m")
-    area_um2: float = setting(135.0, "Stress-free membrane area", "um^2")
-    volume_um3: float = setting(94.0, "Enclosed volume", "um^3")
-    diameter_um: float = setting(7.82, "Diameter of the resting cell", "um")
-    ade_ratio: float = setting(0.0, "k_AD / kappa_b of the area-difference term (Lim et al. 2008: 2 / pi; 0: off)")
-    ade_m0: float = setting(0.0, "Reduced preferred area difference m0: Delta A_0 = 2 m0 R_A D")
+                                               "Pa s m", (0.0, math.inf))
+    area_um2: float = setting(135.0, "Stress-free membrane area", "um^2", (0.0, math.inf), low_open=True)
+    volume_um3: float = setting(94.0, "Enclosed volume", "um^3", (0.0, math.inf), low_open=True)
+    diameter_um: float = setting(7.82, "Diameter of the resting cell", "um", (0.0, math.inf), low_open=True)
+    ade_ratio: float = setting(0.0, "k_AD / kappa_b of the area-difference term (Lim et al. 2008: 2 / pi; 0: off)",
+                               "", (0.0, math.inf))
+    ade_m0: float = setting(0.0, "Reduced preferred area difference m0: Delta A_0 = 2 m0 R_A D", "", (-100.0, 100.0))
 
     def __post_init__(self) -> None:
-        for name in ("shear_modulus_n_m", "dilation_modulus_n_m", "bending_modulus_j", "area_um2", "volume_um3",
-                     "diameter_um"):
-            check_range(name, getattr(self, name), 0.0, None, lo_open=True)
-        for name in ("area_penalty_j_m2", "local_area_penalty_j_m2", "volume_penalty_j_m3",
-                     "membrane_viscosity_pa_s_m", "ade_ratio"):
-            check_range(name, getattr(self, name), 0.0, None)
-        for name in ("a3", "a4", "b1", "b2", "ade_m0"):
-            check_range(name, getattr(self, name), -100.0, 100.0)
+        check_settings(self)
 
 
 @dataclass(frozen=True)
