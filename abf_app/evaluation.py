@@ -17,13 +17,15 @@ so the levels are compared on equal terms; its release uses the training D = 0.1
 
 from __future__ import annotations
 
+import argparse
 import json
+import math
 import os
 import platform
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +34,7 @@ from abf_ros.cli import Parser, add_geometry_argument
 from abf_ros.errors import AbfError, ConfigError, check_range
 from abf_ros.geometry.catalog import get_world
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.params import check_settings, setting
 from abf_ros.progress import progress as progress_bar
 from abf_ros.sde_params import SDEParams
 from abf_ros.units import D_SIM
@@ -51,40 +54,33 @@ to 20 D_sim; drawn on the success figure so a reader sees the acceptance bar bes
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """One evaluation run; defaults are the paper's robustness study."""
+    """One evaluation run; defaults are the paper's robustness study. Each setting is also abf-eval's flag."""
 
-    noise_levels: tuple[float, ...] = (1.0, 2.0, 5.0, 10.0, 15.0, 20.0)
-    """D / D_sim of each level (paper: 1 to 20)."""
-    trials: int = 1000
-    """Episodes per level (paper: 1000)."""
-    swim_speed: float = 0.2
-    """U for the evaluated policy and for T* (the paper trains and tests with U = 0.2)."""
-    seed: int = 0
-    """Added to EVAL_SEED_BASE for the engine and the starts."""
-    start: str = "inlet"
-    """'inlet': every trial starts at the network inlet, as in the paper's tests (its "100 random seeds" are noise
-    seeds); 'sampled': starts from the training distribution of the supplementary."""
-    trajectories: int = 100
-    """Trajectories drawn per kind (passive, policy) at D = D_sim in the figure."""
-    optimality: bool = True
-    """Compute T* (minutes on the retina the first time, then cached) and the optimality ratio."""
-    device: str = "cpu"
-    """Warp device of the SDE engine."""
+    noise_levels: tuple[float, ...] = setting((1.0, 2.0, 5.0, 10.0, 15.0, 20.0), "Noise levels D / D_sim, one per "
+                                              "level (paper: 1 to 20)")
+    trials: int = setting(1000, "Episodes per level (paper: 1000)", "", (1, math.inf))
+    swim_speed: float = setting(0.2, "Evaluation swimming speed U of the policy and of T* (the paper trains and "
+                                "tests with U = 0.2)", "U_in", (0.0, 100.0))
+    seed: int = setting(0, f"Evaluation seed, offset by EVAL_SEED_BASE = {EVAL_SEED_BASE} for the engine and the "
+                        "starts so it never collides with training", "", (0, math.inf))
+    start: str = setting("inlet", "Where trials start: all at the network inlet, as the paper tests (its '100 "
+                         "random seeds' are noise seeds), or sampled from the supplementary's training start "
+                         "distribution", choices=("inlet", "sampled"))
+    trajectories: int = setting(100, "Trajectories per kind (passive, policy) in the figure at D = D_sim (0: no "
+                                "trajectory figure)", "", (0, math.inf))
+    optimality: bool = setting(True, "Compute T* (minutes on the retina the first time, then cached) and the "
+                               "optimality ratio time / T*")
+    device: str = setting("cpu", "Warp device of the SDE engine (cpu or cuda:0)")
     sde: SDEParams = field(default_factory=SDEParams)
     """dt, substeps, target_radius, t_max, C of the episodes (swim_speed and noise_D are set per run)."""
 
     def __post_init__(self) -> None:
+        check_settings(self)
+        object.__setattr__(self, "noise_levels", tuple(self.noise_levels))
         if not self.noise_levels:
             raise ConfigError("noise_levels", self.noise_levels, "at least one level")
         for d in self.noise_levels:
             check_range("noise_levels", d, 0.0, 1e5)
-        if not isinstance(self.trials, (int, np.integer)) or self.trials < 1:
-            raise ConfigError("trials", self.trials, "an integer >= 1")
-        check_range("swim_speed", self.swim_speed, 0.0, 100.0)
-        if self.start not in ("sampled", "inlet"):
-            raise ConfigError("start", self.start, "'sampled' or 'inlet'")
-        if not isinstance(self.trajectories, (int, np.integer)) or self.trajectories < 0:
-            raise ConfigError("trajectories", self.trajectories, "an integer >= 0")
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -303,21 +299,18 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"policy names ({', '.join(POLICY_NAMES)}) or learned-policy files (*.pt)")
     add_geometry_argument(ap, default="retina",
                           help="network: retina, retina-small, toy-bifurcation or a saved .npz (default: retina)")
-    d = EvalConfig()
-    ap.add_argument("--levels", type=float, nargs="+", default=list(d.noise_levels),
-                    help="noise levels D / D_sim (default: 1 2 5 10 15 20)")
-    ap.add_argument("--trials", type=int, default=d.trials, help="episodes per level (default: 1000)")
-    ap.add_argument("--swim-speed", type=float, default=d.swim_speed,
-                    help="evaluation swimming speed U (default: 0.2, the paper's)")
-    ap.add_argument("--seed", type=int, default=d.seed, help=f"evaluation seed, offset by {EVAL_SEED_BASE} "
-                    "so it never collides with training (default: 0)")
-    ap.add_argument("--start", choices=("inlet", "sampled"), default=d.start,
-                    help="all trials at the network inlet, as the paper tests (default), or from the training "
-                    "start distribution of the supplementary")
-    ap.add_argument("--trajectories", type=int, default=d.trajectories,
-                    help="trajectories per kind in the figure (default: 100; 0: no trajectory figure)")
-    ap.add_argument("--no-optimality", action="store_true", help="skip T* and the optimality ratio")
-    ap.add_argument("--device", default=d.device, help="Warp device of the SDE engine (default: cpu)")
+    for f in fields(EvalConfig):  # a flag per setting, named after it: trials is --trials
+        if "description" not in f.metadata:
+            continue  # sde: the episodes' model, set in code
+        flag, help_text = "--" + f.name.replace("_", "-"), f.metadata["description"] + " (default: %(default)s)"
+        if f.name == "noise_levels":
+            ap.add_argument(flag, "--levels", type=float, nargs="+", default=list(f.default), metavar="D",
+                            help=help_text)
+        elif isinstance(f.default, bool):
+            ap.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default, help=help_text)
+        else:
+            ap.add_argument(flag, type=type(f.default), choices=f.metadata["choices"], default=f.default,
+                            help=help_text)
     ap.add_argument("--out", type=Path, default=Path("eval"),
                     help="output folder for results.json and the figures (default: ./eval)")
     ap.add_argument("--no-figures", action="store_true", help="write only results.json")
@@ -332,9 +325,7 @@ def main(argv: list[str] | None = None) -> int:
         import torch  # here, so that evaluating only the analytic policies does not load it
 
         torch.set_num_threads(args.torch_threads)
-        cfg = EvalConfig(noise_levels=tuple(args.levels), trials=args.trials, swim_speed=args.swim_speed,
-                         seed=args.seed, start=args.start, trajectories=args.trajectories,
-                         optimality=not args.no_optimality, device=args.device)
+        cfg = EvalConfig(**{f.name: getattr(args, f.name) for f in fields(EvalConfig) if "description" in f.metadata})
         flow = get_world(args.geometry)
         all_results = []
         args.out.mkdir(parents=True, exist_ok=True)

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
 from abf_app.evaluation import EvalConfig, evaluate, main, wilson_interval
+from abf_ros.errors import ConfigError
 from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.toy import bifurcation
 from abf_ros.geometry.world import CapillaryFlow
@@ -76,5 +78,21 @@ def test_bad_arguments_are_reported(upstream_tube, capsys):
     assert "trials=0" in capsys.readouterr().err
     assert main(["passive", "--geometry", str(upstream_tube), "--torch-threads", "0"]) == 2
     assert "torch_threads=0" in capsys.readouterr().err
+    assert main(["passive", "--geometry", str(upstream_tube), "--seed", "-1"]) == 2
+    assert "seed=-1 is not allowed: expected an integer in [0, inf)" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["--help"])
+
+
+def test_each_setting_is_a_flag(capsys):
+    """abf-eval's flags are EvalConfig's settings (noise_levels also as --levels, optimality also --no-optimality)."""
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    help_text = capsys.readouterr().out
+    names = [f.name for f in dataclasses.fields(EvalConfig) if "description" in f.metadata]
+    assert len(names) == 8 and all("--" + n.replace("_", "-") in help_text for n in names)
+    assert "--levels" in help_text and "--no-optimality" in help_text
+    with pytest.raises(ConfigError, match=r"^trials=0 is not allowed: expected an integer in \[1, inf\)$"):
+        EvalConfig(trials=0)
+    with pytest.raises(ConfigError, match=r"^noise_levels=-1.0 is not allowed"):
+        EvalConfig(noise_levels=(1.0, -1.0))
