@@ -57,8 +57,12 @@ class Param:
                 if isinstance(value, bool):
                     raise TypeError
                 x = float(value)  # "2.0" and 2.0 are the integer 2; 2.5 is no integer
-                v = x if kind is float else None if not x.is_integer() else \
-                    int(value) if hasattr(value, "__index__") else int(x)  # an integer stays exact
+                if kind is float:
+                    v = x
+                elif x.is_integer():
+                    v = int(value) if hasattr(value, "__index__") else int(x)  # an integer stays exact
+                else:
+                    v = None
             except (TypeError, ValueError, OverflowError):
                 v = None
             if v is None:
