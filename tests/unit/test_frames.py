@@ -47,17 +47,25 @@ def test_the_matrix_normalises_and_follows_xyzw():
     np.testing.assert_allclose(matrix_from_quaternion(q), [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-15)
 
 
-def test_the_dpd_world_starts_the_helix_along_the_axis_with_a_unit_quaternion():
-    """The DPD world publishes the rigid body's quaternion; at reset it is the one of e_x -> axis."""
-    from sim_node.worlds.dpd.loop import DPDLoopWorld
-
+def test_the_dpd_world_publishes_a_unit_quaternion_with_the_helix_along_body_x():
+    """The DPD world publishes the rigid body's quaternion: e_x -> the helix axis at reset (along e_x), and a field
+    turning about that axis spins the helix about it without tilting it."""
+    from abf_ros.field import RotatingField
+    from abf_ros.geometry.toy import bifurcation
+    from abf_ros.units import UnitSystem
     from sim_node.worlds.dpd.abf import HelixShape
-    from sim_node.worlds.dpd.units import DPDParams
+    from sim_node.worlds.dpd.config import DPDWorldConfig
+    from sim_node.worlds.dpd_loop import DPDLoopWorld
 
     shape = HelixShape(helix_diameter=2.0, length=4.0, turns=1.0, cross_section=(0.8, 1.2))
-    world = DPDLoopWorld(params=DPDParams(number_density=3.0), shape=shape, box=(8.0, 8.0, 8.0), device="cpu", seed=0)
-    axis = np.array([0.3, 0.9, -0.2])
-    _, q = world.reset(axis=axis)
+    world = DPDLoopWorld(bifurcation(), DPDWorldConfig(box="10,8,8", density=3.0, reynolds=1.0), 1.0, 0,
+                         UnitSystem(), shape=shape, moment_n_m_per_t=1.57e-14)
+    world.reset(0, world.flow.inlet)
+    q = world.orientation
     assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-12)
-    np.testing.assert_allclose(q, quaternion_from_x(axis), atol=1e-12)
-    np.testing.assert_allclose(matrix_from_quaternion(q) @ E_X, axis / np.linalg.norm(axis), atol=1e-12)
+    np.testing.assert_allclose(q, quaternion_from_x(E_X), atol=1e-12)
+    world.advance(RotatingField(axis=(1.0, 0.0, 0.0), frequency_hz=50.0), 0.0, 20 * world.units.to_si_time(0.01))
+    q = world.orientation
+    assert not np.allclose(q, quaternion_from_x(E_X), atol=1e-6)  # the field turned it
+    assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-9)
+    assert float(matrix_from_quaternion(q)[:, 0] @ E_X) > 0.99  # still along e_x
