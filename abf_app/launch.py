@@ -17,21 +17,23 @@ import sys
 import time
 from pathlib import Path
 
+from abf_app.live_config import LIVE_PARAMS, LiveConfig
 from abf_ros import interrupt
 from abf_ros.cli import Parser, fail, writable_file, writable_folder
 from abf_ros.errors import AbfError, ConfigError
-from abf_ros.params import add_arguments, overrides_from_args, resolve, ros_arg_overrides
+from abf_ros.params import add_arguments, build, overrides_from_args, resolve, ros_arg_overrides
 from abf_ros.recording.mcap_ros2 import close_as_aborted, recording_path, recording_state
 from abf_ros.ros.domain import claim_domain
 from abf_ros.ros.network import configure_network, parse_domain
 from abf_ros.ros.runtime import own_args
 from field_node.config import FIELD_NODE, FIELD_PARAMS
-from msgs_schema.contract import POSE
+from msgs_schema.contract import POSE, VIEW_TOPICS
 from policy_node.config import POLICY_NODE, POLICY_PARAMS
 from sim_node.config import SIM_NODE, SIM_PARAMS
 from sim_node.lab.config import LAB_PARAMS
 
 SHARED = {"geometry"}
+MARKER_TOPICS = " and ".join(t.name for t in VIEW_TOPICS)
 #: abf-lab's own settings on abf-run, prefixed lab. (the world, seed, episodes, sde.noise_D and sde.swim_speed come
 #: from the run's).
 LAB_FLAGS = tuple(dataclasses.replace(p, name="lab." + p.name) for p in LAB_PARAMS
@@ -78,6 +80,14 @@ def build_parser() -> argparse.ArgumentParser:
                         help="Hardware in the loop in wall-clock time: the emulated lab (amplifier, swimmer, "
                              "camera) with tracker, policy, field node and coil driver, each a process "
                              "(abf_app/hil.py); --lab.* flags set the lab (abf-lab --help)")
+    live = parser.add_argument_group("live view (with --live)")
+    live.add_argument("--live", action="store_true",
+                      help="Show the run as it happens: a Rerun viewer with abf-replay's scene (without a display, "
+                           "its gRPC server, to connect a viewer to), a Foxglove WebSocket server (vessel, ABF, /tf "
+                           "capillary -> abf, pose, episode events), and the vessel and ABF as markers on the ROS "
+                           "graph (/vessel/marker latched, /abf/marker) for RViz; all on 127.0.0.1. Drawn in batches "
+                           "at most --live.rate-hz times a second, so the loop is not slowed. In-process runs only")
+    add_arguments(live, LIVE_PARAMS)
     add_arguments(parser.add_argument_group("emulated lab (with --hil)"), LAB_FLAGS)
     add_arguments(parser, ALL_PARAMS)
     return parser
@@ -91,9 +101,11 @@ def _split(values: dict) -> tuple[dict, dict, dict]:
 
 
 def run_in_process(values: dict, output: Path | None, executor_kind: str = "events", flow=None,
-                   ros_args: list[str] | None = None, log_time: str = "stamp") -> dict:
+                   ros_args: list[str] | None = None, log_time: str = "stamp",
+                   live: LiveConfig | None = None) -> dict:
     """The loop in this process; returns the summary. Assumes configure_network() already ran. ``ros_args``
-    (remappings, log levels, a params file) reach every node, as one rclpy context's arguments.
+    (remappings, log levels, a params file) reach every node, as one rclpy context's arguments. ``live``: also
+    draw the run as it happens (abf_app.live), from a node on the same executor.
 
     The recorder is made last, so a run refused on its arguments (a bad policy file, say) leaves no recording.
     """
@@ -114,7 +126,7 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
     context = rclpy.Context()
     init_context(context, args=["abf-run", *(ros_args or [])])
     nodes = []
-    rec = None
+    rec = view = None
     try:
         field = FieldNode(parameter_overrides(fld_v), context=context)
         nodes.append(field)
@@ -124,6 +136,9 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
             sim_v = {**sim_v, "min_subscribers": max(RECORDED_POSE_SUBSCRIBERS, int(sim_v["min_subscribers"]))}
         sim = SimNode(parameter_overrides(sim_v), flow=flow, context=context)
         nodes.append(sim)
+        if live is not None:
+            view = _start_live(live, values, flow, sim.loop.units, context)
+            nodes.append(view[1])
         if output is not None:
             rec = RecorderNode(parameter_overrides({"output": str(output), "world": sim_v["world"],
                                                     "policy": pol_v["policy"], "config_json": json.dumps(values),
@@ -148,6 +163,8 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
                     else:
                         executor.spin_once(timeout_sec=0.1)
                 _drain(executor, rec, len(sim.loop.outcomes))
+                if view is not None:
+                    view[1].tick()  # the last batch
         except (KeyboardInterrupt, ExternalShutdownException):
             sim.abort("interrupted")
         summary = {**sim.loop.summary(), "error": sim.error,
@@ -158,6 +175,8 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
         for n in reversed(nodes):
             n.destroy_node()  # the recorder first: it closes its file here, after everything it heard
         context.try_shutdown()
+        if view is not None:
+            view[0].close()
     if rec is not None:
         if rec.error is not None:
             summary["error"] = rec.error
@@ -166,6 +185,24 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
         else:
             summary["recording"] = str(output)
     return summary
+
+
+def _start_live(options: LiveConfig, values: dict, flow, units, context):
+    """(the live view, its ROS node) for this run; the view's servers are up when this returns."""
+    from abf_app.live import abf_size_m, open_for_run
+    from abf_ros.ros.live_node import LiveNode, vessel_marker
+
+    live, mesh = open_for_run(options, values, flow, units)
+    try:
+        node = LiveNode(live.view, vessel_marker(mesh.vertices, mesh.triangles), abf_size_m(live.view.scales),
+                        options.rate_hz, context=context)
+    except BaseException:
+        live.close()
+        raise
+    print(f"abf-run: live view: Rerun at {live.rerun_url}" + (
+        f" (no display here: open it with `rerun --connect {live.rerun_url}`)" if live.headless else "")
+        + f", Foxglove at {live.foxglove_url}, RViz: {MARKER_TOPICS} in frame capillary", file=sys.stderr)
+    return live, node
 
 
 def _drain(executor, recorder, episodes_ended: int, timeout_s: float = 2.0) -> None:
@@ -305,6 +342,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(ours)
     try:
         values = resolve(ALL_PARAMS, {**from_ros, **overrides_from_args(args, ALL_PARAMS)})
+        live = None
+        if args.live:
+            if args.hil or args.processes:
+                raise ConfigError("--live", "with --hil" if args.hil else "with --processes",
+                                  "the in-process loop only (leave out --processes and --hil)")
+            opts = resolve(LIVE_PARAMS, overrides_from_args(args, LIVE_PARAMS))
+            live = build(LiveConfig, opts, "live.")
         if args.hil and args.log_time != "stamp":
             raise ConfigError("--log-time", args.log_time, "stamp with --hil (abf_app/hil.py starts its own recorder)")
         output = None
@@ -334,7 +378,8 @@ def main(argv: list[str] | None = None) -> int:
         elif args.processes:
             summary = run_processes(values, output, ros_args, args.log_time)
         else:
-            summary = run_in_process(values, output, args.executor, ros_args=ros_args, log_time=args.log_time)
+            summary = run_in_process(values, output, args.executor, ros_args=ros_args, log_time=args.log_time,
+                                     live=live)
     except KeyboardInterrupt:  # before the loop ran (world build, start-up): nothing was recorded yet
         print(f"abf-run: interrupted by {interrupt.signal_name() or 'SIGINT'} before the loop started",
               file=sys.stderr)

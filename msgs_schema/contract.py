@@ -102,6 +102,16 @@ TOPICS: tuple[Topic, ...] = (
 
 BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 
+#: Topics of the live view only (``abf-run --live``): for RViz and Foxglove, neither recorded nor part of the loop.
+VIEW_TOPICS: tuple[Topic, ...] = (
+    Topic("/vessel/marker", "visualization_msgs/msg/MarkerArray", Qos.LATCHED, "live view", ("RViz", "Foxglove"),
+          "once, at start", WORLD_FRAME, "m",
+          "The vessel wall (the world's SDF zero level set) as one TRIANGLE_LIST marker."),
+    Topic("/abf/marker", "visualization_msgs/msg/Marker", Qos.LATCHED, "live view", ("RViz", "Foxglove"),
+          "at most the live view's rate (default 20 Hz)", WORLD_FRAME, "m",
+          "The ABF as an ellipsoid (helix axis = body x) at its latest pose; drawn larger than life to be seen."),
+)
+
 #: How far a stamp may be ahead of the receiver's clock: none on simulation time (the simulator publishes /clock
 #: before the pose, so every honest stamp is at or behind the clock; a direction that overtakes the clock is
 #: refused and answered when the simulator re-sends the pose), 50 ms on wall time (clock offsets between a
@@ -134,6 +144,7 @@ DIAGNOSTICS = BY_NAME["/diagnostics"]
 CAMERA = BY_NAME["/camera/image"]
 TRACKING = BY_NAME["/abf/tracking"]
 MEASURED_CURRENTS = BY_NAME["/coils/measured"]
+VESSEL_MARKER, ABF_MARKER = VIEW_TOPICS
 
 
 def markdown_table() -> str:

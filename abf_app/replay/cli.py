@@ -68,14 +68,16 @@ def _viewer_cache(rec_path: Path) -> Path:
     return cache_dir() / "replay" / f"{rec_path.stem}-{recording_id(rec_path)[:12]}.rrd"
 
 
-def viewer_command(rrd: Path, port: str = "auto") -> list[str]:
-    """The command that opens ``rrd`` in a Rerun viewer whose gRPC server listens on 127.0.0.1 only."""
+def viewer_command(rrd: Path | None, port: str = "auto", serve_only: bool = False) -> list[str]:
+    """The command that opens ``rrd`` (or awaits a stream) in a Rerun viewer whose gRPC server listens on
+    127.0.0.1 only; ``serve_only``: that gRPC server without a window (it buffers for a viewer started later)."""
     here = Path(sys.executable).with_name("rerun")
     found = str(here) if here.is_file() else shutil.which("rerun")
     if not found:
         raise AbfError("the `rerun` viewer executable was not found next to this Python or on PATH "
                        "(pip install rerun-sdk==0.41.0)")
-    return [found, "--bind", BIND, "--port", str(port), str(rrd)]
+    return [found, "--bind", BIND, "--port", str(port), *(["--serve-grpc"] if serve_only else []),
+            *([str(rrd)] if rrd is not None else [])]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -19,7 +19,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from abf_app.replay.mesh import vessel_mesh
+from abf_app.replay.mesh import VesselMesh, vessel_mesh
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.recording.reader import SPEED_WINDOW_STEPS, Recording
 from abf_ros.units import PAPER_UNITS, UnitSystem
@@ -97,20 +97,31 @@ def scales_for(rec: Recording, world: CapillaryFlow | None, units: UnitSystem = 
         lower, upper = rec.position.min(axis=0), rec.position.max(axis=0)
     else:
         lower, upper = np.zeros(3), np.full(3, 1e-4)
-    extent = float(np.max(upper - lower))
-    extent = extent if extent > 0 else 1e-4
     b_max = float(np.max(rec.command["magnitude"])) if len(rec.command["magnitude"]) else 0.0
     if b_max <= 0 and len(rec.field_b):
         b_max = float(np.max(np.linalg.norm(rec.field_b, axis=1)))
-    b_max = b_max if b_max > 0 else 1e-3
-    return SceneScales(lower_m=lower, upper_m=upper, extent_m=extent, direction_m=ARROW_FRACTION * extent,
+    return scales_from_box(lower, upper, b_max)
+
+
+def scales_from_box(lower_m: np.ndarray, upper_m: np.ndarray, b_max_t: float) -> SceneScales:
+    """Drawing scales for a view framing the box [lower_m, upper_m] whose largest field is ``b_max_t`` tesla."""
+    extent = float(np.max(upper_m - lower_m))
+    extent = extent if extent > 0 else 1e-4
+    b_max = b_max_t if b_max_t > 0 else 1e-3
+    return SceneScales(lower_m=lower_m, upper_m=upper_m, extent_m=extent, direction_m=ARROW_FRACTION * extent,
                        field_m_per_t=ARROW_FRACTION * extent / b_max,
                        abf_half_length_m=max(ABF_MIN_HALF_LENGTH_M, ABF_EXTENT_FRACTION * extent))
 
 
 def blueprint(rec: Recording, scales: SceneScales) -> rrb.Blueprint:
-    """Layout: the capillary in 3D on the left; on the right the camera frames of a hardware run (Rerun's import
-    of /camera/image), distance, speed, B (and currents) and the outcome.
+    """The layout of a replay of ``rec``: a camera view if it holds frames, a currents plot if it holds currents."""
+    return layout(scales, camera=bool(rec.counts.get(contract.CAMERA.name)), currents=bool(len(rec.coils_t)),
+                  note="" if rec.complete else ": RECORDING CUT SHORT")
+
+
+def layout(scales: SceneScales, camera: bool = False, currents: bool = False, note: str = "") -> rrb.Blueprint:
+    """Layout: the capillary in 3D on the left (``note`` appended to its title); on the right the camera frames
+    of a hardware run (Rerun's import of /camera/image), distance, speed, B (and currents) and the outcome.
 
     The 3D view draws /world at VIEW_SCALE (micrometres), and its eye and grid are set from the network's box,
     so it opens framed on the network rather than on Rerun's default metre-sized scene.
@@ -123,22 +134,21 @@ def blueprint(rec: Recording, scales: SceneScales) -> rrb.Blueprint:
         for tl in (TIMELINE, IMPORT_TIMELINE)])
     # Rerun's import makes mono frames depth images; a microscope frame reads as grey levels, not as a depth map.
     gray = rr.DepthImage.from_fields(colormap=rr.components.Colormap.Grayscale)
-    camera = rrb.Spatial2DView(origin=contract.CAMERA.name, name="camera", overrides={contract.CAMERA.name: gray})
-    plots: list = [camera] if rec.counts.get(contract.CAMERA.name) else []
+    plots: list = [rrb.Spatial2DView(origin=contract.CAMERA.name, name="camera",
+                                     overrides={contract.CAMERA.name: gray})] if camera else []
     plots += [
         rrb.TimeSeriesView(origin="/plots/distance", name="distance to target (um)"),
         rrb.TimeSeriesView(origin="/plots/speed", name="ABF speed (mm/s)"),
         rrb.TimeSeriesView(origin=ENTITIES["field_plot"], name="B(t) (mT)"),
     ]
-    if len(rec.coils_t):
+    if currents:
         plots.append(rrb.TimeSeriesView(origin=ENTITIES["currents"], name="coil currents (A)"))
     plots.append(rrb.Tabs(rrb.TextLogView(origin=ENTITIES["outcome"], name="outcome"),
                           rrb.TextDocumentView(origin=ENTITIES["info"], name="run")))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(origin="/", contents="/world/**",
-                              name="capillary (drawn in um; data in m)" + ("" if rec.complete else
-                                                                           ": RECORDING CUT SHORT"),
+                              name="capillary (drawn in um; data in m)" + note,
                               overrides={ENTITIES["trajectory"]: trail},
                               eye_controls=rrb.EyeControls3D(position=eye, look_target=centre, eye_up=(0, 0, 1),
                                                              speed=0.5 * extent),
@@ -210,81 +220,143 @@ def log_recording(rec: Recording, stream: rr.RecordingStream, world: CapillaryFl
 def _log_scene(rec: Recording, stream: rr.RecordingStream, world: CapillaryFlow | None, scales: SceneScales,
                units: UnitSystem) -> None:
     """The 3D entities under /world: vessel, target, ABF, trajectory, direction and field arrows."""
+    log_world(stream, vessel_mesh(world, units) if world is not None else None)
+    log_targets(stream, rec.target_t, rec.target, units.to_si_length(float(rec.setting("sde.target_radius", 5.0))))
+    log_poses(stream, rec.pose_t, rec.position, rec.orientation, rec.episode, scales)
+    for key, ts, vec in (("direction", rec.direction_t, rec.direction), ("field", rec.field_t, rec.field_b)):
+        log_arrows(stream, key, ts, vec, rec.pose_t, rec.position, scales)
+
+
+def log_world(stream: rr.RecordingStream, mesh: VesselMesh | None) -> None:
+    """The static part of /world: its drawing scale and the vessel surface (when there is one)."""
     rr.log("/world", rr.Transform3D(scale=VIEW_SCALE), static=True, recording=stream)
-    if world is not None:
-        mesh = vessel_mesh(world, units)
+    if mesh is not None:
         rr.log(ENTITIES["vessel"], rr.Mesh3D(vertex_positions=mesh.vertices, triangle_indices=mesh.triangles,
                                              vertex_normals=mesh.normals, albedo_factor=[205, 90, 90, 70]),
                static=True, recording=stream)
-    radius_m = units.to_si_length(float(rec.setting("sde.target_radius", 5.0)))
-    if len(rec.target_t):
-        rr.send_columns(ENTITIES["target"], indexes=_times(rec.target_t), columns=rr.Ellipsoids3D.columns(
-            centers=rec.target, half_sizes=np.full((len(rec.target), 3), radius_m),
-            colors=np.tile([40, 200, 60, 110], (len(rec.target), 1)),
-            fill_mode=[rr.components.FillMode.Solid] * len(rec.target)), recording=stream)
-    n = len(rec.pose_t)
+
+
+def log_targets(stream: rr.RecordingStream, t: np.ndarray, centers: np.ndarray, radius_m: float) -> None:
+    """Target spheres of radius ``radius_m`` at stamps ``t`` (s), centres (M, 3) m."""
+    if len(t):
+        rr.send_columns(ENTITIES["target"], indexes=_times(t), columns=rr.Ellipsoids3D.columns(
+            centers=centers, half_sizes=np.full((len(t), 3), radius_m), colors=np.tile([40, 200, 60, 110], (len(t), 1)),
+            fill_mode=[rr.components.FillMode.Solid] * len(t)), recording=stream)
+
+
+def log_poses(stream: rr.RecordingStream, t: np.ndarray, position: np.ndarray, orientation: np.ndarray,
+              episode: np.ndarray, scales: SceneScales, before: tuple[np.ndarray, int] | None = None) -> None:
+    """The ABF at each pose (stamps (N,) s, positions (N, 3) m, quaternions xyzw (N, 4), episodes (N,)) and one
+    trajectory segment per step; ``before`` (position, episode) is the pose preceding t[0], so that a batch of
+    a live run joins the one before it."""
+    n = len(t)
     if not n:
         return
-    t = rec.pose_t
     half_sizes = np.tile(np.multiply(ABF_SHAPE, scales.abf_half_length_m), (n, 1))
     rr.send_columns(ENTITIES["abf"], indexes=_times(t), columns=rr.Ellipsoids3D.columns(
-        centers=rec.position, quaternions=rec.orientation, half_sizes=half_sizes,
+        centers=position, quaternions=orientation, half_sizes=half_sizes,
         colors=np.tile([250, 200, 40], (n, 1)), fill_mode=[rr.components.FillMode.Solid] * n), recording=stream)
     # One segment per step (from the previous pose), shown from the start to the cursor by the blueprint.
-    same = np.concatenate([[False], rec.episode[1:] == rec.episode[:-1]])
-    seg = np.where(same[:, None, None], np.stack([np.roll(rec.position, 1, axis=0), rec.position], axis=1),
-                   np.stack([rec.position, rec.position], axis=1))
+    prev_pos = np.roll(position, 1, axis=0)
+    prev_ep = np.roll(episode, 1)
+    if before is not None:
+        prev_pos[0], prev_ep[0] = before
+    same = prev_ep == episode
+    same[0] &= before is not None
+    seg = np.where(same[:, None, None], np.stack([prev_pos, position], axis=1), np.stack([position, position], axis=1))
     rr.send_columns(ENTITIES["trajectory"], indexes=_times(t), columns=rr.LineStrips3D.columns(
-        strips=list(seg), colors=EPISODE_COLORS[rec.episode % len(EPISODE_COLORS)],
+        strips=list(seg), colors=EPISODE_COLORS[episode % len(EPISODE_COLORS)],
         radii=[rr.Radius.ui_points(2.0)] * n), recording=stream)
-    # Arrows start at the ABF: the pose of the same stamp (or the latest before it).
-    for key, ts, vec, scale, color in (
-            ("direction", rec.direction_t, rec.direction, scales.direction_m, [40, 120, 250]),
-            ("field", rec.field_t, rec.field_b, scales.field_m_per_t, [170, 60, 220])):
-        if len(ts):
-            k = np.clip(np.searchsorted(t, ts, side="right") - 1, 0, n - 1)
-            rr.send_columns(ENTITIES[key], indexes=_times(ts), columns=rr.Arrows3D.columns(
-                origins=rec.position[k], vectors=vec * scale, colors=[color] * len(ts)), recording=stream)
+
+
+#: Colour of each arrow entity.
+ARROW_COLORS = {"direction": [40, 120, 250], "field": [170, 60, 220]}
+
+
+def log_arrows(stream: rr.RecordingStream, key: str, ts: np.ndarray, vectors: np.ndarray, pose_t: np.ndarray,
+               position: np.ndarray, scales: SceneScales) -> None:
+    """Arrows ``key`` ('direction': unit vectors, 'field': tesla) at stamps ``ts``, starting at the ABF: the pose
+    of the same stamp (or the latest before it) among ``pose_t``/``position``."""
+    if not len(ts) or not len(pose_t):
+        return
+    scale = scales.direction_m if key == "direction" else scales.field_m_per_t
+    k = np.clip(np.searchsorted(pose_t, ts, side="right") - 1, 0, len(pose_t) - 1)
+    rr.send_columns(ENTITIES[key], indexes=_times(ts), columns=rr.Arrows3D.columns(
+        origins=position[k], vectors=vectors * scale, colors=[ARROW_COLORS[key]] * len(ts)), recording=stream)
+
+
+#: Style of each time series under /plots: (legend names, colours, extra SeriesLines arguments).
+SERIES_STYLE = {
+    "distance": {"names": "distance to target", "colors": [230, 60, 40]},
+    "target_radius": {"names": "target radius", "colors": [40, 200, 60]},
+    "speed": {"names": "per control step (noise dominated)", "colors": [150, 150, 150]},
+    "speed_window": {"names": f"over {SPEED_WINDOW_STEPS} steps", "colors": [230, 60, 40]},
+    # MinMax: zoomed out, an average of a 1 kHz rotation would draw a flat zero instead of its envelope.
+    "field_plot": {"names": ["Bx", "By", "Bz"], "colors": [[220, 60, 60], [60, 180, 60], [60, 90, 230]],
+                   "aggregation_policy": "MinMax"},
+    "currents": {"aggregation_policy": "MinMax"},
+}
+
+
+def log_series_style(stream: rr.RecordingStream, key: str, **extra) -> None:
+    rr.log(ENTITIES[key], rr.SeriesLines(**SERIES_STYLE[key], **extra), static=True, recording=stream)
+
+
+def log_series(stream: rr.RecordingStream, key: str, t: np.ndarray, values: np.ndarray) -> None:
+    """Samples of the time series ``key`` (distance in um, speed in mm/s, B in mT, currents in A) at ``t`` s."""
+    if len(t):
+        rr.send_columns(ENTITIES[key], indexes=_times(t), columns=rr.Scalars.columns(scalars=values),
+                        recording=stream)
 
 
 def _log_plots(rec: Recording, stream: rr.RecordingStream, units: UnitSystem) -> None:
     """Time series under /plots: distance to target (um), speed (mm/s), B (mT), coil currents (A)."""
-    def series(key: str, t: np.ndarray, values: np.ndarray, **style) -> None:
-        rr.log(ENTITIES[key], rr.SeriesLines(**style), static=True, recording=stream)
-        rr.send_columns(ENTITIES[key], indexes=_times(t), columns=rr.Scalars.columns(scalars=values),
-                        recording=stream)
-
     dist = rec.distance_to_target()
     ok = np.isfinite(dist)
     if ok.any():
         radius_um = units.to_si_length(float(rec.setting("sde.target_radius", 5.0))) * 1e6
-        series("distance", rec.pose_t[ok], dist[ok] * 1e6, names="distance to target", colors=[230, 60, 40])
-        series("target_radius", rec.pose_t[ok], np.full(ok.sum(), radius_um), names="target radius",
-               colors=[40, 200, 60])
-    for key, window, label, color in (
-            ("speed", 1, "per control step (noise dominated)", [150, 150, 150]),
-            ("speed_window", SPEED_WINDOW_STEPS, f"over {SPEED_WINDOW_STEPS} steps", [230, 60, 40])):
+        for key, values in (("distance", dist[ok] * 1e6), ("target_radius", np.full(ok.sum(), radius_um))):
+            log_series_style(stream, key)
+            log_series(stream, key, rec.pose_t[ok], values)
+    for key, window in (("speed", 1), ("speed_window", SPEED_WINDOW_STEPS)):
         ts, speed = rec.speed(window)
         if len(ts):
-            series(key, ts, speed * 1e3, names=label, colors=color)
-    # MinMax: zoomed out, an average of a 1 kHz rotation would draw a flat zero instead of its envelope.
+            log_series_style(stream, key)
+            log_series(stream, key, ts, speed * 1e3)
     if len(rec.field_t):
-        series("field_plot", rec.field_t, rec.field_b * 1e3, names=["Bx", "By", "Bz"],
-               colors=[[220, 60, 60], [60, 180, 60], [60, 90, 230]], aggregation_policy="MinMax")
+        log_series_style(stream, "field_plot")
+        log_series(stream, "field_plot", rec.field_t, rec.field_b * 1e3)
     if len(rec.coils_t):
-        series("currents", rec.coils_t, rec.currents, names=rec.coil_names, aggregation_policy="MinMax")
+        log_series_style(stream, "currents", names=rec.coil_names)
+        log_series(stream, "currents", rec.coils_t, rec.currents)
+
+
+def episode_line(event: dict) -> tuple[str, str]:
+    """(text, level) of an /abf/episode event (episode, outcome, elapsed s, distance_to_target m, steps)."""
+    if event["outcome"] == "started":
+        return (f"episode {event['episode']} started, {event['distance_to_target'] * 1e6:.1f} um from the target",
+                "INFO")
+    return (f"episode {event['episode']}: {event['outcome']} after {event['elapsed'] * 1e3:.2f} ms "
+            f"({event['steps']} steps), {event['distance_to_target'] * 1e6:.2f} um from the target",
+            "INFO" if event["outcome"] == "reached" else "WARN")
+
+
+def log_texts(stream: rr.RecordingStream, stamps: list[float], texts: list[str], levels: list[str]) -> None:
+    """Lines of the text log /outcome at ``stamps`` s (sorted here, stably)."""
+    if texts:
+        order = np.argsort(stamps, kind="stable")
+        rr.send_columns(ENTITIES["outcome"], indexes=_times(np.asarray(stamps)[order]),
+                        columns=rr.TextLog.columns(text=[texts[i] for i in order], level=[levels[i] for i in order]),
+                        recording=stream)
 
 
 def _log_events(rec: Recording, stream: rr.RecordingStream) -> None:
     """The text log /outcome: episode starts and ends, coil-driver state changes, and a cut-short warning."""
     texts, levels, stamps = [], [], []
     for e in rec.events:
-        if e["outcome"] == "started":
-            texts.append(f"episode {e['episode']} started, {e['distance_to_target'] * 1e6:.1f} um from the target")
-        else:
-            texts.append(f"episode {e['episode']}: {e['outcome']} after {e['elapsed'] * 1e3:.2f} ms "
-                         f"({e['steps']} steps), {e['distance_to_target'] * 1e6:.2f} um from the target")
-        levels.append("INFO" if e["outcome"] in ("started", "reached") else "WARN")
+        text, level = episode_line(e)
+        texts.append(text)
+        levels.append(level)
         stamps.append(e["t"])
     for t_state, state in rec.coil_states:
         texts.append(f"coil driver {state}")
@@ -294,11 +366,7 @@ def _log_events(rec: Recording, stream: rr.RecordingStream) -> None:
         texts.append(f"recording cut short ({rec.cut_reason}): no summary section; the data end here")
         levels.append("ERROR")
         stamps.append(float(rec.pose_t[-1]) if len(rec.pose_t) else 0.0)
-    if texts:
-        order = np.argsort(stamps, kind="stable")
-        rr.send_columns(ENTITIES["outcome"], indexes=_times(np.asarray(stamps)[order]),
-                        columns=rr.TextLog.columns(text=[texts[i] for i in order], level=[levels[i] for i in order]),
-                        recording=stream)
+    log_texts(stream, stamps, texts, levels)
 
 
 def write_rrd(rec: Recording, out: str | Path, world: CapillaryFlow | None, world_note: str = "",
