@@ -12,9 +12,11 @@ on loopback only.
 
 from __future__ import annotations
 
+import queue
 import socket
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -126,11 +128,14 @@ class _Batch:
     direction: list[np.ndarray] = field(default_factory=list)
     field_t: list[float] = field(default_factory=list)
     field_b: list[np.ndarray] = field(default_factory=list)
+    target_t: list[float] = field(default_factory=list)
+    targets: list[np.ndarray] = field(default_factory=list)
     events: list[dict] = field(default_factory=list)
 
 
 class LiveView:
-    """A ``LiveSink``: buffers the loop's samples and draws them on flush() to Rerun and Foxglove."""
+    """A ``LiveSink``: buffers the loop's samples; flush() hands the batch to a drawing thread (Rerun and Foxglove),
+    so the loop's thread pays only for the appends (measured: about 60 us per control step)."""
 
     def __init__(self, stream: rr.RecordingStream, server, context: foxglove.Context, scales: scene.SceneScales,
                  target_radius_m: float, vessel: bytes | None) -> None:
@@ -147,9 +152,11 @@ class LiveView:
         self.targets: list[np.ndarray] = []
         self.last_pose: tuple[float, np.ndarray, int] | None = None
         """(stamp s, position, episode) of the last pose drawn: the next batch's trajectory starts there."""
-        self.flushes = 0
+        self.queue: queue.Queue[_Batch | None] = queue.Queue()
+        self.drawer = threading.Thread(target=self._draw_queued, name="live-view", daemon=True)
+        self.drawer.start()
 
-    # LiveSink
+    # LiveSink, called on the loop's thread
     def pose(self, t_ns: int, position: np.ndarray, quaternion: np.ndarray) -> None:
         b = self.batch
         b.pose_t.append(t_ns / 1e9)
@@ -158,10 +165,8 @@ class LiveView:
         b.episode.append(self.episode_index)
 
     def target(self, t_ns: int, position: np.ndarray) -> None:
-        self.target_t.append(t_ns / 1e9)
-        self.targets.append(position)
-        scene.log_targets(self.stream, np.array([t_ns / 1e9]), position[None, :], self.target_radius_m)
-        self.channels["scene"].log(self._target_update())
+        self.batch.target_t.append(t_ns / 1e9)
+        self.batch.targets.append(position)
 
     def direction(self, t_ns: int, p: np.ndarray) -> None:
         self.batch.direction_t.append(t_ns / 1e9)
@@ -175,15 +180,25 @@ class LiveView:
         if event["outcome"] == "started":
             self.episode_index = event["episode"]
         self.batch.events.append(event)
-        text, level = scene.episode_line(event)
-        self.channels["episode"].log(fm.Log(timestamp=fm.Timestamp.from_epoch_secs(time.time()), name="abf-run",
-                                            level=fm.LogLevel.Info if level == "INFO" else fm.LogLevel.Warning,
-                                            message=f"t = {event['t']:.6f} s (sim): {text}"))
 
     def flush(self) -> None:
-        """Draw the batch: Rerun gets every sample, Foxglove the latest pose."""
+        """Hand what arrived to the drawing thread."""
         b, self.batch = self.batch, _Batch()
+        self.queue.put(b)
+
+    # the drawing thread
+    def _draw_queued(self) -> None:
+        while (b := self.queue.get()) is not None:
+            self.draw(b)
+
+    def draw(self, b: _Batch) -> None:
+        """Draw a batch: Rerun gets every sample, Foxglove the latest pose."""
         s = self.stream
+        for t, position in zip(b.target_t, b.targets, strict=True):
+            self.target_t.append(t)
+            self.targets.append(position)
+            scene.log_targets(s, np.array([t]), position[None, :], self.target_radius_m)
+            self.channels["scene"].log(self._target_update())
         if b.pose_t:
             t, pos, quat, ep = (np.array(b.pose_t), np.array(b.position), np.array(b.orientation),
                                 np.array(b.episode))
@@ -214,7 +229,11 @@ class LiveView:
         if b.events:
             lines = [scene.episode_line(e) for e in b.events]
             scene.log_texts(s, [e["t"] for e in b.events], [text for text, _ in lines], [level for _, level in lines])
-        self.flushes += 1
+            for e, (text, level) in zip(b.events, lines, strict=True):
+                self.channels["episode"].log(fm.Log(
+                    timestamp=fm.Timestamp.from_epoch_secs(time.time()), name="abf-run",
+                    level=fm.LogLevel.Info if level == "INFO" else fm.LogLevel.Warning,
+                    message=f"t = {e['t']:.6f} s (sim): {text}"))
 
     def _foxglove_pose(self, position: np.ndarray, q: np.ndarray) -> None:
         now = fm.Timestamp.from_epoch_secs(time.time())
@@ -254,7 +273,10 @@ class LiveView:
                 self.channels["scene"].log(self._target_update())
 
     def close(self) -> None:
+        """Draw what is left, then disconnect from Rerun and stop the Foxglove server."""
         self.flush()
+        self.queue.put(None)
+        self.drawer.join()
         self.stream.flush()
         self.stream.disconnect()
         self.server.stop()

@@ -10,7 +10,7 @@ from abf_ros.params import Param, check_settings, params_of, setting
 
 @dataclass(frozen=True)
 class LiveConfig:
-    rate_hz: float = setting(20.0, "Most drawings per second of wall-clock time (Rerun still gets every pose, in "
+    rate_hz: float = setting(10.0, "Most drawings per second of wall-clock time (Rerun still gets every pose, in "
                              "batches; Foxglove and RViz get the latest)", "Hz", (0.1, 1000.0))
     rerun_url: str = setting("", "A running Rerun viewer or server to stream to, e.g. rerun+http://127.0.0.1:9876/"
                              "proxy (empty: start one on 127.0.0.1)")

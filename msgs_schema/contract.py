@@ -108,7 +108,7 @@ VIEW_TOPICS: tuple[Topic, ...] = (
           "once, at start", WORLD_FRAME, "m",
           "The vessel wall (the world's SDF zero level set) as one TRIANGLE_LIST marker."),
     Topic("/abf/marker", "visualization_msgs/msg/Marker", Qos.LATCHED, "live view", ("RViz", "Foxglove"),
-          "at most the live view's rate (default 20 Hz)", WORLD_FRAME, "m",
+          "at most the live view's rate (default 10 Hz)", WORLD_FRAME, "m",
           "The ABF as an ellipsoid (helix axis = body x) at its latest pose; drawn larger than life to be seen."),
 )
 

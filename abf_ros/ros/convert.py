@@ -206,6 +206,15 @@ def magnetic_field_msg(b_t: np.ndarray, t_ns: int, frame: str = WORLD_FRAME) -> 
     return m
 
 
+def magnetic_field_from_cdr(data: bytes, frame: str = WORLD_FRAME) -> tuple[int, np.ndarray]:
+    """(stamp ns, B (3,) T) of a sensor_msgs/MagneticField (its covariance is not read)."""
+    r = _Cdr(data, "field sample")
+    t = r.header(frame)
+    v = r.doubles(3)
+    _finite("field sample", v)
+    return t, np.array(v)
+
+
 def coil_state_msg(coil_names: tuple[str, ...], currents_a: np.ndarray, limits_a: np.ndarray,
                    b_commanded: np.ndarray, b_actual: np.ndarray, scale: float, state: str, t_ns: int,
                    frame: str = WORLD_FRAME) -> CoilState:

@@ -116,9 +116,10 @@ class LiveNode(Node):
         self.sink.target(convert.time_ns(m.header.stamp), np.array([m.point.x, m.point.y, m.point.z]))
 
     def _field(self, data: bytes) -> None:
-        m = deserialize_message(data, MagneticField)
-        b = m.magnetic_field
-        self.sink.field(convert.time_ns(m.header.stamp), np.array([b.x, b.y, b.z]))
+        try:
+            self.sink.field(*convert.magnetic_field_from_cdr(data))
+        except MessageRejected:
+            return
 
     def _episode(self, data: bytes) -> None:
         m = deserialize_message(data, EpisodeEvent)

@@ -25,6 +25,9 @@ def test_pose_and_direction_round_trip_at_every_alignment(frame):
     p = rng.normal(size=3)
     stamp, p2 = convert.direction_from_cdr(serialize_message(convert.direction_msg(p, 12345, frame)), frame)
     assert stamp == 12345 and np.allclose(p2, p / np.linalg.norm(p), rtol=0, atol=1e-15)
+    b = rng.normal(size=3) * 1e-3
+    stamp, b2 = convert.magnetic_field_from_cdr(serialize_message(convert.magnetic_field_msg(b, 777, frame)), frame)
+    assert stamp == 777 and np.array_equal(b2, b)
 
 
 @pytest.mark.parametrize("answer", [True, False])
