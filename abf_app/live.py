@@ -12,7 +12,9 @@ on loopback only.
 
 from __future__ import annotations
 
+import os
 import queue
+import signal
 import socket
 import subprocess
 import sys
@@ -75,16 +77,11 @@ def start_viewer(port: int) -> tuple[subprocess.Popen, str, bool]:
 
 
 def _has_display() -> bool:
-    import os
-
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 def stop_viewer(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
     """SIGTERM to the viewer's process group (the `rerun` launcher and the binary it starts), then SIGKILL."""
-    import os
-    import signal
-
     for sig in (signal.SIGTERM, signal.SIGKILL):
         try:
             os.killpg(proc.pid, sig)
@@ -94,6 +91,13 @@ def stop_viewer(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
             return
         except subprocess.TimeoutExpired:
             continue
+
+
+def _seconds(t_ns: int) -> float:
+    """A stamp in seconds as the recording reader computes it (sec + 1e-9 nanosec), so that live and replay put a
+    message at the same Rerun time to the nanosecond."""
+    sec, nanosec = divmod(t_ns, 1_000_000_000)
+    return sec + 1e-9 * nanosec
 
 
 def _vector(v: np.ndarray) -> fm.Vector3:
@@ -159,21 +163,21 @@ class LiveView:
     # LiveSink, called on the loop's thread
     def pose(self, t_ns: int, position: np.ndarray, quaternion: np.ndarray) -> None:
         b = self.batch
-        b.pose_t.append(t_ns / 1e9)
+        b.pose_t.append(_seconds(t_ns))
         b.position.append(position)
         b.orientation.append(quaternion)
         b.episode.append(self.episode_index)
 
     def target(self, t_ns: int, position: np.ndarray) -> None:
-        self.batch.target_t.append(t_ns / 1e9)
+        self.batch.target_t.append(_seconds(t_ns))
         self.batch.targets.append(position)
 
     def direction(self, t_ns: int, p: np.ndarray) -> None:
-        self.batch.direction_t.append(t_ns / 1e9)
+        self.batch.direction_t.append(_seconds(t_ns))
         self.batch.direction.append(p)
 
     def field(self, t_ns: int, b: np.ndarray) -> None:
-        self.batch.field_t.append(t_ns / 1e9)
+        self.batch.field_t.append(_seconds(t_ns))
         self.batch.field_b.append(b)
 
     def episode(self, t_ns: int, event: dict) -> None:
@@ -320,7 +324,8 @@ def start_live(options: LiveConfig, scales: scene.SceneScales, target_radius_m: 
     try:
         view.server = foxglove.start_server(name="abf-run", host=BIND, port=port, server_listener=view,
                                             context=context)
-    except Exception as e:  # foxglove-sdk raises its own error types for a port in use
+    except RuntimeError as e:  # foxglove-sdk: "FoxgloveError: Failed to bind port: Address already in use"
+        view.queue.put(None)
         stream.disconnect()
         if viewer is not None:
             stop_viewer(viewer)

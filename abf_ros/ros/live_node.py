@@ -18,7 +18,7 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import MagneticField
 from visualization_msgs.msg import Marker, MarkerArray
 
-from abf_ros.errors import MessageRejected
+from abf_ros.errors import ConfigError, MessageRejected
 from abf_ros.ros import convert
 from abf_ros.ros.qos import profile, subscriber_profile
 from msgs_schema import contract
@@ -80,7 +80,7 @@ class LiveNode(Node):
     def __init__(self, sink: LiveSink, vessel: MarkerArray | None, abf_size_m: np.ndarray, rate_hz: float,
                  **kwargs) -> None:
         if not rate_hz > 0:
-            raise ValueError(f"rate_hz = {rate_hz!r}: must be > 0")
+            raise ConfigError("rate_hz", rate_hz, "a rate > 0 Hz")
         super().__init__(LIVE_NODE, **kwargs)
         self.sink, self.abf_size_m = sink, np.asarray(abf_size_m, float)
         self.latest: tuple[int, np.ndarray, np.ndarray] | None = None
@@ -123,10 +123,11 @@ class LiveNode(Node):
 
     def _episode(self, data: bytes) -> None:
         m = deserialize_message(data, EpisodeEvent)
-        t_ns = convert.time_ns(m.header.stamp)
-        self.sink.episode(t_ns, {"episode": int(m.episode), "outcome": m.outcome, "t": t_ns / 1e9,
-                                 "elapsed": m.elapsed, "distance_to_target": m.distance_to_target,
-                                 "steps": int(m.steps), "reason": m.reason})
+        stamp = m.header.stamp
+        event = {"episode": int(m.episode), "outcome": m.outcome, "t": stamp.sec + 1e-9 * stamp.nanosec,
+                 "elapsed": m.elapsed, "distance_to_target": m.distance_to_target, "steps": int(m.steps),
+                 "reason": m.reason}  # the keys and the stamp in seconds as the recording reader has them
+        self.sink.episode(convert.time_ns(stamp), event)
 
     def tick(self) -> None:
         """Flush the sink and draw the ABF where it is now (once per new pose)."""

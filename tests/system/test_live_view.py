@@ -187,3 +187,24 @@ def test_live_run_reaches_rerun_foxglove_and_ros(rerun_client, ros):
     for entity in ("/world/abf", "/world/trajectory", "/plots/distance/to_target"):
         assert rows.get((entity, False), 0) >= steps, (entity, rows)
     assert rows.get(("/outcome", False), 0) == 2  # started, reached
+
+
+def _abf_run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "abf_app.launch", "--geometry", "toy-bifurcation", "--policy",
+                           "greedy", "--no-record", *args], cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_a_live_view_that_cannot_start_ends_in_one_line(rerun_client):
+    url, _ = rerun_client
+    with socket.socket() as busy:
+        busy.bind((BIND, 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        out = _abf_run("--live", "--live.rerun-url", url, "--live.foxglove-port", str(port))
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert f"the Foxglove server could not listen on 127.0.0.1:{port}" in out.stderr
+    assert "Traceback" not in out.stderr
+    out = _abf_run("--live", "--processes")
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert "--live='with --processes' is not allowed" in out.stderr, out.stderr
