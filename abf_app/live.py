@@ -1,9 +1,11 @@
 """abf-run --live: the run as it happens, in Rerun (the replay's scene) and on a Foxglove WebSocket server.
 
 The Rerun side draws with abf_app.replay.scene (the same entities, colours, scales and layout as abf-replay, on
-the simulation-time timeline), fed in batches: ``LiveView`` buffers what ``abf_ros.ros.live_node`` hears and
-sends it at most ``rate_hz`` times a second. The viewer is started as ``rerun --bind 127.0.0.1`` (or, without
-a display, a gRPC server a viewer connects to later), or a running one is given by URL. The Foxglove side is a
+the simulation-time timeline), fed in batches: ``LiveView`` buffers what ``abf_ros.ros.live_node`` hears, and a
+thread of its own draws the buffer at most ``rate_hz`` times a second, so that the loop's thread only appends
+(drawing there cost 8-13 ms a batch, 15-20% of a lockstep run). The viewer is started as
+``rerun --bind 127.0.0.1`` (without a display: its gRPC server, for a viewer that connects later), or a running
+one is given by URL. The Foxglove side is a
 foxglove-sdk WebSocket server on 127.0.0.1: the vessel as a glTF model and the ABF as an ellipsoid locked to
 the ``abf`` frame on /scene, that frame as a FrameTransform (capillary -> abf) on /tf, the pose on /abf/pose and
 episode events on /abf/episode, stamped with the wall clock (a live view shows real dates). Everything listens
