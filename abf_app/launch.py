@@ -86,11 +86,21 @@ def build_parser() -> argparse.ArgumentParser:
                            "its gRPC server, to connect a viewer to), a Foxglove WebSocket server (vessel, ABF, /tf "
                            "capillary -> abf, pose, episode events), and the vessel and ABF as markers on the ROS "
                            "graph (/vessel/marker latched, /abf/marker) for RViz; all on 127.0.0.1. Drawn in batches "
-                           "at most --live.rate-hz times a second, so the loop is not slowed. In-process runs only")
+                           "at most --live.rate-hz times a second by a thread of its own, so the loop is not "
+                           "slowed. Not with --hil")
     add_arguments(live, LIVE_PARAMS)
     add_arguments(parser.add_argument_group("emulated lab (with --hil)"), LAB_FLAGS)
     add_arguments(parser, ALL_PARAMS)
     return parser
+
+
+def _await_listeners(sim_v: dict, recorded: bool, live: bool) -> dict:
+    """The simulator's values with min_subscribers raised to every listener of the pose this run has: policy and
+    field nodes, and the recorder and the live view when there are (unchanged when there are neither)."""
+    if not (recorded or live):
+        return sim_v
+    listeners = RECORDED_POSE_SUBSCRIBERS - (not recorded) + live
+    return {**sim_v, "min_subscribers": max(listeners, int(sim_v["min_subscribers"]))}
 
 
 def _split(values: dict) -> tuple[dict, dict, dict]:
@@ -132,8 +142,7 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
         nodes.append(field)
         policy = PolicyNode(parameter_overrides(pol_v), flow=flow, context=context)
         nodes.append(policy)
-        if output is not None:
-            sim_v = {**sim_v, "min_subscribers": max(RECORDED_POSE_SUBSCRIBERS, int(sim_v["min_subscribers"]))}
+        sim_v = _await_listeners(sim_v, output is not None, live is not None)
         sim = SimNode(parameter_overrides(sim_v), flow=flow, context=context)
         nodes.append(sim)
         if live is not None:
@@ -205,6 +214,52 @@ def _start_live(options: LiveConfig, values: dict, flow, units, context):
     return live, node
 
 
+LIVE_DRAIN_S = 0.5
+"""Across processes, how long the live view still listens after the simulator exits (its last messages)."""
+
+
+def _live_beside(options: LiveConfig, values: dict):
+    """The live view of a multi-process run: its node spun on a thread of the launcher (its own rclpy context);
+    returns the function that stops it."""
+    import threading
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from abf_ros.geometry.catalog import get_world
+    from abf_ros.ros.runtime import init_context
+    from abf_ros.units import PAPER_UNITS
+
+    context = rclpy.Context()
+    init_context(context, args=["abf-run"])
+    try:
+        live, node = _start_live(options, values, get_world(str(values["geometry"])), PAPER_UNITS, context)
+    except BaseException:
+        context.try_shutdown()
+        raise
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    done = threading.Event()
+
+    def spin() -> None:
+        while not done.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    thread = threading.Thread(target=spin, name="live-view-node", daemon=True)
+    thread.start()
+
+    def stop() -> None:
+        time.sleep(LIVE_DRAIN_S)
+        done.set()
+        thread.join()
+        node.tick()
+        node.destroy_node()
+        context.try_shutdown()
+        live.close()
+
+    return stop
+
+
 def _drain(executor, recorder, episodes_ended: int, timeout_s: float = 2.0) -> None:
     """Let the recorder hear the last messages (the final episode event) before the nodes go."""
     deadline = time.monotonic() + timeout_s
@@ -247,21 +302,22 @@ def _start(argv: list[str], **kwargs) -> subprocess.Popen:
 
 
 def run_processes(values: dict, output: Path | None, ros_args: list[str] | None = None,
-                  log_time: str = "stamp") -> dict:
+                  log_time: str = "stamp", live: LiveConfig | None = None) -> dict:
     """Each node as its own process, started from its module's entry point; returns the sim's summary.
 
     The launcher watches all of them: the first that exits before the simulator is done stops the run, and the
     summary names it. The recording is then closed as aborted with that reason (or removed, when a node refused
-    its arguments before anything ran)."""
+    its arguments before anything ran). ``live``: the live view's node runs in the launcher, on a thread."""
     sim_v, pol_v, fld_v = _split(values)
     procs: dict[str, subprocess.Popen] = {}
+    stop_live = _live_beside(live, values) if live is not None else None
     try:
         if output is not None:
             procs["abf-record"] = _start([
                 "abf_ros.ros.recorder_node", "--output", str(output), "--world", str(sim_v["world"]), "--policy",
                 str(pol_v["policy"]), "--config-json", json.dumps(values), "--await-publishers-s",
                 str(RECORDER_AWAIT_PUBLISHERS_S), "--log-time", log_time], stdout=subprocess.PIPE, text=True)
-            sim_v = {**sim_v, "min_subscribers": max(RECORDED_POSE_SUBSCRIBERS, int(sim_v["min_subscribers"]))}
+        sim_v = _await_listeners(sim_v, output is not None, live is not None)
         ros = list(ros_args or [])
         procs["abf-field"] = _start(["field_node.node", *_flags(fld_v, fld_v), *ros])
         procs["abf-policy"] = _start(["policy_node.node", *_flags(pol_v, pol_v), *ros])
@@ -271,6 +327,8 @@ def run_processes(values: dict, output: Path | None, ros_args: list[str] | None 
         out = sim.communicate()[0] if sim.stdout else ""
     finally:
         _stop_all(procs)
+        if stop_live is not None:
+            stop_live()
     return finish_run(procs, "abf-sim", out, failed, signalled, output)
 
 
@@ -344,9 +402,8 @@ def main(argv: list[str] | None = None) -> int:
         values = resolve(ALL_PARAMS, {**from_ros, **overrides_from_args(args, ALL_PARAMS)})
         live = None
         if args.live:
-            if args.hil or args.processes:
-                raise ConfigError("--live", "with --hil" if args.hil else "with --processes",
-                                  "the in-process loop only (leave out --processes and --hil)")
+            if args.hil:
+                raise ConfigError("--live", "with --hil", "a simulated run (leave out --hil)")
             opts = resolve(LIVE_PARAMS, overrides_from_args(args, LIVE_PARAMS))
             live = build(LiveConfig, opts, "live.")
         if args.hil and args.log_time != "stamp":
@@ -376,7 +433,7 @@ def main(argv: list[str] | None = None) -> int:
             lab = resolve(LAB_FLAGS, overrides_from_args(args, LAB_FLAGS))
             summary = run_hil(values, {k[len("lab."):]: v for k, v in lab.items()}, output)
         elif args.processes:
-            summary = run_processes(values, output, ros_args, args.log_time)
+            summary = run_processes(values, output, ros_args, args.log_time, live)
         else:
             summary = run_in_process(values, output, args.executor, ros_args=ros_args, log_time=args.log_time,
                                      live=live)

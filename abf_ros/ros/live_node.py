@@ -20,7 +20,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from abf_ros.errors import ConfigError, MessageRejected
 from abf_ros.ros import convert
-from abf_ros.ros.qos import profile, subscriber_profile
+from abf_ros.ros.qos import profile, recorder_profile
 from msgs_schema import contract
 
 LIVE_NODE = "live_view"
@@ -95,7 +95,8 @@ class LiveNode(Node):
                                       (contract.TARGET, PointStamped, self._target),
                                       (contract.FIELD_SAMPLE, MagneticField, self._field),
                                       (contract.EPISODE, EpisodeEvent, self._episode)):
-            self.create_subscription(kind, topic.name, callback, subscriber_profile(topic.qos), raw=True)
+            # the recorder's deep queue: a launcher thread that falls behind loses no pose
+            self.create_subscription(kind, topic.name, callback, recorder_profile(topic.qos), raw=True)
         self.create_timer(1.0 / rate_hz, self.tick)
 
     def _pose(self, data: bytes) -> None:

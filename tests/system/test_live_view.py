@@ -108,7 +108,8 @@ def ros():
     h.close()
 
 
-def test_live_run_reaches_rerun_foxglove_and_ros(rerun_client, ros):
+@pytest.mark.parametrize("processes", [False, True], ids=["in-process", "processes"])
+def test_live_run_reaches_rerun_foxglove_and_ros(rerun_client, ros, processes):
     import rclpy
     from visualization_msgs.msg import Marker, MarkerArray
 
@@ -128,7 +129,7 @@ def test_live_run_reaches_rerun_foxglove_and_ros(rerun_client, ros):
     run = subprocess.Popen(
         [sys.executable, "-m", "abf_app.launch", "--geometry", "toy-bifurcation", "--policy", "greedy", "--no-record",
          "--mode", "free", "--real-time-factor", "0.02", "--quiet", "--live", "--live.rerun-url", url,
-         "--live.foxglove-port", str(fox_port)],
+         "--live.foxglove-port", str(fox_port), *(["--processes"] if processes else [])],
         cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True)
     fox = None
@@ -205,6 +206,6 @@ def test_a_live_view_that_cannot_start_ends_in_one_line(rerun_client):
     assert out.returncode == 2, out.stderr[-2000:]
     assert f"the Foxglove server could not listen on 127.0.0.1:{port}" in out.stderr
     assert "Traceback" not in out.stderr
-    out = _abf_run("--live", "--processes")
+    out = _abf_run("--live", "--hil", "emulated")
     assert out.returncode == 2 and "Traceback" not in out.stderr
-    assert "--live='with --processes' is not allowed" in out.stderr, out.stderr
+    assert "--live='with --hil' is not allowed" in out.stderr, out.stderr
