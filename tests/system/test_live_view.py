@@ -209,3 +209,31 @@ def test_a_live_view_that_cannot_start_ends_in_one_line(rerun_client):
     out = _abf_run("--live", "--hil", "emulated")
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert "--live='with --hil' is not allowed" in out.stderr, out.stderr
+
+
+def _listen_addresses(port: int) -> set[str]:
+    """The local IPv4/IPv6 addresses (hex, as /proc/net/tcp* has them) with a socket listening on ``port``."""
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with open(table) as f:
+            for line in f.readlines()[1:]:
+                local, state = line.split()[1], line.split()[3]
+                addr, hex_port = local.split(":")
+                if state == "0A" and int(hex_port, 16) == port:
+                    found.add(addr)
+    return found
+
+
+def test_without_a_display_the_live_viewer_is_a_loopback_grpc_server_we_stop(monkeypatch):
+    from abf_app.live import start_viewer, stop_viewer
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    port = free_port()
+    proc, url, headless = start_viewer(port)
+    try:
+        assert headless and url == f"rerun+http://127.0.0.1:{port}/proxy" and "--serve-grpc" in proc.args
+        assert _listen_addresses(port) == {"0100007F"}, "listening on 127.0.0.1 only"
+    finally:
+        stop_viewer(proc)
+    assert not _listen_addresses(port), "the viewer's server (the rerun binary, a child of its launcher) stopped"
