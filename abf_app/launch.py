@@ -17,21 +17,23 @@ import sys
 import time
 from pathlib import Path
 
+from abf_app.live_config import LIVE_PARAMS, LiveConfig
 from abf_ros import interrupt
 from abf_ros.cli import Parser, fail, writable_file, writable_folder
 from abf_ros.errors import AbfError, ConfigError
-from abf_ros.params import add_arguments, overrides_from_args, resolve, ros_arg_overrides
+from abf_ros.params import add_arguments, build, overrides_from_args, resolve, ros_arg_overrides
 from abf_ros.recording.mcap_ros2 import close_as_aborted, recording_path, recording_state
 from abf_ros.ros.domain import claim_domain
 from abf_ros.ros.network import configure_network, parse_domain
 from abf_ros.ros.params import own_args
 from field_node.config import FIELD_NODE, FIELD_PARAMS
-from msgs_schema.contract import POSE
+from msgs_schema.contract import POSE, VIEW_TOPICS
 from policy_node.config import POLICY_NODE, POLICY_PARAMS
 from sim_node.config import SIM_NODE, SIM_PARAMS
 from sim_node.lab.config import LAB_PARAMS
 
 SHARED = {"geometry"}
+MARKER_TOPICS = " and ".join(t.name for t in VIEW_TOPICS)
 #: abf-lab's own settings on abf-run, prefixed lab. (the world, seed, episodes, sde.noise_D and sde.swim_speed come
 #: from the run's).
 LAB_FLAGS = tuple(dataclasses.replace(p, name="lab." + p.name) for p in LAB_PARAMS
@@ -78,9 +80,27 @@ def build_parser() -> argparse.ArgumentParser:
                         help="Hardware in the loop in wall-clock time: the emulated lab (amplifier, swimmer, "
                              "camera) with tracker, policy, field node and coil driver, each a process "
                              "(abf_app/hil.py); --lab.* flags set the lab (abf-lab --help)")
+    live = parser.add_argument_group("live view (with --live)")
+    live.add_argument("--live", action="store_true",
+                      help="Show the run as it happens: a Rerun viewer with abf-replay's scene (without a display, "
+                           "its gRPC server, to connect a viewer to), a Foxglove WebSocket server (vessel, ABF, /tf "
+                           "capillary -> abf, pose, episode events), and the vessel and ABF as markers on the ROS "
+                           "graph (/vessel/marker latched, /abf/marker) for RViz; all on 127.0.0.1. Drawn in batches "
+                           "at most --live.rate-hz times a second by a thread of its own, so the loop is not "
+                           "slowed. Not with --hil")
+    add_arguments(live, LIVE_PARAMS)
     add_arguments(parser.add_argument_group("emulated lab (with --hil)"), LAB_FLAGS)
     add_arguments(parser, ALL_PARAMS)
     return parser
+
+
+def _await_listeners(sim_v: dict, recorded: bool, live: bool) -> dict:
+    """The simulator's values with min_subscribers raised to every listener of the pose this run has: policy and
+    field nodes, and the recorder and the live view when there are (unchanged when there are neither)."""
+    if not (recorded or live):
+        return sim_v
+    listeners = RECORDED_POSE_SUBSCRIBERS - (not recorded) + live
+    return {**sim_v, "min_subscribers": max(listeners, int(sim_v["min_subscribers"]))}
 
 
 def _split(values: dict) -> tuple[dict, dict, dict]:
@@ -91,9 +111,11 @@ def _split(values: dict) -> tuple[dict, dict, dict]:
 
 
 def run_in_process(values: dict, output: Path | None, executor_kind: str = "events", flow=None,
-                   ros_args: list[str] | None = None, log_time: str = "stamp") -> dict:
+                   ros_args: list[str] | None = None, log_time: str = "stamp",
+                   live: LiveConfig | None = None) -> dict:
     """The loop in this process; returns the summary. Assumes configure_network() already ran. ``ros_args``
-    (remappings, log levels, a params file) reach every node, as one rclpy context's arguments.
+    (remappings, log levels, a params file) reach every node, as one rclpy context's arguments. ``live``: also
+    draw the run as it happens (abf_app.live), from a node on the same executor.
 
     The recorder is made last, so a run refused on its arguments (a bad policy file, say) leaves no recording.
     """
@@ -114,16 +136,18 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
     context = rclpy.Context()
     init_context(context, args=["abf-run", *(ros_args or [])])
     nodes = []
-    rec = None
+    rec = view = None
     try:
         field = FieldNode(parameter_overrides(fld_v), context=context)
         nodes.append(field)
         policy = PolicyNode(parameter_overrides(pol_v), flow=flow, context=context)
         nodes.append(policy)
-        if output is not None:
-            sim_v = {**sim_v, "min_subscribers": max(RECORDED_POSE_SUBSCRIBERS, int(sim_v["min_subscribers"]))}
+        sim_v = _await_listeners(sim_v, output is not None, live is not None)
         sim = SimNode(parameter_overrides(sim_v), flow=flow, context=context)
         nodes.append(sim)
+        if live is not None:
+            view = _start_live(live, values, flow, sim.loop.units, context)
+            nodes.append(view[1])
         if output is not None:
             rec = RecorderNode(parameter_overrides({"output": str(output), "world": sim_v["world"],
                                                     "policy": pol_v["policy"], "config_json": json.dumps(values),
@@ -148,6 +172,8 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
                     else:
                         executor.spin_once(timeout_sec=0.1)
                 _drain(executor, rec, len(sim.loop.outcomes))
+                if view is not None:
+                    view[1].tick()  # the last batch
         except (KeyboardInterrupt, ExternalShutdownException):
             sim.abort("interrupted")
         summary = {**sim.loop.summary(), "error": sim.error,
@@ -158,6 +184,8 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
         for n in reversed(nodes):
             n.destroy_node()  # the recorder first: it closes its file here, after everything it heard
         context.try_shutdown()
+        if view is not None:
+            view[0].close()
     if rec is not None:
         if rec.error is not None:
             summary["error"] = rec.error
@@ -166,6 +194,70 @@ def run_in_process(values: dict, output: Path | None, executor_kind: str = "even
         else:
             summary["recording"] = str(output)
     return summary
+
+
+def _start_live(options: LiveConfig, values: dict, flow, units, context):
+    """(the live view, its ROS node) for this run; the view's servers are up when this returns."""
+    from abf_app.live import abf_size_m, open_for_run
+    from abf_ros.ros.live_node import LiveNode, vessel_marker
+
+    live, mesh = open_for_run(options, values, flow, units)
+    try:
+        node = LiveNode(live.view, vessel_marker(mesh.vertices, mesh.triangles), abf_size_m(live.view.scales),
+                        options.rate_hz, context=context)
+    except BaseException:
+        live.close()
+        raise
+    print(f"abf-run: live view: Rerun at {live.rerun_url}" + (
+        f" (no display here: open it with `rerun --connect {live.rerun_url}`)" if live.headless else "")
+        + f", Foxglove at {live.foxglove_url}, RViz: {MARKER_TOPICS} in frame capillary", file=sys.stderr)
+    return live, node
+
+
+LIVE_DRAIN_S = 0.5
+"""Across processes, how long the live view still listens after the simulator exits (its last messages)."""
+
+
+def _live_beside(options: LiveConfig, values: dict):
+    """The live view of a multi-process run: its node spun on a thread of the launcher (its own rclpy context);
+    returns the function that stops it."""
+    import threading
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from abf_ros.geometry.catalog import get_world
+    from abf_ros.ros.runtime import init_context
+    from abf_ros.units import PAPER_UNITS
+
+    context = rclpy.Context()
+    init_context(context, args=["abf-run"])
+    try:
+        live, node = _start_live(options, values, get_world(str(values["geometry"])), PAPER_UNITS, context)
+    except BaseException:
+        context.try_shutdown()
+        raise
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    done = threading.Event()
+
+    def spin() -> None:
+        while not done.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    thread = threading.Thread(target=spin, name="live-view-node", daemon=True)
+    thread.start()
+
+    def stop() -> None:
+        time.sleep(LIVE_DRAIN_S)
+        done.set()
+        thread.join()
+        node.tick()
+        node.destroy_node()
+        context.try_shutdown()
+        live.close()
+
+    return stop
 
 
 def _drain(executor, recorder, episodes_ended: int, timeout_s: float = 2.0) -> None:
@@ -210,21 +302,22 @@ def _start(argv: list[str], **kwargs) -> subprocess.Popen:
 
 
 def run_processes(values: dict, output: Path | None, ros_args: list[str] | None = None,
-                  log_time: str = "stamp") -> dict:
+                  log_time: str = "stamp", live: LiveConfig | None = None) -> dict:
     """Each node as its own process, started from its module's entry point; returns the sim's summary.
 
     The launcher watches all of them: the first that exits before the simulator is done stops the run, and the
     summary names it. The recording is then closed as aborted with that reason (or removed, when a node refused
-    its arguments before anything ran)."""
+    its arguments before anything ran). ``live``: the live view's node runs in the launcher, on a thread."""
     sim_v, pol_v, fld_v = _split(values)
     procs: dict[str, subprocess.Popen] = {}
+    stop_live = _live_beside(live, values) if live is not None else None
     try:
         if output is not None:
             procs["abf-record"] = _start([
                 "abf_ros.ros.recorder_node", "--output", str(output), "--world", str(sim_v["world"]), "--policy",
                 str(pol_v["policy"]), "--config-json", json.dumps(values), "--await-publishers-s",
                 str(RECORDER_AWAIT_PUBLISHERS_S), "--log-time", log_time], stdout=subprocess.PIPE, text=True)
-            sim_v = {**sim_v, "min_subscribers": max(RECORDED_POSE_SUBSCRIBERS, int(sim_v["min_subscribers"]))}
+        sim_v = _await_listeners(sim_v, output is not None, live is not None)
         ros = list(ros_args or [])
         procs["abf-field"] = _start(["field_node.node", *_flags(fld_v, fld_v), *ros])
         procs["abf-policy"] = _start(["policy_node.node", *_flags(pol_v, pol_v), *ros])
@@ -234,6 +327,8 @@ def run_processes(values: dict, output: Path | None, ros_args: list[str] | None 
         out = sim.communicate()[0] if sim.stdout else ""
     finally:
         _stop_all(procs)
+        if stop_live is not None:
+            stop_live()
     return finish_run(procs, "abf-sim", out, failed, signalled, output)
 
 
@@ -305,6 +400,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(ours)
     try:
         values = resolve(ALL_PARAMS, {**from_ros, **overrides_from_args(args, ALL_PARAMS)})
+        live = None
+        if args.live:
+            if args.hil:
+                raise ConfigError("--live", "with --hil", "a simulated run (leave out --hil)")
+            opts = resolve(LIVE_PARAMS, overrides_from_args(args, LIVE_PARAMS))
+            live = build(LiveConfig, opts, "live.")
         if args.hil and args.log_time != "stamp":
             raise ConfigError("--log-time", args.log_time, "stamp with --hil (abf_app/hil.py starts its own recorder)")
         output = None
@@ -332,9 +433,10 @@ def main(argv: list[str] | None = None) -> int:
             lab = resolve(LAB_FLAGS, overrides_from_args(args, LAB_FLAGS))
             summary = run_hil(values, {k[len("lab."):]: v for k, v in lab.items()}, output)
         elif args.processes:
-            summary = run_processes(values, output, ros_args, args.log_time)
+            summary = run_processes(values, output, ros_args, args.log_time, live)
         else:
-            summary = run_in_process(values, output, args.executor, ros_args=ros_args, log_time=args.log_time)
+            summary = run_in_process(values, output, args.executor, ros_args=ros_args, log_time=args.log_time,
+                                     live=live)
     except KeyboardInterrupt:  # before the loop ran (world build, start-up): nothing was recorded yet
         print(f"abf-run: interrupted by {interrupt.signal_name() or 'SIGINT'} before the loop started",
               file=sys.stderr)
