@@ -69,7 +69,8 @@ tracker.create_subscription(Vector3Stamped, contract.DIRECTION.name, directions.
 tracker.create_subscription(RotatingField, contract.COMMAND.name, commands.append, profile(contract.COMMAND.qos))
 deadline = time.monotonic() + 60.0
 sent = 0
-while (len(directions) < 5 or len(commands) < 5) and time.monotonic() < deadline:
+answers = lambda: [c for c in commands if c.answer]  # the field node's own commands (watchdog) aside
+while (len(directions) < 5 or len([c for c in answers() if c.enabled]) < 3) and time.monotonic() < deadline:
     if sent < 50:
         t_ns = time.time_ns()
         pose_pub.publish(convert.pose_msg(np.asarray(flow.inlet) * 1e-6, np.array([0.0, 0.0, 0.0, 1.0]), t_ns))
@@ -79,7 +80,7 @@ p = directions[-1].vector if directions else None
 print(json.dumps({
     "directions": len(directions), "commands": len(commands),
     "direction": None if p is None else [p.x, p.y, p.z],
-    "enabled": [c.enabled for c in commands[-3:]],
+    "enabled_answers": sum(c.enabled for c in answers()), "answers": len(answers()),
     "loaded": sorted({m.split(".")[0] for m in sys.modules if m.split(".")[0] in ("sim_node", "abf_app")}),
 }))
 executor.shutdown()
@@ -107,6 +108,6 @@ def test_policy_and_field_nodes_run_without_the_simulator(policy: str) -> None:
     assert out.returncode == 0, out.stderr[-3000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result["loaded"] == []
-    assert result["directions"] >= 5 and result["commands"] >= 5, result
+    assert result["directions"] >= 5, result
     assert abs(sum(v * v for v in result["direction"]) - 1.0) < 1e-9
-    assert all(result["enabled"]), result
+    assert result["enabled_answers"] >= 3, result  # the field comes on for the directions it answers
