@@ -30,6 +30,9 @@ class Qos(Enum):
     """RELIABLE, VOLATILE, KEEP_LAST 10: the simulation clock (rclpy's time source listens best-effort)."""
     SENSOR = "sensor"
     """BEST_EFFORT, VOLATILE, KEEP_LAST 10: high-rate samples where a lost one does not matter."""
+    TF = "tf"
+    """RELIABLE, VOLATILE, KEEP_LAST 100: what tf2_ros and RViz use on /tf (/tf_static, not used here, is
+    TRANSIENT_LOCAL)."""
 
 
 @dataclass(frozen=True)
@@ -110,6 +113,9 @@ VIEW_TOPICS: tuple[Topic, ...] = (
     Topic("/abf/marker", "visualization_msgs/msg/Marker", Qos.LATCHED, "live view", ("RViz", "Foxglove"),
           "at most the live view's rate (default 10 Hz)", WORLD_FRAME, "m",
           "The ABF as an ellipsoid (helix axis = body x) at its latest pose; drawn larger than life to be seen."),
+    Topic("/tf", "tf2_msgs/msg/TFMessage", Qos.TF, "live view", ("RViz", "Foxglove", "tf2 listeners"),
+          "at most the live view's rate (default 10 Hz)", WORLD_FRAME, "m",
+          f"The ABF's frame: one transform {WORLD_FRAME} -> {BODY_FRAME} (the latest pose) per drawing."),
 )
 
 #: How far a stamp may be ahead of the receiver's clock: none on simulation time (the simulator publishes /clock
@@ -144,7 +150,7 @@ DIAGNOSTICS = BY_NAME["/diagnostics"]
 CAMERA = BY_NAME["/camera/image"]
 TRACKING = BY_NAME["/abf/tracking"]
 MEASURED_CURRENTS = BY_NAME["/coils/measured"]
-VESSEL_MARKER, ABF_MARKER = VIEW_TOPICS
+VESSEL_MARKER, ABF_MARKER, TF = VIEW_TOPICS
 
 
 def markdown_table() -> str:

@@ -2,8 +2,8 @@
 
 Every pose, target, direction, field sample and episode event is handed to a ``LiveSink`` as plain arrays (the
 sink buffers them); at most ``rate_hz`` times a second of wall-clock time the sink is flushed and the ABF marker
-re-published, so a viewer costs the loop a callback per message, not a drawing per control step. The vessel wall
-is published once, latched, as a TRIANGLE_LIST marker (a late RViz still gets it).
+re-published with the ABF's frame on /tf, so a viewer costs the loop a callback per message, not a drawing per
+control step. The vessel wall is published once, latched, as a TRIANGLE_LIST marker (a late RViz still gets it).
 """
 
 from __future__ import annotations
@@ -12,10 +12,11 @@ from typing import Protocol
 
 import numpy as np
 from abf_interfaces.msg import EpisodeEvent
-from geometry_msgs.msg import Point, PointStamped, PoseStamped, Vector3Stamped
+from geometry_msgs.msg import Point, PointStamped, PoseStamped, TransformStamped, Vector3Stamped
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import MagneticField
+from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
 from abf_ros.errors import ConfigError, MessageRejected
@@ -74,8 +75,20 @@ def abf_marker(t_ns: int, position: np.ndarray, quaternion: np.ndarray, size_m: 
     return m
 
 
+def abf_transform(t_ns: int, position: np.ndarray, quaternion: np.ndarray, frame: str = contract.WORLD_FRAME,
+                  child: str = contract.BODY_FRAME) -> TFMessage:
+    """The ABF's frame at a pose (m, quaternion xyzw) as /tf carries it: one transform ``frame`` -> ``child``."""
+    t = TransformStamped()
+    t.header.stamp = convert.time_msg(t_ns)
+    t.header.frame_id, t.child_frame_id = frame, child
+    t.transform.translation.x, t.transform.translation.y, t.transform.translation.z = (float(v) for v in position)
+    r = t.transform.rotation
+    r.x, r.y, r.z, r.w = (float(v) for v in quaternion)
+    return TFMessage(transforms=[t])
+
+
 class LiveNode(Node):
-    """Feeds ``sink`` from the loop's topics; publishes the vessel marker (latched) and the ABF marker."""
+    """Feeds ``sink`` from the loop's topics; publishes the vessel marker (latched), the ABF marker and its frame."""
 
     def __init__(self, sink: LiveSink, vessel: MarkerArray | None, abf_size_m: np.ndarray, rate_hz: float,
                  **kwargs) -> None:
@@ -88,6 +101,7 @@ class LiveNode(Node):
         self.vessel_pub = self.create_publisher(MarkerArray, contract.VESSEL_MARKER.name,
                                                 profile(contract.VESSEL_MARKER.qos))
         self.abf_pub = self.create_publisher(Marker, contract.ABF_MARKER.name, profile(contract.ABF_MARKER.qos))
+        self.tf_pub = self.create_publisher(TFMessage, contract.TF.name, profile(contract.TF.qos))
         if vessel is not None:
             self.vessel_pub.publish(vessel)
         for topic, kind, callback in ((contract.POSE, PoseStamped, self._pose),
@@ -131,8 +145,9 @@ class LiveNode(Node):
         self.sink.episode(convert.time_ns(stamp), event)
 
     def tick(self) -> None:
-        """Flush the sink and draw the ABF where it is now (once per new pose)."""
+        """Flush the sink and draw the ABF where it is now, marker and frame (once per new pose)."""
         self.sink.flush()
         if self.latest is not None and self.latest[0] != self.drawn_ns:
             self.drawn_ns = self.latest[0]
             self.abf_pub.publish(abf_marker(*self.latest, self.abf_size_m))
+            self.tf_pub.publish(abf_transform(*self.latest))

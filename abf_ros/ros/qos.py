@@ -15,6 +15,8 @@ PROFILES: dict[Qos, QoSProfile] = {
                           durability=DurabilityPolicy.VOLATILE),
     Qos.SENSOR: QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
                            durability=DurabilityPolicy.VOLATILE),
+    Qos.TF: QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE),
 }
 
 

@@ -1,5 +1,6 @@
 """abf-run --live: a Rerun client receives the run, a Foxglove WebSocket client sees the channels and messages, and
-the vessel and ABF markers are on the ROS graph; everything on 127.0.0.1 and ephemeral ports.
+the vessel and ABF markers and the ABF's frame (/tf) are on the ROS graph; everything on 127.0.0.1 and ephemeral
+ports.
 
 The Rerun client is a `rerun --save` process (a gRPC server on 127.0.0.1 that writes what it is sent to an .rrd
 file), given to abf-run with --live.rerun-url; the Foxglove client speaks the Foxglove WebSocket protocol v1
@@ -111,21 +112,24 @@ def ros():
 @pytest.mark.parametrize("processes", [False, True], ids=["in-process", "processes"])
 def test_live_run_reaches_rerun_foxglove_and_ros(rerun_client, ros, processes):
     import rclpy
+    from tf2_msgs.msg import TFMessage
     from visualization_msgs.msg import Marker, MarkerArray
 
     from abf_app.replay.mesh import vessel_mesh
     from abf_ros.geometry.catalog import get_world
+    from abf_ros.ros import convert
     from abf_ros.ros.qos import subscriber_profile
     from msgs_schema import contract
 
     url, rrd = rerun_client
     fox_port = free_port()
-    heard: dict[str, list] = {"vessel": [], "abf": []}
+    heard: dict[str, list] = {"vessel": [], "abf": [], "tf": []}
     node = ros.add(rclpy.create_node("live_probe", context=ros.context))
     node.create_subscription(MarkerArray, contract.VESSEL_MARKER.name, heard["vessel"].append,
                              subscriber_profile(contract.VESSEL_MARKER.qos))
     node.create_subscription(Marker, contract.ABF_MARKER.name, heard["abf"].append,
                              subscriber_profile(contract.ABF_MARKER.qos))
+    node.create_subscription(TFMessage, contract.TF.name, heard["tf"].append, subscriber_profile(contract.TF.qos))
     run = subprocess.Popen(
         [sys.executable, "-m", "abf_app.launch", "--geometry", "toy-bifurcation", "--policy", "greedy", "--no-record",
          "--mode", "free", "--real-time-factor", "0.02", "--quiet", "--live", "--live.rerun-url", url,
@@ -173,6 +177,19 @@ def test_live_run_reaches_rerun_foxglove_and_ros(rerun_client, ros, processes):
     p = np.array([abf.pose.position.x, abf.pose.position.y, abf.pose.position.z])
     assert abf.header.frame_id == contract.WORLD_FRAME
     assert np.all(p >= mesh.vertices.min(axis=0) - 1e-6) and np.all(p <= mesh.vertices.max(axis=0) + 1e-6), p
+    # ... and the ABF's frame on /tf, as tf2 listeners and RViz hear it: capillary -> abf at the marker's pose.
+    assert heard["tf"], "no /tf"
+    frames = {(t.header.frame_id, t.child_frame_id) for m in heard["tf"] for t in m.transforms}
+    assert frames == {("capillary", "abf")}, frames
+    drawn = {convert.time_ns(m.header.stamp): m.pose for m in heard["abf"]}
+    same = [(t.transform, drawn[convert.time_ns(t.header.stamp)]) for m in heard["tf"] for t in m.transforms
+            if convert.time_ns(t.header.stamp) in drawn]
+    assert same, "no /tf stamped like an ABF marker"
+    for transform, pose in same:
+        assert (transform.translation.x, transform.translation.y, transform.translation.z) == (
+            pose.position.x, pose.position.y, pose.position.z)
+        assert (transform.rotation.x, transform.rotation.y, transform.rotation.z, transform.rotation.w) == (
+            pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w)
 
     # Rerun: the replay's entities, one ABF row per pose heard.
     assert _wait(lambda: rrd.is_file() and rrd.stat().st_size > 0, 10.0)

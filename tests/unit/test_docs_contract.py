@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from msgs_schema.contract import TOPICS, markdown_table
+from msgs_schema.contract import TOPICS, VIEW_TOPICS, markdown_table
 
 
 def test_readme_contract_table_is_the_declared_one():
@@ -15,5 +15,5 @@ def test_readme_contract_table_is_the_declared_one():
 def test_every_topic_type_has_an_installed_definition():
     from abf_ros.recording.mcap_ros2 import ros2msg_schema
 
-    for t in TOPICS:
+    for t in TOPICS + VIEW_TOPICS:
         assert ros2msg_schema(t.type).strip()
