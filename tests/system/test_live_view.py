@@ -253,4 +253,6 @@ def test_without_a_display_the_live_viewer_is_a_loopback_grpc_server_we_stop(mon
         assert _listen_addresses(port) == {"0100007F"}, "listening on 127.0.0.1 only"
     finally:
         stop_viewer(proc)
-    assert not _listen_addresses(port), "the viewer's server (the rerun binary, a child of its launcher) stopped"
+    # the launcher is gone when stop_viewer returns; the binary, signalled with it, closes its port 3-15 ms later
+    stopped = _wait(lambda: not _listen_addresses(port), 5.0)
+    assert stopped, "the viewer's server (the rerun binary, a child of its launcher) stopped"
