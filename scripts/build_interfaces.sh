@@ -13,11 +13,12 @@ if [ "${1:-}" = --force ]; then force=1; shift; fi
 venv=$(cd "${1:-$root/.venv}" && pwd)
 py="$venv/bin/python"
 # name<TAB>folder per package, dependencies first
-mapfile -t packages < <("$py" -c 'import sys
+order=$("$py" -c 'import sys
 from catkin_pkg.topological_order import topological_order
 for path, pkg in topological_order(sys.argv[1]):
     print(f"{pkg.name}\t{path}")' "$root/msgs_schema")
-[ ${#packages[@]} -gt 0 ] || { echo "build_interfaces.sh: no package.xml under $root/msgs_schema" >&2; exit 1; }
+mapfile -t packages <<< "$order"
+[ -n "$order" ] || { echo "build_interfaces.sh: no package.xml under $root/msgs_schema" >&2; exit 1; }
 source_hash() { (cd "$root/msgs_schema/$1" && find . -type f | LC_ALL=C sort | xargs sha256sum | sha256sum | cut -c1-64); }
 current=1
 for entry in "${packages[@]}"; do
