@@ -143,7 +143,7 @@ def run_episodes(world: SDEWorld, policy: Callable[[np.ndarray], np.ndarray], st
     return Episodes(reached, t_end, returns, None if path is None else np.asarray(path))
 
 
-def _policy_options(spec: str, swim_speed: float, progress: bool) -> dict:
+def policy_options(spec: str, swim_speed: float, progress: bool) -> dict:
     """The evaluation's U for the controllers solved for one (a learned policy carries its own)."""
     if spec == "optimal-control":
         return {"swim_speed": swim_speed}
@@ -158,7 +158,7 @@ def evaluate(flow: CapillaryFlow, policy_spec: str, config: EvalConfig | None = 
     cfg = config or EvalConfig()
     seed = EVAL_SEED_BASE + int(cfg.seed)
     t0 = time.perf_counter()
-    policy = load_policy(policy_spec, flow, **_policy_options(policy_spec, cfg.swim_speed, progress))
+    policy = load_policy(policy_spec, flow, **policy_options(policy_spec, cfg.swim_speed, progress))
     t_policy = time.perf_counter() - t0
     if cfg.start == "sampled":
         starts = StartSampler(flow, cfg.sde, seed=seed).sample(cfg.trials)

@@ -20,20 +20,22 @@ import signal
 import sys
 import time
 from collections import deque
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
-from abf_app.evaluation import run_episodes
+from abf_app.evaluation import policy_options, run_episodes
 from abf_ros.cli import Parser, add_geometry_argument
 from abf_ros.errors import AbfError, ConfigError
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.progress import progress as progress_bar
 from abf_ros.sde_params import SDEParams
+from policy_node.policies.base import load_policy
 from policy_node.rl.config import SHAPINGS, TIME_LIMITS, VRacerConfig, field_docs
+from policy_node.rl.imitation import clone_directions
 from policy_node.rl.policy import initial_weights, load_weights_only, read_policy_file, save_policy, world_identity
 from policy_node.rl.vracer import CONTINUES, TERMINAL, TRUNCATED, VRacer
 from sim_node.worlds.sde import SDEWorld
@@ -43,6 +45,12 @@ EVAL_ID_OFFSET = 1 << 40
 """Evaluation episodes draw SDE noise from walker ids at and above this; training episodes use ids below it."""
 LEARNING_STARTS_BATCHES = 8
 """Updates begin once the replay holds this many mini-batches (and a Retrace sweep has run)."""
+QUIET_STREAM, IMITATION_STREAM = 0x9E17, 0x1A17
+"""Second seed words of the generators that pick the quiet (D = 0) training episodes and jitter the cloned states."""
+IMITATION_WALKERS = ((1.0, 300), (0.25, 200), (0.0, 1))
+"""(share of noise_D, episodes) whose visited positions the behaviour cloning learns from (with imitate)."""
+IMITATION_JITTER = 0.7
+"""Standard deviation (length units) of the offsets added to those positions, so the clone sees their surroundings."""
 SUCCESS_WINDOW = 200
 """Training success rate and return are averaged over this many most recent episodes."""
 RESUMABLE_CHANGES = frozenset({"total_experiences", "device", "torch_threads", "eval_interval", "checkpoint_interval",
@@ -107,6 +115,10 @@ class Trainer:
         self.episode_ids = np.arange(n, dtype=np.int64)
         self.next_episode = n
         self.world.reseed(self.episode_ids)
+        # Each episode's noise level: D = 0 with quiet_probability, else noise_D (its own stream, so that runs
+        # without quiet episodes draw exactly what they drew before).
+        self.noise_rng = np.random.default_rng([config.seed, QUIET_STREAM])
+        self.draw_noise(np.ones(n, dtype=bool))
         self.x = self.world.reset(self.starts(n))
         self.ep_return = np.zeros(n)
         self.experiences = 0
@@ -139,6 +151,7 @@ class Trainer:
             self.episode_ids[done] = self.next_episode + np.arange(k)
             self.next_episode += k
             self.world.reseed(self.episode_ids, mask=done)
+            self.draw_noise(done)
             x0 = res.position.copy()
             x0[done] = self.starts(k)
             self.world.reset(x0, mask=done)
@@ -158,6 +171,31 @@ class Trainer:
                 agent.refresh_targets(self.x)
                 self.since_sweep = 0
 
+    def draw_noise(self, mask: np.ndarray) -> None:
+        """The noise level D of the episodes starting in ``mask``: 0 with quiet_probability, else noise_D."""
+        p = self.config.quiet_probability
+        if p > 0.0:
+            quiet = self.noise_rng.random(int(mask.sum())) < p
+            d = np.full(self.world.n, self.config.noise_D)
+            d[mask] = np.where(quiet, 0.0, self.config.noise_D)
+            self.world.set_noise(d, mask)
+
+    def imitate(self) -> float:
+        """Behaviour cloning of ``config.imitate`` (policy_node.rl.imitation) at the positions its swimmers visit
+        from the inlet; returns the mean cosine between the clone's and the controller's directions."""
+        cfg = self.config
+        teacher = load_policy(cfg.imitate, self.flow, **policy_options(cfg.imitate, cfg.swim_speed, False))
+        rng = np.random.default_rng([cfg.seed, IMITATION_STREAM])
+        x = []
+        for share, n in IMITATION_WALKERS:
+            params = replace(self.params, noise_D=share * cfg.noise_D)
+            world = SDEWorld(self.flow, params, n, seed=cfg.seed, walker_ids=EVAL_ID_OFFSET + np.arange(n))
+            x.append(run_episodes(world, teacher, record=n).trajectories.reshape(-1, 3))
+        x = np.concatenate(x)
+        x = x + rng.normal(0.0, IMITATION_JITTER, x.shape)
+        x = x[self.flow.sdf_at(x) < 0]
+        return clone_directions(self.agent.net, x, teacher(x), cfg.imitation_updates, seed=cfg.seed)
+
     # -- evaluation, checkpoints, logs ---------------------------------------------------------------------
     def evaluate(self) -> dict:
         net = self.agent.net
@@ -168,8 +206,13 @@ class Trainer:
 
         self.last_eval = evaluate(act, self.flow, self.params, self.config.eval_walkers, self.config.seed,
                                   potential=self.potential)
-        key = (self.last_eval["success_rate"], self.last_eval["return"])
-        if key > (self.best["success_rate"], self.best["return"]):
+        if self.config.quiet_probability > 0.0:
+            # Without noise the inlet gives one trajectory: one walker tells whether the policy arrives at D = 0,
+            # and one that does not is never the best.
+            quiet = replace(self.params, noise_D=0.0)
+            self.last_eval["quiet_success_rate"] = evaluate(act, self.flow, quiet, 1, self.config.seed,
+                                                            potential=self.potential)["success_rate"]
+        if _rank(self.last_eval) > _rank(self.best):
             self.best.update(self.last_eval, global_step=self.experiences)
             save_policy(self.out / "best.pt", net, self.config, self.flow, self.metrics_summary(self.best))
         return self.last_eval
@@ -186,7 +229,8 @@ class Trainer:
                 "experiences": self.experiences, "owed_updates": self.owed_updates, "since_sweep": self.since_sweep,
                 "episodes": self.episodes, "recent_success": list(self.recent_success),
                 "recent_return": list(self.recent_return), "best": self.best, "last_eval": self.last_eval,
-                "starts_rng": self.starts.rng.bit_generator.state, "torch_rng": torch.get_rng_state()}
+                "starts_rng": self.starts.rng.bit_generator.state, "noise_rng": self.noise_rng.bit_generator.state,
+                "torch_rng": torch.get_rng_state()}
 
     def load_state_dict(self, d: dict) -> None:
         self.agent.load_state_dict(d["agent"])
@@ -199,6 +243,8 @@ class Trainer:
         self.recent_return.extend(d["recent_return"])
         self.best, self.last_eval = d["best"], d["last_eval"]
         self.starts.rng.bit_generator.state = d["starts_rng"]
+        if "noise_rng" in d:  # checkpoints from before per-episode noise levels
+            self.noise_rng.bit_generator.state = d["noise_rng"]
         torch.set_rng_state(d["torch_rng"])
 
     def save_checkpoint(self) -> Path:
@@ -232,6 +278,11 @@ class Trainer:
                                             potential=self.potential)
             _write_row(log, {"global_step": self.experiences,
                              **{f"eval/passive_{k}": v for k, v in self.best["passive"].items()}})
+        if cfg.imitate and self.agent.updates == 0:  # before V-RACER's first update, never again on resume
+            cosine = self.imitate()
+            _write_row(log, {"global_step": self.experiences, "imitation/mean_cosine": cosine})
+            if cfg.eval_interval:  # the clone itself may be the best policy of the run
+                self.evaluate()
         t0 = time.perf_counter()
         mark = {"t": t0, "exp": self.experiences, "upd": self.agent.updates}
         next_log = _next_multiple(self.experiences, cfg.log_interval)
@@ -343,6 +394,11 @@ def _strict(obj):
 def _write_row(log, row: dict) -> None:
     log.write(json.dumps(_strict(row)) + "\n")
     log.flush()
+
+
+def _rank(evaluation: dict) -> tuple[float, float, float]:
+    """What makes an evaluation the best: arriving without noise (when measured), then success, then return."""
+    return evaluation.get("quiet_success_rate", -1.0), evaluation["success_rate"], evaluation["return"]
 
 
 def _mean(values) -> float:

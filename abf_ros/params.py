@@ -75,7 +75,7 @@ class Param:
             return v
         v = str(value)
         if self.choices is not None and v not in self.choices:
-            raise ConfigError(self.name, value, f"one of {', '.join(self.choices)}")
+            raise ConfigError(self.name, value, f"one of {_choices_text(self.choices)}")
         return v
 
     def _range_text(self) -> str:
@@ -83,6 +83,10 @@ class Param:
             return ""
         lo, hi = self.range
         return f" in {'(' if self.low_open else '['}{lo:g}, {hi:g}{')' if hi == math.inf else ']'}"
+
+
+def _choices_text(choices: Sequence[str]) -> str:
+    return ", ".join(c or "''" for c in choices)  # an allowed empty string shows as ''
 
 
 def setting(default: Any, description: str, unit: str = "", range: tuple[float, float] | None = None,  # noqa: A002
@@ -160,7 +164,7 @@ def add_arguments(parser: argparse.ArgumentParser, params: Sequence[Param]) -> N
     """One ``--flag`` per parameter, with its description, default and range in the help."""
     for p in params:
         flag = p.flag
-        extra = p._range_text() if p.range else (f" (one of: {', '.join(p.choices)})" if p.choices else "")
+        extra = p._range_text() if p.range else (f" (one of: {_choices_text(p.choices)})" if p.choices else "")
         unit = f", {p.unit}" if p.unit else ""
         help_text = f"{p.description}{unit}{extra}. Default: {p.default if p.default != '' else 'empty'}."
         if isinstance(p.default, bool):

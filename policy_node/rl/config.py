@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, fields
 from abf_ros.errors import ConfigError
 from abf_ros.params import check_settings, setting, setting_of
 from abf_ros.sde_params import SDEParams
+from policy_node.policies.base import POLICY_NAMES
 
 SHAPINGS = ("euclidean", "lumen")
 TIME_LIMITS = ("bootstrap", "terminal")
@@ -40,11 +41,18 @@ class VRacerConfig:
                               "(paper), or terminal, ended there", choices=TIME_LIMITS)
     inlet_probability: float = setting(0.2, "Share of training episodes that start around the network inlet, the "
                                        "rest around the supplementary's seeds (paper: 0.2)", "", (0.0, 1.0))
+    quiet_probability: float = setting(0.0, "Share of training episodes run without noise (D = 0), the rest at "
+                                       "noise_D (not in the paper: 0, every episode at noise_D)", "", (0.0, 1.0))
     dt: float = setting_of(SDEParams, "dt")
     substeps: int = setting_of(SDEParams, "substeps")
 
     init_policy: str = setting("", "A learned-policy file whose network weights start this run (empty: random "
                                "initialisation); same world and network required")
+    imitate: str = setting("", "A controller (a policy name, e.g. max-success) whose directions the network's "
+                           "mean learns by behaviour cloning before V-RACER starts (not in the paper: empty, none)",
+                           choices=("", *POLICY_NAMES))
+    imitation_updates: int = setting(15_000, "Adam steps of that behaviour cloning (with imitate)", "",
+                                     (1, math.inf))
 
     # -- V-RACER and ReF-ER --------------------------------------------------------------------------------
     gamma: float = setting(1.0, "Discount factor per control step (paper: 1)", "", (0.0, 1.0))

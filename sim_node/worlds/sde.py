@@ -85,13 +85,14 @@ def integrate_sde(
     target_radius: float,
     dt_sub: float,
     substeps: int,
-    noise_amp: float,
+    noise_amp: wp.array(dtype=float),
     max_steps: int,
     step_penalty: float,
 ):
     """Advance each walker that is not done by one control step of ``substeps`` Euler-Maruyama substeps.
 
-    ``field`` packs (u_x, u_y, u_z, sdf); ``step_penalty`` is C dt. Done walkers get zero reward and no flags.
+    ``field`` packs (u_x, u_y, u_z, sdf); ``noise_amp`` is sqrt(D h) per walker, h = dt / substeps; ``step_penalty``
+    is C dt. Done walkers get zero reward and no flags.
     The reward's shaping distance is |x - target| or, with ``use_potential``, the ``potential`` field at x.
     """
     i = wp.tid() + offset
@@ -109,6 +110,7 @@ def integrate_sde(
     xi = x[i]
     here = sample(grid, field, xi)
     r2 = target_radius * target_radius
+    amp = noise_amp[i]
     hit = wp.int32(0)
     spare = wp.float32(0.0)
     for s in range(substeps):
@@ -122,7 +124,7 @@ def integrate_sde(
             spare = g2[1]
         if hit == 0:
             u = wp.vec3(here[0], here[1], here[2])
-            cand = wrap_position(grid, xi + (u + drive) * dt_sub + noise_amp * noise)
+            cand = wrap_position(grid, xi + (u + drive) * dt_sub + amp * noise)
             there = sample(grid, field, cand)
             if there[3] < 0.0 and in_domain(grid, cand):  # else bounce back (stay)
                 xi = cand
@@ -262,6 +264,7 @@ class SDEWorld:
         self._x = wp.zeros(self.n, dtype=wp.vec3, device=dev)
         self._p = wp.zeros(self.n, dtype=wp.vec3, device=dev)
         self._speed = wp.full(self.n, self.params.swim_speed, dtype=float, device=dev)
+        self._noise_amp = wp.full(self.n, self._amplitude(self.params.noise_D), dtype=float, device=dev)
         self._step = wp.zeros(self.n, dtype=wp.int32, device=dev)
         self._done_flags = wp.ones(self.n, dtype=wp.int32, device=dev)
         self._distance = wp.zeros(self.n, dtype=float, device=dev)
@@ -289,9 +292,14 @@ class SDEWorld:
                 self._reward, self._reached, self._truncated, m.field, m.grid, wp.vec3(*self.flow.target),
                 self._potential, self._use_potential,
                 float(prm.target_radius), float(prm.dt / prm.substeps), int(prm.substeps),
-                float(np.sqrt(prm.noise_D * prm.dt / prm.substeps)), int(prm.max_steps),
+                self._noise_amp, int(prm.max_steps),
                 float(prm.time_penalty * prm.dt)]))
         return launches
+
+    def _amplitude(self, noise_D: np.ndarray | float) -> np.ndarray:
+        """sqrt(D h), the noise amplitude of one Euler-Maruyama substep h = dt / substeps, as float32."""
+        prm = self.params
+        return np.float32(np.sqrt(np.asarray(noise_D, dtype=float) * prm.dt / prm.substeps))
 
     # -- queries -------------------------------------------------------------------------------------------
     @property
@@ -338,17 +346,30 @@ class SDEWorld:
         seeds[mask] = walker_seeds(self.seed, ids[mask])
         self._seeds.assign(seeds)
 
+    def set_noise(self, noise_D: np.ndarray | float, mask: np.ndarray | None = None) -> None:
+        """Give the walkers in mask (default: all) the noise coefficient D (scalar or (N,)) from their next step on:
+        one D per episode lets a training run mix noise levels (the world starts at params.noise_D)."""
+        mask = np.ones(self.n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool).reshape(self.n)
+        d = np.broadcast_to(np.asarray(noise_D, dtype=float), (self.n,))
+        if not np.all((d[mask] >= 0) & np.isfinite(d[mask])):
+            raise ConfigError("noise_D", d[mask][~((d[mask] >= 0) & np.isfinite(d[mask]))][0], "finite and >= 0")
+        amp = self._noise_amp.numpy().copy()
+        amp[mask] = self._amplitude(d[mask])
+        self._noise_amp.assign(amp)
+
     def state(self) -> dict[str, np.ndarray]:
         """Everything that evolves, as host arrays: with ``load_state`` a run resumes bit for bit."""
         return {"x": self._x.numpy().copy(), "step": self._step.numpy().copy(), "seeds": self._seeds.numpy().copy(),
                 "done": self._done_flags.numpy().copy(), "distance": self._distance.numpy().copy(),
-                "swim_speed": self._speed.numpy().copy()}
+                "swim_speed": self._speed.numpy().copy(), "noise_amp": self._noise_amp.numpy().copy()}
 
     def load_state(self, state: dict[str, np.ndarray]) -> None:
         for key, arr, dtype in (("x", self._x, np.float32), ("step", self._step, np.int32),
                                 ("seeds", self._seeds, np.int32), ("done", self._done_flags, np.int32),
-                                ("distance", self._distance, np.float32), ("swim_speed", self._speed, np.float32)):
-            arr.assign(np.ascontiguousarray(state[key], dtype=dtype))
+                                ("distance", self._distance, np.float32), ("swim_speed", self._speed, np.float32),
+                ("noise_amp", self._noise_amp, np.float32)):
+            if key in state:  # checkpoints from before per-walker noise keep params.noise_D
+                arr.assign(np.ascontiguousarray(state[key], dtype=dtype))
 
     def _launch(self) -> None:
         self._pool.run([launch.launch for launch in self._launches])

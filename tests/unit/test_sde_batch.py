@@ -180,6 +180,26 @@ def test_state_round_trip_resumes_bit_for_bit(flow):
     assert not np.array_equal(run(w, 10), after)
 
 
+def test_set_noise_gives_walkers_their_own_noise_level(flow):
+    """Walker 0 set to D = 0 follows the noiseless trajectory, walker 1 keeps the world's D and its own noise."""
+    noisy = SDEWorld(flow, SDEParams(noise_D=0.4), num_walkers=2, seed=5)
+    noisy.reset()
+    reference = run(noisy, 20)
+    quiet = SDEWorld(flow, SDEParams(noise_D=0.0), num_walkers=2, seed=5)
+    quiet.reset()
+    still = run(quiet, 20)
+    mixed = SDEWorld(flow, SDEParams(noise_D=0.4), num_walkers=2, seed=5)
+    mixed.set_noise(np.array([0.0, 0.4]))
+    mixed.reset()
+    traj = run(mixed, 20)
+    np.testing.assert_array_equal(traj[:, 0], still[:, 0])
+    np.testing.assert_array_equal(traj[:, 1], reference[:, 1])
+    assert not np.array_equal(still[:, 0], reference[:, 0])
+    np.testing.assert_array_equal(mixed.state()["noise_amp"], np.float32([0.0, np.sqrt(0.4 * 0.1 / 10)]))
+    with pytest.raises(ConfigError, match="noise_D"):
+        mixed.set_noise(-1.0)
+
+
 def test_bad_input_is_named(flow):
     w = SDEWorld(flow, num_walkers=2)
     with pytest.raises(ConfigError, match="x0"):
