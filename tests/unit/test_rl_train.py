@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from abf_app.evaluation import run_episodes as evaluate_episodes
 from abf_app.train import Trainer, build_parser, config_from_args, evaluate, main, ship_policy
 from abf_ros.errors import ConfigError
 from abf_ros.geometry.grid import Grid
@@ -86,6 +87,58 @@ def test_inlet_probability_decides_where_training_episodes_start(tmp_path):
     assert np.mean(np.linalg.norm(all_seeds - target, axis=1)) < np.mean(np.linalg.norm(all_seeds - inlet, axis=1))
     with pytest.raises(ConfigError, match="inlet_probability"):
         tiny_config(inlet_probability=1.5)
+
+
+def test_quiet_probability_runs_that_share_of_training_episodes_without_noise(tmp_path):
+    """Each episode draws its D: 0 with quiet_probability, else noise_D; evaluations then also try D = 0."""
+    def amplitudes(p, walkers=400):
+        trainer = Trainer(tiny_config(quiet_probability=p, num_walkers=walkers, eval_interval=512), tmp_path / str(p),
+                          flow=straight_tube())
+        return trainer, trainer.world.state()["noise_amp"]
+
+    _, loud = amplitudes(0.0)
+    assert np.all(loud > 0)
+    trainer, mixed = amplitudes(0.3)
+    assert set(np.unique(mixed)) == {0.0, loud[0]}
+    assert np.mean(mixed == 0) == pytest.approx(0.3, abs=0.07)
+    for _ in range(2):
+        trainer.step(learn=False)
+    assert trainer.evaluate()["quiet_success_rate"] in (0.0, 1.0)
+    with pytest.raises(ConfigError, match="quiet_probability"):
+        tiny_config(quiet_probability=-0.1)
+
+
+def test_imitate_clones_a_controllers_directions_before_v_racer_starts(tmp_path):
+    """In the tube the greedy controller swims along +x; the random network does not until it has cloned it."""
+    trainer = Trainer(tiny_config(imitate="greedy", imitation_updates=300), tmp_path, flow=straight_tube())
+    x = trainer.flow.inlet[None] + np.array([[0.0, 0.0, 0.0], [8.0, 1.0, 0.0], [14.0, -1.0, 1.0]])
+
+    def along_x():
+        with torch.no_grad():
+            mu = trainer.agent.net(torch.as_tensor(x, dtype=torch.float32))[1].numpy()
+        return mu[:, 0] / np.linalg.norm(mu, axis=1)
+
+    assert along_x().min() < 0.9
+    assert trainer.imitate() > 0.95
+    assert along_x().min() > 0.95
+    with pytest.raises(ConfigError, match="imitate"):
+        tiny_config(imitate="oracle")
+
+
+def test_the_cloned_max_success_network_arrives_without_noise():
+    """Issue 24: the V-RACER policy, trained at 20 D_sim alone, presses into a wall at D = 0 and stays there; the
+    success-optimal controller cloned into the same network arrives."""
+    from abf_ros.geometry.catalog import get_world
+    from abf_ros.sde_params import SDEParams
+    from sim_node.worlds.sde import SDEWorld
+
+    flow = get_world("retina")
+    world = SDEWorld(flow, SDEParams(noise_D=0.0, dt=1.0, substeps=100), num_walkers=1)
+    clone = load_any_policy(str(SHIPPED_DIR / "retina-max-success-net.pt"), flow)
+    assert evaluate_episodes(world, clone).reached.all()
+    config = VRacerConfig.from_dict(read_policy_file(SHIPPED_DIR / "retina-max-success-net.pt")["config"])
+    assert config.imitate == "max-success" and config.quiet_probability > 0
+    assert (SHIPPED_DIR.parents[1] / config.init_policy).resolve() == SHIPPED_DIR / "retina-vracer.pt"
 
 
 def test_resume_continues_exactly_as_an_uninterrupted_run(tmp_path):
@@ -199,7 +252,7 @@ def test_vracer_name_loads_the_policy_shipped_for_the_world(toy_world):
         load_any_policy("vracer", straight_tube())
 
 
-@pytest.mark.parametrize("stem", ["retina-vracer", "retina-vracer-stage1"])
+@pytest.mark.parametrize("stem", ["retina-vracer", "retina-vracer-stage1", "retina-max-success-net"])
 def test_shipped_retina_policy_carries_the_recipe_that_reproduces_it(stem):
     d = read_policy_file(SHIPPED_DIR / f"{stem}.pt")
     assert d["world"]["name"] == "retina" and len(d["world"]["fingerprint"]) == 17
