@@ -31,8 +31,8 @@ CASES: dict[str, tuple[list[str], str, tuple[str, ...]]] = {
     "field": (["bench/field_driver.py", "--calls", "5000", "--repeats", "3", "--out",
                "bench/results/field_driver.json"], "field_driver.json",
               ("models.helmholtz.control_step.median_us", "models.helmholtz.sample.median_us")),
-    "dpd": (["bench/dpd_throughput.py", "--small", "--device", "cpu", "--out", "bench/results/dpd_throughput.json"],
-            "dpd_throughput.json", ("particle_steps_per_s",)),
+    "dpd": (["bench/dpd_throughput.py", "--small", "--device", "cpu", "--compare-box", "0", "--out",
+             "bench/results/dpd_throughput.json"], "dpd_throughput.json", ("particle_steps_per_s",)),
     "loop": (["bench/loop_rate.py", "--episodes", "2", "--round-trips", "500"], "loop_rate.json",
              ("steps_per_s", "cross_process.median_ms", "cross_process.p99_ms")),
     "train": (["bench/train_throughput.py", "--world", "toy-bifurcation", "--seconds", "3"], "train_throughput.json",
@@ -83,33 +83,36 @@ def main(argv: list[str] | None = None) -> int:
     revs = {side: subprocess.run(["git", "rev-parse", "--short", rev], cwd=ROOT, check=True, capture_output=True,
                                  text=True).stdout.strip() for side, rev in (("base", args.base), ("new", args.new))}
     runs: dict[str, dict[str, list[dict[str, float]]]] = {c: {"base": [], "new": []} for c in args.cases}
+    report: dict[str, dict] = {}
     t0 = time.perf_counter()
+    path = None
     with tempfile.TemporaryDirectory(prefix="abf-ab-") as tmp:
         trees = {side: export(rev, Path(tmp) / side) for side, rev in revs.items()}
         with progress(total=len(args.cases) * args.rounds * 2, desc="benchmarks") as bar:
             for case in args.cases:
-                command, result, _ = CASES[case]
+                command, result, shown = CASES[case]
                 for _ in range(args.rounds):
                     for side in ("base", "new"):
                         runs[case][side].append(run_case(trees[side], command, result))
                         bar.update(1)
-    report: dict[str, dict] = {}
-    for case in args.cases:
-        _, _, shown = CASES[case]
-        base, new = runs[case]["base"], runs[case]["new"]
-        common = sorted(set.intersection(*(set(r) for r in base + new)))
-        report[case] = {}
-        for key in common:
-            b, n = statistics.median(r[key] for r in base), statistics.median(r[key] for r in new)
-            report[case][key] = {"base": b, "new": n, "ratio": n / b if b else None}
-        for key in common:
-            if key.endswith(shown) and report[case][key]["ratio"] is not None:
-                r = report[case][key]
-                print(f"{case:6s} {key:60s} base {r['base']:12.4g}  new {r['new']:12.4g}  new/base {r['ratio']:.3f}")
-    path = write_result("ab", {"revisions": revs, "rounds": args.rounds, "wall_time_s": time.perf_counter() - t0,
-                               "cases": report}, args.out)
+                report[case] = compare(runs[case]["base"], runs[case]["new"])
+                for key, r in report[case].items():
+                    if key.endswith(shown) and r["ratio"] is not None:
+                        print(f"{case:6s} {key:60s} base {r['base']:12.4g}  new {r['new']:12.4g}  "
+                              f"new/base {r['ratio']:.3f}", flush=True)
+                path = write_result("ab", {"revisions": revs, "rounds": args.rounds,  # after each case: a cut
+                                           "wall_time_s": time.perf_counter() - t0, "cases": report}, args.out)
     print(f"wrote {path}")
     return 0
+
+
+def compare(base: list[dict[str, float]], new: list[dict[str, float]]) -> dict[str, dict]:
+    """Per number both sides wrote every round: the medians and new / base."""
+    out = {}
+    for key in sorted(set.intersection(*(set(r) for r in base + new))):
+        b, n = statistics.median(r[key] for r in base), statistics.median(r[key] for r in new)
+        out[key] = {"base": b, "new": n, "ratio": n / b if b else None}
+    return out
 
 
 if __name__ == "__main__":
