@@ -56,10 +56,12 @@ def numbers(data: object, prefix: str = "") -> dict[str, float]:
 
 
 def export(rev: str, into: Path) -> Path:
-    """The tree of ``rev`` in ``into``, with the results folder it came with (benchmarks merge into their JSON)."""
+    """The tree of ``rev`` in ``into``, without its results (a benchmark that merges into its JSON would otherwise
+    carry the committed numbers of other machines into the comparison)."""
     into.mkdir(parents=True)
     archive = subprocess.run(["git", "archive", rev], cwd=ROOT, check=True, capture_output=True).stdout
-    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
+    subprocess.run(["tar", "-x", "-C", str(into), "--exclude=bench/results/*"], input=archive, check=True)
+    (into / "bench/results").mkdir(parents=True, exist_ok=True)
     return into
 
 
