@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import platform
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,10 @@ def _first_per_stamp(t: np.ndarray) -> np.ndarray:
     return np.sort(first)
 
 
+def _minor(version: str) -> str:
+    return ".".join(version.split(".")[:2])
+
+
 def _get(rec, name: str) -> np.ndarray:
     return rec.command[name.removeprefix("command.")] if name.startswith("command.") else getattr(rec, name)
 
@@ -37,6 +42,7 @@ def test_the_pre_move_recording_is_reproduced_bit_for_bit(name: str, tmp_path: P
     assert summary["error"] is None
     fresh = read_recording(out, progress=False)
     assert golden.complete and fresh.complete
+    same_stack = _minor(str(golden.metadata["run"]["python"])) == _minor(platform.python_version())
     # Compared once per stamp: under load the simulator resends a pose whose answer is late and the policy answers
     # it again; which copies reach the recorder varies from run to run, the first answer to each pose does not.
     # Field commands: the answers only, which are what the simulator steps on; the field node's own commands
@@ -53,10 +59,13 @@ def test_the_pre_move_recording_is_reproduced_bit_for_bit(name: str, tmp_path: P
                                       err_msg=stamps)
         for name in names:
             a, b = _get(golden, name)[kept[0]], _get(fresh, name)[kept[1]]
-            if name == "orientation":
+            if name == "orientation" or (name.startswith("command.") and not same_stack):
                 # The pose quaternion of e_x -> p is scipy's Rotation now (abf_ros.frames), not a hand-written
                 # matrix-to-quaternion: the same rotation, rounded differently (measured: 3.3e-16 at most).
-                # Nothing downstream reads it back (the swimmer moves along the command's axis).
+                # Nothing downstream reads it back (the swimmer moves along the command's axis). The commands'
+                # float64 axis and phase come from numpy and scipy, whose last bits vary with their versions:
+                # on another Python (another set of wheels, e.g. scipy 1.18 on 3.12) 8 phases of 3375 differed by
+                # 1 ulp. Positions, directions and events stay exact everywhere.
                 np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-12, err_msg=name)
             else:
                 np.testing.assert_array_equal(a, b, err_msg=name)
