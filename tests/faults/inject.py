@@ -139,6 +139,7 @@ def flood(domain_id: int, seconds: float, rate: float) -> dict:
                 (node.create_publisher(RotatingField, contract.COMMAND.name, profile(contract.COMMAND.qos)), command),
                 (node.create_publisher(Clock, contract.CLOCK.name, profile(contract.CLOCK.qos)), clock)]
     sent = 0
+    print("flooding", flush=True)  # for a caller that waits until the flood is on (imports take seconds)
     start = time.monotonic()
     with interrupt.deferred() as stop:
         while (now := time.monotonic()) - start < seconds and not stop.is_set():  # rounds of <= 10 per topic

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import shutil
 import signal
 import subprocess
@@ -205,9 +206,12 @@ def test_the_lockstep_loop_reaches_the_target_through_a_flood(tmp_path):
                            cwd=ROOT, capture_output=True, text=True, timeout=240)
     flood = subprocess.Popen([sys.executable, "-m", "tests.faults.inject", "flood", "--domain-id",
                               _env(27)["ROS_DOMAIN_ID"], "--seconds", "60", "--rate", "2000"], cwd=ROOT,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
-        time.sleep(2.0)
+        # On a loaded machine the injector's imports take seconds: start the run once the flood is on.
+        ready, _, _ = select.select([flood.stdout], [], [], 60.0)
+        assert ready and flood.stdout.readline().strip() == "flooding", "the flood did not start"
+        time.sleep(1.0)  # discovery between the injector and the run's nodes
         out = subprocess.run([*RUN, "--output", str(path), "--quiet", "--seed", "5"], env=_env(27), cwd=ROOT,
                              capture_output=True, text=True, timeout=240)
     finally:
