@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from abf_app.launch import _flags, _start, _stop_all, _watch, finish_run
+from abf_app.launch import RECORDER, _flags, _start, _stop_all, _watch, finish_run
 from abf_ros.errors import LoopError
 from sim_node.lab.config import LAB_FREQUENCY_HZ
 
@@ -71,7 +71,7 @@ def run_hil(values: dict, lab_flags: dict, output: Path | None, fault_time_s: fl
             raise LoopError(f"abf-calibrate failed: {cal.stderr.strip()}")
         port = _await_ready(ready, lab)
         if output is not None:
-            procs["abf-record"] = _start([
+            procs[RECORDER] = _start([
                 "abf_ros.ros.recorder_node", "--output", str(output), "--world", "hil-emulated", "--policy",
                 str(values["policy"]), "--config-json", json.dumps({**values, **lab_flags, "hil": "emulated"})],
                 stdout=subprocess.DEVNULL)

@@ -51,6 +51,9 @@ RECORDER_AWAIT_PUBLISHERS_S = 30.0
 """Across processes, the longest the recorder waits to hear every node before it subscribes to the pose (and so
 before the simulator starts): discovery takes seconds, a node that never comes should not stall the run."""
 
+RECORDER = "abf-record"
+"""The recorder's name among a run's processes: it is stopped after the others, so it hears their last words."""
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = Parser(
@@ -313,7 +316,7 @@ def run_processes(values: dict, output: Path | None, ros_args: list[str] | None 
     stop_live = _live_beside(live, values) if live is not None else None
     try:
         if output is not None:
-            procs["abf-record"] = _start([
+            procs[RECORDER] = _start([
                 "abf_ros.ros.recorder_node", "--output", str(output), "--world", str(sim_v["world"]), "--policy",
                 str(pol_v["policy"]), "--config-json", json.dumps(values), "--await-publishers-s",
                 str(RECORDER_AWAIT_PUBLISHERS_S), "--log-time", log_time], stdout=subprocess.PIPE, text=True)
@@ -373,19 +376,22 @@ def _watch(procs: dict[str, subprocess.Popen], main: str) -> tuple[str | None, b
     return None, False
 
 
-def _stop_all(procs: dict[str, subprocess.Popen], timeout_s: float = 10.0) -> None:
+def _stop_all(procs: dict[str, subprocess.Popen], timeout_s: float = 10.0, last: str = RECORDER) -> None:
     """SIGTERM to every child still running (they close their files; one still starting up ends without a
-    traceback, as SIGINT would give it), then SIGKILL to any left after timeout_s."""
-    for p in procs.values():
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-    deadline = time.monotonic() + timeout_s
-    for p in procs.values():
-        try:
-            p.wait(timeout=max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+    traceback, as SIGINT would give it), then SIGKILL to any left after timeout_s. ``last`` (the recorder) is
+    stopped once the others have gone, so that it hears their last messages."""
+    first = [p for name, p in procs.items() if name != last]
+    for group in (first, [procs[last]] if last in procs else []):
+        for p in group:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout_s
+        for p in group:
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
 
 
 def main(argv: list[str] | None = None) -> int:

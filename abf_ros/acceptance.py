@@ -64,16 +64,19 @@ class StampWindow:
         self.last_ns: int | None = None
 
     def accept(self, stamp_ns: int, now_ns: int | None) -> int:
-        """``stamp_ns`` if the rule admits it against the receiver's clock ``now_ns`` (None: no clock yet)."""
-        if now_ns is not None:
-            if stamp_ns > now_ns + self.max_lead_ns:
-                raise MessageRejected(f"{self.topic} stamped {stamp_ns} ns is {(stamp_ns - now_ns) / 1e9:.6g} s ahead "
-                                      f"of this node's clock ({now_ns} ns; allowed lead {self.max_lead_ns / 1e9:g} s)",
-                                      "ahead of the clock")
-            if stamp_ns < now_ns - self.max_age_ns:
-                raise MessageRejected(f"{self.topic} stamped {stamp_ns} ns is {(now_ns - stamp_ns) / 1e9:.6g} s behind "
-                                      f"this node's clock ({now_ns} ns; allowed age {self.max_age_ns / 1e9:g} s)",
-                                      "stale")
+        """``stamp_ns`` if the rule admits it against the receiver's clock ``now_ns``. None (no clock yet): admitted
+        without raising the floor, so that nothing heard before the first /clock (another run's, say) can hold back
+        what comes after it."""
+        if now_ns is None:
+            return stamp_ns
+        if stamp_ns > now_ns + self.max_lead_ns:
+            raise MessageRejected(f"{self.topic} stamped {stamp_ns} ns is {(stamp_ns - now_ns) / 1e9:.6g} s ahead "
+                                  f"of this node's clock ({now_ns} ns; allowed lead {self.max_lead_ns / 1e9:g} s)",
+                                  "ahead of the clock")
+        if stamp_ns < now_ns - self.max_age_ns:
+            raise MessageRejected(f"{self.topic} stamped {stamp_ns} ns is {(now_ns - stamp_ns) / 1e9:.6g} s behind "
+                                  f"this node's clock ({now_ns} ns; allowed age {self.max_age_ns / 1e9:g} s)",
+                                  "stale")
         if self.last_ns is not None and stamp_ns < self.last_ns:
             raise MessageRejected(f"{self.topic} stamped {stamp_ns} ns is older than the last accepted one "
                                   f"({self.last_ns} ns)", "out of order")

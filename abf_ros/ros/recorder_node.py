@@ -221,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
         "until interrupted; Ctrl-C or SIGTERM closes the file properly, and a killed run stays readable "
         "up to its last chunk. Exits 4 if the file cannot be written (a full disk).", RECORD_PARAMS,
         lambda overrides: RecorderNode(overrides), argv, until=lambda n: n.error is not None,
-        on_exit=_report)
+        on_exit=_report, progress=lambda n: sum(n.recorder.counts.values()))
 
 
 if __name__ == "__main__":
