@@ -41,6 +41,7 @@ class FieldNode(Node):
         self.values = declare(self, FIELD_PARAMS)
         self.driver = FieldDriver(driver_config(self.values))
         self._t_ns = 0  # latest time sampled, on the stamps' clock: samples never go back
+        self._stopped = False  # the emergency stop on the way out is sent once
         self.guard = Guard(self, stamp_ns=lambda: self._t_ns, state=lambda: self.driver.told_state.value)
         self.clock = NodeClock(self, self.guard, str(self.values["time_source"]))
         self._directions = StampWindow(contract.DIRECTION.name, self.clock.max_lead_ns)
@@ -110,10 +111,15 @@ class FieldNode(Node):
             self._cmd_pub.publish(convert.rotating_field_msg(cmd, now, answer=False))
         self._sample(now)
 
+    def stop(self) -> None:
+        """A field node that stops leaves the coils at zero: an emergency stop, published once more (once)."""
+        if not self._stopped:
+            self._stopped = True
+            self.driver.estop()
+            self._publish_now()
+
     def destroy_node(self) -> None:
-        """A field node that stops leaves the coils at zero: an emergency stop, published once more."""
-        self.driver.estop()
-        self._publish_now()
+        self.stop()
         super().destroy_node()
 
     def _on_watchdog_tick(self) -> None:
@@ -126,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         "abf-field", FIELD_NODE, "Turn swimming directions into rotating-field commands B(t) = B R_x(p) (0, cos wt, "
         "sin wt) and coil currents within their limits, with a watchdog and enable/disable/estop/reset "
         "services (std_srvs/Trigger on ~/enable, ~/disable, ~/estop, ~/reset).", FIELD_PARAMS,
-        lambda overrides: FieldNode(overrides), argv)
+        lambda overrides: FieldNode(overrides), argv, on_exit=FieldNode.stop)  # before run_node's flush
 
 
 if __name__ == "__main__":

@@ -78,6 +78,14 @@ def test_three_node_processes_reach_the_target(tmp_path):
     # On a mismatch, the nodes' logs (rejected or stale commands, resent poses) say what came between them.
     assert counts["/abf/pose"] == counts["/field/command"] == steps, (first, counts, steps, out.stderr[-4000:])
     assert counts["/abf/episode"] == 2
+    assert _last_coil_state(path) == "ESTOP"  # the field node's last word, sent as it stopped, is in the file
+
+
+def _last_coil_state(path: Path) -> str | None:
+    from mcap_ros2.reader import read_ros2_messages
+
+    states = [m.ros_msg.state for m in read_ros2_messages(str(path), topics=["/field/coils"])]
+    return states[-1] if states else None
 
 
 def _wait_for_bytes(path: Path, n: int, timeout_s: float) -> None:
