@@ -34,7 +34,7 @@ from sim_node.lockstep import FreeRunWatch, Lockstep, StartGate
 
 #: Wall-clock period of the supervision timer: start condition, resends, timeouts.
 SUPERVISE_S = 0.02
-#: Wall-clock period of the check for a second simulator on the domain (a graph query).
+#: Wall-clock period of the check for a second run's nodes on the domain (a graph query).
 FOREIGN_CHECK_S = 0.5
 
 
@@ -110,7 +110,7 @@ class SimNode(Node):
         now = time.monotonic()
         if now - self._foreign_checked > FOREIGN_CHECK_S:
             self._foreign_checked = now
-            self._refuse_foreign_simulators()
+            self._refuse_second_runs()
             if self.loop.finished:
                 return
         if not self.gate.open:
@@ -130,14 +130,15 @@ class SimNode(Node):
         except LoopError as e:
             self._fail(e)
 
-    def _refuse_foreign_simulators(self) -> None:
-        """Two simulators on one domain would answer each other's nodes: stop loudly rather than run wrong."""
-        for topic in (contract.POSE, contract.CLOCK):
-            sims = [i for i in self.get_publishers_info_by_topic(topic.name) if i.node_name == self.get_name()]
-            if len(sims) > 1:
-                self._fail(LoopError(f"another simulator publishes {topic.name} on this ROS domain, and two runs "
-                                     "would answer each other's nodes: give each run its own --domain-id (or none, "
-                                     "so that abf-run picks a free one)"))
+    def _refuse_second_runs(self) -> None:
+        """A second simulator, policy or field node on one domain (another run, or one left running) would answer
+        this run's nodes: stop loudly rather than run wrong. Publishers are matched by the contract's node name."""
+        for topic in (contract.POSE, contract.CLOCK, contract.DIRECTION, contract.COMMAND):
+            nodes = [i for i in self.get_publishers_info_by_topic(topic.name) if i.node_name == topic.publisher]
+            if len(nodes) > 1:
+                self._fail(LoopError(f"{len(nodes)} {topic.publisher} nodes publish {topic.name} on this ROS domain: "
+                                     "another run's (or a node left running) would answer this run's nodes; give "
+                                     "each run its own --domain-id (or none, so that abf-run picks a free one)"))
                 return
 
     def _on_direction(self, cdr: bytes) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import rclpy
 from geometry_msgs.msg import PoseStamped
 
@@ -57,16 +58,29 @@ def test_a_silent_field_node_turns_the_field_off_and_stops_the_run():
         ros.close()
 
 
-def test_a_second_simulator_on_the_domain_stops_the_run_loudly():
+@pytest.mark.parametrize("second", ["sim_node", "policy_node", "field_node"])
+def test_a_second_runs_node_on_the_domain_stops_the_run_loudly(second):
+    """Another run's simulator, policy or field node (or one left running) on the domain: the run stops and says
+    which, instead of taking the other run's messages for its own."""
+    from field_node.node import FieldNode
+    from policy_node.node import PolicyNode
+
     flow = bifurcation()
     ros = RosHarness()
+    make = {"sim_node": lambda: SimNode(parameter_overrides(params), flow=flow, context=ros.context),
+            "policy_node": lambda: PolicyNode(parameter_overrides({"policy": "greedy", "geometry": "toy-bifurcation"}),
+                                              flow=flow, context=ros.context),
+            "field_node": lambda: FieldNode(parameter_overrides({}), context=ros.context)}
     try:
         params = {"geometry": "toy-bifurcation", "mode": "free", "min_subscribers": 0, "episodes": 1000}
-        first = ros.add(SimNode(parameter_overrides(params), flow=flow, context=ros.context))
+        first = ros.add(make["sim_node"]())
+        for name in ("policy_node", "field_node"):
+            ros.add(make[name]())
         assert ros.spin_until(lambda: first.started, 10.0)
-        ros.add(SimNode(parameter_overrides(params), flow=flow, context=ros.context))
+        assert not first.finished
+        ros.add(make[second]())
         assert ros.spin_until(lambda: first.finished, 10.0)
-        assert "another simulator publishes /abf/pose" in first.error
+        assert f"2 {second} nodes publish" in first.error
         assert first.loop.outcomes[-1].outcome == "aborted"
     finally:
         ros.close()
