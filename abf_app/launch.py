@@ -264,12 +264,17 @@ def _live_beside(options: LiveConfig, values: dict):
 
 
 def _drain(executor, recorder, episodes_ended: int, timeout_s: float = 2.0) -> None:
-    """Let the recorder hear the last messages (the final episode event) before the nodes go."""
+    """Let the recorder hear the last messages (the final episode event, then whatever is still queued) before
+    the nodes go."""
+    from abf_ros.ros.runtime import drain
+
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.01)
         if recorder is None or recorder.outcome()["episodes"] >= episodes_ended:
             break
+    if recorder is not None:
+        drain(executor, lambda: sum(recorder.recorder.counts.values()))
     for _ in range(5):  # best-effort samples still in flight
         executor.spin_once(timeout_sec=0.005)
 

@@ -64,11 +64,11 @@ class StampWindow:
         self.last_ns: int | None = None
 
     def accept(self, stamp_ns: int, now_ns: int | None) -> int:
-        """``stamp_ns`` if the rule admits it against the receiver's clock ``now_ns``. None (no clock yet): admitted
-        without raising the floor, so that nothing heard before the first /clock (another run's, say) can hold back
-        what comes after it."""
+        """``stamp_ns`` if the rule admits it against the receiver's clock ``now_ns``. None (no /clock yet):
+        refused, since nothing can be judged; admitted, another run's stamp could raise the floor above this run's."""
         if now_ns is None:
-            return stamp_ns
+            raise MessageRejected(f"{self.topic} stamped {stamp_ns} ns came before this node's first /clock, so its "
+                                  "time cannot be judged", "no clock yet")
         if stamp_ns > now_ns + self.max_lead_ns:
             raise MessageRejected(f"{self.topic} stamped {stamp_ns} ns is {(stamp_ns - now_ns) / 1e9:.6g} s ahead "
                                   f"of this node's clock ({now_ns} ns; allowed lead {self.max_lead_ns / 1e9:g} s)",

@@ -34,8 +34,10 @@ class HelpFormatter(argparse.HelpFormatter):
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
-        quiet = (None, False, True, "", argparse.SUPPRESS, [])
-        if "default" in text.lower() or action.default in quiet or not action.option_strings:
+        # By identity: 0 and 1.0 compare equal to False and True, and their defaults are worth showing.
+        quiet = action.default is None or isinstance(action.default, bool) or action.default in ("", [],
+                                                                                                 argparse.SUPPRESS)
+        if "default" in text.lower() or quiet or not action.option_strings:
             return text
         return f"{text} (default: %(default)s)"
 

@@ -78,6 +78,7 @@ class FieldSynthesizer:
         self.max_axis_rate_rad_s = check_range("max_axis_rate_rad_s", max_axis_rate_rad_s, 0.0, None)
         self.command: RotatingField | None = None
         """The latest command, or None before the first direction."""
+        self._base: RotatingField | None = None  # the command the latest one continues
 
     def update(self, p: np.ndarray, t_s: float) -> RotatingField:
         """The command that steers towards direction p from time t_s on, continuing the current rotation."""
@@ -86,6 +87,12 @@ class FieldSynthesizer:
         if not math.isfinite(t_s):
             raise ConfigError("t_s", t_s, "a finite time in seconds")
         old = self.command
+        if old is not None and t_s == old.reference_time_s:
+            # The same stamp again (a resent pose answered twice): continue what its first answer continued, so
+            # that the answer is the same, bit for bit, however often it is asked for.
+            old = self._base
+        else:
+            self._base = old
         if old is None:
             self.command = RotatingField(tuple(target), self.frequency_hz, self.magnitude_t, t_s, 0.0)
             return self.command

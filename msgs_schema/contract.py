@@ -130,9 +130,9 @@ MAX_AGE_NS = 1_000_000_000
 TIME_RULE = f"""A node accepts a stamped message when (1) the stamp is a valid time (sec >= 0, nanosec < 1e9);
 (2) it lies within [now - {MAX_AGE_NS / 1e9:g} s, now + lead] of the receiver's own clock, where now is the newest
 /clock on simulation time and the system clock on wall time, and lead is {MAX_LEAD_SIM_NS / 1e9:g} s on simulation time
-and {MAX_LEAD_WALL_NS / 1e6:g} ms on wall time (before the first /clock only (1) applies, and what is accepted then sets
-no floor for (3): another run's messages cannot hold back this one's); and (3) it is not older than the last
-message accepted on that topic (equal stamps are accepted: answers are idempotent). A refused
+and {MAX_LEAD_WALL_NS / 1e6:g} ms on wall time (a node on simulation time refuses every stamped message before its
+first /clock: it cannot judge them, and one from another run could hold back this run's); and (3) it is not
+older than the last message accepted on that topic (equal stamps are accepted: answers are idempotent). A refused
 message changes nothing, so a message stamped in the future is refused instead of raising the floor, and one
 stamped within the lead can hold back good messages only until the clock passes it. The simulator takes a field
 command as the answer to its pose only when the command answers a direction (answer = true) and is stamped

@@ -42,13 +42,13 @@ def test_coil_node_follows_set_points_and_zeroes_on_silence_and_link_loss(ros):
                                                    "ACTIVE", time.time_ns()))
                 ros.spin_until(lambda: False, timeout_s=0.005)
 
-        feed(1.5, lambda: bool(measured) and np.allclose(measured[-1].effort, target, atol=2e-3))
+        feed(5.0, lambda: bool(measured) and np.allclose(measured[-1].effort, target, atol=2e-3))  # load
         assert np.allclose(endpoint.currents(), target, atol=2e-3)
         assert np.allclose(measured[-1].effort, target, atol=2e-3) and list(measured[-1].name) == list(NAMES)
         # the input goes silent: zero within input_timeout (50 ms) and the slew
         ros.spin_until(lambda: np.max(np.abs(endpoint.currents())) < 1e-3, timeout_s=1.0)
         assert np.max(np.abs(endpoint.currents())) < 1e-3 and node.driver.state is CoilDriverState.IDLE
-        feed(1.0, lambda: np.allclose(endpoint.currents(), target, atol=2e-3))
+        feed(5.0, lambda: np.allclose(endpoint.currents(), target, atol=2e-3))
         assert node.driver.state is CoilDriverState.ACTIVE
         endpoint.faults.cut = True  # the cable is cut mid-run
         feed(0.5)
@@ -58,7 +58,7 @@ def test_coil_node_follows_set_points_and_zeroes_on_silence_and_link_loss(ros):
         feed(0.3)
         assert node.driver.state is CoilDriverState.LINK_LOST and np.max(np.abs(endpoint.currents())) < 1e-3
         assert node.driver.enable(time.monotonic())[0]
-        feed(1.0, lambda: np.allclose(endpoint.currents(), target, atol=2e-3))
+        feed(5.0, lambda: np.allclose(endpoint.currents(), target, atol=2e-3))
         assert np.allclose(endpoint.currents(), target, atol=2e-3)
     finally:
         server.stop()

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 import rclpy
 from abf_interfaces.msg import RotatingField as RotatingFieldMsg
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from rosgraph_msgs.msg import Clock
 
 from abf_ros.geometry.toy import bifurcation
 from abf_ros.ros import convert
@@ -34,8 +36,13 @@ def _direction(v, stamp, frame=contract.WORLD_FRAME):
 def test_field_node_rejects_bad_directions_and_survives(ros, capfd):
     node = ros.add(FieldNode(parameter_overrides({}), context=ros.context))
     probe, pub, got = _probe(ros, contract.DIRECTION, Vector3Stamped, contract.COMMAND, RotatingFieldMsg)
+    clock = probe.create_publisher(Clock, contract.CLOCK.name, profile(contract.CLOCK.qos))
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0 and node.count_subscribers(
         contract.COMMAND.name) > 0)
+    pub.publish(_direction([0, 1, 0], 500))  # before the field node's first /clock: not judged, refused
+    ros.spin_until(lambda: node.guard.rejections.total == 1, 5.0)
+    clock.publish(Clock(clock=Time(nanosec=6000)))  # on simulation time: every stamp below is at most its clock
+    assert ros.spin_until(lambda: node.clock.now_ns() == 6000, 5.0)
     bad = [_direction([math.nan, 0, 1], 1000), _direction([0, 0, 0], 2000), _direction([0, 1, 0], 3000, "map"),
            _direction([1, math.inf, 0], 4000)]
     good = _direction([0, 0, 2.0], 5000)
@@ -48,10 +55,10 @@ def test_field_node_rejects_bad_directions_and_survives(ros, capfd):
     assert [convert.time_ns(m.header.stamp) for m in answers()] == [5000]
     assert (got[0].axis.x, got[0].axis.y, got[0].axis.z) == pytest.approx((0, 0, 1))
     err = capfd.readouterr().err
-    assert err.count("rejected /abf/direction") == 4  # two non-finite ones: one line within a second
-    for reason in ("(non-finite)", "(zero direction)", "(wrong frame)", "(out of order)"):
+    assert err.count("rejected /abf/direction") == 5  # two non-finite ones: one line within a second
+    for reason in ("(no clock yet)", "(non-finite)", "(zero direction)", "(wrong frame)", "(out of order)"):
         assert reason in err
-    assert node.guard.rejections.total == 5
+    assert node.guard.rejections.total == 6
     pub.publish(_direction([1, 0, 0], 6000))  # still alive
     assert ros.spin_until(lambda: len(answers()) == 2, 5.0)
 

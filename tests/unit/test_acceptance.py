@@ -39,10 +39,9 @@ def test_one_stamp_within_the_lead_holds_good_ones_back_only_until_the_clock_pas
     assert w.accept(141, now_ns=141) == 141
 
 
-def test_what_comes_before_the_first_clock_holds_nothing_back():
+def test_what_comes_before_the_first_clock_is_refused_and_holds_nothing_back():
     w = StampWindow("/abf/direction", max_lead_ns=0)
-    assert w.accept(5 * 10**18, None) == 5 * 10**18  # no clock to judge it by
-    assert w.accept(300_000, None) == 300_000  # another run's direction, heard before our first /clock
+    assert _reason(w, 300_000, now=None) == "no clock yet"  # another run's direction, before our first /clock
     assert w.accept(0, now_ns=0) == 0  # ours, once the clock runs: not "out of order"
     assert _reason(w, 100_000, now=0) == "ahead of the clock"
 

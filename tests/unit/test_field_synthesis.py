@@ -159,3 +159,19 @@ def test_a_zero_magnitude_rotation_still_carries_its_phase():
         a, b = on.update(p, t), off.update(p, t)
         assert b.magnitude_t == 0.0 and b.axis == a.axis
         assert b.phase_rad == pytest.approx(a.phase_rad, abs=1e-12)
+
+
+@pytest.mark.parametrize("max_axis_rate", [0.0, 50.0])
+def test_a_direction_answered_again_gives_the_same_command_bit_for_bit(max_axis_rate):
+    """A resent pose is answered twice with the same direction and stamp: the second answer must be the first,
+    not a continuation of it (which differs in the last bits of the phase), or a loaded machine's resends would
+    change the trajectory."""
+    rng = np.random.default_rng(3)
+    once, twice = (FieldSynthesizer(max_axis_rate_rad_s=max_axis_rate) for _ in range(2))
+    for k in range(400):
+        p, t = rng.normal(size=3), 1e-3 * (k + 1)
+        first = once.update(p, t)
+        twice.update(p, t)
+        for _ in range(k % 3):
+            assert twice.update(p, t) == first
+        assert twice.command == first
