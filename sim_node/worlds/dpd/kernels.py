@@ -381,6 +381,28 @@ def crossing_fraction(sdf: GriddedSDF, x0: wp.vec3, x1: wp.vec3, sign: float) ->
     return lo
 
 
+@wp.func
+def verlet_move(x0: wp.vec3, v: wp.vec3, a: wp.vec3, dt: float, lam: float, bounced: int, wall: GriddedSDF):
+    """One leapfrog step of a particle (v = v(t - dt/2), a = f/m at t): (x(t + dt) unwrapped, v(t + dt/2),
+    Groot-Warren's vt = v(t) + lam dt a, 1 if bounced back from the wall), for ``bounced`` != 0 only."""
+    v_full = v + 0.5 * dt * a  # v(t)
+    vh = v_full + 0.5 * dt * a  # v(t + dt/2)
+    x1 = x0 + dt * vh
+    vpred = v_full + lam * dt * a
+    hit = 0
+    if bounced != 0:
+        if sample(wall.grid, wall.values, x1) >= 0.0:
+            alpha = crossing_fraction(wall, x0, x1, 1.0)
+            xc = x0 + alpha * (x1 - x0)
+            vh = -vh
+            vpred = -vpred
+            x1 = xc + (1.0 - alpha) * dt * vh
+            if sample(wall.grid, wall.values, x1) >= 0.0:
+                x1 = x0
+            hit = 1
+    return x1, vh, vpred, hit
+
+
 @wp.kernel
 def integrate_particles(start: int, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
                         f: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32),
@@ -394,25 +416,68 @@ def integrate_particles(start: int, x: wp.array(dtype=wp.vec3), v: wp.array(dtyp
     k = kind[i]
     if (kind_flags[k] & FLAG_INTEGRATED) == 0:
         return
-    a = f[i] / kind_mass[k]
-    v_full = v[i] + 0.5 * dt * a  # v(t)
-    vh = v_full + 0.5 * dt * a  # v(t + dt/2)
-    x0 = x[i]
-    x1 = x0 + dt * vh
-    vpred = v_full + lam * dt * a
+    bounced = 0
     if has_wall != 0 and (kind_flags[k] & FLAG_BOUNCED) != 0:
-        if sample(wall.grid, wall.values, x1) >= 0.0:
-            alpha = crossing_fraction(wall, x0, x1, 1.0)
-            xc = x0 + alpha * (x1 - x0)
-            vh = -vh
-            vpred = -vpred
-            x1 = xc + (1.0 - alpha) * dt * vh
-            if sample(wall.grid, wall.values, x1) >= 0.0:
-                x1 = x0
-            wp.atomic_add(bounces, bounce_slot, 1)
+        bounced = 1
+    x1, vh, vpred, hit = verlet_move(x[i], v[i], f[i] / kind_mass[k], dt, lam, bounced, wall)
+    if hit != 0:
+        wp.atomic_add(bounces, bounce_slot, 1)
     x[i] = wrap_box(x1, lower, box)
     v[i] = vh
     vt[i] = vpred
+
+
+@wp.kernel
+def integrate_substep(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
+                      f_fast: wp.array(dtype=wp.vec3), f_slow: wp.array(dtype=wp.vec3), first: int, substeps: int,
+                      mass: float, dt: float, lam: float, lower: wp.vec3, box: wp.vec3, bounced: int,
+                      wall: GriddedSDF, bounces: wp.array(dtype=wp.int32), bounce_slot: int,
+                      v_sync: wp.array(dtype=wp.vec3)):
+    """One inner step of ``dt`` of a multi-rate (RESPA) step on a set's own arrays. On the ``first`` of n
+    sub-steps the force is the fast one plus n times the slow one, so that the slow force's two half-kicks of the
+    outer step (closing the last, opening this) land there, and v_sync gets v(t), the velocity at the slow
+    force's evaluation; the other sub-steps take the fast force only."""
+    i = wp.tid()
+    f = f_fast[i]
+    if first != 0:
+        f = f + float(substeps) * f_slow[i]
+    a = f / mass
+    if first != 0:
+        v_sync[i] = v[i] + 0.5 * dt * a
+    x1, vh, vpred, hit = verlet_move(x[i], v[i], a, dt, lam, bounced, wall)
+    if hit != 0:
+        wp.atomic_add(bounces, bounce_slot, 1)
+    x[i] = wrap_box(x1, lower, box)
+    v[i] = vh
+    vt[i] = vpred
+
+
+@wp.kernel
+def gather_set(index: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
+               vt: wp.array(dtype=wp.vec3), f: wp.array(dtype=wp.vec3), xl: wp.array(dtype=wp.vec3),
+               vl: wp.array(dtype=wp.vec3), vtl: wp.array(dtype=wp.vec3), fl: wp.array(dtype=wp.vec3)):
+    """A set's particles (at ``index``) into its own arrays, for its sub-steps."""
+    i = wp.tid()
+    g = index[i]
+    xl[i] = x[g]
+    vl[i] = v[g]
+    vtl[i] = vt[g]
+    fl[i] = f[g]
+
+
+@wp.kernel
+def scatter_substeps(index: wp.array(dtype=wp.int32), xl: wp.array(dtype=wp.vec3), vl: wp.array(dtype=wp.vec3),
+                     vtl: wp.array(dtype=wp.vec3), v_sync: wp.array(dtype=wp.vec3), kick: float,
+                     x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vt: wp.array(dtype=wp.vec3),
+                     f: wp.array(dtype=wp.vec3)):
+    """The sub-stepped set back into the simulation's arrays; f gets ``kick`` (2 m / dt) times v - v(t), so that
+    v - dt/2 f/m is v(t) as for the integrated sets (``Simulation.velocities``)."""
+    i = wp.tid()
+    g = index[i]
+    x[g] = xl[i]
+    v[g] = vl[i]
+    vt[g] = vtl[i]
+    f[g] = kick * (vl[i] - v_sync[i])
 
 
 @wp.kernel

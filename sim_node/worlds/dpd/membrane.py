@@ -3,7 +3,13 @@ coefficients) and the launches that add their forces (``membrane_kernels``).
 
     rbc = RBCParameters()
     cells = sim.register(Membranes.from_rbc("rbc", rbc, units, centers=[(8, 8, 8)], vertices=642))
-    sim.set_integrator(VelocityVerlet("vv"), cells)
+    sim.set_integrator(MultiRateVerlet("rbc-respa"), cells)  # sub-steps from the stiffest elastic mode
+
+The published moduli and viscosity (1 um per r_c, 5 ms per DPD time) are far stiffer than the solvent: the
+explicit edge viscosity alone would need steps below 2 / (its top decay rate) = 6.7e-6 and the volume penalty's
+mode below 2 / omega = 1e-4 (162 vertices), against DPD's 0.005. So ``MultiRateVerlet`` advances the vertices
+in n inner steps per DPD step with the solvent's force held (RESPA), the viscosity and its noise solved exactly
+per edge (a Shardlow sweep, stable at any step) and n set by the elastic modes alone (``stable_step``).
 
 A cell's vertices are particles of the set (cell c's vertices are rows c * nv ... of its positions); their state
 is the simulation's x, v, vt, f like any other set's, so checkpoints carry them. ``relax`` finds an equilibrium
@@ -20,6 +26,7 @@ import warp as wp
 
 from abf_ros.errors import ConfigError, GeometryError, check_range
 from abf_ros.frames import matrix_from_quaternion
+from sim_node.worlds.dpd import kernels as K
 from sim_node.worlds.dpd import membrane_kernels as MK
 from sim_node.worlds.dpd.parts import BondedSet
 from sim_node.worlds.dpd.rbc_mesh import DEFAULT_VERTICES, RBCMesh, rbc_mesh
@@ -29,6 +36,10 @@ from sim_node.worlds.dpd.units import DPDUnitSystem, MembraneSimParams, RBCParam
 #: Mixed into the simulation's seed for the edges' random forces, so that they are not the DPD pair's numbers of
 #: the same two particles.
 EDGE_SEED_MIX = 0x5BD1E995
+#: Added to that seed per sub-step of a ``MultiRateVerlet`` step, so that each sub-step has numbers of its own.
+SUBSTEP_SEED_STRIDE = 0x9E3779B1
+#: Power iterations of the stability estimate (``MembraneModel.stiffest_frequency``).
+STABILITY_ITERATIONS = 60
 
 
 def pack_params(p: MembraneSimParams, kBT: float) -> MK.MembraneParams:
@@ -55,7 +66,7 @@ class MembraneModel:
         vertex_index = np.asarray(vertex_index, dtype=np.int64).reshape(-1)
         if len(vertex_index) != ncells * nv:
             raise ConfigError("vertex_index", len(vertex_index), f"ncells * vertices = {ncells * nv}")
-        self.mesh, self.ncells, self.params = mesh, int(ncells), params
+        self.mesh, self.ncells, self.params, self.kBT = mesh, int(ncells), params, float(kBT)
         self.struct = pack_params(params, kBT)
         dev = self.device = wp.get_device(device)
         offsets = np.arange(ncells) * nv
@@ -82,38 +93,135 @@ class MembraneModel:
         self.vertex_curvature = wp.zeros(ncells * nv, dtype=float, device=dev)
         self.energies = wp.zeros(ncells * MK.NUM_TERMS, dtype=wp.float64, device=dev)
 
+        self.own_index = wp.array(np.arange(ncells * nv, dtype=i32), dtype=wp.int32, device=dev)
+        colour = edge_colours(mesh.edges, nv)
+        order = np.argsort(colour, kind="stable")
+        counts = np.bincount(colour) * ncells
+        sweep = (mesh.edges[order][None] + offsets[:, None, None]).transpose(1, 0, 2).reshape(-1, 2)
+        self.sweep_edges = wp.array(sweep.astype(i32), dtype=wp.vec2i, device=dev)  # by colour, cells within
+        bounds = np.concatenate([[0], np.cumsum(counts)])
+        self.colour_ranges = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+        self._own: dict[str, wp.array] = {}
+
     def _launch(self, kernel, dim: int, inputs: list) -> Callable[[], None]:
         return wp.launch(kernel, dim=dim, inputs=inputs, device=self.device, record_cmd=True).launch
 
-    def _sums(self, x: wp.array, box: wp.vec3) -> list[list[Callable[[], None]]]:
+    def _sums(self, x: wp.array, box: wp.vec3, index: wp.array) -> list[list[Callable[[], None]]]:
         scratch = (self.cell_area, self.cell_volume, self.cell_lt, self.vertex_area, self.vertex_curvature)
         return [[lambda: [a.zero_() for a in scratch]],
                 [self._launch(MK.eval_membrane_triangle_sums, self.triangles.shape[0], [
-                    x, self.vertex_index, self.triangles, self.tri_cell, self.cell_ref, box, self.cell_area,
+                    x, index, self.triangles, self.tri_cell, self.cell_ref, box, self.cell_area,
                     self.cell_volume, self.vertex_area])],
                 [self._launch(MK.eval_membrane_edge_sums, self.dihedrals.shape[0], [
-                    x, self.vertex_index, self.dihedrals, self.edge_cell, box, self.vertex_curvature,
-                    self.cell_lt])]]
+                    x, index, self.dihedrals, self.edge_cell, box, self.vertex_curvature, self.cell_lt])]]
 
     def force_stages(self, x: wp.array, vt: wp.array, pid: wp.array, f: wp.array, box: wp.vec3,
-                     step: wp.array, seed: int, dt: float, params: MK.MembraneParams | None = None
-                     ) -> list[list[Callable[[], None]]]:
+                     step: wp.array, seed: int, dt: float, params: MK.MembraneParams | None = None,
+                     index: wp.array | None = None) -> list[list[Callable[[], None]]]:
         """Recorded launches adding the membrane forces (elastic, viscous and random) to f, with the model's
-        coefficients or ``params``; each group is one launch, the kernels sum into shared entries."""
+        coefficients or ``params``; each group is one launch, the kernels sum into shared entries. The vertices
+        sit at ``index`` of x, vt, pid, f (default ``vertex_index``; ``own_index`` for arrays of their own)."""
         p = self.struct if params is None else params
-        return [*self._sums(x, box),
+        index = self.vertex_index if index is None else index
+        return [*self._sums(x, box, index),
                 [self._launch(MK.eval_membrane_triangle_forces, self.triangles.shape[0], [
-                    p, x, self.vertex_index, self.triangles, self.tri_cell, self.cell_ref, self.ref_metric,
+                    p, x, index, self.triangles, self.tri_cell, self.cell_ref, self.ref_metric,
                     self.ref_area, box, self.cell_area, self.cell_volume, self.vertex_area, self.vertex_curvature,
                     f])],
                 [self._launch(MK.eval_membrane_edge_forces, self.dihedrals.shape[0], [
-                    p, x, vt, pid, self.vertex_index, self.dihedrals, self.edge_cell, box, self.vertex_area,
+                    p, x, vt, pid, index, self.dihedrals, self.edge_cell, box, self.vertex_area,
                     self.vertex_curvature, self.cell_lt, step, (int(seed) ^ EDGE_SEED_MIX) & 0x7FFFFFFF,
                     1.0 / math.sqrt(dt), f])]]
 
+    def _own_arrays(self, pid: wp.array) -> dict[str, wp.array]:
+        """The vertices' own x, v, vt, slow and fast force, v(t) and pid, allocated once (the sub-steps' working
+        set)."""
+        if not self._own:
+            n, dev = self.vertex_index.shape[0], self.device
+            self._own = {k: wp.zeros(n, dtype=wp.vec3, device=dev) for k in ("x", "v", "vt", "slow", "fast", "sync")}
+            self._own["pid"] = wp.array(pid.numpy()[self.vertex_index.numpy()], dtype=wp.int32, device=dev)
+        return self._own
+
+    def _viscosity_sweep(self, x: wp.array, v: wp.array, pid: wp.array, box: wp.vec3, step: wp.array, seed: int,
+                         h: float, mass: float) -> list[list[Callable[[], None]]]:
+        """The edges' viscosity and noise over ``h`` (``eval_edge_viscosity_sweep``): a launch per edge colour on
+        CUDA, one on the CPU."""
+        decay = math.exp(-2.0 * self.params.gamma_c * h / mass)
+        spread = math.sqrt(2.0 * self.kBT / mass * (1.0 - decay * decay))
+        ranges = [(0, self.sweep_edges.shape[0])] if self.device.is_cpu else self.colour_ranges
+        return [[self._launch_range(MK.eval_edge_viscosity_sweep, a, b - a, [
+            x, v, pid, self.sweep_edges, box, step, seed, decay, spread])] for a, b in ranges]
+
+    def _launch_range(self, kernel, start: int, dim: int, inputs: list) -> Callable[[], None]:
+        return wp.launch(kernel, dim=dim, inputs=[start, *inputs], device=self.device, record_cmd=True).launch
+
+    def substep_stages(self, x: wp.array, v: wp.array, vt: wp.array, f: wp.array, pid: wp.array, lower: wp.vec3,
+                       box: wp.vec3, step: wp.array, seed: int, dt: float, substeps: int, mass: float, lam: float,
+                       bounced: int, wall: K.GriddedSDF, bounces: wp.array) -> list[list[Callable[[], None]]]:
+        """One DPD step of the vertices in ``substeps`` RESPA inner steps on their own arrays: gather (f holds
+        the pair and body forces), n x (viscosity sweep, elastic forces, inner step), scatter; f is left holding
+        what makes ``Simulation.velocities`` give v(t), the velocity at the slow force's evaluation."""
+        own = self._own_arrays(pid)
+        h = dt / substeps
+        n = self.vertex_index.shape[0]
+        elastic = pack_params(self.params, 0.0)
+        elastic.gamma_c = 0.0  # the sweep's
+        stages = [[self._launch(K.gather_set, n, [self.vertex_index, x, v, vt, f, own["x"], own["v"], own["vt"],
+                                                  own["slow"]])]]
+        for k in range(substeps):
+            sweep_seed = ((int(seed) ^ EDGE_SEED_MIX) + k * SUBSTEP_SEED_STRIDE) & 0x7FFFFFFF
+            stages += [*self._viscosity_sweep(own["x"], own["v"], own["pid"], box, step, sweep_seed, h, mass),
+                       [own["fast"].zero_],
+                       *self.force_stages(own["x"], own["vt"], own["pid"], own["fast"], box, step, seed, h,
+                                          elastic, self.own_index),
+                       [self._launch(K.integrate_substep, n, [
+                           own["x"], own["v"], own["vt"], own["fast"], own["slow"], int(k == 0), substeps, mass, h,
+                           lam, lower, box, bounced, wall, bounces, 1, own["sync"]])]]
+        stages.append([self._launch(K.scatter_substeps, n, [
+            self.vertex_index, own["x"], own["v"], own["vt"], own["sync"], 2.0 * mass / dt, x, v, vt, f])])
+        return stages
+
+    def stiffest_frequency(self, positions: np.ndarray, box: Sequence[float], mass: float,
+                           iterations: int = STABILITY_ITERATIONS, seed: int = 0) -> float:
+        """The highest angular frequency of the elastic forces about ``positions`` (the cells' vertices in
+        order) for vertices of ``mass``: power iteration on their Hessian, by central differences of the
+        forces. Velocity-Verlet is stable for steps below 2 / omega."""
+        dev = self.device
+        n = len(positions)
+        x0 = np.asarray(positions, dtype=np.float64)
+        x = wp.array(x0.astype(np.float32), dtype=wp.vec3, device=dev)
+        f = wp.zeros(n, dtype=wp.vec3, device=dev)
+        elastic = pack_params(self.params, 0.0)
+        elastic.gamma_c = 0.0
+        stages = self.force_stages(x, wp.zeros(n, dtype=wp.vec3, device=dev),
+                                   wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32, device=dev), f,
+                                   wp.vec3(*box), wp.zeros(1, dtype=wp.int32, device=dev), 0, 1.0, elastic,
+                                   self.own_index)
+        eps = 1e-3 * float(np.sqrt(np.mean(triangle_edge_lengths(x0, self.mesh.triangles, self.ncells) ** 2)))
+
+        def hessian(d: np.ndarray) -> np.ndarray:
+            out = []
+            for sign in (1.0, -1.0):
+                x.assign((x0 + sign * eps * d).astype(np.float32))
+                f.zero_()
+                run(stages)
+                out.append(f.numpy().astype(np.float64))
+            return -(out[0] - out[1]) / (2.0 * eps)
+
+        d = np.random.default_rng(seed).normal(size=(n, 3))
+        d /= np.linalg.norm(d)
+        top = 0.0
+        for _ in range(iterations):
+            w = hessian(d)
+            top = float(np.linalg.norm(w))
+            if top == 0.0:
+                break
+            d = w / top
+        return math.sqrt(top / mass)
+
     def energy_stages(self, x: wp.array, box: wp.vec3) -> list[list[Callable[[], None]]]:
         p = self.struct
-        return [*self._sums(x, box), [self.energies.zero_],
+        return [*self._sums(x, box, self.vertex_index), [self.energies.zero_],
                 [self._launch(MK.eval_membrane_triangle_energy, self.triangles.shape[0], [
                     p, x, self.vertex_index, self.triangles, self.tri_cell, self.ref_metric, self.ref_area, box,
                     self.energies])],
@@ -136,6 +244,29 @@ def run(groups: Sequence[Sequence[Callable[[], None]]]) -> None:
     for group in groups:
         for launch in group:
             launch()
+
+
+def triangle_edge_lengths(x: np.ndarray, triangles: np.ndarray, ncells: int) -> np.ndarray:
+    """The edge lengths of every triangle of ``ncells`` cells of one mesh whose vertices are ``x`` in order."""
+    nv = len(x) // ncells
+    tris = (triangles[None] + (np.arange(ncells) * nv)[:, None, None]).reshape(-1, 3)
+    p = x[tris]
+    return np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2).reshape(-1)
+
+
+def edge_colours(edges: np.ndarray, num_vertices: int) -> np.ndarray:
+    """A colour per edge such that no two edges of a colour share a vertex (greedy: the smallest colour free at
+    both ends; a geodesic mesh of vertex degree <= 6 gets 7 to 9 colours)."""
+    used: list[set[int]] = [set() for _ in range(num_vertices)]
+    colours = np.empty(len(edges), dtype=np.int64)
+    for e, (i, j) in enumerate(edges.tolist()):
+        c = 0
+        while c in used[i] or c in used[j]:
+            c += 1
+        colours[e] = c
+        used[i].add(c)
+        used[j].add(c)
+    return colours
 
 
 class Membranes(BondedSet):
@@ -177,6 +308,18 @@ class Membranes(BondedSet):
         st = sim.state
         return self.model.force_stages(st.x, st.vt, sim.model.pid, st.f, sim.model.box, st.step_counter, sim.seed,
                                        sim.dt)
+
+    def stable_step(self, sim: Simulation) -> float:
+        """2 / omega of the stiffest elastic mode at the initial shape (``MembraneModel.stiffest_frequency``); the
+        viscosity's sweep is stable at any step."""
+        return 2.0 / self.model.stiffest_frequency(np.asarray(self.positions, dtype=float), sim.domain.box,
+                                                   self.mass)
+
+    def substep_stages(self, sim: Simulation, substeps: int, lam: float) -> list[list[Callable[[], None]]]:
+        st, m = sim.state, sim.model
+        bounced = int(sim.wall is not None and self.kind in sim.bounced)
+        return self.model.substep_stages(st.x, st.v, st.vt, st.f, m.pid, m.lower, m.box, st.step_counter, sim.seed,
+                                         sim.dt, substeps, self.mass, lam, bounced, m.wall, sim._bounces)
 
     def energy(self, sim: Simulation) -> dict[str, np.ndarray]:
         sim.build()

@@ -240,6 +240,27 @@ def eval_membrane_edge_forces(p: MembraneParams, x: wp.array(dtype=wp.vec3), vt:
 
 
 @wp.kernel
+def eval_edge_viscosity_sweep(start: int, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
+                              pid: wp.array(dtype=wp.int32), edges: wp.array(dtype=wp.vec2i), box: wp.vec3,
+                              step: wp.array(dtype=wp.int32), seed: int, decay: float, spread: float):
+    """The edges' viscous and random pair force over a step, solved exactly edge by edge (Shardlow 2003): the
+    velocity difference along an edge is an Ornstein-Uhlenbeck process, w' = w decay + spread xi, decay =
+    exp(-2 gamma_c h / m), spread = sqrt(2 k_B T / m (1 - decay^2)); stable at any step. Edges that share a
+    vertex must not run concurrently: the edges come in colours (``edge_colours``), one launch per colour on
+    CUDA; on the CPU a launch runs its threads in order, so one launch is the same sweep."""
+    e = start + wp.tid()
+    ij = edges[e]
+    i = ij[0]
+    j = ij[1]
+    u = wp.normalize(minimum_image_wp(x[i] - x[j], box))
+    w = wp.dot(v[i] - v[j], u)
+    xi = pair_random(pid[i], pid[j], step_seed(step[0], seed))
+    dv = 0.5 * (w * (decay - 1.0) + spread * xi) * u
+    v[i] = v[i] + dv
+    v[j] = v[j] - dv
+
+
+@wp.kernel
 def eval_membrane_triangle_energy(p: MembraneParams, x: wp.array(dtype=wp.vec3),
                                   vertex_index: wp.array(dtype=wp.int32), triangles: wp.array(dtype=wp.vec3i),
                                   tri_cell: wp.array(dtype=wp.int32), ref_metric: wp.array(dtype=wp.vec3),

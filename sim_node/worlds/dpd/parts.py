@@ -103,6 +103,16 @@ class BondedSet(ParticleSet):
         """The recorded launches that add this set's forces to ``sim.f``, as groups run in sequence."""
         raise NotImplementedError
 
+    def stable_step(self, sim: Simulation) -> float:
+        """The largest time step that integrates this set's own forces stably (``MultiRateVerlet``)."""
+        raise NotImplementedError
+
+    def substep_stages(self, sim: Simulation, substeps: int, lam: float) -> list[list[Callable[[], None]]]:
+        """The recorded launches that move this set through one DPD step in ``substeps`` inner steps, taking the
+        pair and body forces from ``sim.f`` (``MultiRateVerlet``); they leave in ``sim.f`` what makes
+        ``Simulation.velocities`` give the velocity at the slow force's evaluation, as for the other sets."""
+        raise NotImplementedError
+
 
 class FrozenParticles(ParticleSet):
     """Particles that never move (wall layers). They exert DPD forces and feel none."""
@@ -256,6 +266,23 @@ class VelocityVerlet:
         self.name = name
         self.forcing = forcing
         self.lam = check_range("lam", lam, 0.0, 1.0)
+
+
+class MultiRateVerlet(VelocityVerlet):
+    """Velocity-Verlet of a ``BondedSet`` whose own (stiff) forces are advanced with ``substeps`` inner steps of
+    dt / n per DPD step (RESPA, Tuckerman et al. 1992): the pair and body forces kick once per DPD step, the
+    bonded forces, their viscosity and noise every sub-step. The published membrane moduli and viscosity need an
+    inner step ~1000x below DPD's. ``substeps`` None: the smallest n whose inner step is at most ``safety`` of
+    the set's stability limit at its initial shape (``BondedSet.stable_step``)."""
+
+    def __init__(self, name: str, substeps: int | None = None, safety: float = 0.5,
+                 forcing: ConstantForce | ReversePoiseuilleForce | PressureGradientForce | None = None,
+                 lam: float = 0.5) -> None:
+        super().__init__(name, forcing, lam)
+        if substeps is not None and (not isinstance(substeps, (int, np.integer)) or substeps < 1):
+            raise ConfigError("substeps", substeps, "None (from the stability limit) or an integer >= 1")
+        self.substeps = None if substeps is None else int(substeps)
+        self.safety = check_range("safety", safety, 0.0, 1.0, lo_open=True)
 
 
 class MagneticTorque:

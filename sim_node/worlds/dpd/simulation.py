@@ -14,7 +14,9 @@ into a ``Model`` (what never changes: parameters, topology, frozen wall particle
 ``State`` (what a step changes: positions, velocities, forces, rigid-body state, the step that counts the random
 numbers), so a checkpoint is the ``State`` and nothing else. RBC membranes (``membrane.Membranes``) are a
 ``BondedSet``: a particle set with a mesh whose bonded forces are added after the pair forces, integrated by the
-same velocity-Verlet. Still to come: inner/outer fluids as two ``Solvent`` sets told apart by a per-particle tag
+same velocity-Verlet, or, with a ``MultiRateVerlet``, by n inner steps per DPD step (RESPA) on the set's own
+arrays: the published membrane moduli and viscosity need an inner step far below DPD's (``Simulation.substeps``
+says how many each such set got). Still to come: inner/outer fluids as two ``Solvent`` sets told apart by a per-particle tag
 that bounce-back on the membrane maintains; the kind tables already let each pair of sets have its own DPD
 parameters (cytosol-plasma, plasma-membrane, ...).
 
@@ -49,6 +51,7 @@ from sim_node.worlds.dpd.parts import (
     BondedSet,
     Domain,
     MagneticTorque,
+    MultiRateVerlet,
     ParticleSet,
     PressureGradientForce,
     RigidBodies,
@@ -101,6 +104,7 @@ class Simulation:
         self.bounced: set[int] = set()
         self.rigid: RigidBodies | None = None
         self.bonded: list[BondedSet] = []
+        self.substeps: dict[int, int] = {}  # kind -> inner steps per DPD step of a MultiRateVerlet set
         self.magnetic: MagneticTorque | None = None
         self.plugins: list[Plugin] = []
         self.model = Model()  # filled by build
@@ -140,6 +144,9 @@ class Simulation:
         if not isinstance(pset, (Solvent, BondedSet)):
             raise ConfigError("particle set", pset.name,
                               "a Solvent or a BondedSet (frozen and rigid sets have their own motion)")
+        if isinstance(integrator, MultiRateVerlet) and not isinstance(pset, BondedSet):
+            raise ConfigError("particle set", pset.name, "a BondedSet for a MultiRateVerlet (it sub-steps the "
+                              "set's bonded forces)")
         self.integrators[pset.kind] = integrator
 
     def register_wall(self, wall: SDFWall, bounce: list[ParticleSet]) -> None:
@@ -258,6 +265,11 @@ class Simulation:
         self._build_rigid()
         for b in self.bonded:
             b.build_bonded(self)
+            it = self.integrators[b.kind]
+            if isinstance(it, MultiRateVerlet):
+                self.substeps[b.kind] = it.substeps or math.ceil(self.dt / (it.safety * b.stable_step(self)))
+        if self.device.is_cuda and self.substeps:  # keep a captured graph to some 10^5 launches
+            self.graph_steps = max(1, min(self.graph_steps, 100_000 // (12 * max(self.substeps.values()))))
         self._stages = self._record_step()
         self._built = True
         for p in self.plugins:
@@ -280,6 +292,8 @@ class Simulation:
                 raise ConfigError("integrator", p.name, "an integrator for every Solvent and BondedSet")
             if p.kind not in self.bounced:
                 fl &= ~K.FLAG_BOUNCED
+            if isinstance(self.integrators.get(p.kind), MultiRateVerlet):
+                fl &= ~K.FLAG_INTEGRATED  # moved by its sub-steps, not by integrate_particles
             flags[p.kind] = fl
         m.lam = lam
         dev = self.device
@@ -403,7 +417,8 @@ class Simulation:
             stages.append(pieces(K.eval_body_forces, n, [
                 st.x, m.kind, m.kind_flags, m.kind_mass, m.body_force, m.lower, m.box, st.f]))
         for b in self.bonded:
-            stages.extend(b.bonded_stages(self))
+            if b.kind not in self.substeps:
+                stages.extend(b.bonded_stages(self))
         if self.rigid is not None:
             stages.append(whole(K.eval_rigid_reduce, n, [st.f, m.body_of, m.local, st.body_quat,
                                                          st.body_force, st.body_torque]))
@@ -411,6 +426,9 @@ class Simulation:
                 st.body_com, st.body_quat, st.body_vel, st.body_angmom, st.body_force, st.body_torque,
                 st.body_omega, m.body_inv_inertia, m.body_mass, m.body_moment, self._field_cmd,
                 st.step_counter, st.t0, self.dt, st.body_magnetic_torque]))
+        for b in self.bonded:  # before integrate_particles: it writes the positions the slow forces came from
+            if b.kind in self.substeps:
+                stages.extend(b.substep_stages(self, self.substeps[b.kind], self.integrators[b.kind].lam))
         stages.append(pieces(K.integrate_particles, n, [
             st.x, st.v, st.vt, st.f, m.kind, m.kind_flags, m.kind_mass, self.dt, m.lam,
             m.lower, m.box, int(self.wall is not None), m.wall, self._bounces],
