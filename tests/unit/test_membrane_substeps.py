@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from abf_ros.errors import ConfigError
-from sim_node.worlds.dpd.membrane import Membranes, edge_colours
+from sim_node.worlds.dpd.membrane import VISCOUS_STEP_RATIO, Membranes, edge_colours
 from sim_node.worlds.dpd.parts import DPD, Domain, MultiRateVerlet, Solvent, VelocityVerlet, uniform_positions
 from sim_node.worlds.dpd.rbc_mesh import rbc_mesh
 from sim_node.worlds.dpd.simulation import Simulation
@@ -21,11 +21,12 @@ SOFT = replace(SOFT, mu=10.0, k_alpha=10.0, kappa_b=0.0, k_area=0.0, k_volume=0.
 
 
 def _cell(integrator, params=SOFT, kBT: float = 1.0, dt: float = 0.01, velocities=None, seed: int = 3,
-          vertices: int = 42) -> tuple[Simulation, Membranes]:
+          vertices: int = 42, mass: float = 1.0) -> tuple[Simulation, Membranes]:
     mesh = rbc_mesh(vertices)
     sim = Simulation(Domain((20.0, 20.0, 20.0)), dt=dt, device="cpu", seed=seed)
     v = np.zeros_like(mesh.vertices) if velocities is None else velocities
-    cells = sim.register(Membranes("rbc", mesh, params, centers=[(10.0, 10.0, 10.0)], kBT=kBT, velocities=v))
+    cells = sim.register(Membranes("rbc", mesh, params, centers=[(10.0, 10.0, 10.0)], kBT=kBT, velocities=v,
+                                   mass=mass))
     sim.set_integrator(integrator, cells)
     return sim, cells
 
@@ -33,19 +34,23 @@ def _cell(integrator, params=SOFT, kBT: float = 1.0, dt: float = 0.01, velocitie
 def test_published_cell_is_stable_at_the_dpd_step():
     """Published moduli, penalties and eta_m (1 um per r_c, 5 ms per DPD time) at dt = 0.005 with k_B T: the
     explicit step limit of the viscosity alone is 6.7e-6 (measured: 5e-6 stable, 1e-5 blows up at 162
-    vertices), the elastic one 2 / omega = 5.7e-5 at 42 vertices, so 177 sub-steps at safety 0.5."""
+    vertices). Sub-steps: at unit vertex mass the viscous accuracy bound (gamma_c h / m <= 0.25) sets n = 919;
+    at m = 100 (overdamped all the same: m / gamma_c = 2e-3) the elastic bound, n = 18, which runs here."""
     p = rbc_sim_params(RBCParameters(), DPDUnitSystem())
     sim, cells = _cell(MultiRateVerlet("mr"), params=p, dt=0.005)
     sim.build()
+    assert sim.substeps[cells.kind] == int(np.ceil(0.005 * p.gamma_c / VISCOUS_STEP_RATIO))
+    sim, cells = _cell(MultiRateVerlet("mr"), params=p, dt=0.005, mass=100.0)
+    sim.build()
     n = sim.substeps[cells.kind]
     omega = cells.model.stiffest_frequency(cells.positions, sim.domain.box, cells.mass)
-    assert n == int(np.ceil(0.005 * omega / (0.5 * 2.0)))
-    assert 50 < n < 1000
+    assert n == int(np.ceil(0.005 / min(0.5 * 2.0 / omega, VISCOUS_STEP_RATIO * 100.0 / p.gamma_c)))
+    assert 10 < n < 100
     temps = []
     for _ in range(8):
         sim.run(25)
         v = sim.velocities(cells)
-        temps.append(np.mean(np.sum((v - v.mean(axis=0)) ** 2, axis=1)) / 3.0)
+        temps.append(100.0 * np.mean(np.sum((v - v.mean(axis=0)) ** 2, axis=1)) / 3.0)
     x = sim.positions(cells)
     assert np.isfinite(x).all()
     e = cells.energy(sim)

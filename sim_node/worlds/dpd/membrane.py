@@ -9,7 +9,10 @@ The published moduli and viscosity (1 um per r_c, 5 ms per DPD time) are far sti
 explicit edge viscosity alone would need steps below 2 / (its top decay rate) = 6.7e-6 and the volume penalty's
 mode below 2 / omega = 1e-4 (162 vertices), against DPD's 0.005. So ``MultiRateVerlet`` advances the vertices
 in n inner steps per DPD step with the solvent's force held (RESPA), the viscosity and its noise solved exactly
-per edge (a Shardlow sweep, stable at any step) and n set by the elastic modes alone (``stable_step``).
+per edge (a Shardlow sweep, stable at any step), n from the elastic modes' stability and the viscous splitting's
+accuracy (gamma_c h / m <= VISCOUS_STEP_RATIO; ``Membranes.stable_step``). At unit vertex mass the latter needs
+~920 sub-steps; the dynamics are overdamped (inertial time m / gamma_c = 2e-5 against a recovery time ~20), so
+a heavier vertex (``mass``) buys sub-steps where the cell's own inertia does not matter (no solvent).
 
 A cell's vertices are particles of the set (cell c's vertices are rows c * nv ... of its positions); their state
 is the simulation's x, v, vt, f like any other set's, so checkpoints carry them. ``relax`` finds an equilibrium
@@ -40,6 +43,9 @@ EDGE_SEED_MIX = 0x5BD1E995
 SUBSTEP_SEED_STRIDE = 0x9E3779B1
 #: Power iterations of the stability estimate (``MembraneModel.stiffest_frequency``).
 STABILITY_ITERATIONS = 60
+#: Largest gamma_c h / m of a sub-step: the recovery time of a stretched cell (162 vertices, published set) came out
+#: 0.0593, 0.0838, 0.0838 s at gamma_c h / m = 0.77, 0.29, 0.10 (``bench/dpd/rbc.py recovery``).
+VISCOUS_STEP_RATIO = 0.25
 
 
 def pack_params(p: MembraneSimParams, kBT: float) -> MK.MembraneParams:
@@ -309,11 +315,14 @@ class Membranes(BondedSet):
         return self.model.force_stages(st.x, st.vt, sim.model.pid, st.f, sim.model.box, st.step_counter, sim.seed,
                                        sim.dt)
 
-    def stable_step(self, sim: Simulation) -> float:
-        """2 / omega of the stiffest elastic mode at the initial shape (``MembraneModel.stiffest_frequency``); the
-        viscosity's sweep is stable at any step."""
-        return 2.0 / self.model.stiffest_frequency(np.asarray(self.positions, dtype=float), sim.domain.box,
-                                                   self.mass)
+    def stable_step(self, sim: Simulation, safety: float) -> float:
+        """``safety`` x 2 / omega of the stiffest elastic mode at the initial shape
+        (``MembraneModel.stiffest_frequency``), and at most VISCOUS_STEP_RATIO m / gamma_c: the viscosity's sweep
+        is stable at any step but splits from the elastic forces, which makes the viscous relaxation too fast
+        where gamma_c h / m is not small."""
+        omega = self.model.stiffest_frequency(np.asarray(self.positions, dtype=float), sim.domain.box, self.mass)
+        viscous = VISCOUS_STEP_RATIO * self.mass / self.params.gamma_c if self.params.gamma_c > 0 else math.inf
+        return min(safety * 2.0 / omega, viscous)
 
     def substep_stages(self, sim: Simulation, substeps: int, lam: float) -> list[list[Callable[[], None]]]:
         st, m = sim.state, sim.model
@@ -327,10 +336,11 @@ class Membranes(BondedSet):
 
 
 def relax(model: MembraneModel, positions: np.ndarray, box: Sequence[float], max_steps: int = 20000,
-          dt_max: float = 0.02, force_tol: float = 1e-3) -> tuple[np.ndarray, int]:
+          dt_max: float = 0.02, force_tol: float = 1e-3, external: np.ndarray | None = None
+          ) -> tuple[np.ndarray, int]:
     """An equilibrium of the membrane energies from ``positions`` (model.vertex_index must be 0..n-1) by FIRE
-    (Bitzek et al. 2006, unit masses, no viscosity or noise): (positions, steps taken until max |F| < force_tol,
-    or max_steps)."""
+    (Bitzek et al. 2006, unit masses, no viscosity or noise), under the fixed ``external`` forces (n, 3) if given
+    (optical tweezers): (positions, steps taken until max |F| < force_tol, or max_steps)."""
     dev = model.device
     n = len(positions)
     x = wp.array(np.asarray(positions, dtype=np.float32), dtype=wp.vec3, device=dev)
@@ -349,6 +359,8 @@ def relax(model: MembraneModel, positions: np.ndarray, box: Sequence[float], max
         f.zero_()
         run(stages)
         fh = f.numpy().astype(np.float64)
+        if external is not None:
+            fh += external
         fmax = np.abs(fh).max()
         if fmax < force_tol:
             return xh, it

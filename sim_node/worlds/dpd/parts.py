@@ -103,8 +103,9 @@ class BondedSet(ParticleSet):
         """The recorded launches that add this set's forces to ``sim.f``, as groups run in sequence."""
         raise NotImplementedError
 
-    def stable_step(self, sim: Simulation) -> float:
-        """The largest time step that integrates this set's own forces stably (``MultiRateVerlet``)."""
+    def stable_step(self, sim: Simulation, safety: float) -> float:
+        """The largest time step that integrates this set's own forces stably, with ``safety`` on the stability
+        limit, and accurately (``MultiRateVerlet``)."""
         raise NotImplementedError
 
     def substep_stages(self, sim: Simulation, substeps: int, lam: float) -> list[list[Callable[[], None]]]:
@@ -273,7 +274,7 @@ class MultiRateVerlet(VelocityVerlet):
     dt / n per DPD step (RESPA, Tuckerman et al. 1992): the pair and body forces kick once per DPD step, the
     bonded forces, their viscosity and noise every sub-step. The published membrane moduli and viscosity need an
     inner step ~1000x below DPD's. ``substeps`` None: the smallest n whose inner step is at most ``safety`` of
-    the set's stability limit at its initial shape (``BondedSet.stable_step``)."""
+    the set's stability limit at its initial shape and within its accuracy bound (``BondedSet.stable_step``)."""
 
     def __init__(self, name: str, substeps: int | None = None, safety: float = 0.5,
                  forcing: ConstantForce | ReversePoiseuilleForce | PressureGradientForce | None = None,

@@ -16,9 +16,9 @@ numbers), so a checkpoint is the ``State`` and nothing else. RBC membranes (``me
 ``BondedSet``: a particle set with a mesh whose bonded forces are added after the pair forces, integrated by the
 same velocity-Verlet, or, with a ``MultiRateVerlet``, by n inner steps per DPD step (RESPA) on the set's own
 arrays: the published membrane moduli and viscosity need an inner step far below DPD's (``Simulation.substeps``
-says how many each such set got). Still to come: inner/outer fluids as two ``Solvent`` sets told apart by a per-particle tag
-that bounce-back on the membrane maintains; the kind tables already let each pair of sets have its own DPD
-parameters (cytosol-plasma, plasma-membrane, ...).
+says how many each such set got). Still to come: inner/outer fluids as two ``Solvent`` sets told apart by a
+per-particle tag that bounce-back on the membrane maintains; the kind tables already let each pair of sets have
+its own DPD parameters (cytosol-plasma, plasma-membrane, ...).
 
 On CUDA the steps between plugin calls run as one captured graph, so the host launches nothing per step. On the
 CPU, where Warp runs a launch on one thread, each per-particle launch is cut into particle ranges run by
@@ -267,7 +267,7 @@ class Simulation:
             b.build_bonded(self)
             it = self.integrators[b.kind]
             if isinstance(it, MultiRateVerlet):
-                self.substeps[b.kind] = it.substeps or math.ceil(self.dt / (it.safety * b.stable_step(self)))
+                self.substeps[b.kind] = it.substeps or math.ceil(self.dt / b.stable_step(self, it.safety))
         if self.device.is_cuda and self.substeps:  # keep a captured graph to some 10^5 launches
             self.graph_steps = max(1, min(self.graph_steps, 100_000 // (12 * max(self.substeps.values()))))
         self._stages = self._record_step()

@@ -173,6 +173,17 @@ class DPDUnitSystem:
         """N m per DPD torque (energy) unit."""
         return self.mass_kg * self.length_m**2 / self.time_s**2
 
+    @property
+    def force_n(self) -> float:
+        """N per DPD force unit (energy per length)."""
+        return self.torque_n_m / self.length_m
+
+    def to_sim_force(self, f_n: float) -> float:
+        return f_n / self.force_n
+
+    def to_si_force(self, f: float) -> float:
+        return f * self.force_n
+
     def to_sim_time(self, t_s: float) -> float:
         return t_s / self.time_s
 
