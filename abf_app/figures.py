@@ -175,6 +175,91 @@ def _dpd_fig2(ctx: Context) -> list[FigureResult]:
                          cmp, _titled(png, ctx.out / png.name, cmp), [_copy(numbers, ctx.out)])]
 
 
+#: The red blood cell validations' results (bench/dpd_validation.py rbc-shape, rbc-stretch, rbc-recovery).
+RBC_RESULTS = {"shape": BENCH_RESULTS / "rbc_shape.json", "stretch": BENCH_RESULTS / "rbc_stretching.json",
+               "recovery": BENCH_RESULTS / "rbc_recovery.json"}
+
+
+def _rbc(ctx: Context) -> list[FigureResult]:
+    """The membrane model's checks, each drawn from its JSON: the relaxed shape against Evans-Fung, stretching
+    against Mills et al. 2004 with the band of the data's scatter, the recovery after release."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = {k: ctx.root / v for k, v in RBC_RESULTS.items()}
+    if not any(p.is_file() for p in paths.values()):
+        raise Missing(f"no RBC results ({', '.join(str(p) for p in paths.values())}): run `bench/dpd_validation.py "
+                      f"rbc-shape`, `rbc-stretch` and `rbc-recovery`")
+    out = []
+    if paths["shape"].is_file():
+        d = json.loads(paths["shape"].read_text())
+        from sim_node.worlds.dpd.rbc_mesh import evans_fung_height
+
+        rho = np.asarray(d["rho_um"])
+        grid = np.linspace(0.0, 0.5 * d["evans_fung_diameter_um"], 200)
+        cmp = (f"relaxed RBC ({d['vertices']} vertices): diameter {d['diameter_um']:.2f} um, rms height error "
+               f"{d['rms_error_um']:.3f} um; paper: Evans-Fung biconcave shape, D0 = {d['evans_fung_diameter_um']} um")
+        fig, ax = plt.subplots(figsize=(6, 3.2))
+        ax.plot(rho, d["z_um"], ".", ms=3, label="model |z| (vertices)")
+        ax.plot(grid, evans_fung_height(grid, d["evans_fung_diameter_um"]), "k-", label="Evans & Fung 1972")
+        ax.set(xlabel="rho (um)", ylabel="half-thickness (um)", aspect="equal")
+        ax.legend(fontsize=8)
+        ax.set_title(cmp.replace("; paper:", "\npaper:"), fontsize=8)
+        fig.tight_layout()
+        png = ctx.out / "rbc_shape.png"
+        fig.savefig(png, dpi=120)
+        plt.close(fig)
+        out.append(FigureResult("rbc_shape", "the membrane's relaxed shape (Evans-Fung)", cmp, str(png),
+                                [_copy(paths["shape"], ctx.out)]))
+    if paths["stretch"].is_file():
+        d = json.loads(paths["stretch"].read_text())
+        data, comp = d["data"], d["comparison"]
+        f = np.asarray([r["force_pn"] for r in d["rows"]])
+        fig, ax = plt.subplots(figsize=(6, 4))
+        grid = np.linspace(0.0, max(data["force_pn"]), 100)
+        for key, colour, label in (("axial_um", "C0", "D_A"), ("transverse_um", "C1", "D_T")):
+            b = comp["band"][key]
+            trend = b["d0"] + b["amplitude"] * (1 - np.exp(-grid / b["f0_pn"])) + b["slope_per_pn"] * grid
+            ax.fill_between(grid, trend - b["half_width_um"], trend + b["half_width_um"], color=colour, alpha=0.2)
+            ax.plot(data["force_pn"], data[key], "o", color=colour, mfc="none", label=f"{label}, Mills et al. 2004")
+            ax.plot(f, [r[key] for r in d["rows"]], "s-", color=colour, ms=4, label=f"{label}, model")
+        inside = sum(r["axial_within"] + r["transverse_within"] for r in comp["rows"])
+        where = f"{d['fraction']:.0%} of the vertices" if d["fraction"] else f"{d['contact_diameter_um']} um contact"
+        cmp = (f"optical tweezers ({d['vertices']} vertices, force on {where} at each end): {inside} of "
+               f"{2 * len(comp['rows'])} diameters within the data's scatter; paper: the model reproduces Mills et "
+               f"al. 2004 within its scatter")
+        ax.set(xlabel="force (pN)", ylabel="diameter (um)")
+        ax.legend(fontsize=7)
+        ax.set_title(cmp.replace("; paper:", "\npaper:"), fontsize=8)
+        fig.tight_layout()
+        png = ctx.out / "rbc_stretching.png"
+        fig.savefig(png, dpi=120)
+        plt.close(fig)
+        out.append(FigureResult("rbc_stretching", "optical-tweezers stretching (Mills et al. 2004)", cmp, str(png),
+                                [_copy(paths["stretch"], ctx.out)]))
+    if paths["recovery"].is_file():
+        d = json.loads(paths["recovery"].read_text())
+        t, di = np.asarray(d["time_s"]), np.asarray(d["deformation_index"])
+        tc, dinf = d["time_constant_s"], d["final_index"]
+        cmp = (f"recovery after release from {d['force_pn']:g} pN ({d['vertices']} vertices): t_c = {tc:.3f} s; "
+               f"paper: Hochmuth et al. 1979, 0.1-0.3 s")
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.plot(t, di, ".", ms=3, label="model")
+        ax.plot(t, dinf + (di[0] - dinf) * np.exp(-t / tc), "k-", label=f"fit, t_c = {tc:.3f} s")
+        ax.set(xlabel="time after release (s)", ylabel="(D_A - D_T) / (D_A + D_T)")
+        ax.legend(fontsize=8)
+        ax.set_title(cmp.replace("; paper:", "\npaper:"), fontsize=8)
+        fig.tight_layout()
+        png = ctx.out / "rbc_recovery.png"
+        fig.savefig(png, dpi=120)
+        plt.close(fig)
+        out.append(FigureResult("rbc_recovery", "membrane viscosity: recovery after release (Hochmuth 1979)", cmp,
+                                str(png), [_copy(paths["recovery"], ctx.out)]))
+    return out
+
+
 def _training(ctx: Context) -> list[FigureResult]:
     """Training curves: the newest abf-train run under runs/ (re-plotted), else the shipped policies' own."""
     paper = "paper: V-RACER over 10,000 episodes of about 500 experiences; 100% success at D = D_sim"
@@ -420,9 +505,10 @@ SOURCES: tuple[Source, ...] = (
     Source("dpd", "main Fig. 2 (ABF speed vs frequency, DPD)", _dpd_fig2),
     Source("policy_streamlines", "main Fig. 'rl:policy' and 'rl:policy:value' (policy streamlines, state value)",
            _policy_streamlines),
+    Source("rbc", "red blood cell membrane checks (relaxed shape, stretching, recovery)", _rbc),
     Source("blood", "main Fig. 1 (blood in a tube), Fig. 9 (ABF in blood), supplementary diffusion in a tube",
-           _not_yet("the DPD world has no red blood cells yet (sim_node/worlds/dpd: fluid, walls and the ABF); a "
-                    "DPD recording, once made, gets the run figures above")),
+           _not_yet("the DPD world's red blood cells are single membranes (rbc group above); cells in the flow "
+                    "with inner and outer fluids are still to come")),
 )
 
 

@@ -5,6 +5,9 @@
     python bench/dpd_validation.py figure --out bench/results     # fit, compare with experiments, plot
     python bench/dpd_validation.py sphere --params-from bench/results/dpd_flow_validation.json
     python bench/dpd_validation.py stokes --out bench/results     # continuum ABF per reading of the geometry
+    python bench/dpd_validation.py rbc-shape --out bench/results  # relaxed RBC against Evans-Fung (CPU)
+    python bench/dpd_validation.py rbc-stretch --out bench/results  # optical tweezers against Mills 2004 (CPU)
+    python bench/dpd_validation.py rbc-recovery --out bench/results  # shape recovery after release (CPU)
 
 flow: reverse-Poiseuille viscosity, the solvent-wall dissipation that puts no slip at the wall of a tube, and a
 validation tube of another radius. abf: the moment that puts the ABF's step-out at the experiments' (one run with
@@ -16,7 +19,10 @@ the hydrodynamic radius of a magnetically turned sphere (rotational drag = 8 pi 
 body dissipation, and the value that puts it at the geometric radius (the ABF's surface_gamma candidate). stokes:
 the continuum (regularized-Stokeslet) ABF for the four readings of the paper's geometry (which diameter of the
 cross-section is radial; whether 5.294 x 15.75 um is the centreline's or the outer envelope's), against the
-experiments' slope and the drag that the paper's moment implies.
+experiments' slope and the drag that the paper's moment implies. rbc-shape, rbc-stretch, rbc-recovery: the red
+blood cell membrane (``bench/dpd/rbc.py``): the equilibrium shape from the stress-free spheroid against Evans-Fung,
+the equilibrium diameters under optical-tweezers forces against Mills et al. 2004 and the data's scatter, and the
+time constant of the recovery after release (Hochmuth 1979: 0.1-0.3 s); CPU, minutes at 642 vertices.
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from abf_ros.benchmarking import describe_machine  # noqa: E402
 from abf_ros.errors import ConfigError  # noqa: E402
+from bench.dpd import rbc as RBC  # noqa: E402
 from bench.dpd.experiments import (  # noqa: E402
     FIG2_FIELD_T,
     SwimResult,
@@ -51,7 +58,13 @@ from bench.dpd.experiments import (  # noqa: E402
 from bench.dpd.experiments import FIG2_MOMENT_N_M_PER_T as FIG2_MOMENT  # noqa: E402
 from bench.dpd.stokeslets import StokesReference, swimmer_reference  # noqa: E402
 from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape, SphereShape, fig2_abf  # noqa: E402
-from sim_node.worlds.dpd.units import WATER_VISCOSITY_PA_S, DPDParams, DPDUnitSystem  # noqa: E402
+from sim_node.worlds.dpd.units import (  # noqa: E402
+    WATER_VISCOSITY_PA_S,
+    DPDParams,
+    DPDUnitSystem,
+    RBCParameters,
+    rbc_sim_params,
+)
 
 DATA = Path(__file__).resolve().parent / "dpd/data/mhanna2014_speed_vs_frequency.csv"
 
@@ -421,6 +434,92 @@ def part_figure(args: argparse.Namespace) -> dict:
     return out
 
 
+def _relaxed_rbc(args: argparse.Namespace) -> tuple:
+    """(units, mesh, model, relaxed vertices, FIRE steps, seconds): from OUT/rbc_shape_<nv>.npz if an earlier
+    rbc-shape run of this vertex count left it, else relaxed here (and saved there)."""
+    units, rbc = DPDUnitSystem(), RBCParameters()
+    mesh, model = RBC.cell_model(args.vertices, rbc, units, args.penalty_scale)
+    cache = Path(args.out, f"rbc_shape_{args.vertices}.npz")
+    t = time.time()
+    if cache.is_file() and float(np.load(cache)["penalty_scale"]) == args.penalty_scale:
+        d = np.load(cache)
+        return units, mesh, model, d["x"], int(d["steps"]), float(d["seconds"])
+    x, steps = RBC.relaxed_cell(model, mesh, max_steps=args.relax_steps)
+    seconds = time.time() - t
+    np.savez(cache, x=x, steps=steps, seconds=seconds, penalty_scale=args.penalty_scale)
+    return units, mesh, model, x, steps, seconds
+
+
+def part_rbc_shape(args: argparse.Namespace) -> dict:
+    """The membrane's equilibrium (FIRE) from the stress-free spheroid (reduced volume 0.95) at the published
+    moduli, deflated to V0 = 94 um^3 at A0 = 135 um^2: its height profile against Evans & Fung 1972's."""
+    units, mesh, model, x, steps, seconds = _relaxed_rbc(args)
+    prof = RBC.shape_profile(x, RBCParameters().diameter_um, units.to_si_length(1.0) * 1e6)
+    out = {"machine": describe_machine("cpu"), "vertices": args.vertices, "penalty_scale": args.penalty_scale,
+           "fire_steps": steps, "seconds": seconds, "evans_fung_diameter_um": RBCParameters().diameter_um, **prof}
+    print(f"relaxed cell, {args.vertices} vertices: diameter {prof['diameter_um']:.3f} um (Evans-Fung 7.82), "
+          f"thickness {prof['max_thickness_um']:.3f} um at the rim and {prof['centre_thickness_um']:.3f} at the "
+          f"centre, rms height error {prof['rms_error_um']:.3f} um, {steps} FIRE steps, {seconds:.0f} s", flush=True)
+    return out
+
+
+def part_rbc_stretch(args: argparse.Namespace) -> dict:
+    """Optical tweezers (Mills et al. 2004): opposite forces on the vertices at the two ends of the relaxed cell
+    (``--fraction`` of them, or those within ``--contact-diameter`` of the end), the equilibrium (FIRE) at each of
+    the data's forces in turn, the axial and transverse diameters against the data and the band of its scatter
+    (2 x the rms of the data about a smooth fit of each diameter)."""
+    units, mesh, model, x0, steps, seconds = _relaxed_rbc(args)
+    data = RBC.mills_2004()
+    forces = [float(f) for f in data["force_pn"]] if args.forces is None else args.forces
+    t = time.time()
+    fraction = None if args.contact_diameter is not None else args.fraction
+    rows, _ = RBC.stretch(model, x0, forces, units, fraction=fraction, contact_diameter_um=args.contact_diameter,
+                          max_steps=args.max_steps)
+    carriers = int(np.count_nonzero(RBC.tweezers_forces(x0, 1.0, fraction, None if args.contact_diameter is None
+                                                        else args.contact_diameter / (units.length_m * 1e6)))) // 2
+    out = {"machine": describe_machine("cpu"), "vertices": args.vertices, "penalty_scale": args.penalty_scale,
+           "fraction": fraction, "contact_diameter_um": args.contact_diameter, "carriers_per_end": carriers,
+           "relax_steps": steps, "relax_seconds": seconds, "seconds": time.time() - t,
+           "rows": [r.__dict__ for r in rows], "data": {k: v.tolist() for k, v in data.items()}}
+    out["comparison"] = RBC.compare_with_data(rows, data)
+    for r, c in zip(rows, out["comparison"]["rows"], strict=True):
+        print(f"{r.force_pn:6.1f} pN: D_A {r.axial_um:6.3f} um (data {c['axial_data_um']:6.3f} +- "
+              f"{c['axial_band_um']:.3f}), D_T {r.transverse_um:6.3f} um (data {c['transverse_data_um']:6.3f} +- "
+              f"{c['transverse_band_um']:.3f}), {r.steps} steps", flush=True)
+    print(f"within the data's scatter at every force: {out['comparison']['all_within']}", flush=True)
+    return out
+
+
+def part_rbc_recovery(args: argparse.Namespace) -> dict:
+    """Release of the cell stretched by ``--force`` (FIRE equilibrium) with the membrane's viscosity on:
+    dynamics of the published set (penalties in full, ``MultiRateVerlet``, no noise, no solvent), the
+    deformation index (D_A - D_T) / (D_A + D_T) against time, fitted to e^(-t / t_c) (Hochmuth et al. 1979:
+    t_c = 0.1-0.3 s). ``--vertex-mass`` 100 keeps the sub-steps few; t_c does not depend on it (overdamped)."""
+    units, mesh, model, x0, steps, seconds = _relaxed_rbc(args)
+    (row,), stretched = RBC.stretch(model, x0, [args.force], units, max_steps=args.max_steps)
+    t = time.time()
+    rec = RBC.recovery(stretched, rbc_sim_params(RBCParameters(), units), mesh, units, args.duration, dt=args.dt,
+                       vertex_mass=args.vertex_mass)
+    out = {"machine": describe_machine("cpu"), "vertices": args.vertices, "penalty_scale": args.penalty_scale,
+           "force_pn": args.force, "stretched": row.__dict__, "seconds": time.time() - t,
+           "membrane_viscosity_pa_s_m": RBCParameters().membrane_viscosity_pa_s_m,
+           "shear_modulus_n_m": RBCParameters().shear_modulus_n_m,
+           "eta_m_over_mu_s": RBCParameters().membrane_viscosity_pa_s_m / RBCParameters().shear_modulus_n_m,
+           "hochmuth_1979_range_s": [0.1, 0.3], **rec}
+    print(f"recovery from {args.force:g} pN: t_c = {rec['time_constant_s']:.3f} s (Hochmuth 0.1-0.3 s; eta_m / mu "
+          f"= {out['eta_m_over_mu_s']:.3f} s), {rec['substeps']} sub-steps of dt {args.dt:g} at vertex mass "
+          f"{args.vertex_mass:g}, "
+          f"{out['seconds']:.0f} s", flush=True)
+    return out
+
+
+def _rbc_flags(p: argparse.ArgumentParser, vertices: int) -> None:
+    p.add_argument("--vertices", type=int, default=vertices, help=f"mesh vertices, 10 n^2 + 2 (default {vertices})")
+    p.add_argument("--penalty-scale", type=float, default=RBC.PENALTY_SCALE,
+                   help="scale of the published area and volume penalties (bench/dpd/rbc.py says why)")
+    p.add_argument("--relax-steps", type=int, default=60000, help="FIRE steps of the relaxation")
+
+
 def _common(p: argparse.ArgumentParser, device: bool = False, params: bool = False) -> None:
     p.add_argument("--out", default="bench/results", help="folder for JSON and figures (default: bench/results)")
     if device:
@@ -504,6 +603,29 @@ def parser() -> argparse.ArgumentParser:
             "dpd_abf_stokes_readings.json")
     _common(p)
     _stokes_spacings(p)
+    p = add("rbc-shape", part_rbc_shape, "relaxed RBC against Evans-Fung (CPU) -> rbc_shape.json")
+    _common(p)
+    _rbc_flags(p, 642)
+    p = add("rbc-stretch", part_rbc_stretch, "optical-tweezers stretching against Mills 2004 (CPU) -> "
+            "rbc_stretching.json")
+    _common(p)
+    _rbc_flags(p, 642)
+    p.add_argument("--forces", type=float, nargs="*", default=None, help="bead forces, pN (default: the data's)")
+    p.add_argument("--fraction", type=float, default=RBC.CONTACT_FRACTION,
+                   help="fraction of the vertices at each end that carry the force")
+    p.add_argument("--contact-diameter", type=float, default=None,
+                   help="instead: the vertices within this bead contact diameter (um) of each end")
+    p.add_argument("--max-steps", type=int, default=20000, help="FIRE steps per force at most")
+    p = add("rbc-recovery", part_rbc_recovery, "shape recovery after release (CPU) -> rbc_recovery.json")
+    _common(p)
+    _rbc_flags(p, 162)
+    p.add_argument("--force", type=float, default=67.69, help="bead force before the release, pN")
+    p.add_argument("--duration", type=float, default=0.4, help="time after the release, s")
+    p.add_argument("--dt", type=float, default=0.005, help="outer step, DPD time (no solvent: only sets how often "
+                   "the shape is recorded)")
+    p.add_argument("--max-steps", type=int, default=20000, help="FIRE steps of the stretched equilibrium")
+    p.add_argument("--vertex-mass", type=float, default=100.0,
+                   help="vertex mass, DPD units (inertial time m / gamma_c; 1 needs ~900 sub-steps per DPD step)")
     return ap
 
 
@@ -525,6 +647,11 @@ def main(argv: list[str] | None = None) -> None:
     elif args.experiment == "stokes":
         out = part_stokes(args)
         Path(args.out, "dpd_abf_stokes_readings.json").write_text(json.dumps(out, indent=1, default=float))
+    elif args.experiment.startswith("rbc-"):
+        name = {"rbc-shape": "rbc_shape", "rbc-stretch": "rbc_stretching", "rbc-recovery": "rbc_recovery"}
+        part = {"rbc-shape": part_rbc_shape, "rbc-stretch": part_rbc_stretch, "rbc-recovery": part_rbc_recovery}
+        out = part[args.experiment](args)
+        Path(args.out, f"{name[args.experiment]}.json").write_text(json.dumps(out, indent=1, default=float))
     elif args.experiment == "sphere":
         out = part_sphere(args, params)
         Path(args.out, "dpd_sphere_drag.json").write_text(json.dumps(out, indent=1, default=float))
