@@ -180,6 +180,14 @@ RBC_RESULTS = {"shape": BENCH_RESULTS / "rbc_shape.json", "stretch": BENCH_RESUL
                "recovery": BENCH_RESULTS / "rbc_recovery.json"}
 
 
+def _wrapped(comparison: str, width: int = 90) -> str:
+    """A figure title of the comparison, the paper's part on lines of its own."""
+    import textwrap
+
+    ours, _, paper = comparison.partition("; paper:")
+    return "\n".join(textwrap.wrap(ours, width) + (textwrap.wrap("paper:" + paper, width) if paper else []))
+
+
 def _rbc(ctx: Context) -> list[FigureResult]:
     """The membrane model's checks, each drawn from its JSON: the relaxed shape against Evans-Fung, stretching
     against Mills et al. 2004 with the band of the data's scatter, the recovery after release."""
@@ -206,7 +214,7 @@ def _rbc(ctx: Context) -> list[FigureResult]:
         ax.plot(grid, evans_fung_height(grid, d["evans_fung_diameter_um"]), "k-", label="Evans & Fung 1972")
         ax.set(xlabel="rho (um)", ylabel="half-thickness (um)", aspect="equal")
         ax.legend(fontsize=8)
-        ax.set_title(cmp.replace("; paper:", "\npaper:"), fontsize=8)
+        ax.set_title(_wrapped(cmp), fontsize=8)
         fig.tight_layout()
         png = ctx.out / "rbc_shape.png"
         fig.savefig(png, dpi=120)
@@ -232,7 +240,7 @@ def _rbc(ctx: Context) -> list[FigureResult]:
                f"al. 2004 within its scatter")
         ax.set(xlabel="force (pN)", ylabel="diameter (um)")
         ax.legend(fontsize=7)
-        ax.set_title(cmp.replace("; paper:", "\npaper:"), fontsize=8)
+        ax.set_title(_wrapped(cmp), fontsize=8)
         fig.tight_layout()
         png = ctx.out / "rbc_stretching.png"
         fig.savefig(png, dpi=120)
@@ -250,7 +258,7 @@ def _rbc(ctx: Context) -> list[FigureResult]:
         ax.plot(t, dinf + (di[0] - dinf) * np.exp(-t / tc), "k-", label=f"fit, t_c = {tc:.3f} s")
         ax.set(xlabel="time after release (s)", ylabel="(D_A - D_T) / (D_A + D_T)")
         ax.legend(fontsize=8)
-        ax.set_title(cmp.replace("; paper:", "\npaper:"), fontsize=8)
+        ax.set_title(_wrapped(cmp), fontsize=8)
         fig.tight_layout()
         png = ctx.out / "rbc_recovery.png"
         fig.savefig(png, dpi=120)
