@@ -94,3 +94,23 @@ def test_the_evaluation_benchmark_stands_in_for_missing_abf_eval_results(tmp_pat
     b = json.loads(bench.read_text())
     n_rows = sum(len(p["success_rate"]) for p in b["policies"].values())
     assert len((out / "success_vs_noise.csv").read_text().splitlines()) == 1 + n_rows
+
+
+def test_rbc_results_become_the_three_membrane_figures(tmp_path):
+    """The committed rbc_shape / rbc_stretching / rbc_recovery JSONs give three titled figures; none says so."""
+    root = tmp_path / "repo"
+    (root / "bench" / "results").mkdir(parents=True)
+    for name in ("rbc_shape.json", "rbc_stretching.json", "rbc_recovery.json"):
+        shutil.copy(REPO / "bench" / "results" / name, root / "bench" / "results" / name)
+    out = tmp_path / "figures"
+    assert main(["--out", str(out), "--root", str(root), "--no-run", "--only", "rbc"]) == 0
+    names = {r["name"]: r for r in json.loads((out / "index.json").read_text())}
+    assert set(names) == {"rbc_shape", "rbc_stretching", "rbc_recovery"}
+    assert all(r["status"] == "written" and Path(r["png"]).is_file() for r in names.values())
+    assert "within the data's scatter" in names["rbc_stretching"]["comparison"]
+    assert "Hochmuth" in names["rbc_recovery"]["comparison"]
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["--out", str(tmp_path / "none"), "--root", str(empty), "--no-run", "--only", "rbc"]) == 0
+    (entry,) = json.loads((tmp_path / "none" / "index.json").read_text())
+    assert entry["status"] == "skipped" and "rbc-stretch" in entry["reason"]
