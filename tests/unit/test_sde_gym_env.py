@@ -1,13 +1,17 @@
-"""The Gymnasium vector env over the batch engine."""
+"""The Gymnasium envs over the batch engine: the vector env, the single env and their registration."""
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env
 
+from abf_ros.errors import ConfigError
 from abf_ros.geometry.toy import bifurcation
 from abf_ros.sde_params import SDEParams
-from sim_node.worlds.gym_env import SDEVectorEnv
+from sim_node.worlds.gym_env import ENV_ID as GYM_ID
+from sim_node.worlds.gym_env import SDENavigationEnv, SDEVectorEnv
 from sim_node.worlds.starts import StartConfig, StartSampler
 
 
@@ -65,3 +69,48 @@ def test_reaching_terminates(flow, starts):
             break
     assert term.all()
     np.testing.assert_array_less(np.linalg.norm(info["final_obs"] - flow.target, axis=1), 5.0)
+
+
+def test_registered_single_env_passes_the_checker(flow, starts):
+    env = gym.make(GYM_ID, world=flow, starts=starts, t_max=2.0)
+    assert isinstance(env.unwrapped, SDENavigationEnv)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=4)
+    assert env.observation_space.contains(obs) and flow.sdf_at(obs[None])[0] < 0
+    steps, t, trunc = 0, None, False
+    while not trunc:  # the env's own time limit, T_max / dt steps (no TimeLimit wrapper)
+        obs, _, term, trunc, info = env.step(np.zeros(3, dtype=np.float32))
+        steps, t = steps + 1, info["time"]
+        assert not term
+    assert steps == 20 and t == pytest.approx(2.0)
+
+
+def test_single_env_episodes_draw_fresh_noise_and_repeat_by_seed(flow, starts):
+    env = SDENavigationEnv(flow, starts=starts, t_max=2.0, seed=5)
+
+    def episode(seed=None):
+        x0, info = env.reset(seed=seed)
+        return x0, info["episode_id"], env.step(np.array([1.0, 0.0, 0.0], dtype=np.float32))[0]
+
+    first, second = episode(), episode()
+    assert first[1] != second[1]  # a new noise stream per episode
+    again = SDENavigationEnv(flow, starts=starts, t_max=2.0, seed=5)
+    np.testing.assert_array_equal(again.reset()[0], first[0])  # the constructor's seed seeds the episodes
+    a, b = episode(seed=9), episode(seed=9)
+    for u, v in zip(a, b, strict=True):
+        np.testing.assert_array_equal(u, v)
+
+
+def test_registered_vector_env_from_a_catalog_name():
+    env = gym.make_vec(GYM_ID, num_envs=4, vectorization_mode="vector_entry_point", world="toy-bifurcation",
+                       noise_D=0.0, t_max=1.0)
+    assert isinstance(env, SDEVectorEnv) and env.num_envs == 4 and env.params.noise_D == 0.0
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (4, 3) and env.observation_space.contains(obs)
+
+
+def test_module_prefix_registers_and_bad_keywords_are_named(flow, starts):
+    env = gym.make(f"sim_node.worlds.gym_env:{GYM_ID}", world=flow, starts=starts, swim_speed=0.3)
+    assert env.unwrapped.params.swim_speed == 0.3
+    with pytest.raises(ConfigError, match="SDEParams fields"):
+        SDENavigationEnv(flow, starts=starts, noise=0.1)
