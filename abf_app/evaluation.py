@@ -153,12 +153,15 @@ def policy_options(spec: str, swim_speed: float, progress: bool) -> dict:
 
 
 def evaluate(flow: CapillaryFlow, policy_spec: str, config: EvalConfig | None = None,
-             progress: bool = True) -> tuple[dict, dict]:
-    """The evaluation of one policy: (results for JSON, arrays for the figures)."""
+             progress: bool = True, policy: Callable[[np.ndarray], np.ndarray] | None = None) -> tuple[dict, dict]:
+    """The evaluation of one policy: (results for JSON, arrays for the figures). ``policy`` (positions (M, 3) ->
+    directions (M, 3)), when given, is evaluated under the name ``policy_spec`` instead of loading that spec: how
+    a policy from another library (bench/peers.py) gets the same trials."""
     cfg = config or EvalConfig()
     seed = EVAL_SEED_BASE + int(cfg.seed)
     t0 = time.perf_counter()
-    policy = load_policy(policy_spec, flow, **policy_options(policy_spec, cfg.swim_speed, progress))
+    if policy is None:
+        policy = load_policy(policy_spec, flow, **policy_options(policy_spec, cfg.swim_speed, progress))
     t_policy = time.perf_counter() - t0
     if cfg.start == "sampled":
         starts = StartSampler(flow, cfg.sde, seed=seed).sample(cfg.trials)
