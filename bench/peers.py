@@ -61,9 +61,9 @@ def train_vracer(flow: CapillaryFlow, world: str, args: argparse.Namespace) -> t
                        checkpoint_interval=max(args.budget, 1), log_interval=max(args.budget // 20, 1))
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(cfg, tmp, flow=flow)
-        t0 = time.perf_counter()
+        clock = _Clock()
         trainer.run(progress=False)
-        seconds = time.perf_counter() - t0
+        seconds = clock.read()
     net = trainer.agent.net
 
     @torch.no_grad()
@@ -71,7 +71,7 @@ def train_vracer(flow: CapillaryFlow, world: str, args: argparse.Namespace) -> t
         return net(torch.as_tensor(x, dtype=torch.float32))[1].numpy()
 
     info = {"library": "abf_app.train (this project)", "env_steps": trainer.experiences,
-            "updates": trainer.agent.updates, "episodes": trainer.episodes, "train_seconds": seconds,
+            "updates": trainer.agent.updates, "episodes": trainer.episodes, **seconds,
             "settings": cfg.to_dict()}
     return act, info
 
@@ -93,9 +93,9 @@ def train_sb3(method: str, flow: CapillaryFlow, params: SDEParams, args: argpars
         n_steps = min(2048, args.budget)
         model = sb3.PPO("MlpPolicy", env, gamma=args.gamma, n_steps=n_steps, batch_size=min(64, n_steps),
                         policy_kwargs=net, seed=args.seed, device="cpu")
-    t0 = time.perf_counter()
+    clock = _Clock()
     model.learn(total_timesteps=args.budget)
-    seconds = time.perf_counter() - t0
+    seconds = clock.read()
 
     @torch.no_grad()
     def act(x: np.ndarray) -> np.ndarray:  # model.predict's path without its per-call checks (10x faster here)
@@ -105,10 +105,21 @@ def train_sb3(method: str, flow: CapillaryFlow, params: SDEParams, args: argpars
     # SB3 counts PPO's epochs; each is ceil(rollout / batch) mini-batch steps.
     steps_per_count = 1 if method == "sac" else -(-model.n_steps // model.batch_size)
     info = {"library": f"stable-baselines3 {sb3.__version__}", "env_steps": int(model.num_timesteps),
-            "updates": int(model._n_updates) * steps_per_count, "train_seconds": seconds,
+            "updates": int(model._n_updates) * steps_per_count, **seconds,
             "settings": {k: _plain(getattr(model, k)) for k in SB3_SETTINGS[method]}
             | {"net_arch": list(HIDDEN), "observation": "position rescaled to [-1, 1] over the grid"}}
     return act, info
+
+
+class _Clock:
+    """Wall and CPU time of this process since construction: on a shared machine the CPU time is the steadier one
+    (the wall time also counts the other processes' turns)."""
+
+    def __init__(self) -> None:
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+
+    def read(self) -> dict:
+        return {"train_seconds": time.perf_counter() - self.wall, "train_cpu_seconds": time.process_time() - self.cpu}
 
 
 SB3_SETTINGS = {
@@ -137,6 +148,7 @@ def table(results: dict) -> list[dict]:
     for name, r in results.items():
         e = r["evaluation"]
         rows.append({"method": name, "env_steps": r.get("env_steps"), "train_seconds": r.get("train_seconds"),
+                     "train_cpu_seconds": r.get("train_cpu_seconds"),
                      "eval_seconds": e["seconds"]["total"],
                      "success_rate": {f"{lv['noise_level']:g}": lv["success_rate"] for lv in e["levels"]},
                      "time_to_target": {f"{lv['noise_level']:g}": lv["time_to_target"]["mean"]

@@ -31,7 +31,8 @@ def test_a_tiny_run_writes_the_table_for_every_method(tmp_path):
     assert list(rows) == ["passive", "vracer", "sac", "ppo"]
     for name in ("vracer", "sac", "ppo"):
         row = rows[name]
-        assert 256 <= row["env_steps"] < 256 + 64 and row["train_seconds"] > 0 and row["eval_seconds"] > 0
+        assert 256 <= row["env_steps"] < 256 + 64 and row["eval_seconds"] > 0
+        assert row["train_seconds"] > 0 and row["train_cpu_seconds"] > 0
         assert set(row["success_rate"]) == {"1", "5"}
         assert all(0.0 <= s <= 1.0 for s in row["success_rate"].values())
         assert d["methods"][name]["evaluation"]["levels"][0]["trials"] == 4
