@@ -7,14 +7,14 @@ start distribution, U, C, delta and T_max, the same noise D and control step dt,
 deterministic policy (SAC's and PPO's mean action, V-RACER's mu(s)) runs abf-eval's trials from the inlet on
 evaluation seeds disjoint from training (``abf_app.evaluation.evaluate``: success rate with its Wilson interval,
 time to target and T/T* per noise level), beside passive tracers. Writes bench/results/peers.json (machine,
-budget, settings, wall time of each method's training and evaluation, the success table) and peers.png (success
-against noise).
+budget, settings, wall and CPU time of each method's training, evaluation time, the success table) and
+peers.png (success against noise).
 
 Settings shared by all: D = 0.1 (the paper's training noise), dt = 1 (the retina recipe's training step; at the
-paper's 0.1 an episode is thousands of steps, which SB3's defaults do not learn in a budget of minutes), discount
-0.99 per step (SB3's default; the retina recipe's for V-RACER at dt = 1), two hidden layers of 64 (V-RACER's
-network; SB3's SAC default of 256 runs 2.5x slower here), one gradient update per experience for the off-policy
-methods (SAC's default and the paper's for V-RACER). SB3 sees the position rescaled to [-1, 1] over the grid,
+paper's 0.1 the same swim takes ten times as many steps), discount 0.99 per step (SB3's default; the retina
+recipe's for V-RACER at dt = 1), two hidden layers of 64 (V-RACER's network; SB3's SAC default of 256 runs 2.5x
+slower here), one gradient update per experience for the off-policy methods (SAC's default and the paper's for
+V-RACER). SB3 sees the position rescaled to [-1, 1] over the grid,
 the normalisation V-RACER does inside its network. Everything else is each library's default. Evaluation acts
 every 0.1 time units, as abf-eval does.
 
@@ -164,15 +164,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--budget", type=int, default=50_000, help="env steps (experiences) per method")
     ap.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS), help="which methods train")
     ap.add_argument("--noise-D", type=float, default=0.1, help="training noise D of eq. sde:rl (paper: 0.1)")
-    ap.add_argument("--dt", type=float, default=1.0, help="training control step, time units")
+    ap.add_argument("--dt", type=float, default=1.0, help="training control step, time units (default: 1)")
     ap.add_argument("--gamma", type=float, default=0.99, help="discount per control step, every method")
     ap.add_argument("--walkers", type=int, default=64, help="V-RACER's parallel swimmers (its experiences count "
                     "toward the same budget)")
-    ap.add_argument("--seed", type=int, default=0, help="training seed of every method")
+    ap.add_argument("--seed", type=int, default=0, help="training seed of every method (default: 0)")
     ap.add_argument("--trials", type=int, default=1000, help="evaluation episodes per noise level")
     ap.add_argument("--levels", type=float, nargs="+", default=list(EvalConfig().noise_levels), metavar="D",
                     help="evaluation noise levels D / D_sim")
-    ap.add_argument("--eval-seed", type=int, default=0, help="abf-eval's evaluation seed")
+    ap.add_argument("--eval-seed", type=int, default=0, help="abf-eval's evaluation seed (default: 0)")
     ap.add_argument("--eval-t-max", type=float, default=SDEParams().t_max,
                     help="evaluation episodes' T_max (the paper's by default; shorter for a smoke run)")
     ap.add_argument("--out", type=Path, default=RESULTS / "peers.json",
