@@ -25,7 +25,7 @@ import platform
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +37,7 @@ from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.params import check_settings, setting
 from abf_ros.progress import progress as progress_bar
 from abf_ros.sde_params import SDEParams
-from abf_ros.units import D_SIM
+from abf_ros.units import D_SIM, sde_from_calibration
 from policy_node.policies.base import POLICY_NAMES, load_policy
 from sim_node.worlds.sde import SDEWorld
 from sim_node.worlds.starts import StartSampler
@@ -219,6 +219,23 @@ def evaluate(flow: CapillaryFlow, policy_spec: str, config: EvalConfig | None = 
     return results, arrays
 
 
+def calibrated_config(path: Path, config: EvalConfig) -> tuple[EvalConfig, dict]:
+    """``config`` at the U and noise of a DPD calibration record (``bench/dpd_validation.py calibrate``), converted
+    by ``abf_ros.units.sde_from_calibration``: its swim speed and one noise level, noise_D / D_sim; and what was
+    read, for the results."""
+    try:
+        record = json.loads(Path(path).read_text())
+        result = record["result"]
+        speed, diffusivity = float(result["U_m_s"]), float(result["D_m2_s"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ConfigError("calibration", str(path), f"a calibration record with a result ({e!r})") from e
+    sde = sde_from_calibration(speed, diffusivity, config.sde)
+    source = {"file": str(path), "U_m_s": speed, "D_m2_s": diffusivity, "trials": result.get("trials"),
+              "hematocrit": record.get("config", {}).get("hematocrit"), "swim_speed": sde.swim_speed,
+              "noise_D": sde.noise_D, "noise_level": sde.noise_D / D_SIM}
+    return replace(config, swim_speed=sde.swim_speed, noise_levels=(sde.noise_D / D_SIM,)), source
+
+
 def plot_success(results: list[dict], path: Path) -> Path:
     """Success rate against D / D_sim, one line per evaluated policy (the paper's robustness figure)."""
     import matplotlib
@@ -311,6 +328,10 @@ def main(argv: list[str] | None = None) -> int:
         else:
             ap.add_argument(flag, type=type(f.default), choices=f.metadata["choices"], default=f.default,
                             help=help_text)
+    ap.add_argument("--calibration", type=Path, default=None, metavar="FILE",
+                    help="a DPD calibration record (bench/dpd_validation.py calibrate's JSON): evaluate at its U and "
+                    "D, converted by abf_ros.units.sde_from_calibration (U / U_in; noise_D = 6 D in simulation "
+                    "units); replaces --swim-speed and --noise-levels with its speed and one level")
     ap.add_argument("--out", type=Path, default=Path("eval"),
                     help="output folder for results.json and the figures (default: ./eval)")
     ap.add_argument("--no-figures", action="store_true", help="write only results.json")
@@ -326,11 +347,18 @@ def main(argv: list[str] | None = None) -> int:
 
         torch.set_num_threads(args.torch_threads)
         cfg = EvalConfig(**{f.name: getattr(args, f.name) for f in fields(EvalConfig) if "description" in f.metadata})
+        calibration = None
+        if args.calibration is not None:
+            cfg, calibration = calibrated_config(args.calibration, cfg)
+            print(f"calibration {args.calibration}: U = {cfg.swim_speed:.4g} U_in, noise_D = "
+                  f"{calibration['noise_D']:.4g} = {calibration['noise_level']:.4g} D_sim")
         flow = get_world(args.geometry)
         all_results = []
         args.out.mkdir(parents=True, exist_ok=True)
         for spec in args.policies:
             results, arrays = evaluate(flow, spec, cfg)
+            if calibration is not None:
+                results["calibration"] = calibration
             all_results.append(results)
             stem = Path(spec).stem if spec.endswith(".pt") else spec
             if not args.no_figures and "policy_trajectories" in arrays:

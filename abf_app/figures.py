@@ -175,6 +175,69 @@ def _dpd_fig2(ctx: Context) -> list[FigureResult]:
                          cmp, _titled(png, ctx.out / png.name, cmp), [_copy(numbers, ctx.out)])]
 
 
+#: The calibration of the reduced model (bench/dpd_validation.py calibrate, default --name).
+CALIBRATION_RESULTS = BENCH_RESULTS / "dpd_calibration.json"
+
+
+def calibration_comparison(d: dict) -> str:
+    """The calibration's numbers against the paper's, as the figure's title and the index state them."""
+    r, p, c = d["result"], d["paper"], d["config"]
+    where = (f"Ht {100 * c['hematocrit']:g}%" if c["hematocrit"] else "plasma") + f", R = {c['radius_um']:g} um"
+    return (f"ours ({where}, {r['trials']} trials): U = {r['U_l_omega']:.3g} +- {r['U_sem_l_omega']:.2g} l omega "
+            f"({r['U_um_s']:.3g} um/s), D = {r['D_l2_omega']:.3g} +- {r['D_sem_l2_omega']:.2g} l^2 omega "
+            f"({r['D_um2_s']:.3g} um^2/s); paper: (Ht {100 * p['hematocrit']:g}%, R = {p['tube_radius_um']:g} um, "
+            f"{p['trials']} trials): U = {p['U_l_omega']:.3g} l omega ({p['U_um_s']:.3g} um/s), D = "
+            f"{p['D_l2_omega']:.3g} l^2 omega ({p['D_um2_s']:.3g} um^2/s)")
+
+
+def plot_calibration(d: dict, path: Path) -> Path:
+    """The supplementary's calibration figure from a calibration record (``bench/dpd_validation.py calibrate``):
+    left, the displacement of each trial, their mean and its linear fit; right, the MSD of x - U t and its fit over
+    the window; titled with the paper's values and ours."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    r = d["result"]
+    t_ms = np.asarray(r["t_s"]) * 1e3
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.4))
+    for tr in d["trials"]:
+        ax[0].plot(np.asarray(tr["t_s"]) * 1e3, tr["x_um"], color="C0", alpha=0.3, lw=0.8)
+    ax[0].plot(t_ms, r["mean_x_um"], "k-", lw=1.8, label="mean")
+    fit = r["U_um_s"] * np.asarray(r["t_s"])
+    ax[0].plot(t_ms, fit + np.mean(np.asarray(r["mean_x_um"]) - fit), "r--", lw=1.2,
+               label=f"fit: U = {r['U_um_s']:.3g} +- {r['U_sem_um_s']:.2g} um/s")
+    ax[0].set(xlabel="t (ms)", ylabel="x (um)", title=f"displacement, {r['trials']} trials")
+    ax[0].legend(fontsize=8)
+    lo, hi = r["window_s"]
+    ax[1].plot(t_ms, r["msd_um2"], "k-", lw=1.5, label="<(x - U t)^2>")
+    tw = np.linspace(lo, hi, 50)
+    ax[1].plot(tw * 1e3, 6 * r["D_um2_s"] * tw + r["msd_intercept_um2"], "r--", lw=1.2,
+               label=f"fit, {lo * 1e3:.3g}-{hi * 1e3:.3g} ms: D = {r['D_um2_s']:.3g} +- {r['D_sem_um2_s']:.2g} um^2/s")
+    ax[1].set(xlabel="t (ms)", ylabel="mean squared deviation (um^2)", title="MSD about U t")
+    ax[1].legend(fontsize=8)
+    fig.suptitle(calibration_comparison(d).replace("; paper:", "\npaper:"), fontsize=8.5)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _calibration(ctx: Context) -> list[FigureResult]:
+    """The calibration figure, drawn here from the record that bench/dpd_validation.py calibrate writes."""
+    numbers = ctx.root / CALIBRATION_RESULTS
+    if not numbers.is_file():
+        raise Missing(f"no calibration record at {numbers}: run `bench/dpd_validation.py calibrate` (plasma for now)")
+    d = json.loads(numbers.read_text())
+    if "result" not in d:
+        raise Missing(f"{numbers} has fewer than two trials: run `bench/dpd_validation.py calibrate` again to go on")
+    cmp = calibration_comparison(d)
+    png = plot_calibration(d, ctx.out / "calibration_tube.png")
+    return [FigureResult("calibration", "supplementary Fig. 'diffusion:tube:x' (calibration of the reduced model)",
+                         cmp, str(png), [_copy(numbers, ctx.out)])]
+
+
 def _training(ctx: Context) -> list[FigureResult]:
     """Training curves: the newest abf-train run under runs/ (re-plotted), else the shipped policies' own."""
     paper = "paper: V-RACER over 10,000 episodes of about 500 experiences; 100% success at D = D_sim"
@@ -418,9 +481,10 @@ SOURCES: tuple[Source, ...] = (
     Source("training", "training curves", _training),
     Source("seeds", "supplementary Fig. 'seeds' (episode starts)", _seeds),
     Source("dpd", "main Fig. 2 (ABF speed vs frequency, DPD)", _dpd_fig2),
+    Source("calibration", "supplementary Fig. 'diffusion:tube:x' (U and D of the ABF in a tube)", _calibration),
     Source("policy_streamlines", "main Fig. 'rl:policy' and 'rl:policy:value' (policy streamlines, state value)",
            _policy_streamlines),
-    Source("blood", "main Fig. 1 (blood in a tube), Fig. 9 (ABF in blood), supplementary diffusion in a tube",
+    Source("blood", "main Fig. 1 (blood in a tube), Fig. 9 (ABF in blood)",
            _not_yet("the DPD world has no red blood cells yet (sim_node/worlds/dpd: fluid, walls and the ABF); a "
                     "DPD recording, once made, gets the run figures above")),
 )

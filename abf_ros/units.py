@@ -8,13 +8,21 @@ across, which makes U_in = 1 mm/s correspond to a time unit of 1 ms. With that c
 D_sim = 542 um^2/s would be 0.542 units, not the 0.0123 it prints; we keep the paper's reduced-order numbers
 (U = 0.2, D = 0.1, D_sim = 0.0123, delta = 5, T_max = 500, dt = 0.1) as stated and expose the scale here so a
 lab can convert its own measurements.
+
+A DPD calibration (``bench/dpd_validation.py calibrate``: the ABF in a tube, U and D as the supplementary defines
+them) becomes the reduced model's U and noise through ``sde_from_calibration``: U over U_in, and for the noise
+eq. sde:rl's D as printed (sqrt(D) xi, which adds D t to each axis's <dx^2>). The calibration's D is the slope of
+the axial <dx^2> against 6t, so the axis's variance rate is 6 D and noise_D = 6 D in simulation diffusivity units
+(length_m^2 / time_s; 1 um^2/ms = 1000 um^2/s by default). By that rule the paper's own 542 um^2/s would be
+noise_D = 3.25 = 264 D_sim: the paper's D_sim = 0.0123 does not follow from its calibration in any stated unit.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from abf_ros.errors import check_range
+from abf_ros.errors import ConfigError, check_range
+from abf_ros.sde_params import SDEParams
 
 #: The paper's reduced-order noise level measured from blood simulations, in simulation units.
 D_SIM = 0.0123
@@ -64,3 +72,15 @@ class UnitSystem:
 
 #: The default mapping (1 unit = 1 um, U_in = 1 mm/s, so 1 time unit = 1 ms).
 PAPER_UNITS = UnitSystem()
+
+
+def sde_from_calibration(speed_m_s: float, diffusivity_m2_s: float, base: SDEParams | None = None,
+                         units: UnitSystem = PAPER_UNITS) -> SDEParams:
+    """The reduced model (``base``'s dt, target, T_max, C) at a calibration's U (m/s) and D (m^2/s, the slope of
+    the axial <dx^2> against 6t): swim_speed = U / U_in, noise_D = 6 D in simulation units (module docstring)."""
+    if not diffusivity_m2_s >= 0.0:
+        raise ConfigError("diffusivity_m2_s", diffusivity_m2_s, ">= 0: the calibration did not resolve D (its "
+                          "estimate is negative; more or longer trials)")
+    fields = {**(base or SDEParams()).__dict__, "swim_speed": speed_m_s / units.velocity_m_s,
+              "noise_D": units.to_sim_diffusivity(6.0 * diffusivity_m2_s)}
+    return SDEParams(**fields)

@@ -5,6 +5,7 @@
     python bench/dpd_validation.py figure --out bench/results     # fit, compare with experiments, plot
     python bench/dpd_validation.py sphere --params-from bench/results/dpd_flow_validation.json
     python bench/dpd_validation.py stokes --out bench/results     # continuum ABF per reading of the geometry
+    python bench/dpd_validation.py calibrate --device cuda:0      # the reduced model's U and D (resumable)
 
 flow: reverse-Poiseuille viscosity, the solvent-wall dissipation that puts no slip at the wall of a tube, and a
 validation tube of another radius. abf: the moment that puts the ABF's step-out at the experiments' (one run with
@@ -16,7 +17,8 @@ the hydrodynamic radius of a magnetically turned sphere (rotational drag = 8 pi 
 body dissipation, and the value that puts it at the geometric radius (the ABF's surface_gamma candidate). stokes:
 the continuum (regularized-Stokeslet) ABF for the four readings of the paper's geometry (which diameter of the
 cross-section is radial; whether 5.294 x 15.75 um is the centreline's or the outer envelope's), against the
-experiments' slope and the drag that the paper's moment implies.
+experiments' slope and the drag that the paper's moment implies. calibrate: the supplementary's calibration of
+the reduced model, the network ABF at the centre of a periodic tube over independent trials: U, D with errors.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from abf_ros.benchmarking import describe_machine  # noqa: E402
 from abf_ros.errors import ConfigError  # noqa: E402
+from bench.dpd import calibration as cal  # noqa: E402
 from bench.dpd.experiments import (  # noqa: E402
     FIG2_FIELD_T,
     SwimResult,
@@ -290,6 +293,98 @@ def part_stokes(args: argparse.Namespace) -> dict:
     return out
 
 
+#: The calibrate settings a resumed run must share with the trials already in its file.
+_CALIBRATION_SETUP = ("hematocrit", "radius_um", "length_um", "rc_um", "density", "rotation_rate",
+                      "samples_per_period", "periods", "frequency_hz")
+
+
+def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
+    """The supplementary's calibration of the reduced model: the network ABF (r = 2 um, l = 18.37 um, m = 1e-11
+    N m/T) at the centre of a periodic tube, the field (3 mT, --frequency-hz) rotating about the tube's axis, over
+    --trials independent trials (seed = trial index: its own fluid, and cells once coupled). U is the slope of the
+    mean displacement (standard error from the per-trial slopes); D the slope of <dx^2> against 6t, dx = x - U t,
+    over the non-ballistic window (from where the MSD's log-log slope falls below 1.5), with a bootstrap-over-trials
+    standard error; both in um/s and the paper's l omega units (paper: U = 8.40e-3 l omega, D = 2.56e-4 l^2 omega,
+    in blood at Ht 25% in a tube of R = 10 um). Resumable: each trial is one piece, saved to OUT/NAME.json as it
+    ends; a call stops starting trials past --budget-s and the next call with the same settings goes on. The
+    figure (OUT/NAME.png) and the result are rewritten after every trial.
+
+    Hematocrit: red cells cannot be coupled to the solvent yet (branch blood has the contacts and the suspension
+    builder, the solvent-membrane coupling comes later), so the default is 0, plasma, and only 0 runs for now.
+    The Stokes time scaling (the field turns at --rotation-rate per DPD time) makes the DPD fluid hotter than
+    plasma by the JSON's thermal_energy_ratio: in plasma, D is thermal and scales with it."""
+    from abf_app.figures import plot_calibration
+
+    setup = cal.tube_setup(params, args.radius_um, args.length_um, args.rc_um, args.rotation_rate,
+                           args.samples_per_period, args.frequency_hz)
+    config = {"hematocrit": args.hematocrit, "radius_um": args.radius_um, "length_um": args.length_um,
+              "rc_um": args.rc_um, "density": params.number_density, "rotation_rate": args.rotation_rate,
+              "samples_per_period": args.samples_per_period, "periods": args.periods,
+              "frequency_hz": args.frequency_hz}
+    path = Path(args.out, f"{args.name}.json")
+    out = json.loads(path.read_text()) if path.is_file() else {"config": config, "trials": []}
+    for key in _CALIBRATION_SETUP:
+        if out["config"].get(key) != config[key]:
+            raise ConfigError(f"{path}: {key}", config[key], f"{out['config'].get(key)!r} as in the trials there "
+                              "(another --name for another set-up)")
+    out.setdefault("machines", []).append(describe_machine(args.device))  # one per call (piece)
+    abf = {f.name: getattr(setup.shape, f.name) for f in fields(setup.shape)}
+    out.update({"format": "abf-ros/dpd-calibration", "params": params.__dict__, "abf": abf,
+                "moment_n_m_per_t": cal.NETWORK_MOMENT_N_M_PER_T, "field_t": FIG2_FIELD_T,
+                "time_unit_s": setup.units.time_s, "steps_per_period": setup.steps_per_period,
+                "thermal_energy_ratio": setup.thermal_energy_ratio,
+                "paper": {"U_l_omega": cal.PAPER_U_L_OMEGA, "D_l2_omega": cal.PAPER_D_L2_OMEGA,
+                          "U_um_s": cal.PAPER_U_L_OMEGA * cal.l_omega_um_s(),
+                          "D_um2_s": cal.PAPER_D_L2_OMEGA * cal.l_omega_um_s() * cal.PAPER_ABF_LENGTH_UM,
+                          "tube_radius_um": cal.PAPER_TUBE_RADIUS_UM, "hematocrit": cal.PAPER_HEMATOCRIT,
+                          "trials": cal.PAPER_TRIALS}})
+    start = time.time()
+    done = {t["seed"] for t in out["trials"]}
+    for seed in range(args.trials):
+        if seed in done:
+            continue
+        spent = time.time() - start
+        per_trial = np.mean([t["seconds"] for t in out["trials"]]) if out["trials"] else 0.0
+        if spent + per_trial > args.budget_s:
+            print(f"time budget reached: {len(out['trials'])} of {args.trials} trials done; run again to go on",
+                  flush=True)
+            break
+        t = time.time()
+        trial = cal.tube_trial(setup, args.periods, seed, args.hematocrit, args.frequency_hz, device=args.device)
+        out["trials"].append({"seed": seed, "t_s": trial.t_s.tolist(), "x_um": trial.x_um.tolist(),
+                              "r_um": trial.r_um.tolist(), "rotation_hz": trial.rotation_hz,
+                              "seconds": time.time() - t})
+        print(f"trial {seed}: x = {trial.x_um[-1]:.3f} um after {trial.t_s[-1] * 1e3:.3g} ms, off-axis "
+              f"{trial.r_um.max():.3f} um at most, rotation {trial.rotation_hz:.4g} Hz, {time.time() - t:.0f} s",
+              flush=True)
+        if len(out["trials"]) >= 2:
+            out["result"] = _calibration_result(out)
+            plot_calibration(out, Path(args.out, f"{args.name}.png"))
+        path.write_text(json.dumps(out, default=float))
+    return out
+
+
+def _calibration_result(out: dict) -> dict:
+    """``calibration.analyse`` of the trials in ``out``, in um, SI and the paper's units, against the paper's."""
+    trials = sorted(out["trials"], key=lambda t: t["seed"])
+    res = cal.analyse(np.array(trials[0]["t_s"]), np.array([t["x_um"] for t in trials]))
+    paper = out["paper"]
+    d = {"trials": res.trials, "U_um_s": res.speed_um_s, "U_sem_um_s": res.speed_sem_um_s,
+         "D_um2_s": res.diffusivity_um2_s, "D_sem_um2_s": res.diffusivity_sem_um2_s,
+         "U_m_s": res.speed_um_s * 1e-6, "D_m2_s": res.diffusivity_um2_s * 1e-12, **res.paper_units,
+         "window_s": list(res.window_s), "window_rule": res.window_rule,
+         "msd_intercept_um2": res.msd_intercept_um2, "t_s": res.t_s.tolist(), "mean_x_um": res.mean_x_um.tolist(),
+         "msd_um2": res.msd_um2.tolist(), "per_trial_U_um_s": res.per_trial_speeds_um_s.tolist()}
+    d["U_over_paper"] = d["U_l_omega"] / paper["U_l_omega"]
+    d["D_over_paper"] = d["D_l2_omega"] / paper["D_l2_omega"]
+    d["within_25_percent_of_paper"] = {"U": abs(d["U_over_paper"] - 1) <= 0.25, "D": abs(d["D_over_paper"] - 1) <= 0.25}
+    print(f"{res.trials} trials: U = {res.speed_um_s:.4g} +- {res.speed_sem_um_s:.2g} um/s = {d['U_l_omega']:.3e} "
+          f"l omega ({d['U_over_paper']:.3g} x paper); D = {res.diffusivity_um2_s:.4g} +- "
+          f"{res.diffusivity_sem_um2_s:.2g} um^2/s = {d['D_l2_omega']:.3e} l^2 omega ({d['D_over_paper']:.3g} x "
+          f"paper), window {res.window_s[0] * 1e3:.3g}-{res.window_s[1] * 1e3:.3g} ms", flush=True)
+    return d
+
+
 _SAME_SETUP = ("params", "field_t", "rotation_rate", "box", "rc_um", "cross_section", "dimensions", "surface_gamma")
 
 
@@ -504,6 +599,27 @@ def parser() -> argparse.ArgumentParser:
             "dpd_abf_stokes_readings.json")
     _common(p)
     _stokes_spacings(p)
+    p = add("calibrate", part_calibrate, "the reduced model's U and D from trials of the ABF in a tube -> "
+            "OUT/NAME.json/.png (resumable)")
+    _common(p, device=True, params=True)
+    p.add_argument("--name", default="dpd_calibration", help="file name (no suffix) of the JSON and figure in OUT")
+    p.add_argument("--hematocrit", type=float, default=0.0,
+                   help="red-cell volume fraction (paper: 0.25). Default 0 = plasma, for now the only value that "
+                        "runs: the cells of branch blood cannot be coupled to the solvent yet")
+    p.add_argument("--trials", type=int, default=cal.PAPER_TRIALS, help="independent trials (paper: 15)")
+    p.add_argument("--periods", type=int, default=20, help="field periods per trial")
+    p.add_argument("--radius-um", type=float, default=cal.PAPER_TUBE_RADIUS_UM, help="tube radius, um (paper: 10)")
+    p.add_argument("--length-um", type=float, default=40.0,
+                   help="periodic tube length, um (the paper does not say; > the 18.37 um ABF plus a cutoff)")
+    p.add_argument("--rc-um", type=float, default=1.0, help="um per DPD length (2: a coarse, cheap ABF)")
+    p.add_argument("--density", type=float, default=None,
+                   help="DPD number density (default: that of --params-from or DPDParams, 10)")
+    p.add_argument("--rotation-rate", type=float, default=0.2,
+                   help="DPD rotation rate of the field, rad per DPD time (sets the time unit and Re)")
+    p.add_argument("--samples-per-period", type=int, default=8, help="samples of x(t) per field period")
+    p.add_argument("--frequency-hz", type=float, default=cal.PAPER_FREQUENCY_HZ, help="field frequency (paper: 1 kHz)")
+    p.add_argument("--budget-s", type=float, default=420.0,
+                   help="start no trial past this many seconds of this call (one piece; default 420 s)")
     return ap
 
 
@@ -525,6 +641,13 @@ def main(argv: list[str] | None = None) -> None:
     elif args.experiment == "stokes":
         out = part_stokes(args)
         Path(args.out, "dpd_abf_stokes_readings.json").write_text(json.dumps(out, indent=1, default=float))
+    elif args.experiment == "calibrate":
+        if args.density is not None:
+            params = replace(params, number_density=args.density)
+        try:
+            part_calibrate(args, params)
+        except ConfigError as e:
+            ap.error(str(e))
     elif args.experiment == "sphere":
         out = part_sphere(args, params)
         Path(args.out, "dpd_sphere_drag.json").write_text(json.dumps(out, indent=1, default=float))

@@ -9,7 +9,8 @@ import pytest
 
 from abf_ros.errors import ConfigError, check_range
 from abf_ros.params import Param, add_arguments, overrides_from_args, resolve
-from abf_ros.units import PAPER_UNITS, UnitSystem
+from abf_ros.sde_params import SDEParams
+from abf_ros.units import D_SIM, PAPER_UNITS, UnitSystem, sde_from_calibration
 
 TABLE = (Param("swim_speed", 0.2, "U", (0.0, 100.0)), Param("episodes", 1, "n", (1, 10)),
          Param("mode", "lockstep", "m", None, ("lockstep", "free")), Param("enabled", True, "on"))
@@ -53,6 +54,18 @@ def test_paper_units_map_the_operating_point():
     assert PAPER_UNITS.to_sim_diffusivity(542e-12) == pytest.approx(0.542)
     with pytest.raises(ConfigError):
         UnitSystem(length_m=0.0)
+
+
+def test_calibration_converts_to_the_reduced_model():
+    # the paper's calibration (U ~ 1 mm/s, D = 542 um^2/s as the slope against 6t): U = U_in, and sqrt(noise_D) xi
+    # must add the measured 6 D t per axis, so noise_D = 6 x 0.542, 264 times the paper's D_sim
+    p = sde_from_calibration(0.969e-3, 542e-12, SDEParams(dt=0.05))
+    assert p.swim_speed == pytest.approx(0.969) and p.dt == 0.05
+    assert p.noise_D == pytest.approx(3.252) and p.noise_D / D_SIM == pytest.approx(264.4, rel=1e-3)
+    coarse = UnitSystem(length_m=2e-6)  # a 2 um unit: D in (2 um)^2 / (2 ms), half as many units
+    assert sde_from_calibration(0.969e-3, 542e-12, units=coarse).noise_D == pytest.approx(3.252 / 2)
+    with pytest.raises(ConfigError, match="diffusivity_m2_s"):
+        sde_from_calibration(1e-3, -1e-13)
 
 
 def test_integer_parameters_take_integral_floats_and_refuse_fractions():

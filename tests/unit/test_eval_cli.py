@@ -96,3 +96,22 @@ def test_each_setting_is_a_flag(capsys):
         EvalConfig(trials=0)
     with pytest.raises(ConfigError, match=r"^noise_levels=-1.0 is not allowed"):
         EvalConfig(noise_levels=(1.0, -1.0))
+
+
+def test_calibration_sets_speed_and_noise(upstream_tube, tmp_path, capsys):
+    """--calibration FILE evaluates at the record's U and D (sde_from_calibration: U / U_in, noise_D = 6 D)."""
+    record = tmp_path / "calibration.json"
+    record.write_text(json.dumps({"config": {"hematocrit": 0.0},
+                                  "result": {"U_m_s": 0.4e-3, "D_m2_s": 0.41e-12 * 12.3, "trials": 15}}))
+    out = tmp_path / "eval"
+    assert main(["optimal-control", "--geometry", str(upstream_tube), "--trials", "20", "--calibration", str(record),
+                 "--no-optimality", "--no-figures", "--out", str(out)]) == 0
+    (res,) = json.loads((out / "results.json").read_text())["results"]
+    assert res["config"]["swim_speed"] == pytest.approx(0.4)
+    assert res["calibration"]["noise_D"] == pytest.approx(6 * 0.41e-3 * 12.3)
+    (level,) = res["levels"]
+    assert level["noise_D"] == pytest.approx(res["calibration"]["noise_D"]) and level["success_rate"] == 1.0
+    assert "calibration" in capsys.readouterr().out
+    record.write_text(json.dumps({"result": {"U_m_s": 1e-3, "D_m2_s": -1e-12}}))  # D not resolved: said so
+    assert main(["passive", "--geometry", str(upstream_tube), "--calibration", str(record)]) == 2
+    assert "diffusivity_m2_s" in capsys.readouterr().err
