@@ -294,7 +294,7 @@ def part_stokes(args: argparse.Namespace) -> dict:
 
 
 #: The calibrate settings a resumed run must share with the trials already in its file.
-_CALIBRATION_SETUP = ("hematocrit", "radius_um", "length_um", "rc_um", "density", "rotation_rate",
+_CALIBRATION_SETUP = ("hematocrit", "warmup_periods", "radius_um", "length_um", "rc_um", "density", "rotation_rate",
                       "samples_per_period", "periods", "frequency_hz")
 
 
@@ -307,7 +307,8 @@ def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
     standard error; both in um/s and the paper's l omega units (paper: U = 8.40e-3 l omega, D = 2.56e-4 l^2 omega,
     in blood at Ht 25% in a tube of R = 10 um). Resumable: each trial is one piece, saved to OUT/NAME.json as it
     ends; a call stops starting trials past --budget-s and the next call with the same settings goes on. The
-    figure (OUT/NAME.png) and the result are rewritten after every trial.
+    figure (OUT/NAME.png) and the result are rewritten after every trial. A trial whose simulation blows up
+    (non-finite positions) is listed under "failed", left out, and the next seed replaces it.
 
     Hematocrit: red cells cannot be coupled to the solvent yet (branch blood has the contacts and the suspension
     builder, the solvent-membrane coupling comes later), so the default is 0, plasma, and only 0 runs for now.
@@ -317,7 +318,8 @@ def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
 
     setup = cal.tube_setup(params, args.radius_um, args.length_um, args.rc_um, args.rotation_rate,
                            args.samples_per_period, args.frequency_hz)
-    config = {"hematocrit": args.hematocrit, "radius_um": args.radius_um, "length_um": args.length_um,
+    config = {"hematocrit": args.hematocrit, "warmup_periods": args.warmup_periods, "radius_um": args.radius_um,
+              "length_um": args.length_um,
               "rc_um": args.rc_um, "density": params.number_density, "rotation_rate": args.rotation_rate,
               "samples_per_period": args.samples_per_period, "periods": args.periods,
               "frequency_hz": args.frequency_hz}
@@ -339,9 +341,11 @@ def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
                           "tube_radius_um": cal.PAPER_TUBE_RADIUS_UM, "hematocrit": cal.PAPER_HEMATOCRIT,
                           "trials": cal.PAPER_TRIALS}})
     start = time.time()
-    done = {t["seed"] for t in out["trials"]}
-    for seed in range(args.trials):
-        if seed in done:
+    failed = out.setdefault("failed", [])
+    seed = 0
+    while len(out["trials"]) < args.trials:
+        if seed in {t["seed"] for t in out["trials"]} | {f["seed"] for f in failed}:
+            seed += 1
             continue
         spent = time.time() - start
         per_trial = np.mean([t["seconds"] for t in out["trials"]]) if out["trials"] else 0.0
@@ -350,17 +354,26 @@ def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
                   flush=True)
             break
         t = time.time()
-        trial = cal.tube_trial(setup, args.periods, seed, args.hematocrit, args.frequency_hz, device=args.device)
-        out["trials"].append({"seed": seed, "t_s": trial.t_s.tolist(), "x_um": trial.x_um.tolist(),
-                              "r_um": trial.r_um.tolist(), "rotation_hz": trial.rotation_hz,
-                              "seconds": time.time() - t})
-        print(f"trial {seed}: x = {trial.x_um[-1]:.3f} um after {trial.t_s[-1] * 1e3:.3g} ms, off-axis "
-              f"{trial.r_um.max():.3f} um at most, rotation {trial.rotation_hz:.4g} Hz, {time.time() - t:.0f} s",
-              flush=True)
+        trial = cal.tube_trial(setup, args.periods, seed, args.hematocrit, args.frequency_hz, device=args.device,
+                               warmup_periods=args.warmup_periods)
+        if not np.all(np.isfinite(trial.x_um)):
+            # the simulation blew up: kept out of the analysis, said so, and replaced by the next seed
+            first = int(np.argmin(np.isfinite(trial.x_um)))
+            failed.append({"seed": seed, "first_nonfinite_t_s": float(trial.t_s[first]), "seconds": time.time() - t})
+            print(f"trial {seed}: the simulation blew up (non-finite position at {trial.t_s[first] * 1e3:.3g} ms); "
+                  "left out, the next seed replaces it", flush=True)
+        else:
+            out["trials"].append({"seed": seed, "t_s": trial.t_s.tolist(), "x_um": trial.x_um.tolist(),
+                                  "r_um": trial.r_um.tolist(), "rotation_hz": trial.rotation_hz,
+                                  "seconds": time.time() - t})
+            print(f"trial {seed}: x = {trial.x_um[-1]:.3f} um after {trial.t_s[-1] * 1e3:.3g} ms, off-axis "
+                  f"{trial.r_um.max():.3f} um at most, rotation {trial.rotation_hz:.4g} Hz, {time.time() - t:.0f} s",
+                  flush=True)
         if len(out["trials"]) >= 2:
             out["result"] = _calibration_result(out)
             plot_calibration(out, Path(args.out, f"{args.name}.png"))
         path.write_text(json.dumps(out, default=float))
+        seed += 1
     return out
 
 
@@ -607,7 +620,9 @@ def parser() -> argparse.ArgumentParser:
                    help="red-cell volume fraction (paper: 0.25). Default 0 = plasma, for now the only value that "
                         "runs: the cells of branch blood cannot be coupled to the solvent yet")
     p.add_argument("--trials", type=int, default=cal.PAPER_TRIALS, help="independent trials (paper: 15)")
-    p.add_argument("--periods", type=int, default=20, help="field periods per trial")
+    p.add_argument("--periods", type=int, default=20, help="measured field periods per trial")
+    p.add_argument("--warmup-periods", type=int, default=1,
+                   help="field periods before x(t) starts (the fluid settles around the ABF; default 1)")
     p.add_argument("--radius-um", type=float, default=cal.PAPER_TUBE_RADIUS_UM, help="tube radius, um (paper: 10)")
     p.add_argument("--length-um", type=float, default=40.0,
                    help="periodic tube length, um (the paper does not say; > the 18.37 um ABF plus a cutoff)")

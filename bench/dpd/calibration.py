@@ -116,13 +116,16 @@ def tube_setup(params: DPDParams, radius_um: float, length_um: float, rc_um: flo
 def tube_trial(setup: TubeSetup, periods: int, seed: int, hematocrit: float = 0.0,
                frequency_hz: float = PAPER_FREQUENCY_HZ, field_t: float = FIG2_FIELD_T,
                moment_n_m_per_t: float = NETWORK_MOMENT_N_M_PER_T, device: str | None = None,
-               thickness: float = 1.5) -> Trial:
-    """The ABF starts at the tube centre along its axis e_x; the field rotates about e_x for ``periods``."""
+               thickness: float = 1.5, warmup_periods: int = 1) -> Trial:
+    """The ABF starts at the tube centre along its axis e_x; the field rotates about e_x for ``warmup_periods`` +
+    ``periods``, and x(t), t count from the end of the warm-up: the fluid settles around the body and the lag
+    behind the field sets in (a start from fresh fluid can kick the body by micrometres in its first steps)."""
     if hematocrit != 0.0:
         raise ConfigError("hematocrit", hematocrit, "0 (plasma): red cells cannot be coupled to the solvent yet "
                           "(branch blood has contacts and the suspension builder, not the solvent-membrane "
                           "coupling)")
     check_range("periods", periods, 1, 10**6)
+    check_range("warmup_periods", warmup_periods, 0, 10**6)
     rng = np.random.default_rng(seed)
     grid, sdf = tube_grid(setup.radius, setup.length, thickness)
     wall = SDFWall("tube", grid, sdf)
@@ -134,15 +137,18 @@ def tube_trial(setup: TubeSetup, periods: int, seed: int, hematocrit: float = 0.
                                         seed=int(rng.integers(2**31)), trajectory_every=every, wall=wall,
                                         wall_thickness=thickness)
     sim.set_field(RotatingField(axis=(1.0, 0.0, 0.0), frequency_hz=frequency_hz, magnitude_t=field_t))
-    sim.run(periods * setup.steps_per_period)
-    com = np.array([c[0] for c in traj.com])
-    x0 = np.asarray(centre)
+    sim.run((warmup_periods + periods) * setup.steps_per_period)
+    time_s = np.concatenate([[0.0], np.asarray(traj.time) * setup.units.time_s])
+    com = np.concatenate([np.asarray(centre)[None], np.array([c[0] for c in traj.com])])
+    quats = np.array([q[0] for q in traj.quat])
+    k0 = warmup_periods * setup.samples_per_period  # sample 0 is the start, k0 the end of the warm-up
     um = setup.units.length_m * 1e6
-    t = np.concatenate([[0.0], np.asarray(traj.time) * setup.units.time_s])
-    x = np.concatenate([[0.0], (com[:, 0] - x0[0]) * um])
-    r = np.concatenate([[0.0], np.hypot(com[:, 1] - x0[1], com[:, 2] - x0[2]) * um])
-    ang = rotation_angle(np.array([q[0] for q in traj.quat]))
-    return Trial(seed, t, x, r, float((ang[-1] - ang[0]) / (2 * math.pi) / (t[-1] - t[1])))
+    t = time_s[k0:] - time_s[k0]
+    x = (com[k0:, 0] - com[k0, 0]) * um
+    r = np.hypot(com[k0:, 1] - centre[1], com[k0:, 2] - centre[2]) * um
+    ang = rotation_angle(quats[max(k0 - 1, 0):])
+    rot = float((ang[-1] - ang[0]) / (2 * math.pi) / (time_s[-1] - time_s[max(k0, 1)]))
+    return Trial(seed, t, x, r, rot)
 
 
 @dataclass

@@ -17,7 +17,7 @@ from bench.dpd_validation import parser
 from sim_node.worlds.dpd.units import DPDParams
 
 TINY = ("--rc-um", "2", "--density", "3", "--radius-um", "4", "--length-um", "22", "--rotation-rate", "2.0",
-        "--samples-per-period", "8", "--periods", "1", "--device", "cpu")
+        "--samples-per-period", "8", "--periods", "1", "--warmup-periods", "0", "--device", "cpu")
 
 
 def brownian(u: float, d: float, trials: int, t: np.ndarray, seed: int) -> np.ndarray:
@@ -67,8 +67,8 @@ def test_paper_units_give_back_the_papers_si_values():
 def test_tube_trial_swims_along_the_axis_in_step():
     setup = cal.tube_setup(DPDParams(number_density=5.0), 4.0, 22.0, rc_um=2.0, rotation_rate=1.0,
                            samples_per_period=4)
-    trial = cal.tube_trial(setup, 1, seed=0, device="cpu")
-    assert trial.t_s[-1] == pytest.approx(1e-3)
+    trial = cal.tube_trial(setup, 1, seed=0, device="cpu")  # after a warm-up period
+    assert trial.t_s[0] == 0.0 and trial.x_um[0] == 0.0 and trial.t_s[-1] == pytest.approx(1e-3)
     assert trial.x_um[-1] > 0.05  # it swims forward (about 0.3 um per period)
     assert trial.rotation_hz == pytest.approx(1000.0, rel=0.05)
     assert trial.r_um.max() < 1.0
@@ -86,7 +86,7 @@ def test_calibrate_resumes_and_its_figure_is_drawn(tmp_path):
     assert d["result"]["trials"] == 3 and d["result"]["U_um_s"] > 0
     assert (tmp_path / "dpd_calibration.png").stat().st_size > 0
     with pytest.raises(SystemExit):  # another set-up under the same name is refused
-        validation_main(["calibrate", "--out", str(tmp_path), "--trials", "3", *TINY[:-4], "--periods", "2",
+        validation_main(["calibrate", "--out", str(tmp_path), "--trials", "3", *TINY[:-6], "--periods", "2",
                          "--device", "cpu"])
     root = tmp_path / "root"
     (root / CALIBRATION_RESULTS).parent.mkdir(parents=True)
