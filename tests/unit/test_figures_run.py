@@ -70,7 +70,7 @@ def test_abf_figures_writes_an_index_of_every_figure(recording, tmp_path):
         assert names[name]["status"] == "written"
         assert (out / Path(names[name]["png"]).name).is_file()
     # parts whose results do not exist under this (empty) root are listed as missing, with the reason
-    for name in ("training", "dpd"):
+    for name in ("training", "dpd", "calibration"):
         assert names[name]["status"] == "skipped" and names[name]["reason"]
     assert "missing" in (out / "index.md").read_text()
 
@@ -112,6 +112,6 @@ def test_every_figure_from_the_current_results_is_free_of_nan(recording, tmp_pat
                  str(root), "--no-run"]) == 0
     index = json.loads((out / "index.json").read_text())
     written = {r["name"] for r in index if r["status"] == "written"}
-    assert {"dpd_speed_vs_frequency", "success_vs_noise", "seeds"} <= written, index
+    assert {"dpd_speed_vs_frequency", "calibration", "success_vs_noise", "seeds"} <= written, index
     assert not [r["comparison"] for r in index if re.search(r"\bnan\b", r["comparison"], re.IGNORECASE)]
     assert any("step-out 9.24 Hz" in t for t in seen)  # the README's Fig. 2 result
