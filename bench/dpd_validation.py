@@ -615,26 +615,35 @@ def parser() -> argparse.ArgumentParser:
     p = add("calibrate", part_calibrate, "the reduced model's U and D from trials of the ABF in a tube -> "
             "OUT/NAME.json/.png (resumable)")
     _common(p, device=True, params=True)
-    p.add_argument("--name", default="dpd_calibration", help="file name (no suffix) of the JSON and figure in OUT")
+    p.add_argument("--name", default="dpd_calibration",
+                   help="file name (no suffix) of the JSON and figure in OUT (default %(default)s, the one "
+                        "abf-figures reads)")
     p.add_argument("--hematocrit", type=float, default=0.0,
                    help="red-cell volume fraction (paper: 0.25). Default 0 = plasma, for now the only value that "
                         "runs: the cells of branch blood cannot be coupled to the solvent yet")
-    p.add_argument("--trials", type=int, default=cal.PAPER_TRIALS, help="independent trials (paper: 15)")
-    p.add_argument("--periods", type=int, default=20, help="measured field periods per trial")
+    p.add_argument("--trials", type=int, default=cal.PAPER_TRIALS,
+                   help="independent trials (paper and default: %(default)s)")
+    p.add_argument("--periods", type=int, default=20, help="measured field periods per trial (default %(default)s)")
     p.add_argument("--warmup-periods", type=int, default=1,
-                   help="field periods before x(t) starts (the fluid settles around the ABF; default 1)")
-    p.add_argument("--radius-um", type=float, default=cal.PAPER_TUBE_RADIUS_UM, help="tube radius, um (paper: 10)")
+                   help="field periods before x(t) starts (the fluid settles around the ABF; default %(default)s)")
+    p.add_argument("--radius-um", type=float, default=cal.PAPER_TUBE_RADIUS_UM,
+                   help="tube radius, um (paper and default: %(default)s)")
     p.add_argument("--length-um", type=float, default=40.0,
-                   help="periodic tube length, um (the paper does not say; > the 18.37 um ABF plus a cutoff)")
-    p.add_argument("--rc-um", type=float, default=1.0, help="um per DPD length (2: a coarse, cheap ABF)")
+                   help="periodic tube length, um (the paper does not say; > the 18.37 um ABF plus a cutoff; "
+                        "default %(default)s)")
+    p.add_argument("--rc-um", type=float, default=1.0,
+                   help="um per DPD length (default %(default)s; 2: a coarse, cheap ABF)")
     p.add_argument("--density", type=float, default=None,
                    help="DPD number density (default: that of --params-from or DPDParams, 10)")
     p.add_argument("--rotation-rate", type=float, default=0.2,
-                   help="DPD rotation rate of the field, rad per DPD time (sets the time unit and Re)")
-    p.add_argument("--samples-per-period", type=int, default=8, help="samples of x(t) per field period")
-    p.add_argument("--frequency-hz", type=float, default=cal.PAPER_FREQUENCY_HZ, help="field frequency (paper: 1 kHz)")
+                   help="DPD rotation rate of the field, rad per DPD time (sets the time unit and Re; default "
+                        "%(default)s)")
+    p.add_argument("--samples-per-period", type=int, default=8,
+                   help="samples of x(t) per field period (default %(default)s)")
+    p.add_argument("--frequency-hz", type=float, default=cal.PAPER_FREQUENCY_HZ,
+                   help="field frequency, Hz (paper and default: %(default)s)")
     p.add_argument("--budget-s", type=float, default=420.0,
-                   help="start no trial past this many seconds of this call (one piece; default 420 s)")
+                   help="start no trial past this many seconds of this call (one piece; default %(default)s)")
     return ap
 
 
