@@ -12,11 +12,14 @@ fixed order. Per step: keys, sort, cell starts, gather, pair forces, body force,
 with an ABF), all captured in one CUDA graph per chunk of steps.
 
 On the CPU the cells (of edge (r_c + skin) / 2, walked two away) are instead binned and walked only now and then,
-into a Verlet list: every candidate within r_c + skin, in the walk's order, with its periodic image
-(``eval_neighbor_list``). Until some particle has moved skin/2 from where the list was built, each step only
-gathers (positions unwrapped relative to the build, so the stored images stay right) and sums the listed pairs
-within r_c (``eval_pair_forces_listed``): about 1/3 of the 27-cell candidates, in one loop per particle instead of
-9 short ones. Its forces are the cell walk's to float32 rounding (the sums run in another order).
+into a half Verlet list: each pair within r_c + skin once, under the particle whose cell the other's lies ahead
+of, in the walk's order, with its periodic image (``eval_neighbor_list``). Until some particle has moved skin/2
+from where the list was built, each step only gathers (positions unwrapped relative to the build, so the stored
+images stay right) and computes each listed pair within r_c once, adding +F to one particle and -F to the other
+(``eval_pair_forces_listed``): 1/6 of the 27-cell candidates, in one loop per particle instead of 9 short ones.
+The pair-force launch is cut into a fixed number of pieces, each summing into its own force array, which
+``eval_piece_sums`` adds in piece order: the sums do not depend on how many threads run the pieces. Its forces
+are the cell walk's to float32 rounding (the sums run in another order).
 """
 
 from __future__ import annotations
@@ -244,35 +247,56 @@ def eval_pair_forces(start: int, xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype
     f[order[s]] = fi
 
 
+@wp.func
+def half_stencil_row(k: int, s: int, c: wp.vec3i, ncell: wp.vec3i, box: wp.vec3,
+                     cell_start: wp.array(dtype=wp.int32), reach: int):
+    """Part k in [0, (2 reach + 1)^2 + 1) of the half of the (2 reach + 1)^3 cells around slot s's cell c that lies
+    ahead of it: the rows after c's (as ``stencil_row`` numbers them), then in c's row s's later slots in its own
+    cell and the cells up to reach ahead along x (two runs at the periodic seam). Of two cells up to reach apart
+    (at least 2 reach + 1 cells along each axis) exactly one lies ahead of the other, so a pair is met once."""
+    center = (2 * reach + 1) * (2 * reach + 1) // 2
+    if k < 2 * center:
+        return stencil_row(k + 2 * (center + 1), c, ncell, box, cell_start, reach)
+    base = (c[2] * ncell[1] + c[1]) * ncell[0]
+    hi = c[0] + reach
+    if k == 2 * center:
+        return s + 1, cell_start[base + wp.min(hi, ncell[0] - 1) + 1], wp.vec3(0.0, 0.0, 0.0)
+    if hi >= ncell[0]:
+        return cell_start[base], cell_start[base + hi - ncell[0] + 1], wp.vec3(box[0], 0.0, 0.0)
+    return s, s, wp.vec3(0.0, 0.0, 0.0)
+
+
 @wp.kernel
 def eval_neighbor_list(start: int, xs: wp.array(dtype=wp.vec4), cell_start: wp.array(dtype=wp.int32),
                        lower: wp.vec3, box: wp.vec3, cell: wp.vec3, ncell: wp.vec3i,
                        kind_flags: wp.array(dtype=wp.int32), reach: float, cells: int, cap: int,
                        count: wp.array(dtype=wp.int32), neighbors: wp.array(dtype=wp.int32)):
-    """The Verlet list of slot s: the slots within ``reach`` (r_c + skin) in the order of a walk over the cells
-    up to ``cells`` away (cells of edge >= reach / cells), packed with their image codes into
-    neighbors[s * cap ...]; count[s] is their number (the caller grows cap and rebuilds where it exceeds cap).
-    Cells of half the reach walked 2 away hold 5^3 / 8 = 15.6 reach^3 of candidates, 27 cells of the reach 27."""
+    """The half Verlet list of slot s: the slots within ``reach`` (r_c + skin) in the half of the cells up to
+    ``cells`` away (cells of edge >= reach / cells) that lies ahead of s (``half_stencil_row``), where s or the
+    neighbour needs a force, packed with their image codes into neighbors[s * cap ...] in the walk's order;
+    count[s] is their number (the caller grows cap and rebuilds where it exceeds cap). Each pair is listed once,
+    its force computed once (``eval_pair_forces_listed``). Half of the 5^3 cells of half the reach hold 7.8
+    reach^3 of candidates."""
     s = start + wp.tid()
     xi4 = xs[s]
-    ki = int(xi4[3])
+    needs_i = kind_flags[int(xi4[3])] & FLAG_NEEDS_FORCE
+    xi = wp.vec3(xi4[0], xi4[1], xi4[2])
+    reach2 = reach * reach
+    row = s * cap
+    c = cell_coords(xi, lower, cell, ncell)
     m = wp.int32(0)
-    if (kind_flags[ki] & FLAG_NEEDS_FORCE) != 0:
-        xi = wp.vec3(xi4[0], xi4[1], xi4[2])
-        reach2 = reach * reach
-        row = s * cap
-        c = cell_coords(xi, lower, cell, ncell)
-        for k in range((2 * cells + 1) * (2 * cells + 1) * 2):
-            first, end, shift = stencil_row(k, c, ncell, box, cell_start, cells)
-            code = image_code(shift, box)
-            for t in range(first, end):
-                # written without a branch on the (random) outcome, as in eval_pair_forces_listed; s itself and
-                # the kinds that do not interact are left to that kernel, which tests them anyway
-                xj4 = xs[t]
-                d = xi - (wp.vec3(xj4[0], xj4[1], xj4[2]) + shift)
-                if m < cap:
-                    neighbors[row + m] = t * IMAGE_CODES + code
-                m += wp.where(wp.dot(d, d) < reach2, 1, 0)
+    for k in range((2 * cells + 1) * (2 * cells + 1) + 1):
+        first, end, shift = half_stencil_row(k, s, c, ncell, box, cell_start, cells)
+        code = image_code(shift, box)
+        for t in range(first, end):
+            # written without a branch on the (random) outcome, as in eval_pair_forces_listed; the kinds that do
+            # not interact are left to that kernel, which tests them anyway
+            xj4 = xs[t]
+            d = xi - (wp.vec3(xj4[0], xj4[1], xj4[2]) + shift)
+            if m < cap:
+                neighbors[row + m] = t * IMAGE_CODES + code
+            needs = needs_i | (kind_flags[int(xj4[3])] & FLAG_NEEDS_FORCE)
+            m += wp.where(wp.dot(d, d) < reach2, 1, 0) * wp.where(needs != 0, 1, 0)
     count[s] = m
 
 
@@ -286,18 +310,19 @@ def listed_position(xs: wp.array(dtype=wp.vec4), e: int, image_shifts: wp.array(
 
 @wp.kernel
 def eval_pair_forces_listed(start: int, xs: wp.array(dtype=wp.vec4), vs: wp.array(dtype=wp.vec3),
-                            ps: wp.array(dtype=wp.int32), order: wp.array(dtype=wp.int32),
-                            count: wp.array(dtype=wp.int32), neighbors: wp.array(dtype=wp.int32), cap: int,
-                            image_shifts: wp.array(dtype=wp.vec3), nkinds: int, pair: wp.array(dtype=wp.vec4),
-                            kind_flags: wp.array(dtype=wp.int32), rc: float, step: wp.array(dtype=wp.int32),
-                            seed: int, inv_sqrt_dt: float, f: wp.array(dtype=wp.vec3)):
-    """f_i = sum_j F_ij over slot s's Verlet list (``eval_neighbor_list``), the pairs now within r_c; writes f in
-    the fixed order. image_shifts[code] is the periodic shift of an image code."""
+                            ps: wp.array(dtype=wp.int32), n: int, count: wp.array(dtype=wp.int32),
+                            neighbors: wp.array(dtype=wp.int32), cap: int, image_shifts: wp.array(dtype=wp.vec3),
+                            nkinds: int, pair: wp.array(dtype=wp.vec4), kind_flags: wp.array(dtype=wp.int32),
+                            rc: float, step: wp.array(dtype=wp.int32), seed: int, inv_sqrt_dt: float,
+                            f_pieces: wp.array(dtype=wp.vec3), piece: int):
+    """F_ij once for each pair of slot s's half Verlet list (``eval_neighbor_list``) now within r_c: +F_ij to s
+    and -F_ij to the neighbour (Newton's third law; the pair's random number is the same from both sides), each
+    where it needs a force, summed into this piece's own array f_pieces[piece * n ...] in slot order, so that
+    concurrent pieces never write the same entry and each sums in a fixed order. image_shifts[code] is the
+    periodic shift of an image code."""
     s = start + wp.tid()
     xi4 = xs[s]
     ki = int(xi4[3])
-    if (kind_flags[ki] & FLAG_NEEDS_FORCE) == 0:
-        return
     xi = wp.vec3(xi4[0], xi4[1], xi4[2])
     vi = vs[s]
     pi = ps[s]
@@ -305,6 +330,7 @@ def eval_pair_forces_listed(start: int, xs: wp.array(dtype=wp.vec4), vs: wp.arra
     rc2 = rc * rc
     fi = wp.vec3(0.0, 0.0, 0.0)
     row = s * cap
+    base = piece * n
     listed = count[s]
     within = _ListChunk()
     for u0 in range(0, listed, LIST_CHUNK):
@@ -316,16 +342,34 @@ def eval_pair_forces_listed(start: int, xs: wp.array(dtype=wp.vec4), vs: wp.arra
             d = xi - listed_position(xs, e, image_shifts)
             r2 = wp.dot(d, d)
             within[m] = e
-            m += wp.where(r2 < rc2, 1, 0) * wp.where(r2 > 1.0e-12, 1, 0)  # (s itself is at r2 = 0)
+            m += wp.where(r2 < rc2, 1, 0) * wp.where(r2 > 1.0e-12, 1, 0)
         for w in range(m):
             e = within[w]
             t = e // IMAGE_CODES
-            p = pair[ki * nkinds + int(xs[t][3])]
+            kj = int(xs[t][3])
+            p = pair[ki * nkinds + kj]
             if p[3] > 0.0:
                 d = xi - listed_position(xs, e, image_shifts)
                 xi_r = pair_random(pi, ps[t], h_step)
-                fi += dpd_pair_force(d, wp.dot(d, d), vi - vs[t], p, rc, xi_r, inv_sqrt_dt)
-    f[order[s]] = fi
+                fij = dpd_pair_force(d, wp.dot(d, d), vi - vs[t], p, rc, xi_r, inv_sqrt_dt)
+                fi += fij
+                if (kind_flags[kj] & FLAG_NEEDS_FORCE) != 0:
+                    f_pieces[base + t] = f_pieces[base + t] - fij
+    if (kind_flags[ki] & FLAG_NEEDS_FORCE) != 0:
+        f_pieces[base + s] = f_pieces[base + s] + fi
+
+
+@wp.kernel
+def eval_piece_sums(start: int, f_pieces: wp.array(dtype=wp.vec3), pieces: int, n: int,
+                    order: wp.array(dtype=wp.int32), f: wp.array(dtype=wp.vec3)):
+    """f_i = the pieces' sums (``eval_pair_forces_listed``) for slot s, in piece order, written in the fixed
+    order; clears them for the next step."""
+    s = start + wp.tid()
+    fs = wp.vec3(0.0, 0.0, 0.0)
+    for p in range(pieces):
+        fs += f_pieces[p * n + s]
+        f_pieces[p * n + s] = wp.vec3(0.0, 0.0, 0.0)
+    f[order[s]] = fs
 
 
 @wp.func

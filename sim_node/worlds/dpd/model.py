@@ -166,5 +166,8 @@ class CellLists:
     """(N cap,) int32: the listed candidates, image coded (Verlet list only)."""
     cap: int
     """Candidates a particle's list holds; grown when one overflows."""
+    f_pieces: wp.array
+    """(P N,) vec3: the pair forces of each of the P pieces of the listed pair-force launch, in slot order
+    (Verlet list only)."""
     needs_build: bool
     """The Verlet list must be built before the next step."""

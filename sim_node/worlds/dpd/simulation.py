@@ -23,9 +23,10 @@ CPU, where Warp runs a launch on one thread, each per-particle launch is cut int
 ``threads`` threads (``abf_ros.parallel``); those kernels only gather, so a step's result is bitwise the same for
 any number of threads or ranges, and the kernels that sum into shared entries (rigid-body force and torque) stay
 one launch.
-The CPU also walks the cells only when a Verlet list of skin ``skin`` needs rebuilding (``kernels``), the way LAMMPS
-does; the list is a function of the positions at its build, which checkpoints carry, so a resumed run continues
-bit for bit.
+The CPU also walks the cells only when a half Verlet list of skin ``skin`` needs rebuilding (``kernels``), the way
+LAMMPS does; the list is a function of the positions at its build, which checkpoints carry, so a resumed run
+continues bit for bit. Its pair forces, computed once per pair, are scattered to both particles: into
+FORCE_PIECES arrays, one per piece of the launch whatever the number of threads, summed in a fixed order.
 """
 
 from __future__ import annotations
@@ -67,6 +68,11 @@ MIN_PARTICLES_PER_THREAD = 2048
 RANGES_PER_THREAD = 4
 #: Verlet-list skin on the CPU (DPD length units): about 1/3 of the 27-cell candidates, a rebuild every ~10 steps.
 CPU_SKIN = 0.3
+#: Pieces of the half list's pair-force launch, each with a force array of its own (``kernels``): fixed, not one
+#: per thread, so that a step's sums are the same for any number of threads; enough for 2 threads to take turns.
+FORCE_PIECES = 8
+#: Particles per force piece at least, below which fewer pieces are cut (each costs an N-long array to sum).
+MIN_PARTICLES_PER_PIECE = 1024
 #: The grid of the 2^3 dummy arrays that stand in for an absent wall or force field (kernels take arrays anyway).
 DUMMY_GRID = Grid((2, 2, 2), 1.0, periodic=(True, True, True))
 
@@ -248,8 +254,10 @@ class Simulation:
                 raise ConfigError("particles", n, f"< {2**31 // K.IMAGE_CODES} with a Verlet list (skin 0 for more)")
             st.x_build = wp.clone(st.x)
             self.cells.count = wp.zeros(n, dtype=wp.int32, device=dev)
-            self.cells.cap = int(1.5 * n / dom.volume * 4.0 / 3.0 * math.pi * (1.0 + self.skin) ** 3) + 16
+            self.cells.cap = int(1.0 * n / dom.volume * 4.0 / 3.0 * math.pi * (1.0 + self.skin) ** 3) + 16
             self.cells.neighbors = wp.zeros(n * self.cells.cap, dtype=wp.int32, device=dev)
+            self._force_pieces = max(1, min(FORCE_PIECES, n // MIN_PARTICLES_PER_PIECE))
+            self.cells.f_pieces = wp.zeros(self._force_pieces * n, dtype=wp.vec3, device=dev)
             codes = np.arange(27)
             images = np.stack([codes % 3 - 1, codes // 3 % 3 - 1, codes // 9 - 1], axis=1) * np.asarray(dom.box)
             m.image_shifts = wp.array(images.astype(np.float32), dtype=wp.vec3, device=dev)
@@ -356,13 +364,13 @@ class Simulation:
                                                  + 0.5), dtype=float, device=dev)
 
     # -- stepping ---------------------------------------------------------------------------------------------
-    def _pieces(self, kernel, dim: int, inputs: list, extra: Callable[[int], list] | None = None
-                ) -> list[Callable[[], None]]:
-        """Recorded launches of ``kernel`` over [0, dim) cut into the step's ranges (the kernel's first argument is
-        its range's start); ``extra(piece)`` appends per-piece arguments."""
+    def _pieces(self, kernel, dim: int, inputs: list, extra: Callable[[int], list] | None = None,
+                ranges: int | None = None) -> list[Callable[[], None]]:
+        """Recorded launches of ``kernel`` over [0, dim) cut into the step's ranges, or ``ranges`` of them (the
+        kernel's first argument is its range's start); ``extra(piece)`` appends per-piece arguments."""
         return [wp.launch(kernel, dim=b - a, device=self.device, record_cmd=True,
                           inputs=[a, *inputs, *(extra(p) if extra else [])]).launch
-                for p, (a, b) in enumerate(split_range(dim, self._ranges)) if b > a]
+                for p, (a, b) in enumerate(split_range(dim, ranges or self._ranges)) if b > a]
 
     def _whole(self, kernel, dim: int, inputs: list) -> list[Callable[[], None]]:
         return [wp.launch(kernel, dim=dim, device=self.device, inputs=inputs, record_cmd=True).launch]
@@ -395,7 +403,9 @@ class Simulation:
                 c.xs, c.cell_start, m.lower, m.box, m.cell, m.ncell, m.kind_flags,
                 1.0 + self.skin, 2, c.cap, c.count, c.neighbors])]
             stages = [pieces(K.eval_pair_forces_listed, n, [
-                *forces, c.count, c.neighbors, c.cap, m.image_shifts, *tables, st.f])]
+                c.xs, c.vs, c.ps, n, c.count, c.neighbors, c.cap, m.image_shifts, *tables, c.f_pieces],
+                extra=lambda p: [p], ranges=self._force_pieces),
+                pieces(K.eval_piece_sums, n, [c.f_pieces, self._force_pieces, n, c.order, st.f])]
         else:
             stages = [*bin_cells, gather(st.x), pieces(K.eval_pair_forces, n, [
                 *forces, c.cell_start, m.lower, m.box, m.cell, m.ncell, *tables, 9, st.f])]
