@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from abf_ros.errors import ConfigError
 from abf_ros.field import RotatingField
@@ -55,6 +56,8 @@ def test_threaded_step_is_bitwise_the_one_thread_step(threads, skin, min_share, 
     many.run(40)
     assert (one.threads, many.threads) == (1, threads)
     assert many._ranges == (8 if min_share == 64 else threads)
+    if skin is None:  # the half list's pair forces: two pieces of force arrays, whatever the threads
+        assert one._force_pieces == many._force_pieces == 2
     a, b = one.save_state(), many.save_state()
     for key in State.SAVED:
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
@@ -64,12 +67,13 @@ def test_threaded_step_is_bitwise_the_one_thread_step(threads, skin, min_share, 
 
 @pytest.mark.parametrize("cap", [None, 8])
 def test_verlet_list_forces_are_the_cell_walks_between_builds(cap):
-    """From the same state between two builds (x moved from where the list was built), the listed pairs give the
-    cell walk's forces to float32 rounding: none is missing. With cap 8 every list overflows first and grows."""
+    """From the same state between two builds (x moved from where the list was built), the half list's pairs,
+    each computed once for both particles, give the cell walk's forces to float32 rounding: none is missing or
+    counted twice. With cap 8 every list overflows first and grows."""
     listed = _abf_in_tube(1)
     if cap is not None:
         listed.build()
-        listed.cells.cap = cap  # far below the ~90 neighbours within r_c + skin at density 10
+        listed.cells.cap = cap  # far below the ~45 pairs a particle lists within r_c + skin at density 10
         listed.cells.neighbors = listed.cells.neighbors[: listed.model.n * cap]
         listed._stages = listed._record_step()
     listed.run(57)
@@ -79,9 +83,36 @@ def test_verlet_list_forces_are_the_cell_walks_between_builds(cap):
     walk.load_state(state)
     listed.run(1)
     walk.run(1)
-    assert listed.cells.cap > 40
+    assert listed.cells.cap > 20
     f = walk.state.f.numpy()
     np.testing.assert_allclose(listed.state.f.numpy(), f, rtol=0, atol=1e-5 * np.abs(f).max())
+
+
+def test_half_list_holds_each_pair_within_reach_once():
+    """Against all pairs by brute force: each pair within r_c + skin of which a particle needs a force (not two
+    frozen wall particles) is listed exactly once, also across the periodic seams and for rigid particles."""
+    sim = _abf_in_tube(1)
+    sim.run(1)
+    c, n = sim.cells, sim.model.n
+    counts = c.count.numpy()
+    entries = c.neighbors.numpy().reshape(n, c.cap)
+    slot_to_index = c.order.numpy()[:n]
+    slots = np.repeat(np.arange(n), counts)
+    neighbor_slots = entries[np.arange(c.cap)[None, :] < counts[:, None]] // 32
+    i, j = slot_to_index[slots], slot_to_index[neighbor_slots]
+    listed = np.unique(np.stack([np.minimum(i, j), np.maximum(i, j)], axis=1), axis=0)
+    assert len(listed) == len(slots)  # none twice
+    x = sim.state.x_build.numpy().astype(float) - np.asarray(sim.domain.lower)
+    box = np.asarray(sim.domain.box)
+    needs = (sim.model.kind_flags.numpy()[sim.model.kind.numpy()] & simulation.K.FLAG_NEEDS_FORCE) != 0
+    reach = 1.0 + sim.skin
+    tree = cKDTree(np.mod(x, box), boxsize=box)
+    brute = tree.query_pairs(reach, output_type="ndarray")
+    brute = brute[needs[brute[:, 0]] | needs[brute[:, 1]]]
+    assert len(brute) > 10 * n
+    differ = {tuple(p) for p in listed.tolist()} ^ {tuple(p) for p in np.sort(brute, axis=1).tolist()}
+    near = tree.query_pairs(reach + 1e-5, output_type="set") - tree.query_pairs(reach - 1e-5, output_type="set")
+    assert differ <= near  # float32 rounding at the reach only
 
 
 def test_verlet_list_resumes_from_a_checkpoint_exactly():
