@@ -30,6 +30,8 @@ from abf_ros.geometry.sampling import Grid, sample
 from abf_ros.periodic import minimum_image_wp
 from sim_node.worlds.dpd.pair_random import pair_random, step_seed
 
+wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+
 # Per-kind flags (bit field in the ``kind_flags`` table).
 FLAG_INTEGRATED = 1  # moved by the velocity-Verlet integrator
 FLAG_DRIVEN = 2  # receives the body force
@@ -295,7 +297,9 @@ def eval_neighbor_list(start: int, xs: wp.array(dtype=wp.vec4), cell_start: wp.a
             d = xi - (wp.vec3(xj4[0], xj4[1], xj4[2]) + shift)
             if m < cap:
                 neighbors[row + m] = t * IMAGE_CODES + code
-            needs = needs_i | (kind_flags[int(xj4[3])] & FLAG_NEEDS_FORCE)
+            needs = needs_i
+            if needs_i == 0:  # the same branch for all of s's candidates: predicted
+                needs = kind_flags[int(xj4[3])] & FLAG_NEEDS_FORCE
             m += wp.where(wp.dot(d, d) < reach2, 1, 0) * wp.where(needs != 0, 1, 0)
     count[s] = m
 
