@@ -15,11 +15,11 @@ v(t) + dt/2 a(t), our Groot-Warren prediction at lambda = 1/2), at 1 and 2 threa
 threads; LAMMPS: OpenMP threads in one MPI rank), in interleaved rounds so that a load from other processes
 hits both alike. Two pairings: ``pair_style dpd/ext`` with s = 0.125 and gamma_perp = 0 is our physics exactly
 (it draws four Gaussians per pair for its perpendicular terms), ``pair_style dpd`` is standard Groot-Warren DPD
-(w = 1 - r/r_c), against ours at power 1. Differences that remain: LAMMPS computes in float64 and each pair
-once (Newton's third law, a half list), with Gaussian random numbers from a per-thread generator; we compute in
-float32, each pair from both sides (gathers, so threads never write the same particle) with a hashed uniform
-number; both keep a Verlet list of skin 0.3 rebuilt when a particle has moved skin/2 (ours from cells of edge
-r_c, LAMMPS from bins).
+(w = 1 - r/r_c), against ours at power 1. Both compute each pair once (Newton's third law, a half list) and keep
+a Verlet list of skin 0.3 rebuilt when a particle has moved skin/2 (ours from cells of edge (r_c + skin)/2,
+LAMMPS from bins). Differences that remain: LAMMPS computes in float64 with Gaussian random numbers from a
+per-thread generator, its threads summing into per-thread force arrays; we compute in float32 with a hashed
+uniform number, the pair-force launch cut into 8 pieces whatever the threads, each with a force array of its own.
 """
 
 from __future__ import annotations
