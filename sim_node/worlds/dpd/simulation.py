@@ -83,7 +83,8 @@ class Simulation:
     ``threads`` (CPU only): how many threads share each launch; by default as many as this process has CPUs, but
     no more than one per MIN_PARTICLES_PER_THREAD particles. ``skin`` (CPU only): the Verlet list's skin, default
     CPU_SKIN; 0 walks the cells every step as CUDA does (its list would need a host decision inside the graph),
-    and so does a box shorter than 2.5 (r_c + skin) along some axis. The list takes ~100 int32 a particle.
+    and so does a box shorter than 2.5 (r_c + skin) along some axis. The half list takes ~100 int32 a particle
+    at density 10, its force pieces FORCE_PIECES vec3.
     """
 
     def __init__(self, domain: Domain, dt: float, device: str | None = None, seed: int = 0,
