@@ -36,9 +36,9 @@ def _abf_in_tube(threads: int, skin: float | None = None) -> Simulation:
     return sim
 
 
-def _solvent(skin: float, threads: int = 1) -> Simulation:
+def _solvent(skin: float, threads: int = 1, box: tuple[float, float, float] = (6.0, 6.0, 7.0)) -> Simulation:
     params = DPDParams()
-    sim = Simulation(Domain((6.0, 6.0, 7.0)), dt=params.dt, device="cpu", seed=4, threads=threads, skin=skin)
+    sim = Simulation(Domain(box), dt=params.dt, device="cpu", seed=4, threads=threads, skin=skin)
     s = sim.register(Solvent("solvent", uniform_positions(sim.domain, params.number_density,
                                                           np.random.default_rng(1))))
     sim.set_interaction(DPD("dpd", params), s, s)
@@ -88,11 +88,16 @@ def test_verlet_list_forces_are_the_cell_walks_between_builds(cap):
     np.testing.assert_allclose(listed.state.f.numpy(), f, rtol=0, atol=1e-5 * np.abs(f).max())
 
 
-def test_half_list_holds_each_pair_within_reach_once():
+@pytest.mark.parametrize("world", ["abf_in_tube", "five_bins"])
+def test_half_list_holds_each_pair_within_reach_once(world):
     """Against all pairs by brute force: each pair within r_c + skin of which a particle needs a force (not two
-    frozen wall particles) is listed exactly once, also across the periodic seams and for rigid particles."""
-    sim = _abf_in_tube(1)
+    frozen wall particles) is listed exactly once, also across the periodic seams, for rigid particles and with
+    the fewest cells a list is built from (5 along x, where the cells 2 ahead and 2 behind are neighbours)."""
+    sim = _abf_in_tube(1) if world == "abf_in_tube" else _solvent(0.3, box=(3.5, 4.0, 4.5))
     sim.run(1)
+    assert sim.skin == 0.3
+    if world == "five_bins":
+        assert sim.model.ncell[0] == 5
     c, n = sim.cells, sim.model.n
     counts = c.count.numpy()
     entries = c.neighbors.numpy().reshape(n, c.cap)
