@@ -1,10 +1,11 @@
 """The named parts a DPD ``Simulation`` is assembled from, in the manner of Mirheo's Python interface.
 
 Particle sets (``Solvent``, ``FrozenParticles``, ``RigidBodies`` such as the ABF, ``BondedSet`` such as
-``membrane.Membranes``), pair interactions (``DPD``, one per pair of sets), walls (``SDFWall``: frozen particles
-and bounce-back), body forces (``ConstantForce``, ``ReversePoiseuilleForce``, ``PressureGradientForce``), the
-integrator (``VelocityVerlet``) and the per-step actuator ``MagneticTorque``. Each is plain host data the
-engine turns into device tables when it builds (``simulation.Simulation``).
+``membrane.Membranes``), pair interactions (``DPD``, one per pair of sets) and others (``ForcePart`` such as
+``contacts.MembraneContacts``), walls (``SDFWall``: frozen particles and bounce-back), body forces
+(``ConstantForce``, ``ReversePoiseuilleForce``, ``PressureGradientForce``), the integrator (``VelocityVerlet``)
+and the per-step actuator ``MagneticTorque``. Each is plain host data the engine turns into device tables when it
+builds (``simulation.Simulation``).
 """
 
 from __future__ import annotations
@@ -102,6 +103,24 @@ class BondedSet(ParticleSet):
     def bonded_stages(self, sim: Simulation) -> list[list[Callable[[], None]]]:
         """The recorded launches that add this set's forces to ``sim.f``, as groups run in sequence."""
         raise NotImplementedError
+
+
+class ForcePart:
+    """A named interaction beyond the pair table (``contacts.MembraneContacts``): launches the simulation adds after
+    the bonded forces, and after the integration (bounce-backs), built once the particle arrays exist."""
+
+    name: str
+
+    def build(self, sim: Simulation) -> None:
+        raise NotImplementedError
+
+    def force_stages(self, sim: Simulation) -> list[list[Callable[[], None]]]:
+        """Launches that add forces to ``sim.state.f``, as groups run in sequence."""
+        raise NotImplementedError
+
+    def after_integration_stages(self, sim: Simulation) -> list[list[Callable[[], None]]]:
+        """Launches run after the particles (and bodies) have moved; none by default."""
+        return []
 
 
 class FrozenParticles(ParticleSet):

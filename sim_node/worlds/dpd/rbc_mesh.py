@@ -145,6 +145,24 @@ def enclosed_volume(vertices: np.ndarray, triangles: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0)
 
 
+def winding_numbers(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray, chunk: int = 4096
+                    ) -> np.ndarray:
+    """The winding number of a closed outward-oriented mesh about each point (m, 3): 1 inside, 0 outside, robust
+    to points near the surface (Jacobson et al. 2013; the solid angles by Van Oosterom & Strackee 1983)."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    tri = vertices[triangles]  # (nt, 3, 3)
+    out = np.empty(len(pts))
+    for s in range(0, len(pts), chunk):
+        r = tri[None] - pts[s:s + chunk, None, None]  # (m, nt, 3, 3)
+        a, b, c = r[..., 0, :], r[..., 1, :], r[..., 2, :]
+        la, lb, lc = (np.linalg.norm(u, axis=-1) for u in (a, b, c))
+        det = np.einsum("...i,...i", a, np.cross(b, c))
+        den = (la * lb * lc + np.einsum("...i,...i", a, b) * lc + np.einsum("...i,...i", b, c) * la
+               + np.einsum("...i,...i", c, a) * lb)
+        out[s:s + chunk] = np.arctan2(det, den).sum(axis=1) / (2.0 * np.pi)
+    return out
+
+
 @dataclass(frozen=True)
 class MeshArrays:
     """The tables on a device: triangles (nt,) vec3i, edges (ne,) vec2i, dihedrals (ne,) vec4i."""

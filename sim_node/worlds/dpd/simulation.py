@@ -48,6 +48,7 @@ from sim_node.worlds.dpd.parts import (
     DPD,
     BondedSet,
     Domain,
+    ForcePart,
     MagneticTorque,
     ParticleSet,
     PressureGradientForce,
@@ -101,6 +102,7 @@ class Simulation:
         self.bounced: set[int] = set()
         self.rigid: RigidBodies | None = None
         self.bonded: list[BondedSet] = []
+        self.forces: list[ForcePart] = []
         self.magnetic: MagneticTorque | None = None
         self.plugins: list[Plugin] = []
         self.model = Model()  # filled by build
@@ -141,6 +143,14 @@ class Simulation:
             raise ConfigError("particle set", pset.name,
                               "a Solvent or a BondedSet (frozen and rigid sets have their own motion)")
         self.integrators[pset.kind] = integrator
+
+    def register_forces(self, part: ForcePart) -> ForcePart:
+        """An interaction part with launches of its own (``ForcePart``), run after the bonded forces."""
+        self._check_open()
+        if any(p.name == part.name for p in self.forces):
+            raise ConfigError("name", part.name, "a name not yet registered")
+        self.forces.append(part)
+        return part
 
     def register_wall(self, wall: SDFWall, bounce: list[ParticleSet]) -> None:
         self._check_open()
@@ -258,6 +268,8 @@ class Simulation:
         self._build_rigid()
         for b in self.bonded:
             b.build_bonded(self)
+        for part in self.forces:
+            part.build(self)
         self._stages = self._record_step()
         self._built = True
         for p in self.plugins:
@@ -404,6 +416,8 @@ class Simulation:
                 st.x, m.kind, m.kind_flags, m.kind_mass, m.body_force, m.lower, m.box, st.f]))
         for b in self.bonded:
             stages.extend(b.bonded_stages(self))
+        for part in self.forces:
+            stages.extend(part.force_stages(self))
         if self.rigid is not None:
             stages.append(whole(K.eval_rigid_reduce, n, [st.f, m.body_of, m.local, st.body_quat,
                                                          st.body_force, st.body_torque]))
@@ -423,6 +437,8 @@ class Simulation:
                 st.x, st.v, st.vt, m.kind, m.kind_flags, m.kind_mass, m.num_bodies,
                 st.body_com, st.body_quat, st.body_vel, st.body_omega, m.body_radius, m.body_shape,
                 self.dt, m.lower, m.box, st.body_force, st.body_torque, self._bounces]))
+        for part in self.forces:
+            stages.extend(part.after_integration_stages(self))
         stages.append(whole(K.advance_step, 1, [st.step_counter]))
         return stages
 

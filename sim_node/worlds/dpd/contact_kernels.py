@@ -1,0 +1,165 @@
+"""Warp kernels of the membranes' contacts: a truncated, force-capped Lennard-Jones repulsion of membrane vertices
+from other cells' vertices, from the wall and from rigid bodies, on a cell list of the membrane vertices alone.
+
+The potential of a distance d (vertex-vertex distance, or the SDF value of the wall or body at the vertex) is the
+purely repulsive Weeks-Chandler-Andersen form used between cells and at walls in DPD blood models (Fedosov et al.
+2011, Pan et al. 2010),
+
+    U(d) = 4 eps [(sigma/d)^12 - (sigma/d)^6] + eps   for d_cap <= d < 2^(1/6) sigma,   0 beyond,
+
+continued linearly below d_cap (U(d_cap) + f_cap (d_cap - d)), so that the force never exceeds f_cap and a vertex
+that ends up inside a wall or another cell (d <= 0) is pushed out, not launched. Forces are gathered per vertex
+(one thread writes one vertex), so the vertex-vertex and wall kernel may be split over threads; the body kernel
+sums the reaction into the bodies and stays one launch.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from abf_ros.geometry.sampling import Grid, sample, stencil_axis
+from abf_ros.periodic import minimum_image_wp
+from sim_node.worlds.dpd.kernels import GriddedSDF, cell_coords, stencil_row
+
+
+@wp.struct
+class ContactParams:
+    """The repulsion's coefficients (``contacts.contact_params``)."""
+
+    epsilon: float
+    sigma: float
+    cutoff: float
+    """2^(1/6) sigma: where U and its force vanish."""
+    d_cap: float
+    """Below it the force is f_cap (the linear continuation)."""
+    u_cap: float
+    """U(d_cap)."""
+    f_cap: float
+    """-U'(d_cap), the largest force."""
+
+
+@wp.func
+def wca(p: ContactParams, d: float) -> wp.vec2:
+    """(U(d), -dU/dd) of the capped repulsion; (0, 0) at d >= cutoff."""
+    if d >= p.cutoff:
+        return wp.vec2(0.0, 0.0)
+    if d < p.d_cap:
+        return wp.vec2(p.u_cap + p.f_cap * (p.d_cap - d), p.f_cap)
+    s2 = p.sigma * p.sigma / (d * d)
+    s6 = s2 * s2 * s2
+    return wp.vec2(4.0 * p.epsilon * (s6 * s6 - s6) + p.epsilon, 24.0 * p.epsilon * (2.0 * s6 * s6 - s6) / d)
+
+
+@wp.func
+def sample_gradient(grid: Grid, field: wp.array3d(dtype=float), x: wp.vec3) -> wp.vec3:
+    """The exact gradient of the trilinear interpolant ``sampling.sample`` (inside a bounded grid's box)."""
+    x0, x1, fx = stencil_axis(x[0], grid.lower[0], grid.h, grid.shape[0], grid.periodic[0])
+    y0, y1, fy = stencil_axis(x[1], grid.lower[1], grid.h, grid.shape[1], grid.periodic[1])
+    z0, z1, fz = stencil_axis(x[2], grid.lower[2], grid.h, grid.shape[2], grid.periodic[2])
+    c000 = field[x0, y0, z0]
+    c001 = field[x0, y0, z1]
+    c010 = field[x0, y1, z0]
+    c011 = field[x0, y1, z1]
+    c100 = field[x1, y0, z0]
+    c101 = field[x1, y0, z1]
+    c110 = field[x1, y1, z0]
+    c111 = field[x1, y1, z1]
+    gx = 1.0 - fx
+    gy = 1.0 - fy
+    gz = 1.0 - fz
+    dx = (gy * (gz * (c100 - c000) + fz * (c101 - c001)) + fy * (gz * (c110 - c010) + fz * (c111 - c011)))
+    dy = (gx * (gz * (c010 - c000) + fz * (c011 - c001)) + fx * (gz * (c110 - c100) + fz * (c111 - c101)))
+    dz = (gx * (gy * (c001 - c000) + fy * (c011 - c010)) + fx * (gy * (c101 - c100) + fy * (c111 - c110)))
+    return wp.vec3(dx, dy, dz) / grid.h
+
+
+@wp.func
+def body_distance(shape: GriddedSDF, y: wp.vec3) -> wp.vec4:
+    """(value, gradient) of a body's SDF at y (body frame), extended beyond its bounded grid by the distance to the
+    grid's box: continuous at the box, and a lower bound there, since the solid keeps the grid's margin from it."""
+    g = shape.grid
+    c = y
+    for a in range(3):
+        c[a] = wp.clamp(y[a], g.lower[a], g.lower[a] + g.h * float(g.shape[a] - 1))
+    out = y - c
+    dist = wp.length(out)
+    grad = sample_gradient(g, shape.values, c)
+    for a in range(3):
+        if out[a] != 0.0:
+            grad[a] = out[a] / dist
+    return wp.vec4(sample(g, shape.values, c) + dist, grad[0], grad[1], grad[2])
+
+
+@wp.kernel
+def gather_vertices(start: int, vertex_index: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3),
+                    xm: wp.array(dtype=wp.vec3)):
+    """The membrane vertices' positions, contiguous (what their cell list is built on)."""
+    v = start + wp.tid()
+    xm[v] = x[vertex_index[v]]
+
+
+@wp.kernel
+def eval_vertex_contacts(start: int, xs: wp.array(dtype=wp.vec4), ps: wp.array(dtype=wp.int32),
+                         cell_start: wp.array(dtype=wp.int32), lower: wp.vec3, box: wp.vec3, cell: wp.vec3,
+                         ncell: wp.vec3i, p: ContactParams, has_wall: int, wall: GriddedSDF,
+                         vertex_index: wp.array(dtype=wp.int32), f: wp.array(dtype=wp.vec3),
+                         energy: wp.array(dtype=wp.float64)):
+    """Sorted slot s (xs: position and cell id, ps: the membrane vertex): the repulsion from the vertices of other
+    cells within the cutoff (27 cells of the vertex grid) and from the wall (its SDF); adds the force to f at the
+    vertex's particle and writes the vertex's energy (half of each pair's) to energy[vertex]."""
+    s = start + wp.tid()
+    xi4 = xs[s]
+    xi = wp.vec3(xi4[0], xi4[1], xi4[2])
+    ci = xi4[3]
+    c = cell_coords(xi, lower, cell, ncell)
+    fi = wp.vec3(0.0, 0.0, 0.0)
+    u = wp.float32(0.0)
+    cut2 = p.cutoff * p.cutoff
+    for k in range(18):
+        first, end, shift = stencil_row(k, c, ncell, box, cell_start, 1)
+        for t in range(first, end):
+            xj4 = xs[t]
+            if xj4[3] != ci:
+                d = xi - (wp.vec3(xj4[0], xj4[1], xj4[2]) + shift)
+                r2 = wp.dot(d, d)
+                if r2 < cut2:
+                    r = wp.sqrt(r2)
+                    w = wca(p, r)
+                    u += 0.5 * w[0]
+                    if r > 1.0e-9:
+                        fi += w[1] / r * d
+    if has_wall != 0:
+        w = wca(p, -sample(wall.grid, wall.values, xi))
+        if w[1] > 0.0:
+            fi -= w[1] * sample_gradient(wall.grid, wall.values, xi)
+            u += w[0]
+    v = ps[s]
+    i = vertex_index[v]
+    f[i] = f[i] + fi
+    energy[v] = wp.float64(u)
+
+
+@wp.kernel
+def eval_body_contacts(vertex_index: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3), p: ContactParams,
+                       nbodies: int, com: wp.array(dtype=wp.vec3d), quat: wp.array(dtype=wp.quatd),
+                       radius: wp.array(dtype=float), shape: GriddedSDF, box: wp.vec3, f: wp.array(dtype=wp.vec3),
+                       body_force: wp.array(dtype=wp.vec3d), body_torque: wp.array(dtype=wp.vec3d),
+                       energy: wp.array(dtype=wp.float64)):
+    """Membrane vertex v against every rigid body (the shared body-frame SDF, ``kernels.bounce_rigid``'s
+    convention): the repulsion on the vertex, its reaction as force and torque about the com on the body, the
+    energy added to energy[v]. One launch: the body sums are shared."""
+    v = wp.tid()
+    i = vertex_index[v]
+    for b in range(nbodies):
+        d1 = minimum_image_wp(x[i] - wp.vec3(com[b]), box)
+        if wp.length(d1) < radius[b] + p.cutoff:
+            q = wp.quat(quat[b])
+            y = wp.quat_rotate(wp.quat_inverse(q), d1)
+            dg = body_distance(shape, y)
+            w = wca(p, dg[0])
+            if w[1] > 0.0:
+                fv = w[1] * wp.quat_rotate(q, wp.vec3(dg[1], dg[2], dg[3]))
+                f[i] = f[i] + fv
+                wp.atomic_sub(body_force, b, wp.vec3d(fv))
+                wp.atomic_sub(body_torque, b, wp.vec3d(wp.cross(d1, fv)))
+                energy[v] = energy[v] + wp.float64(w[0])

@@ -1,0 +1,138 @@
+"""Contacts of red blood cell membranes as a named part of the DPD ``Simulation``: the repulsion that keeps cells
+apart from each other, from the wall and from the ABF (``contact_kernels``).
+
+    cells = sim.register(Membranes.from_rbc("rbc", rbc, units, centers, vertices=162))
+    sim.register_forces(MembraneContacts("contacts", cells))
+
+The vertices of all cells are binned into a cell list of their own every step (cells of edge >= the cutoff, the
+engine's key, sort and gather kernels on the vertex positions), so a vertex meets only the few vertices near it.
+The default range is the mesh's mean edge length: a vertex of one cell then cannot slip between three vertices
+of another's triangle, which a range well below the edge would let it do.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import warp as wp
+
+from abf_ros.errors import ConfigError, GeometryError, check_range
+from sim_node.worlds.dpd import contact_kernels as CK
+from sim_node.worlds.dpd import kernels as K
+from sim_node.worlds.dpd.membrane import Membranes, run
+from sim_node.worlds.dpd.parts import ForcePart
+from sim_node.worlds.dpd.simulation import Simulation
+
+#: 2^(1/6): the WCA cutoff in units of sigma.
+WCA_CUT = 2.0 ** (1.0 / 6.0)
+
+
+def contact_params(epsilon: float, cutoff: float, max_force: float) -> CK.ContactParams:
+    """The kernels' struct: sigma = cutoff / 2^(1/6), and d_cap where the WCA force reaches ``max_force``."""
+    p = CK.ContactParams()
+    p.epsilon = check_range("epsilon", epsilon, 0.0, None, lo_open=True)
+    p.cutoff = check_range("cutoff", cutoff, 0.0, None, lo_open=True)
+    p.sigma = cutoff / WCA_CUT
+    check_range("max_force", max_force, 0.0, None, lo_open=True)
+
+    def force(d: float) -> float:
+        s6 = (p.sigma / d) ** 6
+        return 24.0 * epsilon * (2.0 * s6 * s6 - s6) / d
+
+    lo, hi = 1e-3 * p.sigma, cutoff  # force decreases from huge to 0 on (lo, cutoff)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if force(mid) > max_force else (lo, mid)
+    p.d_cap = hi
+    s6 = (p.sigma / hi) ** 6
+    p.u_cap = 4.0 * epsilon * (s6 * s6 - s6) + epsilon
+    p.f_cap = force(hi)
+    return p
+
+
+def mean_edge_length(cells: Membranes) -> float:
+    mesh = cells.mesh
+    e = mesh.vertices[mesh.edges[:, 0]] - mesh.vertices[mesh.edges[:, 1]]
+    return float(np.linalg.norm(e, axis=1).mean())
+
+
+class MembraneContacts(ForcePart):
+    """Repulsion of the vertices of ``cells`` from other cells' vertices, from the simulation's wall (``walls``)
+    and from its rigid bodies (``bodies``): the capped WCA potential of ``contact_kernels`` with strength
+    ``epsilon`` (k_B T), range ``cutoff`` (default: the mesh's mean edge length) and force cap ``max_force``."""
+
+    def __init__(self, name: str, cells: Membranes, epsilon: float = 1.0, cutoff: float | None = None,
+                 max_force: float = 50.0, walls: bool = True, bodies: bool = True) -> None:
+        self.name = name
+        self.cells = cells
+        self.params = contact_params(epsilon, mean_edge_length(cells) if cutoff is None else cutoff, max_force)
+        self.walls = bool(walls)
+        self.bodies = bool(bodies)
+
+    def grid_reach(self) -> float:
+        """The vertex grid's cells must be at least this long: the farthest vertex a kernel looks for."""
+        return self.params.cutoff
+
+    def build(self, sim: Simulation) -> None:
+        if self.cells.kind < 0 or self.cells.model is None:
+            raise ConfigError("cells", self.cells.name, "a Membranes set registered in the same simulation")
+        dev = sim.device
+        nm = self.cells.count
+        box = np.asarray(sim.domain.box)
+        bins = np.floor(box / self.grid_reach()).astype(int)
+        if np.any(bins < 3):
+            raise GeometryError(f"{self.name}: a box of {box} holds fewer than 3 vertex cells of "
+                                f"{self.grid_reach():.3g} along some axis")
+        self.lower = wp.vec3(*sim.domain.lower)
+        self.ncell = wp.vec3i(*bins.tolist())
+        self.cell = wp.vec3(*(box / bins).tolist())
+        self.num_cells = int(np.prod(bins))
+        self.xm = wp.zeros(nm, dtype=wp.vec3, device=dev)
+        self.keys = wp.zeros(2 * nm, dtype=wp.int32, device=dev)
+        self.order = wp.zeros(2 * nm, dtype=wp.int32, device=dev)
+        self.cell_start = wp.zeros(self.num_cells + 1, dtype=wp.int32, device=dev)
+        self.xs = wp.zeros(nm, dtype=wp.vec4, device=dev)  # position and the cell (of blood) it belongs to
+        self.vs = wp.zeros(nm, dtype=wp.vec3, device=dev)
+        self.ps = wp.zeros(nm, dtype=wp.int32, device=dev)
+        self.local = wp.array(np.arange(nm, dtype=np.int32), dtype=wp.int32, device=dev)
+        self.moved = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.energy = wp.zeros(nm, dtype=wp.float64, device=dev)
+
+    def grid_stages(self, sim: Simulation) -> list[list[Callable[[], None]]]:
+        """Bin the vertices at the current positions: xs, ps in cell order, cell_start per vertex cell."""
+        nm = self.cells.count
+        vi = self.cells.model.vertex_index
+        pieces = sim._pieces
+        return [pieces(CK.gather_vertices, nm, [vi, sim.state.x, self.xm]),
+                pieces(K.eval_cell_keys, nm, [self.xm, self.lower, self.cell, self.ncell, self.keys, self.order]),
+                [lambda: wp.utils.radix_sort_pairs(self.keys, self.order, nm)],
+                pieces(K.eval_cell_starts, self.num_cells + 1, [self.keys, nm, self.cell_start]),
+                pieces(K.eval_gather, nm, [self.order, self.xm, self.xm, self.xm, self.cells.model.vertex_cell,
+                                           self.local, sim.model.box, math.inf, self.xs, self.vs, self.ps,
+                                           self.moved], extra=lambda _p: [0])]
+
+    def _contact_stages(self, sim: Simulation, f: wp.array) -> list[list[Callable[[], None]]]:
+        m, st = sim.model, sim.state
+        nm = self.cells.count
+        vi = self.cells.model.vertex_index
+        stages = [*self.grid_stages(sim), sim._pieces(CK.eval_vertex_contacts, nm, [
+            self.xs, self.ps, self.cell_start, self.lower, m.box, self.cell, self.ncell, self.params,
+            int(self.walls and sim.wall is not None), m.wall, vi, f, self.energy])]
+        if self.bodies and sim.rigid is not None:
+            stages.append(sim._whole(CK.eval_body_contacts, nm, [
+                vi, st.x, self.params, m.num_bodies, st.body_com, st.body_quat, m.body_radius, m.body_shape, m.box,
+                f, st.body_force, st.body_torque, self.energy]))
+        return stages
+
+    def force_stages(self, sim: Simulation) -> list[list[Callable[[], None]]]:
+        return self._contact_stages(sim, sim.state.f)
+
+    def evaluate(self, sim: Simulation) -> tuple[np.ndarray, float]:
+        """(force on each vertex (nm, 3), total contact energy) at the current positions, into scratch arrays (the
+        bodies' force and torque sums do get the reaction)."""
+        sim.build()
+        f = wp.zeros(sim.model.n, dtype=wp.vec3, device=sim.device)
+        run(self._contact_stages(sim, f))
+        return f.numpy()[self.cells.indices].astype(float), float(self.energy.numpy().sum())
