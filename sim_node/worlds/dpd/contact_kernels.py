@@ -19,7 +19,7 @@ import warp as wp
 
 from abf_ros.geometry.sampling import Grid, sample, stencil_axis
 from abf_ros.periodic import minimum_image_wp
-from sim_node.worlds.dpd.kernels import GriddedSDF, cell_coords, stencil_row
+from sim_node.worlds.dpd.kernels import GriddedSDF, cell_coords, stencil_row, wrap_box
 
 
 @wp.struct
@@ -163,3 +163,132 @@ def eval_body_contacts(vertex_index: wp.array(dtype=wp.int32), x: wp.array(dtype
                 wp.atomic_sub(body_force, b, wp.vec3d(fv))
                 wp.atomic_sub(body_torque, b, wp.vec3d(wp.cross(d1, fv)))
                 energy[v] = energy[v] + wp.float64(w[0])
+
+
+@wp.func
+def plane_side(a: wp.vec3, b: wp.vec3, c: wp.vec3, p: wp.vec3) -> float:
+    """(p - a) . ((b - a) x (c - a)): > 0 on the side the outward (counter-clockwise) normal points to."""
+    return wp.dot(p - a, wp.cross(b - a, c - a))
+
+
+@wp.func
+def barycentric(a: wp.vec3, b: wp.vec3, c: wp.vec3, p: wp.vec3) -> wp.vec3:
+    """Barycentric weights of p's projection on the triangle's plane."""
+    e1 = b - a
+    e2 = c - a
+    d = p - a
+    d11 = wp.dot(e1, e1)
+    d12 = wp.dot(e1, e2)
+    d22 = wp.dot(e2, e2)
+    den = d11 * d22 - d12 * d12
+    w1 = (d22 * wp.dot(d, e1) - d12 * wp.dot(d, e2)) / den
+    w2 = (d11 * wp.dot(d, e2) - d12 * wp.dot(d, e1)) / den
+    return wp.vec3(1.0 - w1 - w2, w1, w2)
+
+
+@wp.kernel
+def bounce_membranes(start: int, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
+                     vt: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32), bounced: wp.array(dtype=wp.int32),
+                     dt: float, xs: wp.array(dtype=wp.vec4), ps: wp.array(dtype=wp.int32),
+                     cell_start: wp.array(dtype=wp.int32), lower: wp.vec3, box: wp.vec3, cell: wp.vec3,
+                     ncell: wp.vec3i, x_old: wp.array(dtype=wp.vec3), vertex_index: wp.array(dtype=wp.int32),
+                     triangles: wp.array(dtype=wp.vec3i), vertex_triangles: wp.array(dtype=wp.int32), degree: int,
+                     reach: float, hit_triangle: wp.array(dtype=wp.int32), hit_weights: wp.array(dtype=wp.vec3),
+                     hit_impulse: wp.array(dtype=wp.vec3)):
+    """Bounce-back of a solvent particle (kinds where ``bounced`` is 1) from the membrane triangles it crossed
+    this step, after the integration. Candidates: the triangles whose first vertex (``vertex_triangles`` lists
+    each triangle once, at its first vertex) was within ``reach`` of the particle at the step's start (the
+    vertex grid's cells, x_old), ``reach`` covering the farthest point of a stretched triangle from that vertex.
+    A triangle is crossed where the particle's side of its plane changes between the old triangle and start
+    (x - dt v) and the new triangle and end; the crossing time is where that side, taken linear in time,
+    vanishes, and the crossing point must lie in the triangle interpolated to that time (first order in the
+    triangles' motion per step, a small fraction of their size). The earliest crossing wins: the particle takes
+    twice the triangle's velocity there minus its own and moves on for the rest of the step (back on its side);
+    the impulse it gave is left in hit_* for ``push_membranes`` (-1: no hit), so no two threads write one
+    vertex."""
+    i = start + wp.tid()
+    hit_triangle[i] = -1
+    if bounced[kind[i]] == 0:
+        return
+    x1 = x[i]
+    vh = v[i]
+    x0 = x1 - dt * vh
+    c = cell_coords(x1, lower, cell, ncell)
+    reach2 = reach * reach
+    best = wp.float32(2.0)
+    best_tri = wp.int32(-1)
+    best_w = wp.vec3(0.0, 0.0, 0.0)
+    best_u = wp.vec3(0.0, 0.0, 0.0)
+    best_side = wp.float32(0.0)
+    for k in range(18):
+        first, end, shift = stencil_row(k, c, ncell, box, cell_start, 1)
+        for t in range(first, end):
+            xv4 = xs[t]
+            dv = x1 - (wp.vec3(xv4[0], xv4[1], xv4[2]) + shift)
+            if wp.dot(dv, dv) > reach2:
+                continue
+            vert = ps[t]
+            for m in range(degree):
+                tri = vertex_triangles[vert * degree + m]
+                if tri >= 0:
+                    ids = triangles[tri]
+                    a0 = x1 + minimum_image_wp(x_old[ids[0]] - x1, box)
+                    b0 = x1 + minimum_image_wp(x_old[ids[1]] - x1, box)
+                    c0 = x1 + minimum_image_wp(x_old[ids[2]] - x1, box)
+                    a1 = x1 + minimum_image_wp(x[vertex_index[ids[0]]] - x1, box)
+                    b1 = x1 + minimum_image_wp(x[vertex_index[ids[1]]] - x1, box)
+                    c1 = x1 + minimum_image_wp(x[vertex_index[ids[2]]] - x1, box)
+                    s0 = plane_side(a0, b0, c0, x0)
+                    s1 = plane_side(a1, b1, c1, x1)
+                    if (s0 > 0.0 and s1 <= 0.0) or (s0 < 0.0 and s1 >= 0.0):
+                        tau = s0 / (s0 - s1)
+                        if tau < best:
+                            at = a0 + tau * (a1 - a0)
+                            bt = b0 + tau * (b1 - b0)
+                            ct = c0 + tau * (c1 - c0)
+                            w = barycentric(at, bt, ct, x0 + tau * (x1 - x0))
+                            if w[0] >= 0.0 and w[1] >= 0.0 and w[2] >= 0.0:
+                                best = tau
+                                best_tri = tri
+                                best_w = w
+                                best_u = (w[0] * (a1 - a0) + w[1] * (b1 - b0) + w[2] * (c1 - c0)) / dt
+                                best_side = wp.sign(s0)
+    if best_tri < 0:
+        return
+    ids = triangles[best_tri]
+    a1 = x1 + minimum_image_wp(x[vertex_index[ids[0]]] - x1, box)
+    b1 = x1 + minimum_image_wp(x[vertex_index[ids[1]]] - x1, box)
+    c1 = x1 + minimum_image_wp(x[vertex_index[ids[2]]] - x1, box)
+    v_new = 2.0 * best_u - vh
+    hit = best_w[0] * a1 + best_w[1] * b1 + best_w[2] * c1  # the crossing point on the moved triangle
+    n = wp.normalize(wp.cross(b1 - a1, c1 - a1))
+    xn = hit + (1.0 - best) * dt * v_new
+    if plane_side(a1, b1, c1, xn) * best_side <= 0.0:  # still across: stay just on the particle's side
+        xn = hit + (1.0e-3 * best_side) * n
+    x[i] = wrap_box(xn, lower, box)
+    v[i] = v_new
+    vt[i] = v_new
+    hit_triangle[i] = best_tri
+    hit_weights[i] = best_w
+    hit_impulse[i] = vh - v_new  # per unit particle mass
+
+
+@wp.kernel
+def push_membranes(hit_triangle: wp.array(dtype=wp.int32), hit_weights: wp.array(dtype=wp.vec3),
+                   hit_impulse: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32),
+                   kind_mass: wp.array(dtype=float), triangles: wp.array(dtype=wp.vec3i),
+                   vertex_index: wp.array(dtype=wp.int32), vertex_mass: float, v: wp.array(dtype=wp.vec3),
+                   vt: wp.array(dtype=wp.vec3)):
+    """The bounced particles' impulses to their triangles' vertices, by the crossing point's barycentric
+    weights (momentum is conserved). One launch, in particle order: the vertex sums are shared."""
+    i = wp.tid()
+    tri = hit_triangle[i]
+    if tri < 0:
+        return
+    dp = kind_mass[kind[i]] * hit_impulse[i] / vertex_mass
+    ids = triangles[tri]
+    w = hit_weights[i]
+    for k in range(3):
+        j = vertex_index[ids[k]]
+        v[j] = v[j] + w[k] * dp
+        vt[j] = vt[j] + w[k] * dp

@@ -22,7 +22,8 @@ from abf_ros.errors import ConfigError, GeometryError, check_range
 from sim_node.worlds.dpd import contact_kernels as CK
 from sim_node.worlds.dpd import kernels as K
 from sim_node.worlds.dpd.membrane import Membranes, run
-from sim_node.worlds.dpd.parts import ForcePart
+from sim_node.worlds.dpd.parts import ForcePart, ParticleSet
+from sim_node.worlds.dpd.rbc_mesh import RBCMesh
 from sim_node.worlds.dpd.simulation import Simulation
 
 #: 2^(1/6): the WCA cutoff in units of sigma.
@@ -52,8 +53,7 @@ def contact_params(epsilon: float, cutoff: float, max_force: float) -> CK.Contac
     return p
 
 
-def mean_edge_length(cells: Membranes) -> float:
-    mesh = cells.mesh
+def mean_edge_length(mesh: RBCMesh) -> float:
     e = mesh.vertices[mesh.edges[:, 0]] - mesh.vertices[mesh.edges[:, 1]]
     return float(np.linalg.norm(e, axis=1).mean())
 
@@ -67,13 +67,12 @@ class MembraneContacts(ForcePart):
                  max_force: float = 50.0, walls: bool = True, bodies: bool = True) -> None:
         self.name = name
         self.cells = cells
-        self.params = contact_params(epsilon, mean_edge_length(cells) if cutoff is None else cutoff, max_force)
+        self.params = contact_params(epsilon, mean_edge_length(cells.mesh) if cutoff is None else cutoff, max_force)
         self.walls = bool(walls)
         self.bodies = bool(bodies)
-
-    def grid_reach(self) -> float:
-        """The vertex grid's cells must be at least this long: the farthest vertex a kernel looks for."""
-        return self.params.cutoff
+        self.reach = self.params.cutoff
+        """The vertex grid's cells are at least this long: the farthest vertex a kernel looks for (a
+        ``MembraneBounce`` raises it)."""
 
     def build(self, sim: Simulation) -> None:
         if self.cells.kind < 0 or self.cells.model is None:
@@ -81,10 +80,10 @@ class MembraneContacts(ForcePart):
         dev = sim.device
         nm = self.cells.count
         box = np.asarray(sim.domain.box)
-        bins = np.floor(box / self.grid_reach()).astype(int)
+        bins = np.floor(box / self.reach).astype(int)
         if np.any(bins < 3):
             raise GeometryError(f"{self.name}: a box of {box} holds fewer than 3 vertex cells of "
-                                f"{self.grid_reach():.3g} along some axis")
+                                f"{self.reach:.3g} along some axis")
         self.lower = wp.vec3(*sim.domain.lower)
         self.ncell = wp.vec3i(*bins.tolist())
         self.cell = wp.vec3(*(box / bins).tolist())
@@ -136,3 +135,75 @@ class MembraneContacts(ForcePart):
         f = wp.zeros(sim.model.n, dtype=wp.vec3, device=sim.device)
         run(self._contact_stages(sim, f))
         return f.numpy()[self.cells.indices].astype(float), float(self.energy.numpy().sum())
+
+
+#: The candidates of a bounce are the triangles of the vertices within this many rest edge lengths (the
+#: triangles stretch), plus BOUNCE_MARGIN for the particles' and vertices' motion in a step.
+BOUNCE_STRETCH = 1.5
+BOUNCE_MARGIN = 0.25
+
+
+class MembraneBounce(ForcePart):
+    """Bounce-back of the particles of ``solvents`` from the membranes of ``contacts.cells`` (``contacts`` must
+    be registered first: the bounce uses its vertex grid of the step), so that plasma stays outside the cells
+    and cytosol inside.
+
+    Why bounce-back: the membrane's DPD forces alone let particles through it (its vertices are sparse and the
+    conservative force is soft), which mixes cytosol into plasma within a few hundred steps. Reflecting every
+    particle that crosses a triangle, relative to the triangle's velocity at the crossing, is what Fedosov et al.
+    (2010) and Mirheo (Alexeev et al. 2020) do for red cells; with the momentum handed to the triangle's vertices
+    it conserves momentum and, with the DPD forces of the vertices, gives no slip at the membrane."""
+
+    def __init__(self, name: str, contacts: MembraneContacts, solvents: list[ParticleSet]) -> None:
+        self.name = name
+        self.contacts = contacts
+        self.solvents = list(solvents)
+        mesh = contacts.cells.mesh
+        e = mesh.vertices[mesh.edges[:, 0]] - mesh.vertices[mesh.edges[:, 1]]
+        self.reach = BOUNCE_STRETCH * float(np.linalg.norm(e, axis=1).max()) + BOUNCE_MARGIN
+        contacts.reach = max(contacts.reach, self.reach)
+
+    def build(self, sim: Simulation) -> None:
+        if self.contacts not in sim.forces or sim.forces.index(self.contacts) > sim.forces.index(self):
+            raise ConfigError("contacts", self.contacts.name, "a MembraneContacts registered before the bounce")
+        for p in self.solvents:
+            if p.kind < 0:
+                raise ConfigError("solvents", p.name, "a registered set")
+        dev = sim.device
+        cells = self.contacts.cells
+        bounced = np.zeros(len(sim.sets), dtype=np.int32)
+        bounced[[p.kind for p in self.solvents]] = 1
+        self.bounced = wp.array(bounced, dtype=wp.int32, device=dev)
+        tri = cells.model.triangles.numpy()
+        nm = cells.count
+        first = tri[:, 0]
+        degree = int(np.bincount(first, minlength=nm).max())
+        table = np.full((nm, degree), -1, dtype=np.int32)
+        order = np.argsort(first, kind="stable")
+        slot = np.arange(len(tri)) - np.searchsorted(first[order], first[order])  # rank among its vertex's
+        table[first[order], slot] = order
+        self.degree = degree
+        self.vertex_triangles = wp.array(table.ravel(), dtype=wp.int32, device=dev)
+        n = sim.model.n
+        self.hit_triangle = wp.full(n, -1, dtype=wp.int32, device=dev)
+        self.hit_weights = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.hit_impulse = wp.zeros(n, dtype=wp.vec3, device=dev)
+
+    def force_stages(self, sim: Simulation) -> list[list[Callable[[], None]]]:
+        return []
+
+    def after_integration_stages(self, sim: Simulation) -> list[list[Callable[[], None]]]:
+        m, st, c = sim.model, sim.state, self.contacts
+        cells = c.cells
+        n = m.n
+        return [sim._pieces(CK.bounce_membranes, n, [
+                    st.x, st.v, st.vt, m.kind, self.bounced, sim.dt, c.xs, c.ps, c.cell_start, c.lower, m.box,
+                    c.cell, c.ncell, c.xm, cells.model.vertex_index, cells.model.triangles, self.vertex_triangles,
+                    self.degree, self.reach, self.hit_triangle, self.hit_weights, self.hit_impulse]),
+                sim._whole(CK.push_membranes, n, [
+                    self.hit_triangle, self.hit_weights, self.hit_impulse, m.kind, m.kind_mass,
+                    cells.model.triangles, cells.model.vertex_index, float(cells.mass), st.v, st.vt])]
+
+    def last_hits(self) -> int:
+        """Particles bounced in the last step."""
+        return int(np.count_nonzero(self.hit_triangle.numpy() >= 0))

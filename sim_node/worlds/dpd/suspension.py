@@ -20,6 +20,7 @@ for a cell), ``ConfigError`` says so.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,14 +93,23 @@ def lumen_volume(domain: Domain, wall: SDFWall | None) -> float:
 class _Packing:
     """Rigid copies of one mesh at a common scale: vertex positions, contacts, overlap-removal moves."""
 
-    def __init__(self, mesh: RBCMesh, domain: Domain, wall: SDFWall | None, gap: float) -> None:
+    def __init__(self, mesh: RBCMesh, domain: Domain, wall: SDFWall | None, gap: float,
+                 keep_out: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         self.local = mesh.vertices - mesh.vertices.mean(axis=0)
         self.triangles = mesh.triangles
         self.radius = float(np.linalg.norm(self.local, axis=1).max())
         self.lower = np.asarray(domain.lower)
         self.box = np.asarray(domain.box)
         self.wall = wall
+        self.keep_out = keep_out
         self.gap = gap
+        self.h = 0.5 * wall.grid.spacing if wall is not None else 0.25  # the clearance's difference step
+
+    def clearance(self, x: np.ndarray) -> np.ndarray | None:
+        """Distance from points (m, 3) to the nearest solid (the wall, the keep_out bodies); None without any."""
+        parts = ([] if self.wall is None else [-self.wall.sdf_at(x)]) + \
+            ([] if self.keep_out is None else [self.keep_out(x)])
+        return np.minimum.reduce(parts) if parts else None
 
     def vertices(self, centers: np.ndarray, quats: np.ndarray, scale: float) -> np.ndarray:
         """(n, nv, 3) unwrapped vertex positions."""
@@ -110,14 +120,14 @@ class _Packing:
         y = np.mod(x - self.lower, self.box)
         return np.where(y >= self.box, 0.0, y)
 
-    def _wall_gradient(self, x: np.ndarray) -> np.ndarray:
-        e = 0.5 * self.wall.grid.spacing
-        return np.stack([(self.wall.sdf_at(x + e * d) - self.wall.sdf_at(x - e * d)) / (2 * e)
-                         for d in np.eye(3)], axis=-1)
+    def _clearance_gradient(self, x: np.ndarray) -> np.ndarray:
+        e = self.h
+        return np.stack([(self.clearance(x + e * d) - self.clearance(x - e * d)) / (2 * e) for d in np.eye(3)],
+                        axis=-1)
 
     def pushes(self, centers: np.ndarray, quats: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray, int]:
         """Per cell, the translation and rotation vector that clear its contacts (vertex pairs of different cells
-        closer than gap, vertices closer than gap to the wall), and the number of contacts."""
+        closer than gap, vertices closer than gap to a solid), and the number of contacts."""
         n = len(centers)
         x = self.vertices(centers, quats, scale)
         nv = x.shape[1]
@@ -138,13 +148,13 @@ class _Packing:
             np.add.at(push, pairs[:, 1], -p)
             np.add.at(hits, pairs.ravel(), 1.0)
         contacts = len(pairs)
-        if self.wall is not None:
-            s = self.wall.sdf_at(flat)
-            near = np.flatnonzero(s > -self.gap)
+        s = self.clearance(flat)
+        if s is not None:
+            near = np.flatnonzero(s < self.gap)
             if len(near):
-                g = self._wall_gradient(flat[near])
+                g = self._clearance_gradient(flat[near])
                 g /= np.maximum(np.linalg.norm(g, axis=1), 1e-9)[:, None]
-                push[near] -= (s[near] + OVERSHOOT * self.gap)[:, None] * g
+                push[near] += (OVERSHOOT * self.gap - s[near])[:, None] * g
                 hits[near] += 1.0
                 contacts += len(near)
         shift = np.zeros((n, 3))
@@ -176,14 +186,17 @@ class _Packing:
 
 def build_suspension(mesh: RBCMesh, domain: Domain, hematocrit: float, rng: np.random.Generator,
                      wall: SDFWall | None = None, gap: float = 0.5, start_scale: float = 0.5,
-                     growth_step: float | None = None) -> Suspension:
+                     growth_step: float | None = None,
+                     keep_out: Callable[[np.ndarray], np.ndarray] | None = None) -> Suspension:
     """Cells of ``mesh`` (DPD lengths) at ``hematocrit`` in ``domain`` (inside ``wall``'s lumen if given), at
-    least ``gap`` apart and from the wall (vertex to vertex, vertex to wall); growth in scale steps of
-    ``growth_step`` (default: a third of the gap over the cell's radius). ConfigError where they cannot be put."""
+    least ``gap`` apart and from the solids (vertex to vertex, vertex to wall and to ``keep_out``: the distance
+    of points (m, 3) from other bodies, such as the ABF, positive outside); growth in scale steps of
+    ``growth_step`` (default: a third of the gap over the cell's radius). ConfigError where they cannot be put.
+    The lumen is the wall's alone (the ABF's volume counts as lumen: its share of a box is small)."""
     check_range("hematocrit", hematocrit, 0.0, 0.7, lo_open=True)
     check_range("gap", gap, 0.0, None, lo_open=True)
     check_range("start_scale", start_scale, 0.05, 1.0)
-    pack = _Packing(mesh, domain, wall, gap)
+    pack = _Packing(mesh, domain, wall, gap, keep_out)
     lumen = lumen_volume(domain, wall)
     v_cell = mesh.volume
     n = int(round(hematocrit * lumen / v_cell))
@@ -221,7 +234,8 @@ def _place(pack: _Packing, n: int, scale: float, rng: np.random.Generator, hemat
     for _ in range(n):
         for _try in range(PLACEMENT_TRIES):
             c = pack.lower + rng.random(3) * pack.box
-            if pack.wall is not None and pack.wall.sdf_at(c[None])[0] > -(r + 0.5 * pack.gap):
+            clear = pack.clearance(c[None])
+            if clear is not None and clear[0] < r + 0.5 * pack.gap:
                 continue
             if centers:
                 d = np.asarray(centers) - c

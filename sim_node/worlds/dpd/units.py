@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from abf_ros.errors import check_range
+from abf_ros.errors import ConfigError, check_range
 from abf_ros.params import check_settings, setting
 from abf_ros.units import PAPER_UNITS, UnitSystem
 
@@ -45,6 +45,8 @@ WATER_COMPRESSIBILITY = 16.0
 WATER_VISCOSITY_PA_S = 1.0e-3
 #: Blood plasma's dynamic viscosity, Pa s.
 PLASMA_VISCOSITY_PA_S = 1.2e-3
+#: Cytosol (haemoglobin solution) over plasma viscosity in a healthy red cell (Fedosov et al. 2011, issue 25).
+CYTOSOL_VISCOSITY_RATIO = 5.0
 #: Blood plasma's mass density, kg/m^3.
 PLASMA_DENSITY_KG_M3 = 1025.0
 
@@ -71,6 +73,19 @@ def kinetic_viscosity(number_density: float, gamma: float, kBT: float, power: fl
     int_wd = _ball_moment(k, 0) * rc**3
     int_r2wd = _ball_moment(k, 2) * rc**5
     return 1.5 * mass * kBT / (gamma * int_wd) + gamma * number_density**2 * int_r2wd / 30.0
+
+
+def gamma_for_viscosity(number_density: float, viscosity: float, kBT: float, power: float, rc: float = 1.0,
+                        mass: float = 1.0) -> float:
+    """The dissipative coefficient whose kinetic-theory viscosity (``kinetic_viscosity``: A / gamma + B gamma) is
+    ``viscosity``: the larger root, the dissipative branch DPD fluids run on."""
+    k = 2.0 * power
+    a = 1.5 * mass * kBT / (_ball_moment(k, 0) * rc**3)
+    b = number_density**2 * _ball_moment(k, 2) * rc**5 / 30.0
+    disc = viscosity**2 - 4.0 * a * b
+    if disc < 0:
+        raise ConfigError("viscosity", viscosity, f">= {2.0 * math.sqrt(a * b):.4g}, the least this fluid reaches")
+    return (viscosity + math.sqrt(disc)) / (2.0 * b)
 
 
 @dataclass(frozen=True)
@@ -117,6 +132,13 @@ class DPDParams:
     def viscosity(self) -> float:
         """Dynamic viscosity eta in DPD units, the value every conversion uses."""
         return self.kinetic_viscosity * self.viscosity_correction
+
+    def with_viscosity_ratio(self, ratio: float) -> DPDParams:
+        """The same fluid with gamma set for ``ratio`` times this viscosity (the cytosol's, inside red cells): by
+        kinetic theory, assuming the measured ``viscosity_correction`` holds at the new gamma too."""
+        eta = check_range("ratio", ratio, 0.0, None, lo_open=True) * self.kinetic_viscosity
+        return replace(self, gamma=gamma_for_viscosity(self.number_density, eta, self.kBT, self.power, self.rc,
+                                                       self.mass))
 
     @property
     def mass_density(self) -> float:
