@@ -91,6 +91,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_arguments(live, LIVE_PARAMS)
     add_arguments(parser.add_argument_group("emulated lab (with --hil)"), LAB_FLAGS)
     add_arguments(parser, ALL_PARAMS)
+    parser.add_argument("--blood", dest="dpd.blood", default=None, metavar="HT",
+                        help="Short for --dpd.blood: red blood cells at hematocrit HT (e.g. 0.25) around the ABF in "
+                             "the DPD world (--world dpd); their meshes are written for abf-replay with "
+                             "--dpd.membranes-dir")
     return parser
 
 

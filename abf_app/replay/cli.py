@@ -17,6 +17,7 @@ from abf_app.replay.scene import recording_id, write_rrd
 from abf_ros.cli import Parser, add_geometry_argument, fail, writable_file
 from abf_ros.errors import AbfError
 from abf_ros.recording.reader import load_world, newest_recording, read_recording, world_of
+from sim_node.worlds.dpd.membrane_frames import read_frames
 
 #: The only address a viewer of ours listens on.
 BIND = "127.0.0.1"
@@ -42,6 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
                           help="Network to draw the vessels from, a catalog name or a saved world .npz (default: "
                                "the 'geometry' in the recording's config metadata)")
     parser.add_argument("--no-world", action="store_true", help="Do not draw the vessel surface")
+    parser.add_argument("--membranes", type=Path, default=None, metavar="DIR",
+                        help="Draw the red blood cells of a DPD run with blood as meshes: the folder its "
+                             "--dpd.membranes-dir wrote (one file per control step)")
     parser.add_argument("--no-raw", dest="raw", action="store_false",
                         help="Leave out Rerun's import of the raw topics (smaller file; derived entities only)")
     parser.add_argument("--port", default="auto",
@@ -102,7 +106,12 @@ def main(argv: list[str] | None = None) -> int:
                   f"{sum(rec.counts.values())} readable messages", file=sys.stderr)
         world, note = _world(args, rec)
         out = args.save if args.save is not None else _viewer_cache(rec.path)
-        write_rrd(rec, out, world, note, native_import=args.raw)
+        frames = None
+        if args.membranes is not None:
+            frames = read_frames(args.membranes)
+            if not frames:
+                raise AbfError(f"--membranes {args.membranes}: no membranes_*.npz frames there")
+        write_rrd(rec, out, world, note, native_import=args.raw, membranes=frames)
     except AbfError as e:
         print(f"abf-replay: error: {e}", file=sys.stderr)
         return 2

@@ -52,6 +52,7 @@ ENTITIES = {
     "trajectory": "/world/trajectory",
     "direction": "/world/direction",
     "field": "/world/field_B",
+    "membranes": "/world/red_cells",
     "distance": "/plots/distance/to_target",
     "target_radius": "/plots/distance/target_radius",
     "speed": "/plots/speed/per_step",
@@ -236,6 +237,20 @@ def log_world(stream: rr.RecordingStream, mesh: VesselMesh | None) -> None:
                static=True, recording=stream)
 
 
+def log_membranes(stream: rr.RecordingStream, frames: list[dict[str, np.ndarray]]) -> None:
+    """The DPD world's red cells (``sim_node.worlds.dpd.membrane_frames``), one mesh per cell at each frame's
+    time: their vertices (ncells, nv, 3) in metres, the triangles of one cell."""
+    for frame in frames:
+        x = frame["vertices_m"]
+        nc, nv = x.shape[:2]
+        tri = (frame["triangles"][None] + nv * np.arange(nc)[:, None, None]).reshape(-1, 3)
+        t = float(frame["t_s"][0])
+        stream.set_time(TIMELINE, duration=t)
+        stream.set_time(IMPORT_TIMELINE, duration=t)
+        rr.log(ENTITIES["membranes"], rr.Mesh3D(vertex_positions=x.reshape(-1, 3), triangle_indices=tri,
+                                                albedo_factor=[200, 30, 40, 255]), recording=stream)
+
+
 def log_targets(stream: rr.RecordingStream, t: np.ndarray, centers: np.ndarray, radius_m: float) -> None:
     """Target spheres of radius ``radius_m`` at stamps ``t`` (s), centres (M, 3) m."""
     if len(t):
@@ -370,13 +385,16 @@ def _log_events(rec: Recording, stream: rr.RecordingStream) -> None:
 
 
 def write_rrd(rec: Recording, out: str | Path, world: CapillaryFlow | None, world_note: str = "",
-              native_import: bool = True) -> Path:
-    """The replay of ``rec`` as an .rrd file (with its blueprint), written headlessly."""
+              native_import: bool = True, membranes: list[dict[str, np.ndarray]] | None = None) -> Path:
+    """The replay of ``rec`` as an .rrd file (with its blueprint), written headlessly; ``membranes``: the DPD
+    world's red cell frames to draw as meshes."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     stream = rr.RecordingStream("abf-replay", recording_id=recording_id(rec.path))
     stream.save(out, default_blueprint=blueprint(rec, scales_for(rec, world)))
     log_recording(rec, stream, world, world_note, native_import=native_import)
+    if membranes:
+        log_membranes(stream, membranes)
     stream.flush()
     stream.disconnect()
     return out

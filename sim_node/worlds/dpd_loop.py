@@ -28,7 +28,7 @@ the network set-up wants a GPU and why this world reports its cost when it start
 from __future__ import annotations
 
 import json
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -43,11 +43,15 @@ from abf_ros.periodic import minimum_image
 from abf_ros.progress import progress
 from abf_ros.units import UnitSystem
 from sim_node.worlds.dpd.abf import NETWORK_ABF, HelixShape
+from sim_node.worlds.dpd.blood import BloodSpec, blood_dt
 from sim_node.worlds.dpd.config import DPDWorldConfig
+from sim_node.worlds.dpd.membrane import Membranes
+from sim_node.worlds.dpd.membrane_frames import write_frame
 from sim_node.worlds.dpd.parts import PressureGradientForce, SDFWall
 from sim_node.worlds.dpd.simulation import Simulation
+from sim_node.worlds.dpd.suspension import lumen_volume
 from sim_node.worlds.dpd.swimmer import build_abf_simulation
-from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem, plasma_reynolds
+from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem, RBCParameters, plasma_reynolds
 
 #: The navigating ABF's magnetic moment (main text: 1e-11 N m/T, a nickel head).
 NETWORK_MOMENT_N_M_PER_T = 1e-11
@@ -60,12 +64,13 @@ def _fields(obj) -> dict:
 class DPDLoopWorld:
     """One rigid ABF in a DPD simulation, advanced in control periods by the latest rotating-field command.
 
-    ``shape``, ``moment_n_m_per_t`` and ``params`` (default: ``DPDParams`` at ``config.density``) are the
-    swimmer and the fluid; the tests pass small ones."""
+    ``shape``, ``moment_n_m_per_t``, ``params`` (default: ``DPDParams`` at ``config.density``) and ``rbc`` (the
+    red cells of ``config.blood``) are the swimmer, the fluid and the cells; the tests pass small ones."""
 
     def __init__(self, flow: CapillaryFlow, config: DPDWorldConfig, target_radius: float, seed: int,
                  units: UnitSystem, shape: HelixShape = NETWORK_ABF,
-                 moment_n_m_per_t: float = NETWORK_MOMENT_N_M_PER_T, params: DPDParams | None = None) -> None:
+                 moment_n_m_per_t: float = NETWORK_MOMENT_N_M_PER_T, params: DPDParams | None = None,
+                 rbc: RBCParameters | None = None) -> None:
         warp_init.init(config.device)
         self.flow = flow
         self.config = config
@@ -75,11 +80,18 @@ class DPDLoopWorld:
         self.moment = float(moment_n_m_per_t)
         self.box = config.box_lengths()
         self.params = params or DPDParams(number_density=config.density)
+        self.blood = None if config.blood <= 0 else BloodSpec(config.blood, config.blood_vertices,
+                                                               rbc=rbc or RBCParameters())
+        if self.blood is not None:  # the cytosol's gamma needs a shorter step
+            self.params = replace(self.params, dt=blood_dt(self.params, self.blood))
         diameter_m = -2.0 * float(flow.sdf_at(flow.inlet)) * units.length_m
         self.reynolds = config.reynolds if config.reynolds > 0 else plasma_reynolds(diameter_m, units.velocity_m_s)
         self.units = DPDUnitSystem.for_reynolds(self.params, self.reynolds, diameter_m, units.velocity_m_s, sde=units)
         self.inlet_velocity = 0.0 if self.box else self.units.to_sim_velocity(units.velocity_m_s)
         self.sim: Simulation | None = None
+        self.cells: Membranes | None = None
+        self.suspension_line = ""
+        self._episode = 0
         self._wall: SDFWall | None = None
         self._forcing = None
         if not self.box:
@@ -95,7 +107,10 @@ class DPDLoopWorld:
         self._config = {"box": self.box or (40.0, 24.0, 24.0), "shape": _fields(shape),
                         "moment_n_m_per_t": self.moment, "params": _fields(self.params),
                         "time_s": self.units.time_s, "seed": self.seed, "inlet_velocity": self.inlet_velocity,
-                        "flow": None if self.box else flow.name}
+                        "flow": None if self.box else flow.name,
+                        "blood": None if self.blood is None else {"hematocrit": self.blood.hematocrit,
+                                                                  "vertices": self.blood.vertices,
+                                                                  "rbc": _fields(self.blood.rbc)}}
         self._offset = np.zeros(3)
         self._position = flow.inlet.copy()
         self._orientation = np.array([0.0, 0.0, 0.0, 1.0])
@@ -106,6 +121,8 @@ class DPDLoopWorld:
         steps = self.steps_for(control_step_s)
         where = (f"a periodic {'x'.join(f'{b:g}' for b in self.box)} um plasma box" if self.box else
                  f"the {self.flow.name} network (frozen-particle walls, Stokes body force)")
+        if self.cells is not None:
+            where += f" with {self.suspension_line}"
         return (f"DPD world in {where} at number density {p.number_density:g} on {self.config.device}: "
                 f"inlet Reynolds number {self.reynolds:.3g}, one DPD time unit = {u.time_s:.3g} s, so a control "
                 f"step of {control_step_s * 1e3:.3g} ms is {steps} DPD steps")
@@ -115,6 +132,7 @@ class DPDLoopWorld:
         """A new episode (seed advanced by ``episode``): fresh fluid and the ABF at ``start`` (SDE units; in a
         box, at its centre, the offset mapping it to ``start``), helix along e_x, clock at 0, no field."""
         self.seed = self.seed + episode
+        self._episode = episode
         if self.box:
             pos, self._orientation = self._reset_simulation(position=None)
             self._offset = np.asarray(start, dtype=float) - pos
@@ -140,6 +158,25 @@ class DPDLoopWorld:
         self._position = pos + self._offset
         d = minimum_image(self._position - self.flow.target, self.flow.grid.lengths, self.flow.grid.periodic)
         self._reached = float(np.linalg.norm(d)) <= self.target_radius
+        if self.cells is not None and self.config.membranes_dir:
+            self.write_membranes(Path(self.config.membranes_dir), t0_s + duration_s)
+
+    def membrane_vertices_m(self) -> np.ndarray:
+        """The red cells' vertices (ncells, nv, 3) in metres in the frame of ``position`` (each cell whole, in
+        the periodic image nearest the ABF)."""
+        sim = self._require()
+        box = np.asarray(sim.domain.box)
+        x = sim.positions(self.cells).reshape(self.cells.ncells, -1, 3)
+        x = x[:, :1] + minimum_image(x - x[:, :1], box)
+        com = sim.body_pose()[0][0]
+        centre = x.mean(axis=1, keepdims=True)
+        x = x - centre + com + minimum_image(centre - com, box)
+        sde = np.vectorize(self.units.to_sde_length)(x) + self._offset
+        return sde * self.units.sde.length_m
+
+    def write_membranes(self, folder: Path, t_s: float) -> Path:
+        """One frame of the cells' meshes at loop time ``t_s`` (``membrane_frames``)."""
+        return write_frame(folder, self._episode, t_s, self.membrane_vertices_m(), self.cells.mesh.triangles)
 
     def save_state(self, path: str | Path, loop_state: dict) -> Path:
         """Checkpoint (the simulation's ``State``, this world's configuration, how the episode was reset, the box
@@ -147,7 +184,7 @@ class DPDLoopWorld:
         mid-save keeps the previous one). ``load_state`` on an identically configured world resumes the run
         exactly on the CPU (to rounding on CUDA, where force sums are reordered)."""
         d = self._require().save_state()
-        extra = {"loop": loop_state, "offset": self._offset.tolist()}
+        extra = {"loop": loop_state, "offset": self._offset.tolist(), "episode": self._episode}
         for key, value in (("config", self._config), ("reset", self._reset_args), ("extra", extra)):
             d[key] = np.frombuffer(json.dumps(value).encode(), dtype=np.uint8)
         path = Path(path)
@@ -172,6 +209,7 @@ class DPDLoopWorld:
         self._require().load_state(d)
         pos, self._orientation = self._pose()
         self._offset = np.asarray(extra["offset"], dtype=float)
+        self._episode = int(extra.get("episode", 0))  # checkpoints before blood did not say
         self._position = pos + self._offset
         self._reached = False
         return extra["loop"]
@@ -212,7 +250,10 @@ class DPDLoopWorld:
             self.params, self.units, self._config["box"], self.shape, com=None if com is None else tuple(com),
             quat=tuple(quaternion_from_x(np.asarray(axis))), moment_n_m_per_t=self.moment,
             device=self.config.device, seed=self.seed, trajectory_every=10**9, wall=self._wall,
-            forcing=self._forcing)
+            forcing=self._forcing, blood=self.blood)
+        self.cells = next((p for p in self.sim.sets if isinstance(p, Membranes)), None)
+        if self.cells is not None:
+            self.suspension_line = _suspension_line(self.sim, self.cells)
         self.sim.build()
         return self._pose()
 
@@ -230,6 +271,13 @@ def make_loop_world(flow: CapillaryFlow, config: DPDWorldConfig, target_radius: 
                     units: UnitSystem) -> DPDLoopWorld:
     """The DPD world ``abf-sim --world dpd`` drives (``sim_node.config.build_loop``)."""
     return DPDLoopWorld(flow, config, target_radius, seed, units)
+
+
+def _suspension_line(sim: Simulation, cells: Membranes) -> str:
+    """The hematocrit the cells make (cells x mesh volume / lumen volume)."""
+    lumen = lumen_volume(sim.domain, sim.wall)
+    return (f"{cells.ncells} red cells of {cells.mesh.num_vertices} vertices, hematocrit "
+            f"{cells.ncells * cells.mesh.volume / lumen:.3f}")
 
 
 def _json(buf: np.ndarray) -> dict:

@@ -230,3 +230,20 @@ def test_the_real_viewer_listens_on_loopback(recording, world, tmp_path):
     if address is None:
         pytest.skip("the Rerun viewer could not start its server on this machine")
     assert address.startswith("127.0.0.1:"), address
+
+
+def test_red_cells_of_a_dpd_run_replay_as_meshes(recording, tmp_path, capsys):
+    from sim_node.worlds.dpd.membrane_frames import write_frame
+    from sim_node.worlds.dpd.rbc_mesh import rbc_mesh
+
+    mesh = rbc_mesh(42)
+    cells = np.stack([mesh.vertices, mesh.vertices + 8.0]) * 1e-6  # two cells, metres
+    for k, t in enumerate((0.001, 0.002, 0.003)):
+        write_frame(tmp_path / "cells", 0, t, cells + 1e-7 * k, mesh.triangles)
+    out = tmp_path / "blood.rrd"
+    assert main([str(recording), "--save", str(out), "--no-raw", "--membranes", str(tmp_path / "cells")]) == 0
+    rows, _, timelines = temporal_rows(out)
+    assert rows[ENTITIES["membranes"]] == 3 and TIMELINE in timelines[ENTITIES["membranes"]]
+    (tmp_path / "empty").mkdir()
+    assert main([str(recording), "--save", str(out), "--membranes", str(tmp_path / "empty")]) == 2
+    assert "no membranes_*.npz" in capsys.readouterr().err

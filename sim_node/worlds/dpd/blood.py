@@ -12,7 +12,7 @@ vertices interact with both by the plasma's DPD forces, the cells with each othe
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -37,6 +37,11 @@ from sim_node.worlds.dpd.units import (
 BLOOD_VERTICES = 162
 
 
+#: gamma dt of the default solvent (10 x 0.005), which it integrates stably at number density 10; blood keeps the
+#: cytosol's to it (stable at 50 x 0.001 and 50 x 0.0015, heating at 50 x 0.005).
+STABLE_GAMMA_DT = 0.05
+
+
 @dataclass(frozen=True)
 class BloodSpec:
     """What blood to add: the hematocrit, the cells' mesh size and moduli, the cytosol's viscosity ratio."""
@@ -44,7 +49,8 @@ class BloodSpec:
     hematocrit: float
     vertices: int = BLOOD_VERTICES
     membrane: MembraneSimParams | None = None
-    """The membrane's coefficients in DPD units; None: ``rbc`` converted with the simulation's units."""
+    """The membrane's coefficients in DPD units; None: ``rbc`` converted with the simulation's units, with the
+    mesh's own area and volume as the penalties' targets."""
     rbc: RBCParameters = field(default_factory=RBCParameters)
     viscosity_ratio: float = CYTOSOL_VISCOSITY_RATIO
 
@@ -67,11 +73,11 @@ class Blood:
 
 
 def blood_dt(params: DPDParams, spec: BloodSpec) -> float:
-    """The DPD step blood needs: the solvent's step shrunk by the cytosol's gamma over the plasma's. The pair
-    dissipation is integrated explicitly, stable while gamma dt sum w_D / m stays about as small as the
-    solvent's own (at 5x gamma and the solvent's step the cytosol heats to ~100 kT within 5 steps)."""
+    """The DPD step blood needs: at most ``params.dt`` and STABLE_GAMMA_DT over the cytosol's gamma. The pair
+    dissipation is integrated explicitly, stable while gamma dt (sum w_D) / m stays about as small as the default
+    solvent's (at 5x gamma and the solvent's step the cytosol heats to ~100 kT within 5 steps)."""
     cyto = params.with_viscosity_ratio(spec.viscosity_ratio)
-    return params.dt * min(1.0, params.gamma / cyto.gamma)
+    return min(params.dt, STABLE_GAMMA_DT / cyto.gamma)
 
 
 def inside_cells(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray, box: np.ndarray) -> np.ndarray:
@@ -92,15 +98,20 @@ def inside_cells(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray
 
 def add_blood(sim: Simulation, spec: BloodSpec, fluid: np.ndarray, params: DPDParams, units: DPDUnitSystem,
               rng: np.random.Generator, integrator: VelocityVerlet, wall: SDFWall | None = None,
-              keep_out: Callable[[np.ndarray], np.ndarray] | None = None, plasma_name: str = "plasma") -> Blood:
+              keep_out: Callable[[np.ndarray], np.ndarray] | None = None, plasma_name: str = "plasma",
+              cell_integrator: VelocityVerlet | None = None) -> Blood:
     """Registers plasma (``plasma_name``), cytosol and the cells in ``sim`` from the fluid positions ``fluid``
-    (those in the lumen, clear of any body), with their interactions and ``integrator``; the cells keep the
+    (those in the lumen, clear of any body), with their interactions and ``integrator`` (the cells'
+    ``cell_integrator``, default the same: a ``MultiRateVerlet`` for the published moduli); the cells keep the
     contacts' range from the wall and from ``keep_out`` (``suspension.build_suspension``). The simulation's step
     must be at most ``blood_dt``."""
     if sim.dt > blood_dt(params, spec) * (1.0 + 1e-9):
         raise ConfigError("dt", sim.dt, f"<= {blood_dt(params, spec):.4g} (blood_dt: the cytosol's gamma)")
     mesh = rbc_mesh(spec.vertices, spec.rbc.diameter_um, spec.rbc.area_um2).scaled(units.to_sim_length(1e-6))
-    membrane = spec.membrane or rbc_sim_params(spec.rbc, units)
+    # the penalties' targets are the mesh's own area and volume: a coarse mesh has less of both than the cell it
+    # stands for (90.8 of 94 um^3 at 162 vertices), and k_V = 7.23e5 J/m^3 on that difference heats the run to
+    # hundreds of kT in two steps
+    membrane = spec.membrane or replace(rbc_sim_params(spec.rbc, units), area=mesh.area, volume=mesh.volume)
     gap = mean_edge_length(mesh)  # the contacts' default range: the cells start just out of contact
     susp = build_suspension(mesh, sim.domain, spec.hematocrit, rng, wall=wall, gap=gap, keep_out=keep_out)
     cells = Membranes("rbc", mesh, membrane, susp.centers, susp.quats, mass=params.mass, kBT=params.kBT)
@@ -117,8 +128,9 @@ def add_blood(sim: Simulation, spec: BloodSpec, fluid: np.ndarray, params: DPDPa
     membrane_fluid = DPD("membrane_fluid", params)
     sim.set_interaction(membrane_fluid, cells, plasma)
     sim.set_interaction(membrane_fluid, cells, cytosol)
-    for s in (plasma, cytosol, cells):
-        sim.set_integrator(integrator, s)
+    sim.set_integrator(integrator, plasma)
+    sim.set_integrator(integrator, cytosol)
+    sim.set_integrator(cell_integrator or integrator, cells)
     contacts = sim.register_forces(MembraneContacts("contacts", cells, cutoff=gap))
     bounce = sim.register_forces(MembraneBounce("bounce", contacts, [plasma, cytosol]))
     return Blood(plasma, cytosol, cells, contacts, bounce, susp, cyto)

@@ -1,4 +1,5 @@
-"""The DPD world's settings in the loop: ``dpd.device``, ``dpd.box``, ``dpd.density``, ``dpd.reynolds``."""
+"""The DPD world's settings in the loop: ``dpd.device``, ``dpd.box``, ``dpd.density``, ``dpd.reynolds``, and its
+blood: ``dpd.blood``, ``dpd.blood_vertices``, ``dpd.membranes_dir``."""
 
 from __future__ import annotations
 
@@ -19,6 +20,13 @@ class DPDWorldConfig:
     density: float = setting(10.0, "Number density of DPD particles per um^3 (paper: 10)", "1/um^3", (1.0, 30.0))
     reynolds: float = setting(0.0, "Inlet Reynolds number rho U_in D_in / eta of the DPD flow, which sets the DPD "
                               "time scale (0: the real plasma flow's, about 0.016 on the retina)", "", (0.0, 100.0))
+    blood: float = setting(0.0, "Hematocrit of red blood cells in the plasma (0: plasma only; issue 25: 0.25). The "
+                           "cells' cytosol is 5x as viscous as plasma, which makes the DPD step 5x shorter", "",
+                           (0.0, 0.6))
+    blood_vertices: int = setting(162, "Vertices per red cell mesh, 10 n^2 + 2 (42, 162, 642: the published "
+                                  "models' size, GPU-sized)", "", (12, 2562))
+    membranes_dir: str = setting("", "Folder the red cells' meshes are written to after every control step, one "
+                                 ".npz each (abf-replay --membranes shows them); empty: none")
 
     def __post_init__(self) -> None:
         self.box_lengths()

@@ -10,10 +10,12 @@ import numpy as np
 from abf_ros.frames import matrix_from_quaternion
 from abf_ros.periodic import minimum_image
 from sim_node.worlds.dpd.abf import FIG2_ABF, GriddedShape
+from sim_node.worlds.dpd.blood import BloodSpec, add_blood
 from sim_node.worlds.dpd.parts import (
     DPD,
     Domain,
     MagneticTorque,
+    MultiRateVerlet,
     RigidBodies,
     SDFWall,
     Solvent,
@@ -42,7 +44,8 @@ def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[flo
                          seed: int = 0, trajectory_every: int = 50, wall: SDFWall | None = None,
                          forcing=None, wall_thickness: float = 1.5,
                          surface_gamma: float | None = None,
-                         threads: int | None = None) -> tuple[Simulation, RigidBodies, Trajectory]:
+                         threads: int | None = None, blood: BloodSpec | None = None
+                         ) -> tuple[Simulation, RigidBodies, Trajectory]:
     """Solvent + one rigid ABF (moment along body e_y, perpendicular to the helix axis e_x), optionally in a
     wall with a body force. Solvent particles inside the ABF or the wall are removed.
 
@@ -50,7 +53,9 @@ def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[flo
     ``params.wall_gamma``, since the ABF is frozen particles like a wall. With the solvent's own gamma (10) the
     fluid slips on it: a frozen-particle sphere turns with the drag of one 0.91 times its radius (0.97 at 17.4,
     ``bench/results/dpd_sphere_drag.json``), and the Fig. 2 ABF with 0.84 of its continuum Stokes drag (0.96 at
-    17.4; ``bench/dpd/stokeslets.py``). ``threads``: see ``Simulation``."""
+    17.4; ``bench/dpd/stokeslets.py``). ``threads``: see ``Simulation``. ``blood``: red cells in the solvent
+    (``blood.add_blood``; the solvent set is then the plasma, beside the cytosol and the cells, integrated by a
+    ``MultiRateVerlet``), kept the contacts' range from the ABF and the wall; the step must be ``blood_dt``."""
     rng = np.random.default_rng(seed)
     dom = Domain(box) if wall is None else Domain.of_grid(wall.grid)
     com = np.asarray(dom.lower) + 0.5 * np.asarray(dom.box) if com is None else np.asarray(com, dtype=float)
@@ -63,19 +68,39 @@ def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[flo
     near = np.flatnonzero(np.einsum("ij,ij->i", d, d) < shape.bounding_radius**2)  # only these can be inside
     keep = np.ones(len(pts), dtype=bool)
     keep[near] = shape.grid_sdf_at(d[near] @ matrix_from_quaternion(np.asarray(quat))) > 0
-    s = sim.register(Solvent("solvent", pts[keep], params.mass, params.kBT))
+    vv = VelocityVerlet("vv", forcing)
+    if blood is None:
+        s = sim.register(Solvent("solvent", pts[keep], params.mass, params.kBT))
+        sim.set_interaction(DPD("dpd", params), s, s)
+        sim.set_integrator(vv, s)
+        fluids = [s]
+    else:
+        rot = matrix_from_quaternion(np.asarray(quat))
+
+        def keep_out(x: np.ndarray) -> np.ndarray:
+            """Distance from the ABF: its gridded SDF within 2 of its bounding ball (the cells keep about 1 from
+            it), the distance to that ball, a lower bound, beyond."""
+            d = minimum_image(x - com, dom.box)
+            out = np.linalg.norm(d, axis=1) - shape.bounding_radius
+            near = out < 2.0
+            out[near] = shape.grid_sdf_at(d[near] @ rot)
+            return out
+
+        b = add_blood(sim, blood, pts[keep], params, units, rng, vv, wall=wall, keep_out=keep_out,
+                      plasma_name="solvent", cell_integrator=MultiRateVerlet("membranes", forcing=forcing))
+        fluids = [b.plasma, b.cytosol]
     abf = sim.register(RigidBodies("abf", shape, com[None], np.asarray(quat)[None], params.number_density, rng,
                                    params.mass))
     dpd = DPD("dpd", params)
     surface = DPD("surface", params, gamma=params.wall_gamma if surface_gamma is None else surface_gamma)
-    sim.set_interaction(dpd, s, s)
-    sim.set_interaction(surface, s, abf)
+    for f in fluids:
+        sim.set_interaction(surface, f, abf)
     if wall is not None:
         frozen = sim.register(frozen)
-        sim.set_interaction(wall_interaction(params), s, frozen)
+        for f in fluids:
+            sim.set_interaction(wall_interaction(params), f, frozen)
         sim.set_interaction(dpd, abf, frozen)
-        sim.register_wall(wall, bounce=[s])
-    sim.set_integrator(VelocityVerlet("vv", forcing), s)
+        sim.register_wall(wall, bounce=fluids)
     sim.register_actuator(MagneticTorque("magnet", abf, (0.0, moment_n_m_per_t, 0.0), units))
     traj = sim.register_plugin(Trajectory("trajectory", abf, every=trajectory_every))
     return sim, abf, traj
