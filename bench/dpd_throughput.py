@@ -1,8 +1,17 @@
 """DPD engine throughput, particle-steps per second: solvent at number density 10, with walls, with an ABF, and
-the whole network world as ``abf-sim --world dpd`` builds it (--network).
+the whole network world as ``abf-sim --world dpd`` builds it (--network); with --blood, blood (plasma, cytosol
+and red cell membranes at a hematocrit) against plasma alone in the same run.
 
     python bench/dpd_throughput.py --device cuda:0 --network retina --out bench/results/dpd_throughput.json
     python bench/dpd_throughput.py --device cpu --small --network retina-small --lammps /tmp/lammps-venv/bin/lmp
+    python bench/dpd_throughput.py --device cpu --blood 0.25 --blood-only --out bench/results/dpd_blood_cpu.json
+
+The blood comparison builds blood as ``abf-run --blood`` does (``blood.add_blood``: 162-vertex cells with the
+published moduli integrated by ``MultiRateVerlet``, contacts, bounce-back, cytosol at 5x viscosity) in a
+periodic box, and the same box of plasma alone at the same (blood's) step, and times them in alternating rounds
+so that a load from other processes hits both alike; its particle-steps count solvent, cytosol and membrane
+vertices, and the ratio is blood's rate over plasma's (the goal: at least 1/2 on the 2-core CPU). Blood's step is
+5x shorter than plasma's own (``blood.blood_dt``), which the per-step rates do not show.
 
 Results for each device are merged into the JSON file (one entry per device name), with the machine's
 description, and an estimate of the GPU-hours the paper's full-network blood run would take at the measured
@@ -34,6 +43,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 
@@ -47,10 +57,12 @@ from abf_ros import warp_init  # noqa: E402
 from abf_ros.benchmarking import describe_machine  # noqa: E402
 from bench.dpd.experiments import tube_grid  # noqa: E402
 from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape  # noqa: E402
+from sim_node.worlds.dpd.blood import BloodSpec, add_blood, blood_dt  # noqa: E402
 from sim_node.worlds.dpd.parts import (  # noqa: E402
     DPD,
     ConstantForce,
     Domain,
+    MultiRateVerlet,
     SDFWall,
     Solvent,
     VelocityVerlet,
@@ -197,6 +209,38 @@ def side_by_side(lmp: list[str] | None, edge: int, threads: list[int], rounds: i
             "*_over_1t: ratio of the medians", "runs": runs, "paired_ratios": paired, "load": loads}
 
 
+def blood_vs_plasma(params: DPDParams, box: tuple[float, float, float], device, hematocrit: float, steps: int,
+                    warm: int, rounds: int) -> dict:
+    """Blood at ``hematocrit`` and plasma alone in the same box at blood's step, timed in alternating rounds:
+    particle-steps/s of each (median of the rounds) and their ratio."""
+    spec = BloodSpec(hematocrit)
+    p = replace(params, dt=blood_dt(params, spec))
+    units = DPDUnitSystem(params=p)
+    rng = np.random.default_rng(0)
+    blood_sim = Simulation(Domain(box), dt=p.dt, device=device, seed=1)
+    t = time.perf_counter()
+    blood = add_blood(blood_sim, spec, uniform_positions(blood_sim.domain, p.number_density, rng), p, units, rng,
+                      VelocityVerlet("vv"), cell_integrator=MultiRateVerlet("membranes"))
+    blood_sim.build()
+    build_s = time.perf_counter() - t
+    plasma_sim = solvent(p, box, device)
+    rates: dict[str, list[float]] = {"blood": [], "plasma": []}
+    for _ in range(rounds):
+        for name, sim in (("blood", blood_sim), ("plasma", plasma_sim)):
+            rates[name].append(timed(sim, steps, warm if not rates[name] else 0))
+    b, pl = (statistics.median(rates[k]) for k in ("blood", "plasma"))
+    cells = blood.cells
+    return {"box": list(box), "hematocrit_asked": hematocrit, "hematocrit": blood.suspension.hematocrit,
+            "cells": cells.ncells, "vertices_per_cell": cells.mesh.num_vertices, "dt": p.dt,
+            "membrane_substeps": blood_sim.substeps[cells.kind], "build_s": build_s,
+            "particles": {"blood": blood_sim.model.n, "plasma": plasma_sim.model.n,
+                          "blood_by_set": {s.name: s.count for s in blood_sim.sets}},
+            "threads": blood_sim.threads, "steps_per_round": steps, "rounds": rounds,
+            "particle_steps_per_s": {"blood": b, "plasma": pl, "blood_rounds": rates["blood"],
+                                     "plasma_rounds": rates["plasma"]},
+            "blood_over_plasma": b / pl, "goal_blood_over_plasma": 0.5}
+
+
 def blood_run_estimate(rate: float, params: DPDParams) -> dict:
     """GPU-hours for the paper's network run at ``rate`` particle-steps/s, under stated assumptions, for the
     inlet Reynolds number of the real flow (plasma, 1 mm/s, 20 um) and for a 6x larger one (faster DPD time)."""
@@ -279,12 +323,34 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--compare-threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--compare-rounds", type=int, default=5)
     ap.add_argument("--compare-steps", type=int, default=200)
+    ap.add_argument("--blood", type=float, default=0.0, metavar="HT",
+                    help="also time blood at hematocrit HT against plasma alone (0: not)")
+    ap.add_argument("--blood-box", type=float, nargs=3, default=[16.0, 16.0, 16.0],
+                    help="the blood comparison's periodic box (DPD lengths = um)")
+    ap.add_argument("--blood-rounds", type=int, default=3, help="alternating rounds of the blood comparison")
+    ap.add_argument("--blood-only", action="store_true",
+                    help="run only the blood comparison, merged into this device's entry of --out")
     args = ap.parse_args(argv)
     warp_init.init(args.device)
     dev = wp.get_device(args.device)
     params = DPDParams()
     steps = args.steps or (20 if args.small else 500)
     warm = 5 if args.small else 100
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    data = json.loads(out.read_text()) if out.is_file() else {}
+    key = dev.name if dev.is_cuda else "cpu"
+    if args.blood > 0:
+        row = blood_vs_plasma(params, tuple(args.blood_box), dev, args.blood, steps, warm, args.blood_rounds)
+        rate = row["particle_steps_per_s"]
+        print(f"blood at hematocrit {row['hematocrit']:.3f} ({row['cells']} cells, {row['membrane_substeps']} "
+              f"membrane sub-steps): {rate['blood']:.3e} particle-steps/s, plasma {rate['plasma']:.3e}: ratio "
+              f"{row['blood_over_plasma']:.2f}", flush=True)
+        if args.blood_only:
+            entry = data.setdefault(key, {})
+            entry.update({"machine": describe_machine(args.device), "device": dev.name, "blood_vs_plasma": row})
+            out.write_text(json.dumps(data, indent=1, default=float))
+            return
     cases = {}
     boxes = [(8, 8, 8)] if args.small else [tuple([b] * 3) for b in args.boxes]
     for box in boxes:
@@ -327,10 +393,9 @@ def main(argv: list[str] | None = None) -> None:
             entry["lammps_side_by_side"] = side_by_side(
                 [found] if found else None, args.compare_box, args.compare_threads, args.compare_rounds,
                 args.compare_steps, 20)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    data = json.loads(out.read_text()) if out.is_file() else {}
-    data[dev.name if dev.is_cuda else "cpu"] = entry
+    if args.blood > 0:
+        entry["blood_vs_plasma"] = row
+    data[key] = entry
     out.write_text(json.dumps(data, indent=1, default=float))
     est = entry["blood_run_estimate"]
     hours = ", ".join(f"{r['gpu_hours']:.0f} GPU-h at Re = {r['inlet_reynolds']:.3g}" for r in est["by_reynolds"])

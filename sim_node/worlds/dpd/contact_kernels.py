@@ -187,25 +187,94 @@ def barycentric(a: wp.vec3, b: wp.vec3, c: wp.vec3, p: wp.vec3) -> wp.vec3:
 
 
 @wp.kernel
+def eval_triangle_boxes(start: int, x: wp.array(dtype=wp.vec3), x_old: wp.array(dtype=wp.vec3),
+                        vertex_index: wp.array(dtype=wp.int32), triangles: wp.array(dtype=wp.vec3i), box: wp.vec3,
+                        centre: wp.array(dtype=wp.vec3), half: wp.array(dtype=wp.vec3)):
+    """The box (centre, half-widths) a triangle swept this step, from its old and new vertices (one image)."""
+    t = start + wp.tid()
+    ids = triangles[t]
+    o = x[vertex_index[ids[0]]]
+    lo = o
+    hi = o
+    for k in range(3):
+        p = o + minimum_image_wp(x[vertex_index[ids[k]]] - o, box)
+        q = o + minimum_image_wp(x_old[ids[k]] - o, box)
+        lo = wp.min(lo, wp.min(p, q))
+        hi = wp.max(hi, wp.max(p, q))
+    centre[t] = 0.5 * (lo + hi)
+    half[t] = 0.5 * (hi - lo)
+
+
+@wp.func
+def box_cell(x: float, lower: float, cell: float) -> int:
+    return int(wp.floor((x - lower) / cell))
+
+
+@wp.kernel
+def bin_triangles(nt: int, centre: wp.array(dtype=wp.vec3), half: wp.array(dtype=wp.vec3), margin: float,
+                  lower: wp.vec3, cell: wp.vec3, ncell: wp.vec3i, span: int, cell_first: wp.array(dtype=wp.int32),
+                  cursor: wp.array(dtype=wp.int32), entries: wp.array(dtype=wp.int32)):
+    """One thread: every triangle into the cells (of a periodic grid) its swept box, widened by ``margin``,
+    overlaps; cell c lists entries[cell_first[c] .. cell_first[c + 1]) in triangle order (a counting sort, so
+    the lists are the same however the run is split). A box is taken to span at most ``span`` cells per axis
+    (``entries`` holds nt span^3), which a triangle stretched to the reach the caller sized it for does not
+    exceed."""
+    nc = ncell[0] * ncell[1] * ncell[2]
+    for c in range(nc + 1):
+        cell_first[c] = 0
+    for pass_ in range(2):
+        for t in range(nt):
+            lo = centre[t] - half[t] - wp.vec3(margin, margin, margin)
+            hi = centre[t] + half[t] + wp.vec3(margin, margin, margin)
+            x0 = box_cell(lo[0], lower[0], cell[0])
+            y0 = box_cell(lo[1], lower[1], cell[1])
+            z0 = box_cell(lo[2], lower[2], cell[2])
+            nx = wp.min(box_cell(hi[0], lower[0], cell[0]) - x0 + 1, wp.min(ncell[0], span))
+            ny = wp.min(box_cell(hi[1], lower[1], cell[1]) - y0 + 1, wp.min(ncell[1], span))
+            nz = wp.min(box_cell(hi[2], lower[2], cell[2]) - z0 + 1, wp.min(ncell[2], span))
+            for a in range(nx):
+                for b in range(ny):
+                    for d in range(nz):
+                        cx = (x0 + a) % ncell[0]
+                        cy = (y0 + b) % ncell[1]
+                        cz = (z0 + d) % ncell[2]
+                        if cx < 0:
+                            cx += ncell[0]
+                        if cy < 0:
+                            cy += ncell[1]
+                        if cz < 0:
+                            cz += ncell[2]
+                        c = (cz * ncell[1] + cy) * ncell[0] + cx
+                        if pass_ == 0:
+                            cell_first[c + 1] = cell_first[c + 1] + 1
+                        else:
+                            entries[cursor[c]] = t
+                            cursor[c] = cursor[c] + 1
+        if pass_ == 0:
+            for c in range(nc):
+                cell_first[c + 1] = cell_first[c + 1] + cell_first[c]
+                cursor[c] = cell_first[c]
+
+
+@wp.kernel
 def bounce_membranes(start: int, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
                      vt: wp.array(dtype=wp.vec3), kind: wp.array(dtype=wp.int32), bounced: wp.array(dtype=wp.int32),
-                     dt: float, xs: wp.array(dtype=wp.vec4), ps: wp.array(dtype=wp.int32),
-                     cell_start: wp.array(dtype=wp.int32), lower: wp.vec3, box: wp.vec3, cell: wp.vec3,
-                     ncell: wp.vec3i, x_old: wp.array(dtype=wp.vec3), vertex_index: wp.array(dtype=wp.int32),
-                     triangles: wp.array(dtype=wp.vec3i), vertex_triangles: wp.array(dtype=wp.int32), degree: int,
-                     reach: float, hit_triangle: wp.array(dtype=wp.int32), hit_weights: wp.array(dtype=wp.vec3),
-                     hit_impulse: wp.array(dtype=wp.vec3)):
+                     dt: float, lower: wp.vec3, box: wp.vec3, cell: wp.vec3, ncell: wp.vec3i,
+                     cell_first: wp.array(dtype=wp.int32), entries: wp.array(dtype=wp.int32),
+                     x_old: wp.array(dtype=wp.vec3), vertex_index: wp.array(dtype=wp.int32),
+                     triangles: wp.array(dtype=wp.vec3i), tri_centre: wp.array(dtype=wp.vec3),
+                     tri_half: wp.array(dtype=wp.vec3), hit_triangle: wp.array(dtype=wp.int32),
+                     hit_weights: wp.array(dtype=wp.vec3), hit_impulse: wp.array(dtype=wp.vec3)):
     """Bounce-back of a solvent particle (kinds where ``bounced`` is 1) from the membrane triangles it crossed
-    this step, after the integration. Candidates: the triangles whose first vertex (``vertex_triangles`` lists
-    each triangle once, at its first vertex) was within ``reach`` of the particle at the step's start (the
-    vertex grid's cells, x_old), ``reach`` covering the farthest point of a stretched triangle from that vertex.
-    A triangle is crossed where the particle's side of its plane changes between the old triangle and start
-    (x - dt v) and the new triangle and end; the crossing time is where that side, taken linear in time,
-    vanishes, and the crossing point must lie in the triangle interpolated to that time (first order in the
-    triangles' motion per step, a small fraction of their size). The earliest crossing wins: the particle takes
-    twice the triangle's velocity there minus its own and moves on for the rest of the step (back on its side);
-    the impulse it gave is left in hit_* for ``push_membranes`` (-1: no hit), so no two threads write one
-    vertex."""
+    this step, after the integration. Candidates: the triangles ``bin_triangles`` listed in the particle's cell
+    whose swept box (``eval_triangle_boxes``) its end lies within dt |v| of (the particle's path ends within dt
+    |v| of where it crossed). A triangle is crossed where the particle's side of its plane changes between the
+    old triangle and start (x - dt v) and the new triangle and end; the crossing time is where that side, taken
+    linear in time, vanishes, and the crossing point must lie in the triangle interpolated to that time (first
+    order in the triangles' motion per step, a small fraction of their size). The earliest crossing wins: the
+    particle takes twice the triangle's velocity there minus its own and moves on for the rest of the step (back
+    on its side); the impulse it gave is left in hit_* for ``push_membranes`` (-1: no hit), so no two threads
+    write one vertex."""
     i = start + wp.tid()
     hit_triangle[i] = -1
     if bounced[kind[i]] == 0:
@@ -213,46 +282,41 @@ def bounce_membranes(start: int, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=w
     x1 = x[i]
     vh = v[i]
     x0 = x1 - dt * vh
+    step = dt * wp.length(vh)
     c = cell_coords(x1, lower, cell, ncell)
-    reach2 = reach * reach
+    ci = (c[2] * ncell[1] + c[1]) * ncell[0] + c[0]
     best = wp.float32(2.0)
     best_tri = wp.int32(-1)
     best_w = wp.vec3(0.0, 0.0, 0.0)
     best_u = wp.vec3(0.0, 0.0, 0.0)
     best_side = wp.float32(0.0)
-    for k in range(18):
-        first, end, shift = stencil_row(k, c, ncell, box, cell_start, 1)
-        for t in range(first, end):
-            xv4 = xs[t]
-            dv = x1 - (wp.vec3(xv4[0], xv4[1], xv4[2]) + shift)
-            if wp.dot(dv, dv) > reach2:
-                continue
-            vert = ps[t]
-            for m in range(degree):
-                tri = vertex_triangles[vert * degree + m]
-                if tri >= 0:
-                    ids = triangles[tri]
-                    a0 = x1 + minimum_image_wp(x_old[ids[0]] - x1, box)
-                    b0 = x1 + minimum_image_wp(x_old[ids[1]] - x1, box)
-                    c0 = x1 + minimum_image_wp(x_old[ids[2]] - x1, box)
-                    a1 = x1 + minimum_image_wp(x[vertex_index[ids[0]]] - x1, box)
-                    b1 = x1 + minimum_image_wp(x[vertex_index[ids[1]]] - x1, box)
-                    c1 = x1 + minimum_image_wp(x[vertex_index[ids[2]]] - x1, box)
-                    s0 = plane_side(a0, b0, c0, x0)
-                    s1 = plane_side(a1, b1, c1, x1)
-                    if (s0 > 0.0 and s1 <= 0.0) or (s0 < 0.0 and s1 >= 0.0):
-                        tau = s0 / (s0 - s1)
-                        if tau < best:
-                            at = a0 + tau * (a1 - a0)
-                            bt = b0 + tau * (b1 - b0)
-                            ct = c0 + tau * (c1 - c0)
-                            w = barycentric(at, bt, ct, x0 + tau * (x1 - x0))
-                            if w[0] >= 0.0 and w[1] >= 0.0 and w[2] >= 0.0:
-                                best = tau
-                                best_tri = tri
-                                best_w = w
-                                best_u = (w[0] * (a1 - a0) + w[1] * (b1 - b0) + w[2] * (c1 - c0)) / dt
-                                best_side = wp.sign(s0)
+    for e in range(cell_first[ci], cell_first[ci + 1]):
+        tri = entries[e]
+        off = minimum_image_wp(x1 - tri_centre[tri], box)
+        hw = tri_half[tri] + wp.vec3(step, step, step)
+        if wp.abs(off[0]) <= hw[0] and wp.abs(off[1]) <= hw[1] and wp.abs(off[2]) <= hw[2]:
+            ids = triangles[tri]
+            a0 = x1 + minimum_image_wp(x_old[ids[0]] - x1, box)
+            b0 = x1 + minimum_image_wp(x_old[ids[1]] - x1, box)
+            c0 = x1 + minimum_image_wp(x_old[ids[2]] - x1, box)
+            a1 = x1 + minimum_image_wp(x[vertex_index[ids[0]]] - x1, box)
+            b1 = x1 + minimum_image_wp(x[vertex_index[ids[1]]] - x1, box)
+            c1 = x1 + minimum_image_wp(x[vertex_index[ids[2]]] - x1, box)
+            s0 = plane_side(a0, b0, c0, x0)
+            s1 = plane_side(a1, b1, c1, x1)
+            if (s0 > 0.0 and s1 <= 0.0) or (s0 < 0.0 and s1 >= 0.0):
+                tau = s0 / (s0 - s1)
+                if tau < best:
+                    at = a0 + tau * (a1 - a0)
+                    bt = b0 + tau * (b1 - b0)
+                    ct = c0 + tau * (c1 - c0)
+                    w = barycentric(at, bt, ct, x0 + tau * (x1 - x0))
+                    if w[0] >= 0.0 and w[1] >= 0.0 and w[2] >= 0.0:
+                        best = tau
+                        best_tri = tri
+                        best_w = w
+                        best_u = (w[0] * (a1 - a0) + w[1] * (b1 - b0) + w[2] * (c1 - c0)) / dt
+                        best_side = wp.sign(s0)
     if best_tri < 0:
         return
     ids = triangles[best_tri]

@@ -71,8 +71,7 @@ class MembraneContacts(ForcePart):
         self.walls = bool(walls)
         self.bodies = bool(bodies)
         self.reach = self.params.cutoff
-        """The vertex grid's cells are at least this long: the farthest vertex a kernel looks for (a
-        ``MembraneBounce`` raises it)."""
+        """The vertex grid's cells are at least this long: the farthest vertex a kernel looks for."""
 
     def build(self, sim: Simulation) -> None:
         if self.cells.kind < 0 or self.cells.model is None:
@@ -137,16 +136,19 @@ class MembraneContacts(ForcePart):
         return f.numpy()[self.cells.indices].astype(float), float(self.energy.numpy().sum())
 
 
-#: The candidates of a bounce are the triangles of the vertices within this many rest edge lengths (the
-#: triangles stretch), plus BOUNCE_MARGIN for the particles' and vertices' motion in a step.
+#: Bounce candidates come from a grid of cells this long (DPD lengths) listing the triangles whose swept box,
+#: widened by BOUNCE_MARGIN (more than a particle moves in a step), overlaps them; triangles are taken to stretch
+#: to at most BOUNCE_STRETCH times the mesh's longest rest edge.
+TRIANGLE_CELL = 1.0
 BOUNCE_STRETCH = 1.5
 BOUNCE_MARGIN = 0.25
 
 
 class MembraneBounce(ForcePart):
     """Bounce-back of the particles of ``solvents`` from the membranes of ``contacts.cells`` (``contacts`` must
-    be registered first: the bounce uses its vertex grid of the step), so that plasma stays outside the cells
-    and cytosol inside.
+    be registered first: the bounce takes the step's starting vertex positions from it), so that plasma stays
+    outside the cells and cytosol inside. Per step: each triangle's swept box, the boxes binned into a grid of
+    TRIANGLE_CELL, and each particle tested against the triangles of its cell (``contact_kernels``).
 
     Why bounce-back: the membrane's DPD forces alone let particles through it (its vertices are sparse and the
     conservative force is soft), which mixes cytosol into plasma within a few hundred steps. Reflecting every
@@ -160,8 +162,8 @@ class MembraneBounce(ForcePart):
         self.solvents = list(solvents)
         mesh = contacts.cells.mesh
         e = mesh.vertices[mesh.edges[:, 0]] - mesh.vertices[mesh.edges[:, 1]]
-        self.reach = BOUNCE_STRETCH * float(np.linalg.norm(e, axis=1).max()) + BOUNCE_MARGIN
-        contacts.reach = max(contacts.reach, self.reach)
+        self.widest = BOUNCE_STRETCH * float(np.linalg.norm(e, axis=1).max()) + 2.0 * BOUNCE_MARGIN
+        """The widest swept box the triangle grid is sized for."""
 
     def build(self, sim: Simulation) -> None:
         if self.contacts not in sim.forces or sim.forces.index(self.contacts) > sim.forces.index(self):
@@ -175,15 +177,17 @@ class MembraneBounce(ForcePart):
         bounced[[p.kind for p in self.solvents]] = 1
         self.bounced = wp.array(bounced, dtype=wp.int32, device=dev)
         tri = cells.model.triangles.numpy()
-        nm = cells.count
-        first = tri[:, 0]
-        degree = int(np.bincount(first, minlength=nm).max())
-        table = np.full((nm, degree), -1, dtype=np.int32)
-        order = np.argsort(first, kind="stable")
-        slot = np.arange(len(tri)) - np.searchsorted(first[order], first[order])  # rank among its vertex's
-        table[first[order], slot] = order
-        self.degree = degree
-        self.vertex_triangles = wp.array(table.ravel(), dtype=wp.int32, device=dev)
+        box = np.asarray(sim.domain.box)
+        bins = np.maximum(np.floor(box / TRIANGLE_CELL).astype(int), 1)
+        self.ncell = wp.vec3i(*bins.tolist())
+        self.cell = wp.vec3(*(box / bins).tolist())
+        self.span = int(min(math.ceil(self.widest / float(np.min(box / bins))) + 1, int(bins.max())))
+        self.cell_first = wp.zeros(int(np.prod(bins)) + 1, dtype=wp.int32, device=dev)
+        self.cursor = wp.zeros(int(np.prod(bins)), dtype=wp.int32, device=dev)
+        self.entries = wp.zeros(len(tri) * self.span**3, dtype=wp.int32, device=dev)
+        nt = len(tri)
+        self.tri_centre = wp.zeros(nt, dtype=wp.vec3, device=dev)
+        self.tri_half = wp.zeros(nt, dtype=wp.vec3, device=dev)
         n = sim.model.n
         self.hit_triangle = wp.full(n, -1, dtype=wp.int32, device=dev)
         self.hit_weights = wp.zeros(n, dtype=wp.vec3, device=dev)
@@ -196,10 +200,17 @@ class MembraneBounce(ForcePart):
         m, st, c = sim.model, sim.state, self.contacts
         cells = c.cells
         n = m.n
-        return [sim._pieces(CK.bounce_membranes, n, [
-                    st.x, st.v, st.vt, m.kind, self.bounced, sim.dt, c.xs, c.ps, c.cell_start, c.lower, m.box,
-                    c.cell, c.ncell, c.xm, cells.model.vertex_index, cells.model.triangles, self.vertex_triangles,
-                    self.degree, self.reach, self.hit_triangle, self.hit_weights, self.hit_impulse]),
+        tri = cells.model.triangles
+        nt = tri.shape[0]
+        return [sim._pieces(CK.eval_triangle_boxes, nt, [
+                    st.x, c.xm, cells.model.vertex_index, tri, m.box, self.tri_centre, self.tri_half]),
+                sim._whole(CK.bin_triangles, 1, [
+                    nt, self.tri_centre, self.tri_half, BOUNCE_MARGIN, m.lower, self.cell, self.ncell, self.span,
+                    self.cell_first, self.cursor, self.entries]),
+                sim._pieces(CK.bounce_membranes, n, [
+                    st.x, st.v, st.vt, m.kind, self.bounced, sim.dt, m.lower, m.box, self.cell, self.ncell,
+                    self.cell_first, self.entries, c.xm, cells.model.vertex_index, tri, self.tri_centre,
+                    self.tri_half, self.hit_triangle, self.hit_weights, self.hit_impulse]),
                 sim._whole(CK.push_membranes, n, [
                     self.hit_triangle, self.hit_weights, self.hit_impulse, m.kind, m.kind_mass,
                     cells.model.triangles, cells.model.vertex_index, float(cells.mass), st.v, st.vt])]
