@@ -277,7 +277,7 @@ class Simulation:
             b.build_bonded(self)
             it = self.integrators[b.kind]
             if isinstance(it, MultiRateVerlet):
-                self.substeps[b.kind] = it.substeps or math.ceil(self.dt / (it.safety * b.stable_step(self)))
+                self.substeps[b.kind] = it.substeps or math.ceil(self.dt / b.stable_step(self, it.safety))
         if self.device.is_cuda and self.substeps:  # keep a captured graph to some 10^5 launches
             self.graph_steps = max(1, min(self.graph_steps, 100_000 // (12 * max(self.substeps.values()))))
         for part in self.forces:
