@@ -340,6 +340,7 @@ def main(argv: list[str] | None = None) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     data = json.loads(out.read_text()) if out.is_file() else {}
     key = dev.name if dev.is_cuda else "cpu"
+    machine = describe_machine(args.device)  # before the runs: its load average is the one they start under
     if args.blood > 0:
         row = blood_vs_plasma(params, tuple(args.blood_box), dev, args.blood, steps, warm, args.blood_rounds)
         rate = row["particle_steps_per_s"]
@@ -348,7 +349,7 @@ def main(argv: list[str] | None = None) -> None:
               f"{row['blood_over_plasma']:.2f}", flush=True)
         if args.blood_only:
             entry = data.setdefault(key, {})
-            entry.update({"machine": describe_machine(args.device), "device": dev.name, "blood_vs_plasma": row})
+            entry.update({"machine": machine, "device": dev.name, "blood_vs_plasma": row})
             out.write_text(json.dumps(data, indent=1, default=float))
             return
     cases = {}
@@ -382,7 +383,7 @@ def main(argv: list[str] | None = None) -> None:
               f"step, {net['hours_per_episode']:.0f} h per episode; checkpoint {net['checkpoint_mb']:.0f} "
               f"MB", flush=True)
     best = max(v["particle_steps_per_s"] for k, v in cases.items() if k.startswith("solvent"))
-    entry = {"machine": describe_machine(args.device), "device": dev.name, "steps": steps, "cases": cases,
+    entry = {"machine": machine, "device": dev.name, "steps": steps, "cases": cases,
              "best_solvent_particle_steps_per_s": best, "goal_h100": 5e8,
              "blood_run_estimate": blood_run_estimate(best, params)}
     if dev.is_cpu:
