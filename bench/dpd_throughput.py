@@ -210,9 +210,10 @@ def side_by_side(lmp: list[str] | None, edge: int, threads: list[int], rounds: i
 
 
 def blood_vs_plasma(params: DPDParams, box: tuple[float, float, float], device, hematocrit: float, steps: int,
-                    warm: int, rounds: int) -> dict:
+                    warm: int, rounds: int, substeps: int | None = None) -> dict:
     """Blood at ``hematocrit`` and plasma alone in the same box at blood's step, timed in alternating rounds:
-    particle-steps/s of each (median of the rounds) and their ratio."""
+    particle-steps/s of each (median of the rounds) and their ratio. ``substeps``: the membranes' sub-steps per
+    DPD step (None: ``MultiRateVerlet``'s own choice, stability and accuracy)."""
     spec = BloodSpec(hematocrit)
     p = replace(params, dt=blood_dt(params, spec))
     units = DPDUnitSystem(params=p)
@@ -220,7 +221,7 @@ def blood_vs_plasma(params: DPDParams, box: tuple[float, float, float], device, 
     blood_sim = Simulation(Domain(box), dt=p.dt, device=device, seed=1)
     t = time.perf_counter()
     blood = add_blood(blood_sim, spec, uniform_positions(blood_sim.domain, p.number_density, rng), p, units, rng,
-                      VelocityVerlet("vv"), cell_integrator=MultiRateVerlet("membranes"))
+                      VelocityVerlet("vv"), cell_integrator=MultiRateVerlet("membranes", substeps=substeps))
     blood_sim.build()
     build_s = time.perf_counter() - t
     plasma_sim = solvent(p, box, device)
@@ -328,6 +329,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--blood-box", type=float, nargs=3, default=[16.0, 16.0, 16.0],
                     help="the blood comparison's periodic box (DPD lengths = um)")
     ap.add_argument("--blood-rounds", type=int, default=3, help="alternating rounds of the blood comparison")
+    ap.add_argument("--blood-substeps", type=int, default=None, metavar="N",
+                    help="the membranes' sub-steps per DPD step in the blood comparison (default: MultiRateVerlet's "
+                         "choice); the row is then stored as blood_vs_plasma_substepsN")
     ap.add_argument("--blood-only", action="store_true",
                     help="run only the blood comparison, merged into this device's entry of --out")
     args = ap.parse_args(argv)
@@ -342,14 +346,17 @@ def main(argv: list[str] | None = None) -> None:
     key = dev.name if dev.is_cuda else "cpu"
     machine = describe_machine(args.device)  # before the runs: its load average is the one they start under
     if args.blood > 0:
-        row = blood_vs_plasma(params, tuple(args.blood_box), dev, args.blood, steps, warm, args.blood_rounds)
+        row = blood_vs_plasma(params, tuple(args.blood_box), dev, args.blood, steps, warm, args.blood_rounds,
+                              args.blood_substeps)
+        row_key = "blood_vs_plasma" + (f"_substeps{args.blood_substeps}" if args.blood_substeps else "")
+        row["machine"] = machine  # rows of separate runs share an entry
         rate = row["particle_steps_per_s"]
         print(f"blood at hematocrit {row['hematocrit']:.3f} ({row['cells']} cells, {row['membrane_substeps']} "
               f"membrane sub-steps): {rate['blood']:.3e} particle-steps/s, plasma {rate['plasma']:.3e}: ratio "
               f"{row['blood_over_plasma']:.2f}", flush=True)
         if args.blood_only:
             entry = data.setdefault(key, {})
-            entry.update({"machine": machine, "device": dev.name, "blood_vs_plasma": row})
+            entry.update({"machine": machine, "device": dev.name, row_key: row})
             out.write_text(json.dumps(data, indent=1, default=float))
             return
     cases = {}
@@ -395,7 +402,7 @@ def main(argv: list[str] | None = None) -> None:
                 [found] if found else None, args.compare_box, args.compare_threads, args.compare_rounds,
                 args.compare_steps, 20)
     if args.blood > 0:
-        entry["blood_vs_plasma"] = row
+        entry[row_key] = row
     data[key] = entry
     out.write_text(json.dumps(data, indent=1, default=float))
     est = entry["blood_run_estimate"]

@@ -53,9 +53,13 @@ def contact_params(epsilon: float, cutoff: float, max_force: float) -> CK.Contac
     return p
 
 
+def edge_lengths(mesh: RBCMesh) -> np.ndarray:
+    """The lengths of the mesh's edges at its (resting) vertices."""
+    return np.linalg.norm(mesh.vertices[mesh.edges[:, 0]] - mesh.vertices[mesh.edges[:, 1]], axis=1)
+
+
 def mean_edge_length(mesh: RBCMesh) -> float:
-    e = mesh.vertices[mesh.edges[:, 0]] - mesh.vertices[mesh.edges[:, 1]]
-    return float(np.linalg.norm(e, axis=1).mean())
+    return float(edge_lengths(mesh).mean())
 
 
 class MembraneContacts(ForcePart):
@@ -160,9 +164,7 @@ class MembraneBounce(ForcePart):
         self.name = name
         self.contacts = contacts
         self.solvents = list(solvents)
-        mesh = contacts.cells.mesh
-        e = mesh.vertices[mesh.edges[:, 0]] - mesh.vertices[mesh.edges[:, 1]]
-        self.widest = BOUNCE_STRETCH * float(np.linalg.norm(e, axis=1).max()) + 2.0 * BOUNCE_MARGIN
+        self.widest = BOUNCE_STRETCH * float(edge_lengths(contacts.cells.mesh).max()) + 2.0 * BOUNCE_MARGIN
         """The widest swept box the triangle grid is sized for."""
 
     def build(self, sim: Simulation) -> None:
