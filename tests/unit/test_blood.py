@@ -27,9 +27,9 @@ BOX = (12.0, 12.0, 12.0)
 DT = blood_dt(PARAMS, BloodSpec(0.1))
 
 
-def _blood(seed: int = 0, hematocrit: float = 0.07):
+def _blood(seed: int = 0, hematocrit: float = 0.07, threads: int | None = None):
     rng = np.random.default_rng(seed)
-    sim = Simulation(Domain(BOX), dt=DT, device="cpu", seed=seed)
+    sim = Simulation(Domain(BOX), dt=DT, device="cpu", seed=seed, threads=threads)
     blood = add_blood(sim, BloodSpec(hematocrit, membrane=MEMBRANE, rbc=RBC), uniform_positions(sim.domain, 10.0, rng),
                       PARAMS, UNITS, rng, VelocityVerlet("vv"))
     return sim, blood
@@ -101,3 +101,14 @@ def test_without_bounce_back_they_mix():
     sim.register_forces(MembraneContacts("contacts", cells, cutoff=blood.contacts.params.cutoff))
     sim.run(100)
     assert sum(_wrong_side(sim, plasma, cytosol, cells)) > 20
+
+
+def test_blood_steps_the_same_on_any_number_of_threads():
+    """Contacts and bounce gather per vertex or particle, and sum shared entries in one launch: bit for bit."""
+    runs = []
+    for threads in (1, 2):
+        sim, blood = _blood(seed=2, threads=threads)
+        sim.run(15)
+        runs.append(sim.state.x.numpy().copy())
+        assert sim.threads == threads
+    np.testing.assert_array_equal(runs[0], runs[1])
