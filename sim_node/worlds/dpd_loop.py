@@ -123,6 +123,8 @@ class DPDLoopWorld:
                  f"the {self.flow.name} network (frozen-particle walls, Stokes body force)")
         if self.cells is not None:
             where += f" with {self.suspension_line}"
+        elif self.blood is not None:  # before the first reset built them
+            where += f" with red cells at hematocrit {self.blood.hematocrit:g} (dt {p.dt:.3g})"
         return (f"DPD world in {where} at number density {p.number_density:g} on {self.config.device}: "
                 f"inlet Reynolds number {self.reynolds:.3g}, one DPD time unit = {u.time_s:.3g} s, so a control "
                 f"step of {control_step_s * 1e3:.3g} ms is {steps} DPD steps")

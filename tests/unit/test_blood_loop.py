@@ -37,6 +37,7 @@ def test_the_loop_runs_control_steps_with_blood(tmp_path):
     units = UnitSystem()
     loop = SimLoop(world=world, flow=world.flow, dt=control / units.time_s, t_max=1.0, target_radius=1.0,
                    episodes=1, units=units)
+    assert "red cells at hematocrit 0.12" in world.describe(control)  # said before the first reset builds them
     loop.start_next()
     cells = next(p for p in world.sim.sets if isinstance(p, Membranes))
     assert {"solvent", "cytosol", "rbc"} <= {p.name for p in world.sim.sets}
