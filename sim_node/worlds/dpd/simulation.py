@@ -16,9 +16,9 @@ numbers), so a checkpoint is the ``State`` and nothing else. RBC membranes (``me
 ``BondedSet``: a particle set with a mesh whose bonded forces are added after the pair forces, integrated by the
 same velocity-Verlet, or, with a ``MultiRateVerlet``, by n inner steps per DPD step (RESPA) on the set's own
 arrays: the published membrane moduli and viscosity need an inner step far below DPD's (``Simulation.substeps``
-says how many each such set got). Still to come: inner/outer fluids as two ``Solvent`` sets told apart by a
-per-particle tag that bounce-back on the membrane maintains; the kind tables already let each pair of sets have
-its own DPD parameters (cytosol-plasma, plasma-membrane, ...).
+says how many each such set got). Interactions beyond the pair table are ``ForcePart``s (``register_forces``):
+membrane contacts and the bounce-back that keeps the cytosol, a second ``Solvent`` set with its own DPD
+parameters, inside the cells (``blood.add_blood``).
 
 On CUDA the steps between plugin calls run as one captured graph, so the host launches nothing per step. On the
 CPU, where Warp runs a launch on one thread, each per-particle launch is cut into particle ranges run by
@@ -51,6 +51,7 @@ from sim_node.worlds.dpd.parts import (
     DPD,
     BondedSet,
     Domain,
+    ForcePart,
     MagneticTorque,
     MultiRateVerlet,
     ParticleSet,
@@ -111,6 +112,7 @@ class Simulation:
         self.bounced: set[int] = set()
         self.rigid: RigidBodies | None = None
         self.bonded: list[BondedSet] = []
+        self.forces: list[ForcePart] = []
         self.substeps: dict[int, int] = {}  # kind -> inner steps per DPD step of a MultiRateVerlet set
         self.magnetic: MagneticTorque | None = None
         self.plugins: list[Plugin] = []
@@ -155,6 +157,14 @@ class Simulation:
             raise ConfigError("particle set", pset.name, "a BondedSet for a MultiRateVerlet (it sub-steps the "
                               "set's bonded forces)")
         self.integrators[pset.kind] = integrator
+
+    def register_forces(self, part: ForcePart) -> ForcePart:
+        """An interaction part with launches of its own (``ForcePart``), run after the bonded forces."""
+        self._check_open()
+        if any(p.name == part.name for p in self.forces):
+            raise ConfigError("name", part.name, "a name not yet registered")
+        self.forces.append(part)
+        return part
 
     def register_wall(self, wall: SDFWall, bounce: list[ParticleSet]) -> None:
         self._check_open()
@@ -279,6 +289,8 @@ class Simulation:
                 self.substeps[b.kind] = it.substeps or math.ceil(self.dt / b.stable_step(self, it.safety))
         if self.device.is_cuda and self.substeps:  # keep a captured graph to some 10^5 launches
             self.graph_steps = max(1, min(self.graph_steps, 100_000 // (12 * max(self.substeps.values()))))
+        for part in self.forces:
+            part.build(self)
         self._stages = self._record_step()
         self._built = True
         for p in self.plugins:
@@ -430,6 +442,8 @@ class Simulation:
         for b in self.bonded:
             if b.kind not in self.substeps:
                 stages.extend(b.bonded_stages(self))
+        for part in self.forces:
+            stages.extend(part.force_stages(self))
         if self.rigid is not None:
             stages.append(whole(K.eval_rigid_reduce, n, [st.f, m.body_of, m.local, st.body_quat,
                                                          st.body_force, st.body_torque]))
@@ -452,6 +466,8 @@ class Simulation:
                 st.x, st.v, st.vt, m.kind, m.kind_flags, m.kind_mass, m.num_bodies,
                 st.body_com, st.body_quat, st.body_vel, st.body_omega, m.body_radius, m.body_shape,
                 self.dt, m.lower, m.box, st.body_force, st.body_torque, self._bounces]))
+        for part in self.forces:
+            stages.extend(part.after_integration_stages(self))
         stages.append(whole(K.advance_step, 1, [st.step_counter]))
         return stages
 
