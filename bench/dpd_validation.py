@@ -324,8 +324,8 @@ def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
     figure (OUT/NAME.png) and the result are rewritten after every trial. A trial whose simulation blows up
     (non-finite positions) is listed under "failed", left out, and the next seed replaces it.
 
-    Hematocrit: red cells cannot be coupled to the solvent yet (branch blood has the contacts and the suspension
-    builder, the solvent-membrane coupling comes later), so the default is 0, plasma, and only 0 runs for now.
+    Hematocrit: the tube's red cells are not placed yet (sim_node/worlds/dpd/blood.py has them coupled to the
+    solvent, but this set-up does not build them), so the default is 0, plasma, and only 0 runs for now.
     The Stokes time scaling (the field turns at --rotation-rate per DPD time) makes the DPD fluid hotter than
     plasma by the JSON's thermal_energy_ratio: in plasma, D is thermal and scales with it."""
     from abf_app.figures import plot_calibration
@@ -743,7 +743,7 @@ def parser() -> argparse.ArgumentParser:
                         "abf-figures reads)")
     p.add_argument("--hematocrit", type=float, default=0.0,
                    help="red-cell volume fraction (paper: 0.25). Default 0 = plasma, for now the only value that "
-                        "runs: the cells of branch blood cannot be coupled to the solvent yet")
+                        "runs: the tube's cells are not placed yet (blood.py is not wired into this set-up)")
     p.add_argument("--trials", type=int, default=cal.PAPER_TRIALS,
                    help="independent trials (paper and default: %(default)s)")
     p.add_argument("--periods", type=int, default=20, help="measured field periods per trial (default %(default)s)")

@@ -121,9 +121,8 @@ def tube_trial(setup: TubeSetup, periods: int, seed: int, hematocrit: float = 0.
     ``periods``, and x(t), t count from the end of the warm-up: the fluid settles around the body and the lag
     behind the field sets in (a start from fresh fluid can kick the body by micrometres in its first steps)."""
     if hematocrit != 0.0:
-        raise ConfigError("hematocrit", hematocrit, "0 (plasma): red cells cannot be coupled to the solvent yet "
-                          "(branch blood has contacts and the suspension builder, not the solvent-membrane "
-                          "coupling)")
+        raise ConfigError("hematocrit", hematocrit, "0 (plasma): the tube's red cells are not coupled yet "
+                          "(sim_node/worlds/dpd/blood.py has them; this set-up does not build them)")
     check_range("periods", periods, 1, 10**6)
     check_range("warmup_periods", warmup_periods, 0, 10**6)
     rng = np.random.default_rng(seed)
