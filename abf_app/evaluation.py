@@ -289,6 +289,31 @@ def plot_trajectories(flow: CapillaryFlow, arrays: dict, results: dict, path: Pa
     return path
 
 
+def evaluate_policies(flow: CapillaryFlow, specs: list[str], config: EvalConfig, out: Path, figures: bool = True,
+                      progress: bool = True) -> dict:
+    """``evaluate`` each policy in turn on the same trials, print a line per level, and write ``out/results.json``
+    (format abf-ros/eval) with the success figure and each policy's trajectory figure; returns what it wrote."""
+    all_results = []
+    out.mkdir(parents=True, exist_ok=True)
+    for spec in specs:
+        results, arrays = evaluate(flow, spec, config, progress=progress)
+        all_results.append(results)
+        stem = Path(spec).stem if spec.endswith(".pt") else spec
+        if figures and "policy_trajectories" in arrays:
+            results["figures"] = {"trajectories": str(plot_trajectories(
+                flow, arrays, results, out / f"trajectories_{stem}.png"))}
+        for e in results["levels"]:
+            ratio = e.get("optimality_ratio", {}).get("mean")
+            print(f"{results['policy_name']:>16}  D = {e['noise_level']:>4g} D_sim: success "
+                  f"{100 * e['success_rate']:5.1f} %  time {e['time_to_target']['mean'] or float('nan'):7.1f}"
+                  f"  T/T* {ratio if ratio is not None else float('nan'):5.2f}")
+    written = {"format": "abf-ros/eval", "results": all_results}
+    if figures:
+        written["success_figure"] = str(plot_success(all_results, out / "success_vs_noise.png"))
+    (out / "results.json").write_text(json.dumps(written, indent=2) + "\n")
+    return written
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = Parser(
         prog="abf-eval",
@@ -326,25 +351,7 @@ def main(argv: list[str] | None = None) -> int:
 
         torch.set_num_threads(args.torch_threads)
         cfg = EvalConfig(**{f.name: getattr(args, f.name) for f in fields(EvalConfig) if "description" in f.metadata})
-        flow = get_world(args.geometry)
-        all_results = []
-        args.out.mkdir(parents=True, exist_ok=True)
-        for spec in args.policies:
-            results, arrays = evaluate(flow, spec, cfg)
-            all_results.append(results)
-            stem = Path(spec).stem if spec.endswith(".pt") else spec
-            if not args.no_figures and "policy_trajectories" in arrays:
-                results["figures"] = {"trajectories": str(plot_trajectories(
-                    flow, arrays, results, args.out / f"trajectories_{stem}.png"))}
-            for e in results["levels"]:
-                ratio = e.get("optimality_ratio", {}).get("mean")
-                print(f"{results['policy_name']:>16}  D = {e['noise_level']:>4g} D_sim: success "
-                      f"{100 * e['success_rate']:5.1f} %  time {e['time_to_target']['mean'] or float('nan'):7.1f}"
-                      f"  T/T* {ratio if ratio is not None else float('nan'):5.2f}")
-        out = {"format": "abf-ros/eval", "results": all_results}
-        if not args.no_figures:
-            out["success_figure"] = str(plot_success(all_results, args.out / "success_vs_noise.png"))
-        (args.out / "results.json").write_text(json.dumps(out, indent=2) + "\n")
+        evaluate_policies(get_world(args.geometry), args.policies, cfg, args.out, figures=not args.no_figures)
         print(f"wrote {args.out / 'results.json'}")
     except AbfError as e:  # a bad value or an unreadable world: say which, no traceback
         print(f"abf-eval: {e}", file=sys.stderr)

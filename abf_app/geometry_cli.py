@@ -46,14 +46,72 @@ def _add_flow_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def _add_port_options(p: argparse.ArgumentParser) -> None:
+PRESETS = ("retina", "retina-small")
+"""The generated networks a spec starts from (the catalogue's names)."""
+
+
+def add_generator_options(p: argparse.ArgumentParser) -> None:
+    """The generator's options over a preset (each None unless given); --spacing and --port-radius included."""
+    p.add_argument("--seed", type=int, help="random seed (same seed, same network)")
+    p.add_argument("--spacing", type=float, help="grid spacing, simulation units (default 1)")
+    p.add_argument("--domain", type=_point, help="box size 'x,y,z' (default 576,528,24)")
+    p.add_argument("--generations", type=int, help="bifurcations from inlet to capillaries (default 5)")
+    p.add_argument("--port-radius", type=float, help="inlet/outlet radius (default 10: 20 units across)")
+    p.add_argument("--capillary-radius", type=float, help="smallest vessel radius (default 3)")
+    p.add_argument("--target-generation", type=int, help="generation of the vessel holding the default target")
+
+
+def generator_spec(preset: str, args: argparse.Namespace, name: str | None = None):
+    """The RetinaSpec of ``preset`` with the generator options given in ``args`` (and ``name``, if given)."""
+    from abf_ros.geometry.retina import RetinaSpec
+
+    overrides = {k: v for k, v in {
+        "seed": args.seed, "spacing": args.spacing, "generations": args.generations,
+        "port_radius": args.port_radius, "capillary_radius": args.capillary_radius,
+        "target_generation": args.target_generation, "name": name,
+        "domain": None if args.domain is None else tuple(args.domain)}.items() if v is not None}
+    return RetinaSpec.small(**overrides) if preset == "retina-small" else RetinaSpec(**overrides)
+
+
+def add_import_options(p: argparse.ArgumentParser) -> None:
+    """The mesh, mask and port options of an import (--spacing and --port-radius not included)."""
+    p.add_argument("--smoothing-iterations", type=int, default=10, help="mesh: Laplacian passes (default 10)")
+    p.add_argument("--keep-fraction", type=float, default=0.1, help="mesh: fraction of faces kept (default 0.1)")
+    p.add_argument("--scale", type=float, default=1.0, help="mesh: mesh units -> simulation units (default 1)")
+    p.add_argument("--pixel-size", type=float, default=1.0, help="mask: simulation units per pixel (default 1)")
+    p.add_argument("--slab", type=float, default=24.0, help="mask: slab thickness along z (default 24)")
+    p.add_argument("--threshold", type=float, default=0.5, help="mask: vessel above this fraction of the maximum")
     p.add_argument("--inlet", type=_point, help="point on the inlet axis 'x,y,z' (default: the deepest fluid point "
                    "at the low-x end); the flow runs from inlet (low x) to outlet (high x)")
     p.add_argument("--outlet", type=_point, help="point on the outlet axis 'x,y,z' (default: deepest at high-x end)")
     p.add_argument("--target", type=_point, help="default target 'x,y,z' (default: a deep point near the centre)")
-    p.add_argument("--port-radius", type=float,
-                   help="radius of the cylinder joining outlet to inlet through the periodic seam "
-                        "(default: the vessel depth at the ports)")
+
+
+IMPORT_OPTIONS = ("spacing", "smoothing_iterations", "keep_fraction", "scale", "pixel_size", "slab", "threshold",
+                  "inlet", "outlet", "target", "port_radius")
+"""The ``args`` fields an import reads (what its result depends on, besides the file)."""
+
+
+def import_geometry(path: Path, args: argparse.Namespace, progress: bool = True) -> CapillaryFlow:
+    """A mesh (STL/OBJ/PLY) or mask (PNG/TIFF/NPY/...) file as a world without flow, with the import options in
+    ``args`` (``IMPORT_OPTIONS``)."""
+    from abf_ros.geometry.mask import MASK_SUFFIXES
+    from abf_ros.geometry.mesh import MESH_SUFFIXES
+
+    suffix = path.suffix.lower()
+    ports = dict(inlet=args.inlet, outlet=args.outlet, target=args.target, port_radius=args.port_radius)
+    if suffix not in MESH_SUFFIXES + MASK_SUFFIXES:
+        raise GeometryError(f"{path}: cannot tell a mesh ({', '.join(MESH_SUFFIXES)}) from a mask "
+                            f"({', '.join(MASK_SUFFIXES)}) by its suffix {suffix!r}")
+    if suffix in MESH_SUFFIXES:
+        from abf_ros.geometry.mesh import MeshPreprocess, import_mesh
+
+        cfg = MeshPreprocess(args.smoothing_iterations, args.keep_fraction, args.scale)
+        return import_mesh(path, cfg, spacing=1.0 if args.spacing is None else args.spacing, **ports)
+    from abf_ros.geometry.mask import MaskImport, import_mask
+
+    cfg = MaskImport(args.pixel_size, args.slab, args.threshold)
+    return import_mask(path, cfg, spacing=args.spacing, progress=progress, **ports)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -64,16 +122,10 @@ def parser() -> argparse.ArgumentParser:
                        description="Generate a seeded retina-like network: an inlet arteriole branching over "
                                    "several generations (Murray's law) into capillaries that merge back into an "
                                    "outlet venule, in a thin periodic slab.")
-    g.add_argument("--preset", choices=("retina", "retina-small"), default="retina",
+    g.add_argument("--preset", choices=PRESETS, default="retina",
                    help="starting point: 'retina' (576 x 528 x 24, 32 capillaries) or 'retina-small' "
                         "(192 x 176 x 24, 8 capillaries); the options below override it")
-    g.add_argument("--seed", type=int, help="random seed (same seed, same network)")
-    g.add_argument("--spacing", type=float, help="grid spacing, simulation units (default 1)")
-    g.add_argument("--domain", type=_point, help="box size 'x,y,z' (default 576,528,24)")
-    g.add_argument("--generations", type=int, help="bifurcations from inlet to capillaries (default 5)")
-    g.add_argument("--port-radius", type=float, help="inlet/outlet radius (default 10: 20 units across)")
-    g.add_argument("--capillary-radius", type=float, help="smallest vessel radius (default 3)")
-    g.add_argument("--target-generation", type=int, help="generation of the vessel holding the default target")
+    add_generator_options(g)
     _add_flow_options(g)
 
     im = sub.add_parser("import", help="a vessel mesh or a 2D vessel mask",
@@ -83,13 +135,10 @@ def parser() -> argparse.ArgumentParser:
                                     "radii from the distance transform, in a slab.")
     im.add_argument("path", type=Path, help="mesh or mask file")
     im.add_argument("--spacing", type=float, help="grid spacing (default: 1 for meshes, the pixel size for masks)")
-    im.add_argument("--smoothing-iterations", type=int, default=10, help="mesh: Laplacian passes (default 10)")
-    im.add_argument("--keep-fraction", type=float, default=0.1, help="mesh: fraction of faces kept (default 0.1)")
-    im.add_argument("--scale", type=float, default=1.0, help="mesh: mesh units -> simulation units (default 1)")
-    im.add_argument("--pixel-size", type=float, default=1.0, help="mask: simulation units per pixel (default 1)")
-    im.add_argument("--slab", type=float, default=24.0, help="mask: slab thickness along z (default 24)")
-    im.add_argument("--threshold", type=float, default=0.5, help="mask: vessel above this fraction of the maximum")
-    _add_port_options(im)
+    add_import_options(im)
+    im.add_argument("--port-radius", type=float,
+                    help="radius of the cylinder joining outlet to inlet through the periodic seam "
+                         "(default: the vessel depth at the ports)")
     _add_flow_options(im)
 
     info = sub.add_parser("info", help="describe a world", description="Print a world's grid, ports, target, "
@@ -171,35 +220,12 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     if args.command == "generate":
-        from abf_ros.geometry.retina import RetinaSpec, retina_geometry
+        from abf_ros.geometry.retina import retina_geometry
 
-        overrides = {k: v for k, v in {
-            "seed": args.seed, "spacing": args.spacing, "generations": args.generations,
-            "port_radius": args.port_radius, "capillary_radius": args.capillary_radius,
-            "target_generation": args.target_generation,
-            "domain": None if args.domain is None else tuple(args.domain)}.items() if v is not None}
-        spec = RetinaSpec.small(**overrides) if args.preset == "retina-small" else RetinaSpec(**overrides)
+        spec = generator_spec(args.preset, args)
         return finish(retina_geometry(spec, progress=not args.quiet), args, spec)
     if args.command == "import":
-        suffix = args.path.suffix.lower()
-        ports = dict(inlet=args.inlet, outlet=args.outlet, target=args.target, port_radius=args.port_radius)
-        from abf_ros.geometry.mask import MASK_SUFFIXES
-        from abf_ros.geometry.mesh import MESH_SUFFIXES
-
-        if suffix not in MESH_SUFFIXES + MASK_SUFFIXES:
-            raise GeometryError(f"{args.path}: cannot tell a mesh ({', '.join(MESH_SUFFIXES)}) from a mask "
-                                f"({', '.join(MASK_SUFFIXES)}) by its suffix {suffix!r}")
-        if suffix in MESH_SUFFIXES:
-            from abf_ros.geometry.mesh import MeshPreprocess, import_mesh
-
-            cfg = MeshPreprocess(args.smoothing_iterations, args.keep_fraction, args.scale)
-            world = import_mesh(args.path, cfg, spacing=1.0 if args.spacing is None else args.spacing, **ports)
-        else:
-            from abf_ros.geometry.mask import MaskImport, import_mask
-
-            cfg = MaskImport(args.pixel_size, args.slab, args.threshold)
-            world = import_mask(args.path, cfg, spacing=args.spacing, progress=not args.quiet, **ports)
-        return finish(world, args)
+        return finish(import_geometry(args.path, args, progress=not args.quiet), args)
     if args.command == "info":
         world = load_any(args.world)
         if args.json:

@@ -3,7 +3,8 @@
 ``get_world("retina")`` is what the SDE world and every command load by default. Built worlds are cached under
 ``$ABF_ROS_CACHE`` (default ``~/.cache/abf-ros``), keyed by a content hash of everything that determines them
 (generator spec and version, solver config and version, file format), so a change to any of them builds anew
-and an unchanged request loads in a second.
+and an unchanged request loads in a second. A user's own worlds (``abf-pipeline`` ships them) live under
+``$ABF_ROS_DATA`` (default ``~/.local/share/abf-ros``) in ``worlds/<name>.npz`` and load by that name.
 """
 
 from __future__ import annotations
@@ -25,11 +26,25 @@ WORLD_NAMES = ("retina", "retina-small", "toy-bifurcation")
 
 #: Environment variable that overrides the cache directory.
 CACHE_ENV = "ABF_ROS_CACHE"
+#: Environment variable that overrides the user data directory (the user's worlds and policies).
+DATA_ENV = "ABF_ROS_DATA"
 
 
 def cache_dir() -> Path:
     """Where built worlds are kept: $ABF_ROS_CACHE, else ~/.cache/abf-ros."""
     return Path(os.environ.get(CACHE_ENV) or Path.home() / ".cache" / "abf-ros").expanduser()
+
+
+def data_dir() -> Path:
+    """A user's own worlds and policies, kept (unlike the cache): $ABF_ROS_DATA, else $XDG_DATA_HOME/abf-ros,
+    else ~/.local/share/abf-ros."""
+    xdg = os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share"
+    return Path(os.environ.get(DATA_ENV) or Path(xdg) / "abf-ros").expanduser()
+
+
+def user_world_path(name: str) -> Path:
+    """Where the user's world ``name`` lives (``get_world(name)`` loads it from there)."""
+    return data_dir() / "worlds" / f"{name}.npz"
 
 
 def content_hash(inputs: dict) -> str:
@@ -82,8 +97,17 @@ def cached(inputs: dict, name: str, build: Callable[[], CapillaryFlow], progress
     return world
 
 
+def generated_world(spec: RetinaSpec, config=None, progress: bool = False) -> CapillaryFlow:
+    """The network of ``spec`` with its Stokes flow and target, from the cache or built (and cached) now."""
+    from abf_ros.flow import StokesConfig
+
+    cfg = StokesConfig() if config is None else config
+    return cached(_retina_inputs(spec, cfg), spec.name, lambda: build_retina(spec, cfg, progress), progress)
+
+
 def get_world(spec: str = "retina", *, progress: bool = True) -> CapillaryFlow:
-    """The world named ``spec``: a name in WORLD_NAMES or a path to a saved world (.npz).
+    """The world named ``spec``: a name in WORLD_NAMES, a path to a saved world (.npz), or the name of a user's
+    world (``user_world_path``).
 
     "retina" is the default procedural network at the paper's size (576 x 528 x 24) with its Stokes flow,
     "retina-small" a 192 x 176 x 24 one for quick runs, "toy-bifurcation" the analytic Y of
@@ -95,14 +119,14 @@ def get_world(spec: str = "retina", *, progress: bool = True) -> CapillaryFlow:
 
         return bifurcation()
     if spec in ("retina", "retina-small"):
-        from abf_ros.flow import StokesConfig
-
-        rs, cfg = retina_spec(spec), StokesConfig()
-        return cached(_retina_inputs(rs, cfg), spec, lambda: build_retina(rs, cfg, progress), progress)
+        return generated_world(retina_spec(spec), progress=progress)
     path = Path(spec).expanduser()
+    if not (path.suffix == ".npz" or path.exists()) and user_world_path(spec).is_file():
+        path = user_world_path(spec)
     if path.suffix == ".npz" or path.exists():
         world = CapillaryFlow.load(path)
         if world.meta.get("flow", "none") is None:
             raise FlowError(f"{path} holds a geometry without flow: run `abf-flow solve {path}` first")
         return world
-    raise ConfigError("spec", spec, f"one of {', '.join(WORLD_NAMES)} or a path to a saved world (.npz)")
+    raise ConfigError("spec", spec, f"one of {', '.join(WORLD_NAMES)}, a path to a saved world (.npz) or a world "
+                      f"of yours in {user_world_path('<name>')}")

@@ -29,7 +29,8 @@ from policy_node.rl.network import PolicyValueNet
 FORMAT = "abf-ros/vracer-policy"
 FORMAT_VERSION = 1
 SHIPPED_DIR = Path(__file__).resolve().parents[1] / "data"
-"""Where the learned policies that ship with abf-ros live, one ``<world name>-vracer.pt`` per world."""
+"""Where the learned policies that ship with abf-ros live, one ``<world name>-vracer.pt`` per world (a user's own
+are looked for first, in ``user_policy_dir()``)."""
 
 
 FINGERPRINT_RTOL = 1e-4
@@ -190,12 +191,27 @@ def initial_weights(config: VRacerConfig, flow: CapillaryFlow) -> dict[str, torc
     return policy.net.state_dict()
 
 
+def user_policy_dir() -> Path:
+    """Where a user's own policies live (``abf-pipeline`` ships there): ``policies/`` of the user data directory
+    (``abf_ros.geometry.catalog.data_dir``: $ABF_ROS_DATA, else ~/.local/share/abf-ros)."""
+    from abf_ros.geometry.catalog import data_dir
+
+    return data_dir() / "policies"
+
+
 def shipped_policy(flow: CapillaryFlow, **options) -> LearnedPolicy:
-    """The V-RACER policy shipped for ``flow``'s world (the registered policy name "vracer")."""
-    path = SHIPPED_DIR / f"{flow.name}-vracer.pt"
-    if not path.is_file():
-        shipped = sorted(p.name for p in SHIPPED_DIR.glob("*-vracer.pt"))
+    """The V-RACER policy for ``flow``'s world (the registered policy name "vracer"): ``<world>-vracer.pt`` from
+    the user's policy folder, else from the shipped ones; the first trained on this very world (a user's file
+    for a rebuilt network of the same name does not hide the shipped one, nor the other way round)."""
+    candidates = [d / f"{flow.name}-vracer.pt" for d in (user_policy_dir(), SHIPPED_DIR)]
+    found = [p for p in candidates if p.is_file()]
+    if not found:
+        shipped = sorted(p.name for d in (user_policy_dir(), SHIPPED_DIR) for p in d.glob("*-vracer.pt"))
         raise ConfigError("policy", "vracer", f"a world with a shipped policy ({', '.join(shipped) or 'none'}); "
-                          f"for {flow.name!r} train one: `abf-train --geometry {flow.name} --ship policy_node/data`, "
-                          "or pass the .pt file of your own run")
-    return load_policy(path, flow, name="vracer", **options)
+                          f"for {flow.name!r} train one: `abf-pipeline --geometry {flow.name}` (ships it to "
+                          f"{user_policy_dir()}), or pass the .pt file of your own run")
+    ident = world_identity(flow)
+    for path in found[:-1]:
+        if same_world(read_policy_file(path)["world"], ident):
+            return load_policy(path, flow, name="vracer", **options)
+    return load_policy(found[-1], flow, name="vracer", **options)  # refused with the reason if it does not match
