@@ -65,8 +65,9 @@ def parser() -> argparse.ArgumentParser:
                          "vessel mesh (.stl .obj .ply) or mask (.png .tif .npy ...) to import, or a saved world "
                          "(.npz, toy-bifurcation)")
     ap.add_argument("--name", help="the world's name, under which abf-run finds it and its policy (default: the "
-                                   "preset and the generator options given, e.g. retina-small-s3 for --seed 3, see "
-                                   "NAME_CODES; a file's stem)")
+                                   "preset and the generator options given, e.g. retina-small-s3-g4 for --seed 3 "
+                                   "--generations 4: s seed, g generations, d domain, h spacing, p port radius, c "
+                                   "capillary radius, t target generation; a file's stem)")
     ap.add_argument("--out", type=Path, help="output folder (default: runs/pipeline/<name>)")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     gen = ap.add_argument_group("generated network", "(--spacing and --port-radius also apply to an import)")
@@ -285,6 +286,7 @@ def run(args: argparse.Namespace, state: dict) -> int:
     from abf_app.evaluation import EvalConfig, evaluate_policies
     from abf_app.train import RESUMABLE_CHANGES, ship_policy
     from abf_ros.geometry.catalog import content_hash, data_dir, get_world, user_world_path
+    from abf_ros.sde_params import SDEParams
     from policy_node.rl.policy import shipped_policy, user_policy_dir
 
     progress = not args.quiet
@@ -325,8 +327,10 @@ def run(args: argparse.Namespace, state: dict) -> int:
     policy = ship_policy(run_dir, out)  # <name>-vracer.pt, its sidecar and training curves beside the report
 
     state["step"] = "evaluate"
+    # The task the policy learnt (its T_max and target ball), at abf-eval's control step (the paper's dt).
+    task = dataclasses.replace(SDEParams(), t_max=config.t_max, target_radius=config.target_radius)
     cfg = EvalConfig(noise_levels=tuple(args.levels), trials=args.trials, seed=args.eval_seed,
-                     swim_speed=config.swim_speed)
+                     swim_speed=config.swim_speed, sde=task)
     eval_dir = out / "eval"
     specs = [str(policy), *BASELINES]
     ekey = content_hash({"policy": file_hash(policy), "world": wkey, "eval": dataclasses.asdict(cfg),
@@ -363,19 +367,22 @@ def run(args: argparse.Namespace, state: dict) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    state = {"step": "world"}
+    state: dict = {"step": None}
+
+    def where() -> str:
+        return "" if state["step"] is None else f" (in step {state['step']})"
+
     try:
         return run(args, state)
     except AbfError as e:
-        print(f"abf-pipeline: error: {state['step']}: {e}", file=sys.stderr)
+        print(f"abf-pipeline: error: {e}{where()}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"abf-pipeline: interrupted in step {state['step']}; rerun the same command to resume",
-              file=sys.stderr)
+        print(f"abf-pipeline: interrupted{where()}; rerun the same command to resume", file=sys.stderr)
         return 130
     except Exception as e:  # one line for any failure of a step, as the command promises
         text = str(e).strip().splitlines()
-        print(f"abf-pipeline: {state['step']} failed: {type(e).__name__}: {text[0] if text else ''}", file=sys.stderr)
+        print(f"abf-pipeline: error: {type(e).__name__}: {text[0] if text else ''}{where()}", file=sys.stderr)
         return 1
 
 

@@ -21,6 +21,7 @@ CASES = {
     "replay --save": ([*PY, "abf_app.replay.cli", "x.mcap", "--save", UNWRITABLE + ".rrd"], "--save='/proc"),
     "flow -o": ([*PY, "abf_app.flow_cli", "solve", "x.npz", "-o", UNWRITABLE + ".npz"], "--out='/proc"),
     "figures --out": ([*PY, "abf_app.figures", "--out", UNWRITABLE], "--out='/proc"),
+    "pipeline --out": ([*PY, "abf_app.pipeline", "--geometry", "toy-bifurcation", "--out", UNWRITABLE], "--out='/proc"),
     "run --domain-id": ([*RUN, "--domain-id", "300"], "--domain-id=300 is not allowed: expected an integer in [0, "),
     "sim --domain-id": ([*PY, "sim_node.node", "--domain-id", "300"], "--domain-id=300"),
     "integer": ([*RUN, "--episodes", "2.5"], "episodes='2.5' is not allowed: expected an integer in [1, "),

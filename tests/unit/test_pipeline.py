@@ -16,8 +16,10 @@ TINY = ["--geometry", "retina-small", "--domain", "96,88,16", "--spacing", "2", 
         "--generations", "2", "--target-generation", "2"]
 """A 48 x 44 x 8 grid with 4 capillaries: the flow, T* and the success-optimal programme take a second or two."""
 RECIPE = {"num_walkers": 32, "total_experiences": 4096, "eval_interval": 2048, "eval_walkers": 8,
-          "log_interval": 1024, "checkpoint_interval": 2048, "replay_size": 4096}
-"""abf-train's defaults with a budget of seconds (the numbers mean nothing; the chain is under test)."""
+          "log_interval": 1024, "checkpoint_interval": 2048, "replay_size": 4096, "t_max": 150.0, "dt": 1.0,
+          "substeps": 100}
+"""abf-train's defaults with a budget of seconds and a T_max the tiny network's trips fit in (T* about 50); the
+numbers mean nothing, the chain is under test."""
 
 
 @pytest.fixture
@@ -50,6 +52,7 @@ def test_one_command_from_a_network_to_a_shipped_policy(dirs, capsys):
     results = json.loads((out / "eval" / "results.json").read_text())["results"]
     assert [r["policy"] for r in results][1:] == ["optimal-control", "max-success", "passive"]
     assert all(e["trials"] == 8 for r in results for e in r["levels"])
+    assert results[0]["config"]["sde"]["t_max"] == 150.0  # evaluated on the task it learnt
 
     # What abf-run --geometry <name> --policy vracer loads: the user's world by name, then its shipped policy.
     world = get_world(name, progress=False)
@@ -69,7 +72,8 @@ def test_failures_are_one_line_and_nonzero(dirs, capsys):
     tmp, _ = dirs
     assert main(["--geometry", str(tmp / "missing.stl"), "--out", str(tmp / "a")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "missing.stl" in err[0] and err[0].startswith("abf-pipeline: error: world:")
+    assert len(err) == 1 and "missing.stl" in err[0] and err[0].startswith("abf-pipeline: error: ")
+    assert err[0].endswith("(in step world)")
     assert main(["--geometry", "toy-bifurcation", "--generations", "3", "--out", str(tmp / "b")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--generations" in err[0]
