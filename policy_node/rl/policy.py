@@ -208,7 +208,8 @@ def shipped_policy(flow: CapillaryFlow, **options) -> LearnedPolicy:
     if not found:
         shipped = sorted(p.name for d in (user_policy_dir(), SHIPPED_DIR) for p in d.glob("*-vracer.pt"))
         raise ConfigError("policy", "vracer", f"a world with a shipped policy ({', '.join(shipped) or 'none'}); "
-                          f"for {flow.name!r} train one: `abf-pipeline --geometry {flow.name}` (ships it to "
+                          f"for {flow.name!r} train one: `abf-train --geometry {flow.name} --ship policy_node/data` "
+                          f"or `abf-pipeline --geometry <its .npz, mesh or generator options>` (ships to "
                           f"{user_policy_dir()}), or pass the .pt file of your own run")
     ident = world_identity(flow)
     for path in found[:-1]:
