@@ -201,6 +201,11 @@ def meets(rate: float, bound: float) -> bool:
     return rate >= bound if bound >= 1.0 else rate > bound
 
 
+def meets_all(result: dict) -> list[bool]:
+    """Per level of one policy's evaluation: whether it meets the paper's bound there (True where none applies)."""
+    return [b is None or meets(e["success_rate"], b) for e in result["levels"] for b in [paper_bound(e["noise_level"])]]
+
+
 def success_table(results: list[dict]) -> tuple[list[str], bool]:
     """The report's table (markdown lines): the paper's bounds, the policy with its T/T*, each baseline; and
     whether the policy (the first result) meets every bound."""
@@ -222,7 +227,7 @@ def success_table(results: list[dict]) -> tuple[list[str], bool]:
     lines = [row("D / D_sim", [f"{d:g}" for d in levels]), row("---", ["---"] * len(levels)),
              row("the paper", ["" if b is None else "100" if b >= 1 else f"> {100 * b:g}" for b in bounds])]
     policy = results[0]
-    ok = [b is None or meets(e["success_rate"], b) for e, b in zip(policy["levels"], bounds, strict=True)]
+    ok = meets_all(policy)
     lines += [row("this policy (V-RACER)", [pct(e) for e in policy["levels"]]),
               row("its time to target, T/T*", [ratio(e) for e in policy["levels"]]),
               row("meets the paper's bound", ["yes" if k else "**no**" for k in ok])]
@@ -253,7 +258,10 @@ def write_report(out: Path, world: CapillaryFlow, config, recipe: str, training:
              f"{trials} trials per level and policy, evaluation seed {results[0]['config']['seed']} (noise ids "
              f"disjoint from training), U = {results[0]['config']['swim_speed']:g}; the policy is `{policy.name}`.",
              "", *table, "",
-             f"Verdict: the policy {'meets' if ok else 'does not meet'} every bound of the paper's table.", "",
+             f"Verdict: the policy {'meets' if ok else 'does not meet'} every bound of the paper's table."
+             + (" So do passive tracers: the flow alone carries them to this target, so the table says little "
+                "about the policy here (a target the flow does not lead to, `--target`, makes a harder test)."
+                if any(r["policy"] == "passive" and all(meets_all(r)) for r in results) else ""), "",
              f"![success against noise]({figures['success'].relative_to(out)})", "",
              f"![trajectories at D_sim]({figures['trajectories'].relative_to(out)})", "",
              "## Run it", "", "```bash", f"abf-run --geometry {world.name} --policy vracer", "```", ""]

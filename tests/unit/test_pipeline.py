@@ -8,7 +8,7 @@ import re
 
 import pytest
 
-from abf_app.pipeline import STEPS, main, paper_bound, world_name
+from abf_app.pipeline import STEPS, main, meets_all, paper_bound, world_name
 from abf_ros.geometry.catalog import get_world, user_world_path
 from policy_node.policies import load_policy
 
@@ -87,6 +87,10 @@ def test_names_and_bounds():
     assert world_name(parser().parse_args(["--geometry", "/data/eye.stl"])) == "eye"
     assert [paper_bound(d) for d in (0.5, 1, 2, 5, 10, 15, 20, 25)] == [None, 1.0, 0.98, 0.98, 0.85, 0.85, 0.85,
                                                                         None]
+    # The bar is strict below 100%: 98.0% at 5 D_sim misses "> 98", 100% at D_sim is needed.
+    levels = lambda rates: {"levels": [{"noise_level": d, "success_rate": r} for d, r in rates]}  # noqa: E731
+    assert meets_all(levels([(1, 1.0), (5, 0.981), (20, 0.851)])) == [True, True, True]
+    assert meets_all(levels([(1, 0.999), (5, 0.98), (20, 0.85), (0, 0.0)])) == [False, False, False, True]
 
 
 def test_a_users_policy_for_another_world_of_the_same_name_does_not_hide_the_shipped_one(dirs, toy_world):
