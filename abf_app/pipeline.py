@@ -293,12 +293,14 @@ def _say(step: str, text: str) -> None:
 def run(args: argparse.Namespace, state: dict) -> int:
     from abf_app.evaluation import EvalConfig, evaluate_policies
     from abf_app.train import RESUMABLE_CHANGES, ship_policy
-    from abf_ros.geometry.catalog import content_hash, data_dir, get_world, user_world_path
+    from abf_ros.geometry.catalog import WORLD_NAMES, content_hash, data_dir, get_world, user_world_path
     from abf_ros.sde_params import SDEParams
     from policy_node.rl.policy import shipped_policy, user_policy_dir
 
     progress = not args.quiet
     name = world_name(args)
+    if name in WORLD_NAMES and name != args.geometry:  # get_world(name) would load the catalogue's world instead
+        raise ConfigError("--name", name, f"a name other than the catalogue's ({', '.join(WORLD_NAMES)})")
     out = writable_folder("--out", args.out if args.out is not None else Path("runs") / "pipeline" / name)
     record = Record(out / STEP_RECORD)
 

@@ -77,6 +77,8 @@ def test_failures_are_one_line_and_nonzero(dirs, capsys):
     assert main(["--geometry", "toy-bifurcation", "--generations", "3", "--out", str(tmp / "b")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--generations" in err[0]
+    assert main([*TINY, "--name", "retina", "--out", str(tmp / "c")]) == 2  # abf-run would load the catalogue's
+    assert "--name='retina'" in capsys.readouterr().err
 
 
 def test_names_and_bounds():
