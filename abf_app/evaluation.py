@@ -309,6 +309,34 @@ def plot_trajectories(flow: CapillaryFlow, arrays: dict, results: dict, path: Pa
     return path
 
 
+def evaluate_policies(flow: CapillaryFlow, specs: list[str], config: EvalConfig, out: Path, figures: bool = True,
+                      progress: bool = True, calibration: dict | None = None) -> dict:
+    """``evaluate`` each policy in turn on the same trials, print a line per level, and write ``out/results.json``
+    (format abf-ros/eval) with the success figure and each policy's trajectory figure; returns what it wrote.
+    ``calibration``: the DPD calibration the config came from, kept with each policy's results."""
+    all_results = []
+    out.mkdir(parents=True, exist_ok=True)
+    for spec in specs:
+        results, arrays = evaluate(flow, spec, config, progress=progress)
+        if calibration is not None:
+            results["calibration"] = calibration
+        all_results.append(results)
+        stem = Path(spec).stem if spec.endswith(".pt") else spec
+        if figures and "policy_trajectories" in arrays:
+            results["figures"] = {"trajectories": str(plot_trajectories(
+                flow, arrays, results, out / f"trajectories_{stem}.png"))}
+        for e in results["levels"]:
+            ratio = e.get("optimality_ratio", {}).get("mean")
+            print(f"{results['policy_name']:>16}  D = {e['noise_level']:>4g} D_sim: success "
+                  f"{100 * e['success_rate']:5.1f} %  time {e['time_to_target']['mean'] or float('nan'):7.1f}"
+                  f"  T/T* {ratio if ratio is not None else float('nan'):5.2f}")
+    written = {"format": "abf-ros/eval", "results": all_results}
+    if figures:
+        written["success_figure"] = str(plot_success(all_results, out / "success_vs_noise.png"))
+    (out / "results.json").write_text(json.dumps(written, indent=2) + "\n")
+    return written
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = Parser(
         prog="abf-eval",
@@ -355,27 +383,8 @@ def main(argv: list[str] | None = None) -> int:
             cfg, calibration = calibrated_config(args.calibration, cfg)
             print(f"calibration {args.calibration}: U = {cfg.swim_speed:.4g} U_in, noise_D = "
                   f"{calibration['noise_D']:.4g} = {calibration['noise_level']:.4g} D_sim")
-        flow = get_world(args.geometry)
-        all_results = []
-        args.out.mkdir(parents=True, exist_ok=True)
-        for spec in args.policies:
-            results, arrays = evaluate(flow, spec, cfg)
-            if calibration is not None:
-                results["calibration"] = calibration
-            all_results.append(results)
-            stem = Path(spec).stem if spec.endswith(".pt") else spec
-            if not args.no_figures and "policy_trajectories" in arrays:
-                results["figures"] = {"trajectories": str(plot_trajectories(
-                    flow, arrays, results, args.out / f"trajectories_{stem}.png"))}
-            for e in results["levels"]:
-                ratio = e.get("optimality_ratio", {}).get("mean")
-                print(f"{results['policy_name']:>16}  D = {e['noise_level']:>4g} D_sim: success "
-                      f"{100 * e['success_rate']:5.1f} %  time {e['time_to_target']['mean'] or float('nan'):7.1f}"
-                      f"  T/T* {ratio if ratio is not None else float('nan'):5.2f}")
-        out = {"format": "abf-ros/eval", "results": all_results}
-        if not args.no_figures:
-            out["success_figure"] = str(plot_success(all_results, args.out / "success_vs_noise.png"))
-        (args.out / "results.json").write_text(json.dumps(out, indent=2) + "\n")
+        evaluate_policies(get_world(args.geometry), args.policies, cfg, args.out, figures=not args.no_figures,
+                          calibration=calibration)
         print(f"wrote {args.out / 'results.json'}")
     except AbfError as e:  # a bad value or an unreadable world: say which, no traceback
         print(f"abf-eval: {e}", file=sys.stderr)
