@@ -550,8 +550,8 @@ def _relaxed_rbc(args: argparse.Namespace) -> tuple:
     mesh, model = RBC.cell_model(args.vertices, rbc, units, args.penalty_scale)
     cache = Path(args.out, f"rbc_shape_{args.vertices}.npz")
     t = time.time()
-    if cache.is_file() and float(np.load(cache)["penalty_scale"]) == args.penalty_scale:
-        d = np.load(cache)
+    d = np.load(cache, allow_pickle=False) if cache.is_file() else None
+    if d is not None and float(d["penalty_scale"]) == args.penalty_scale:
         return units, mesh, model, d["x"], int(d["steps"]), float(d["seconds"])
     x, steps = RBC.relaxed_cell(model, mesh, max_steps=args.relax_steps)
     seconds = time.time() - t
