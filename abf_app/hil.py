@@ -27,8 +27,9 @@ HIL_COIL_RATE_HZ = 200.0
 #: about 90 ms apart in stamp time, and a lost frame doubles that.
 HIL_WATCHDOG_S = 0.25
 #: The coil driver's link timeout in these runs: seven processes share two cores, and a process that waits
-#: 0.1 s for one is common at start-up; a lab machine with cores to spare keeps the driver's 0.1 s default.
-HIL_LINK_TIMEOUT_S = 0.5
+#: 0.1 s for one is common at start-up (a fresh-clone CI run once saw the lab's amplifier silent for 0.504 s at
+#: start-up, and 0.5 s latched LINK_LOST); a lab machine with cores to spare keeps the driver's 0.1 s default.
+HIL_LINK_TIMEOUT_S = 1.0
 #: The emulated amplifier's own watchdog in these runs, for the same reason: its link thread shares the lab
 #: process (and its GIL) with the camera's renders, and read SETs 50 ms late often enough at 100 frames/s that
 #: its 50 ms default zeroed healthy coils and the driver tripped on them. A lab's amplifier has its own clock.
