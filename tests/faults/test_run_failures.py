@@ -202,7 +202,10 @@ def test_the_lockstep_loop_reaches_the_target_through_a_flood(tmp_path):
     reaches the target on the same trajectory, and the refusals are counted. How the loop's rate falls with the
     flood's: bench/fault_tolerance.py."""
     path = tmp_path / "flood.mcap"
-    quiet = subprocess.run([*RUN, "--output", str(tmp_path / "quiet.mcap"), "--quiet", "--seed", "5"], env=_env(27),
+    # Three episodes: a run of one could end before the injector and its nodes have found each other (a
+    # fresh-clone CI run counted no refusal at all, twice in this session).
+    episodes = ["--episodes", "3", "--seed", "5"]
+    quiet = subprocess.run([*RUN, "--output", str(tmp_path / "quiet.mcap"), "--quiet", *episodes], env=_env(27),
                            cwd=ROOT, capture_output=True, text=True, timeout=240)
     flood = subprocess.Popen([sys.executable, "-m", "tests.faults.inject", "flood", "--domain-id",
                               _env(27)["ROS_DOMAIN_ID"], "--seconds", "60", "--rate", "2000"], cwd=ROOT,
@@ -212,13 +215,14 @@ def test_the_lockstep_loop_reaches_the_target_through_a_flood(tmp_path):
         ready, _, _ = select.select([flood.stdout], [], [], 60.0)
         assert ready and flood.stdout.readline().strip() == "flooding", "the flood did not start"
         time.sleep(1.0)  # discovery between the injector and the run's nodes
-        out = subprocess.run([*RUN, "--output", str(path), "--quiet", "--seed", "5"], env=_env(27), cwd=ROOT,
+        out = subprocess.run([*RUN, "--output", str(path), "--quiet", *episodes], env=_env(27), cwd=ROOT,
                              capture_output=True, text=True, timeout=240)
     finally:
         flood.kill()
         flood.wait()
     assert quiet.returncode == 0 and out.returncode == 0, out.stderr[-3000:]
     calm, flooded = _summary(quiet.stdout), _summary(out.stdout)
-    assert flooded["reached"] == 1 and flooded["outcomes"][0]["steps"] == calm["outcomes"][0]["steps"]
-    assert flooded["outcomes"][0]["distance_to_target"] == calm["outcomes"][0]["distance_to_target"]
+    assert flooded["reached"] == 3
+    assert [o["steps"] for o in flooded["outcomes"]] == [o["steps"] for o in calm["outcomes"]]
+    assert [o["distance_to_target"] for o in flooded["outcomes"]] == [o["distance_to_target"] for o in calm["outcomes"]]
     assert sum(sum(c.values()) for c in flooded["rejected"].values()) > 1000
