@@ -201,6 +201,17 @@ def _rbc(ctx: Context) -> list[FigureResult]:
         raise Missing(f"no RBC results ({', '.join(str(p) for p in paths.values())}): run `bench/dpd_validation.py "
                       f"rbc-shape`, `rbc-stretch` and `rbc-recovery`")
     out = []
+
+    def finish(fig, ax, name: str, what: str, cmp: str, source: str, legend_size: int) -> FigureResult:
+        """Legend, the wrapped comparison as title, the PNG written; the figure's result with its JSON copied."""
+        ax.legend(fontsize=legend_size)
+        ax.set_title(_wrapped(cmp), fontsize=8)
+        fig.tight_layout()
+        png = ctx.out / f"{name}.png"
+        fig.savefig(png, dpi=120)
+        plt.close(fig)
+        return FigureResult(name, what, cmp, str(png), [_copy(paths[source], ctx.out)])
+
     if paths["shape"].is_file():
         d = json.loads(paths["shape"].read_text())
         from sim_node.worlds.dpd.rbc_mesh import evans_fung_height
@@ -213,14 +224,8 @@ def _rbc(ctx: Context) -> list[FigureResult]:
         ax.plot(rho, d["z_um"], ".", ms=3, label="model |z| (vertices)")
         ax.plot(grid, evans_fung_height(grid, d["evans_fung_diameter_um"]), "k-", label="Evans & Fung 1972")
         ax.set(xlabel="rho (um)", ylabel="half-thickness (um)", aspect="equal")
-        ax.legend(fontsize=8)
-        ax.set_title(_wrapped(cmp), fontsize=8)
-        fig.tight_layout()
-        png = ctx.out / "rbc_shape.png"
-        fig.savefig(png, dpi=120)
-        plt.close(fig)
-        out.append(FigureResult("rbc_shape", "the membrane's relaxed shape (Evans-Fung)", cmp, str(png),
-                                [_copy(paths["shape"], ctx.out)]))
+        out.append(finish(fig, ax, "rbc_shape", "the membrane's relaxed shape (Evans-Fung)", cmp,
+                          "shape", legend_size=8))
     if paths["stretch"].is_file():
         d = json.loads(paths["stretch"].read_text())
         data, comp = d["data"], d["comparison"]
@@ -239,14 +244,8 @@ def _rbc(ctx: Context) -> list[FigureResult]:
                f"{2 * len(comp['rows'])} diameters within the data's scatter; paper: the model reproduces Mills et "
                f"al. 2004 within its scatter")
         ax.set(xlabel="force (pN)", ylabel="diameter (um)")
-        ax.legend(fontsize=7)
-        ax.set_title(_wrapped(cmp), fontsize=8)
-        fig.tight_layout()
-        png = ctx.out / "rbc_stretching.png"
-        fig.savefig(png, dpi=120)
-        plt.close(fig)
-        out.append(FigureResult("rbc_stretching", "optical-tweezers stretching (Mills et al. 2004)", cmp, str(png),
-                                [_copy(paths["stretch"], ctx.out)]))
+        out.append(finish(fig, ax, "rbc_stretching", "optical-tweezers stretching (Mills et al. 2004)", cmp,
+                          "stretch", legend_size=7))
     if paths["recovery"].is_file():
         d = json.loads(paths["recovery"].read_text())
         t, di = np.asarray(d["time_s"]), np.asarray(d["deformation_index"])
@@ -257,14 +256,8 @@ def _rbc(ctx: Context) -> list[FigureResult]:
         ax.plot(t, di, ".", ms=3, label="model")
         ax.plot(t, dinf + (di[0] - dinf) * np.exp(-t / tc), "k-", label=f"fit, t_c = {tc:.3f} s")
         ax.set(xlabel="time after release (s)", ylabel="(D_A - D_T) / (D_A + D_T)")
-        ax.legend(fontsize=8)
-        ax.set_title(_wrapped(cmp), fontsize=8)
-        fig.tight_layout()
-        png = ctx.out / "rbc_recovery.png"
-        fig.savefig(png, dpi=120)
-        plt.close(fig)
-        out.append(FigureResult("rbc_recovery", "membrane viscosity: recovery after release (Hochmuth 1979)", cmp,
-                                str(png), [_copy(paths["recovery"], ctx.out)]))
+        out.append(finish(fig, ax, "rbc_recovery", "membrane viscosity: recovery after release (Hochmuth 1979)", cmp,
+                          "recovery", legend_size=8))
     return out
 
 
