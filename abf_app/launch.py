@@ -11,6 +11,7 @@ import argparse
 import dataclasses
 import json
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -26,20 +27,22 @@ from abf_ros.recording.mcap_ros2 import close_as_aborted, recording_path, record
 from abf_ros.ros.domain import claim_domain
 from abf_ros.ros.network import configure_network, parse_domain
 from abf_ros.ros.params import own_args
+from abf_ros.units import MAX_CLOCK_ORIGIN_S
 from field_node.config import FIELD_NODE, FIELD_PARAMS
 from msgs_schema.contract import POSE, VIEW_TOPICS
 from policy_node.config import POLICY_NODE, POLICY_PARAMS
 from sim_node.config import SIM_NODE, SIM_PARAMS
 from sim_node.lab.config import LAB_PARAMS
 
-SHARED = {"geometry"}
+SHARED = {"geometry", "clock_origin"}
 MARKER_TOPICS = " and ".join(t.name for t in VIEW_TOPICS)
 #: abf-lab's own settings on abf-run, prefixed lab. (the world, seed, episodes, sde.noise_D and sde.swim_speed come
 #: from the run's).
 LAB_FLAGS = tuple(dataclasses.replace(p, name="lab." + p.name) for p in LAB_PARAMS
                   if p.name not in {"geometry", "seed", "episodes", "sde.noise_D", "sde.swim_speed", "coil_model",
                                     "amp_port", "ready_file", "amp_link"})
-ALL_PARAMS = SIM_PARAMS + tuple(p for p in POLICY_PARAMS if p.name not in SHARED) + FIELD_PARAMS
+ALL_PARAMS = (SIM_PARAMS + tuple(p for p in POLICY_PARAMS if p.name not in SHARED)
+              + tuple(p for p in FIELD_PARAMS if p.name not in SHARED))
 NODE_TABLES = {SIM_NODE: SIM_PARAMS, POLICY_NODE: POLICY_PARAMS, FIELD_NODE: FIELD_PARAMS}
 
 
@@ -99,6 +102,13 @@ def build_parser() -> argparse.ArgumentParser:
                              "the DPD world (--world dpd); their meshes are written for abf-replay with "
                              "--dpd.membranes-dir")
     return parser
+
+
+def fresh_clock_origin() -> int:
+    """A clock origin of this run's own, 1 to MAX_CLOCK_ORIGIN_S s: another run's stamps then lie outside every
+    node's acceptance window (contract TIME_RULE), but for a chance of about 2 (T + 1 s) / 2^20 for runs of T
+    simulated seconds."""
+    return 1 + secrets.randbelow(MAX_CLOCK_ORIGIN_S)
 
 
 def _await_listeners(sim_v: dict, recorded: bool, live: bool) -> dict:
@@ -414,7 +424,10 @@ def main(argv: list[str] | None = None) -> int:
         fail("abf-run", e)
     args = parser.parse_args(ours)
     try:
-        values = resolve(ALL_PARAMS, {**from_ros, **overrides_from_args(args, ALL_PARAMS)})
+        given = {**from_ros, **overrides_from_args(args, ALL_PARAMS)}
+        if "clock_origin" not in given and not args.hil:
+            given["clock_origin"] = fresh_clock_origin()
+        values = resolve(ALL_PARAMS, given)
         live = None
         if args.live:
             if args.hil:
@@ -463,6 +476,7 @@ def main(argv: list[str] | None = None) -> int:
         claim.release()
     summary["wall_time_s"] = round(time.perf_counter() - t0, 3)
     summary["ros_domain_id"] = claim.domain_id
+    summary["clock_origin_s"] = values["clock_origin"]
     if not args.quiet:
         for o in summary["outcomes"]:
             print(f"episode {o['episode']}: {o['outcome']} after {o['elapsed_s'] * 1e3:.1f} ms of "

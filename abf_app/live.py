@@ -36,6 +36,7 @@ from abf_app.replay import scene
 from abf_app.replay.cli import BIND, viewer_command
 from abf_app.replay.mesh import VesselMesh
 from abf_ros.errors import AbfError
+from abf_ros.units import run_time_s
 from msgs_schema.contract import BODY_FRAME, WORLD_FRAME
 
 #: How long a viewer we started may take to listen.
@@ -95,13 +96,6 @@ def stop_viewer(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
             continue
 
 
-def _seconds(t_ns: int) -> float:
-    """A stamp in seconds as the recording reader computes it (sec + 1e-9 nanosec), so that live and replay put a
-    message at the same Rerun time to the nanosecond."""
-    sec, nanosec = divmod(t_ns, 1_000_000_000)
-    return sec + 1e-9 * nanosec
-
-
 def _vector(v: np.ndarray) -> fm.Vector3:
     return fm.Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
@@ -144,8 +138,10 @@ class LiveView:
     so the loop's thread pays only for the appends (measured: about 60 us per control step)."""
 
     def __init__(self, stream: rr.RecordingStream, server, context: foxglove.Context, scales: scene.SceneScales,
-                 target_radius_m: float, vessel: bytes | None) -> None:
+                 target_radius_m: float, vessel: bytes | None, clock_origin_s: int = 0) -> None:
         self.stream, self.server, self.scales, self.target_radius_m = stream, server, scales, target_radius_m
+        self.clock_origin_s = clock_origin_s
+        """The run's clock origin: drawn at stamp less it, as its recording's replay is (``run_time_s``)."""
         self.vessel = vessel
         self.context = context  # foxglove closes a context's channels when the context is collected
         self.channels = {"scene": SceneUpdateChannel(TOPICS["scene"], context=context),
@@ -165,21 +161,21 @@ class LiveView:
     # LiveSink, called on the loop's thread
     def pose(self, t_ns: int, position: np.ndarray, quaternion: np.ndarray) -> None:
         b = self.batch
-        b.pose_t.append(_seconds(t_ns))
+        b.pose_t.append(run_time_s(t_ns, self.clock_origin_s))
         b.position.append(position)
         b.orientation.append(quaternion)
         b.episode.append(self.episode_index)
 
     def target(self, t_ns: int, position: np.ndarray) -> None:
-        self.batch.target_t.append(_seconds(t_ns))
+        self.batch.target_t.append(run_time_s(t_ns, self.clock_origin_s))
         self.batch.targets.append(position)
 
     def direction(self, t_ns: int, p: np.ndarray) -> None:
-        self.batch.direction_t.append(_seconds(t_ns))
+        self.batch.direction_t.append(run_time_s(t_ns, self.clock_origin_s))
         self.batch.direction.append(p)
 
     def field(self, t_ns: int, b: np.ndarray) -> None:
-        self.batch.field_t.append(_seconds(t_ns))
+        self.batch.field_t.append(run_time_s(t_ns, self.clock_origin_s))
         self.batch.field_b.append(b)
 
     def episode(self, t_ns: int, event: dict) -> None:
@@ -307,7 +303,7 @@ class Live:
 
 
 def start_live(options: LiveConfig, scales: scene.SceneScales, target_radius_m: float, mesh: VesselMesh | None,
-               info: str) -> Live:
+               info: str, clock_origin_s: int = 0) -> Live:
     """Start (or connect to) the Rerun viewer and the Foxglove server, and draw the static scene."""
     viewer, headless = None, False
     url = options.rerun_url
@@ -322,7 +318,8 @@ def start_live(options: LiveConfig, scales: scene.SceneScales, target_radius_m: 
            recording=stream)
     context = foxglove.Context()
     port = options.foxglove_port
-    view = LiveView(stream, None, context, scales, target_radius_m, vessel_glb(mesh) if mesh is not None else None)
+    view = LiveView(stream, None, context, scales, target_radius_m, vessel_glb(mesh) if mesh is not None else None,
+                    clock_origin_s)
     try:
         view.server = foxglove.start_server(name="abf-run", host=BIND, port=port, server_listener=view,
                                             context=context)
@@ -353,7 +350,7 @@ def open_for_run(options: LiveConfig, values: dict, world, units) -> tuple[Live,
     scales = scene.scales_from_box(world.grid.lower * units.length_m, world.grid.upper * units.length_m,
                                    float(values["magnitude_t"]))
     live = start_live(options, scales, units.to_si_length(float(values["sde.target_radius"])), mesh,
-                      info_markdown(values, options.rate_hz))
+                      info_markdown(values, options.rate_hz), int(values.get("clock_origin", 0)))
     return live, mesh
 
 

@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 from abf_ros.errors import MessageRejected
+from abf_ros.params import setting
+from abf_ros.units import MAX_CLOCK_ORIGIN_S
 from msgs_schema.contract import MAX_AGE_NS
 
 #: Longest detail a log line repeats from a message (a frame_id or error text can be megabytes).
@@ -82,3 +85,38 @@ class StampWindow:
                                   f"({self.last_ns} ns)", "out of order")
         self.last_ns = stamp_ns
         return stamp_ns
+
+
+@dataclass(frozen=True)
+class RunClock:
+    """The setting that the simulator and the nodes on its time share (``setting_of``)."""
+
+    clock_origin: int = setting(0, "Simulation time at the run's start, whole seconds: the simulator's stamps are "
+                                "this plus the time simulated, and a node on simulation time refuses a /clock "
+                                "before it. abf-run draws one per run, so that two runs' stamps never meet and "
+                                "each refuses the other's messages (contract TIME_RULE); the physics does not "
+                                "depend on it", "s", (0, MAX_CLOCK_ORIGIN_S))
+
+
+class ClockRule:
+    """The time rule for /clock itself: at or after the run's clock origin, never backwards, and never more than
+    ``max_jump_ns`` ahead of the last one accepted, so that another run's clock (from another origin) is refused
+    rather than followed. ``accept`` raises MessageRejected and changes nothing when a clock is refused."""
+
+    def __init__(self, origin_ns: int = 0, max_jump_ns: int = MAX_AGE_NS) -> None:
+        self.origin_ns = int(origin_ns)
+        self.max_jump_ns = int(max_jump_ns)
+        self.now_ns: int | None = None
+        """The newest clock accepted; None before the first."""
+
+    def accept(self, t_ns: int) -> int:
+        if t_ns < self.origin_ns:
+            raise MessageRejected(f"clock {t_ns} ns is before this run's clock origin ({self.origin_ns} ns): another "
+                                  "run's", "before the clock origin")
+        if self.now_ns is not None and t_ns < self.now_ns:
+            raise MessageRejected(f"clock {t_ns} ns goes back from {self.now_ns} ns", "clock went backwards")
+        if self.now_ns is not None and t_ns > self.now_ns + self.max_jump_ns:
+            raise MessageRejected(f"clock {t_ns} ns jumps {(t_ns - self.now_ns) / 1e9:.6g} s ahead of {self.now_ns} ns "
+                                  f"(allowed {self.max_jump_ns / 1e9:g} s): another run's", "clock jumped ahead")
+        self.now_ns = t_ns
+        return t_ns

@@ -73,6 +73,16 @@ class UnitSystem:
 #: The default mapping (1 unit = 1 um, U_in = 1 mm/s, so 1 time unit = 1 ms).
 PAPER_UNITS = UnitSystem()
 
+#: Largest clock origin (s): below 2^20 s a stamp in float seconds still holds its nanoseconds (ulp 0.23 ns).
+MAX_CLOCK_ORIGIN_S = 2**20
+
+
+def run_time_s(stamp_ns: int, clock_origin_s: int = 0) -> float:
+    """A simulation stamp as seconds of the run (since its clock origin), computed one way wherever it is shown
+    (recordings, the live view): whole seconds first, so it is the same float to the nanosecond."""
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return (sec - clock_origin_s) + 1e-9 * nanosec
+
 
 def sde_from_calibration(speed_m_s: float, diffusivity_m2_s: float, base: SDEParams | None = None,
                          units: UnitSystem = PAPER_UNITS) -> SDEParams:

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from abf_ros.params import Param, build, params_of, setting
+from abf_ros.acceptance import RunClock
+from abf_ros.params import Param, build, params_of, setting, setting_of
 from field_node.driver import FieldDriverConfig
 
 FIELD_NODE = "field_node"
@@ -22,6 +23,7 @@ class FieldNodeConfig:
                                "steady clock (0: once per control step only). A coil driver needs a stream at many "
                                "samples per field turn: hardware runs (time_source wall) use 200 Hz for a 10 Hz "
                                "field", "Hz", (0.0, 5000.0))
+    clock_origin: int = setting_of(RunClock, "clock_origin")
 
 
 DRIVER_PARAMS: tuple[Param, ...] = params_of(FieldDriverConfig)

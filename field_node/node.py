@@ -43,7 +43,8 @@ class FieldNode(Node):
         self._t_ns = 0  # latest time sampled, on the stamps' clock: samples never go back
         self._stopped = False  # the emergency stop on the way out is sent once
         self.guard = Guard(self, stamp_ns=lambda: self._t_ns, state=lambda: self.driver.told_state.value)
-        self.clock = NodeClock(self, self.guard, str(self.values["time_source"]))
+        self.clock = NodeClock(self, self.guard, str(self.values["time_source"]),
+                               int(self.values["clock_origin"]) * 1_000_000_000)
         self._directions = StampWindow(contract.DIRECTION.name, self.clock.max_lead_ns)
         self._poses = StampWindow(contract.POSE.name, self.clock.max_lead_ns)
         self._cmd_pub = self.create_publisher(RotatingFieldMsg, contract.COMMAND.name, profile(contract.COMMAND.qos))

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from abf_ros.acceptance import RunClock
 from abf_ros.geometry.world import CapillaryFlow
-from abf_ros.params import Param, params_of, setting
+from abf_ros.params import Param, params_of, setting, setting_of
 from abf_ros.sde_params import SDEParams
 from abf_ros.units import D_SIM, UnitSystem
 from sim_node.loop import LoopCheckpoint, SimLoop
@@ -44,6 +45,7 @@ class SimConfig:
                                       (1e-6, 1e6))
     answer_timeout: float = setting(10.0, "lockstep only: wall-clock seconds to wait for a command before "
                                     "aborting", "s", (0.01, 3600.0))
+    clock_origin: int = setting_of(RunClock, "clock_origin")
     min_subscribers: int = setting(1, "Start only once this many subscribers listen to the pose (policy, "
                                    "recorder)", "", (0, 100))
     sde: SDEParams = SDEParams(noise_D=D_SIM)
@@ -81,4 +83,5 @@ def build_loop(config: SimConfig, flow: CapillaryFlow | None = None, units: Unit
         starts = list(sampler.sample(config.episodes))
     checkpoint = LoopCheckpoint(config.checkpoint, config.checkpoint_every) if config.checkpoint else None
     return SimLoop(world=world, flow=flow, dt=params.dt, t_max=params.t_max, target_radius=params.target_radius,
-                   episodes=config.episodes, units=units, starts=starts, checkpoint=checkpoint)
+                   episodes=config.episodes, units=units, starts=starts, checkpoint=checkpoint,
+                   clock_origin_ns=config.clock_origin * 1_000_000_000)

@@ -29,7 +29,8 @@ class LoopWorld(Protocol):
     def reset(self, episode: int, start: np.ndarray) -> None: ...
 
     def advance(self, command: RotatingField | None, t0_s: float, duration_s: float) -> None:
-        """Integrate over [t0, t0 + duration] (seconds of simulated time) under ``command`` (None: field off)."""
+        """Integrate over [t0, t0 + duration] (seconds simulated, from 0 whatever the clock origin; the command's
+        times on the same scale) under ``command`` (None: field off)."""
         ...
 
     @property
@@ -107,6 +108,8 @@ class SimLoop:
     """Start position per episode (simulation units); default: the flow's inlet."""
     checkpoint: LoopCheckpoint | None = None
     """Save the run every so many control steps (the world must be a ``CheckpointableWorld``); ``resume``."""
+    clock_origin_ns: int = 0
+    """The clock's reading at step 0: stamps are this plus the time simulated, which the world sees alone."""
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -127,7 +130,8 @@ class SimLoop:
     # -- time ---------------------------------------------------------------------------------------------
     @property
     def t_ns(self) -> int:
-        return self.k * self.dt_ns
+        """The simulation clock: the stamp of the current pose."""
+        return self.clock_origin_ns + self.k * self.dt_ns
 
     @property
     def steps_in_episode(self) -> int:
@@ -164,7 +168,7 @@ class SimLoop:
         """One control step under ``command``; returns the episode events it caused (end, next start)."""
         if self.finished:
             return []
-        self.world.advance(command, self.t_ns / 1e9, self.dt_ns / 1e9)
+        self.world.advance(command, self.k * self.dt_ns / 1e9, self.dt_ns / 1e9)
         self.k += 1
         events = self._after_step()
         if self.checkpoint is not None and (self.finished or self.k % self.checkpoint.every == 0):

@@ -148,7 +148,7 @@ class SimNode(Node):
             self.free_run.heard_direction()
 
     def _on_command(self, cdr: bytes) -> None:
-        stamp, command, answer = convert.rotating_field_from_cdr(cdr)
+        stamp, command, answer = convert.rotating_field_from_cdr(cdr, clock_origin_ns=self.loop.clock_origin_ns)
         if not self.gate.open or self.loop.finished:
             return
         if self.free_run is not None:

@@ -22,6 +22,7 @@ from abf_ros.errors import RecordingError
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.progress import progress as progress_bar
 from abf_ros.recording.mcap_ros2 import RecordStream, recording_state
+from abf_ros.units import run_time_s
 from msgs_schema import contract
 
 #: The window of the smoothed speed (plots and figures), in control steps; see Recording.speed.
@@ -42,7 +43,8 @@ class Recording:
     counts: dict[str, int]
     """Messages read per topic (all topics of the file, contract or not)."""
     pose_t: np.ndarray
-    """Header stamps of /abf/pose, shape (N,), s."""
+    """Header stamps of /abf/pose less the run's clock origin (config ``clock_origin``), shape (N,), s; the other
+    ``*_t`` arrays and event times likewise."""
     position: np.ndarray
     """ABF centre of mass, shape (N, 3), m."""
     orientation: np.ndarray
@@ -131,8 +133,8 @@ class Recording:
         return lines
 
 
-def _stamp_s(header) -> float:
-    return header.stamp.sec + 1e-9 * header.stamp.nanosec
+def _stamp_ns(header) -> int:
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 
 
 def _parse(value: str) -> object:
@@ -199,23 +201,23 @@ def read_recording(path: str | Path, progress: bool | None = None) -> Recording:
                 msg = decode(record.data)
                 topic = ch.topic
                 if topic == contract.POSE.name:
-                    if pose_t and _stamp_s(msg.header) == pose_t[-1]:
+                    if pose_t and _stamp_ns(msg.header) == pose_t[-1]:
                         continue  # a pose re-sent for a lost answer: the same state again
                     p, q = msg.pose.position, msg.pose.orientation
-                    pose_t.append(_stamp_s(msg.header))
+                    pose_t.append(_stamp_ns(msg.header))
                     pos.append((p.x, p.y, p.z))
                     quat.append((q.x, q.y, q.z, q.w))
                     episode.append(max(current_episode, 0))
                     target_index.append(len(target) - 1)
                 elif topic == contract.TARGET.name:
-                    target_t.append(_stamp_s(msg.header))
+                    target_t.append(_stamp_ns(msg.header))
                     target.append((msg.point.x, msg.point.y, msg.point.z))
                 elif topic == contract.DIRECTION.name:
                     v = msg.vector
-                    dir_t.append(_stamp_s(msg.header))
+                    dir_t.append(_stamp_ns(msg.header))
                     direction.append((v.x, v.y, v.z))
                 elif topic == contract.COMMAND.name:
-                    cmd_t.append(_stamp_s(msg.header))
+                    cmd_t.append(_stamp_ns(msg.header))
                     cmd["axis"].append((msg.axis.x, msg.axis.y, msg.axis.z))
                     cmd["frequency"].append(msg.frequency)
                     cmd["magnitude"].append(msg.magnitude)
@@ -224,16 +226,16 @@ def read_recording(path: str | Path, progress: bool | None = None) -> Recording:
                     cmd["answer"].append(bool(msg.answer))
                 elif topic == contract.FIELD_SAMPLE.name:
                     b = msg.magnetic_field
-                    field_t.append(_stamp_s(msg.header))
+                    field_t.append(_stamp_ns(msg.header))
                     field_b.append((b.x, b.y, b.z))
                 elif topic == contract.EPISODE.name:
                     if msg.outcome == "started":
                         current_episode += 1
                     events.append({"episode": int(msg.episode), "outcome": str(msg.outcome),
-                                   "t": _stamp_s(msg.header), "elapsed": float(msg.elapsed),
+                                   "t": _stamp_ns(msg.header), "elapsed": float(msg.elapsed),
                                    "distance_to_target": float(msg.distance_to_target), "steps": int(msg.steps)})
                 elif topic == contract.COILS.name:
-                    t = _stamp_s(msg.header)
+                    t = _stamp_ns(msg.header)
                     if not coils["names"]:
                         coils["names"], coils["limits"] = list(msg.coil_names), list(msg.current_limits)
                     if len(msg.currents) == len(coils["names"]):
@@ -251,18 +253,29 @@ def read_recording(path: str | Path, progress: bool | None = None) -> Recording:
     def arr(x: list, width: int) -> np.ndarray:
         return np.asarray(x, dtype=float).reshape(-1, width)
 
+    origin_s = int(metadata.get("config", {}).get("clock_origin", 0))
+
+    def seconds(stamps: list[int]) -> np.ndarray:
+        """Seconds of the run: the stamps less the run's clock origin, as ``run_time_s`` computes them."""
+        sec, nanosec = np.divmod(np.asarray(stamps, dtype=np.int64), 1_000_000_000)
+        return (sec - origin_s).astype(float) + 1e-9 * nanosec.astype(float)
+
+    for ev in events:
+        ev["t"] = run_time_s(ev["t"], origin_s)
+    coils["states"] = [(run_time_s(t, origin_s), state) for t, state in coils["states"]]
+
     n_coils = len(coils["names"])
     return Recording(
         path=path, complete=complete, cut_reason=cut_reason, metadata=metadata, counts=counts,
-        pose_t=np.asarray(pose_t, dtype=float), position=arr(pos, 3), orientation=arr(quat, 4),
-        episode=np.asarray(episode, dtype=int), target_t=np.asarray(target_t, dtype=float), target=arr(target, 3),
-        direction_t=np.asarray(dir_t, dtype=float), direction=arr(direction, 3),
-        command_t=np.asarray(cmd_t, dtype=float),
+        pose_t=seconds(pose_t), position=arr(pos, 3), orientation=arr(quat, 4),
+        episode=np.asarray(episode, dtype=int), target_t=seconds(target_t), target=arr(target, 3),
+        direction_t=seconds(dir_t), direction=arr(direction, 3),
+        command_t=seconds(cmd_t),
         command={"axis": arr(cmd["axis"], 3), **{k: np.asarray(cmd[k], dtype=float)
                                                   for k in ("frequency", "magnitude", "phase", "enabled")},
                  "answer": np.asarray(cmd["answer"], dtype=bool)},
-        field_t=np.asarray(field_t, dtype=float), field_b=arr(field_b, 3), events=events,
-        coils_t=np.asarray(coils["t"], dtype=float), coil_names=coils["names"],
+        field_t=seconds(field_t), field_b=arr(field_b, 3), events=events,
+        coils_t=seconds(coils["t"]), coil_names=coils["names"],
         currents=np.asarray(coils["currents"], dtype=float).reshape(len(coils["t"]), n_coils),
         current_limits=np.asarray(coils["limits"], dtype=float), coil_scale=np.asarray(coils["scale"], dtype=float),
         coil_states=coils["states"],

@@ -176,9 +176,11 @@ def rotating_field_msg(cmd: RotatingField | None, t_ns: int, frame: str = WORLD_
     return m
 
 
-def rotating_field_from_cdr(data: bytes, frame: str = WORLD_FRAME) -> tuple[int, RotatingField | None, bool]:
+def rotating_field_from_cdr(data: bytes, frame: str = WORLD_FRAME, clock_origin_ns: int = 0
+                            ) -> tuple[int, RotatingField | None, bool]:
     """(stamp ns, the command or None when the field is off, whether it answers a direction) of an
-    abf_interfaces/RotatingField; rejects what no coil should be asked to do."""
+    abf_interfaces/RotatingField; rejects what no coil should be asked to do. The command's reference time is
+    taken from ``clock_origin_ns`` (the simulator's world counts time from its clock origin), in integer ns."""
     r = _Cdr(data, "command")
     t = r.header(frame)
     axis_freq_mag = r.doubles(5)
@@ -192,7 +194,7 @@ def rotating_field_from_cdr(data: bytes, frame: str = WORLD_FRAME) -> tuple[int,
         return t, None, answer
     try:
         cmd = RotatingField(axis=axis_freq_mag[:3], frequency_hz=axis_freq_mag[3], magnitude_t=magnitude,
-                            reference_time_s=reference_ns / NS, phase_rad=phase)
+                            reference_time_s=(reference_ns - clock_origin_ns) / NS, phase_rad=phase)
     except ConfigError as e:
         raise MessageRejected(f"command: {e}", "out of range") from None
     return t, cmd, answer

@@ -16,7 +16,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from abf_ros.acceptance import RejectionLog, truncated
+from abf_ros.acceptance import ClockRule, RejectionLog, truncated
 from abf_ros.errors import MessageRejected
 from abf_ros.ros import convert
 from abf_ros.ros.qos import profile, subscriber_profile
@@ -71,23 +71,18 @@ class Guard:
 
 
 class NodeClock:
-    """A node's clock for the time rule: ``sim`` follows /clock (accepted only when it does not go backwards),
-    ``wall`` is the system clock that hardware stamps with. ``now_ns()`` is None on sim before the first /clock."""
+    """A node's clock for the time rule: ``sim`` follows /clock as ``ClockRule`` admits it (from the run's
+    ``clock_origin_ns`` on), ``wall`` is the system clock that hardware stamps with. ``now_ns()`` is None on sim
+    before the first /clock."""
 
-    def __init__(self, node: Node, guard: Guard, source: str) -> None:
+    def __init__(self, node: Node, guard: Guard, source: str, clock_origin_ns: int = 0) -> None:
         if source not in ("sim", "wall"):
             raise ValueError(f"time_source={source!r} is not allowed: expected sim or wall")
         self.source = source
         self.max_lead_ns = contract.MAX_LEAD_SIM_NS if source == "sim" else contract.MAX_LEAD_WALL_NS
-        self._sim_ns: int | None = None
+        self._rule = ClockRule(clock_origin_ns)
         if source == "sim":
-            guard.subscribe(ClockMsg, contract.CLOCK, self._on_clock)
-
-    def _on_clock(self, cdr: bytes) -> None:
-        t = convert.clock_from_cdr(cdr)
-        if self._sim_ns is not None and t < self._sim_ns:
-            raise MessageRejected(f"clock {t} ns goes back from {self._sim_ns} ns", "clock went backwards")
-        self._sim_ns = t
+            guard.subscribe(ClockMsg, contract.CLOCK, lambda cdr: self._rule.accept(convert.clock_from_cdr(cdr)))
 
     def now_ns(self) -> int | None:
-        return self._sim_ns if self.source == "sim" else time.time_ns()
+        return self._rule.now_ns if self.source == "sim" else time.time_ns()

@@ -4,11 +4,14 @@ Run it beside a loop to try the stack yourself (it stays on loopback, on the dom
 
     python -m tests.faults.inject flood --domain-id 42 --seconds 10 --rate 10000
     python -m tests.faults.inject bad-directions --domain-id 42
+    python -m tests.faults.inject second-loop --domain-id 42 --clock-origin 5000
 
 ``bad-directions``: every kind of broken /abf/direction (non-finite, 1e308, denormal, zero, Unix-time, far-future
 and negative stamps, megabyte frame ids, a burst), then one good one. ``negative-stamps``: poses whose stamp no log
 time can hold. ``flood``: bad messages on every topic a node subscribes to, at ``--rate`` per second per topic.
-It prints one JSON line (what it sent) and exits 0.
+``second-loop``: a whole loop of its own (simulator, policy and field node on the toy network, from clock origin
+``--clock-origin``) whose nodes are renamed, so no graph check takes them for a second run: what a lab script
+or a hand-made launch file beside a run would be. It prints one JSON line (what it sent or ran) and exits 0.
 """
 
 from __future__ import annotations
@@ -154,24 +157,43 @@ def flood(domain_id: int, seconds: float, rate: float) -> dict:
     return {"sent": sent, "seconds": round(time.monotonic() - start, 3), "topics": len(messages)}
 
 
+def second_loop(domain_id: int, clock_origin_s: int, seconds: float) -> dict:
+    """A loop under other node names on the domain, for ``seconds`` of wall time (or until SIGTERM)."""
+    from abf_app.launch import ALL_PARAMS, run_in_process
+    from abf_ros.params import resolve
+
+    configure_network(domain_id)
+    renamed = ["--ros-args"] + [a for node in ("sim_node", "policy_node", "field_node")
+                                for a in ("-r", f"{node}:__node:=second_{node}")]
+    values = resolve(ALL_PARAMS, {"geometry": "toy-bifurcation", "policy": "greedy", "episodes": 1_000_000,
+                                  "seed": 7, "clock_origin": clock_origin_s, "answer_timeout": seconds})
+    print("looping", flush=True)
+    summary = run_in_process(values, None, ros_args=renamed)
+    return {"episodes": len(summary["outcomes"]), "rejected": summary["rejected"]}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m tests.faults.inject", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog="\n\n".join(__doc__.split("\n\n")[1:]))
-    parser.add_argument("fault", choices=("bad-directions", "negative-stamps", "flood"))
+    parser.add_argument("fault", choices=("bad-directions", "negative-stamps", "flood", "second-loop"))
     parser.add_argument("--domain-id", type=int, required=True, help="ROS domain of the loop to disturb")
     parser.add_argument("--good-stamp-ns", type=int, default=0, help="bad-directions: stamp of the good direction")
     parser.add_argument("--burst", type=int, default=2000, help="bad-directions: Unix-time directions in one burst")
     parser.add_argument("--count", type=int, default=20, help="negative-stamps: poses to send")
-    parser.add_argument("--seconds", type=float, default=5.0, help="flood: how long")
+    parser.add_argument("--seconds", type=float, default=5.0, help="flood: how long; second-loop: how long it "
+                        "waits for an answer before it stops")
+    parser.add_argument("--clock-origin", type=int, default=5000, help="second-loop: its clock origin, s")
     parser.add_argument("--rate", type=float, default=10_000.0, help="flood: messages per second per topic")
     args = parser.parse_args(argv)
     if args.fault == "bad-directions":
         out = bad_directions(args.domain_id, args.good_stamp_ns, args.burst)
     elif args.fault == "negative-stamps":
         out = negative_stamps(args.domain_id, args.count)
-    else:
+    elif args.fault == "flood":
         out = flood(args.domain_id, args.seconds, args.rate)
+    else:
+        out = second_loop(args.domain_id, args.clock_origin, args.seconds)
     print(json.dumps(out))
     return 0
 

@@ -173,12 +173,14 @@ def test_a_full_disk_stops_the_run_with_the_path_and_the_cause(tmp_path):
 
 
 def test_two_runs_started_at_once_never_see_each_other(tmp_path):
+    """Each claims a free domain and draws a clock origin of its own."""
     runs = [_start(["--output", str(tmp_path / f"{k}.mcap"), "--seed", str(k)], None) for k in range(2)]
     results = [p.communicate(timeout=240) for p in runs]
     for p, (_out, err) in zip(runs, results, strict=True):
         assert p.returncode == 0, err[-3000:]
     summaries = [_summary(out) for out, _ in results]
     assert summaries[0]["ros_domain_id"] != summaries[1]["ros_domain_id"]
+    assert summaries[0]["clock_origin_s"] != summaries[1]["clock_origin_s"]
     assert all(s["reached"] == 1 and s["error"] is None for s in summaries)
 
 
@@ -226,3 +228,32 @@ def test_the_lockstep_loop_reaches_the_target_through_a_flood(tmp_path):
     assert [o["steps"] for o in flooded["outcomes"]] == [o["steps"] for o in calm["outcomes"]]
     assert [o["distance_to_target"] for o in flooded["outcomes"]] == [o["distance_to_target"] for o in calm["outcomes"]]
     assert sum(sum(c.values()) for c in flooded["rejected"].values()) > 1000
+
+
+def test_another_loop_under_other_names_is_refused_message_by_message(tmp_path):
+    """A second loop on this run's domain whose nodes have other names (so the graph check cannot take them for a
+    second run): its stamps come from its own clock origin, every node of this run refuses its clock and its
+    messages, and the run steps on its own answers only (the same episodes as a run alone, at another origin)."""
+    episodes = ["--episodes", "3", "--seed", "5", "--quiet", "--no-record"]
+    alone = subprocess.run([*RUN, *episodes, "--clock-origin", "0"], env=_env(28), cwd=ROOT, capture_output=True,
+                           text=True, timeout=240)
+    other = subprocess.Popen([sys.executable, "-m", "tests.faults.inject", "second-loop", "--domain-id",
+                              _env(28)["ROS_DOMAIN_ID"], "--clock-origin", "5000", "--seconds", "120"], cwd=ROOT,
+                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        ready, _, _ = select.select([other.stdout], [], [], 60.0)
+        assert ready and other.stdout.readline().strip() == "looping", "the second loop did not start"
+        time.sleep(2.0)  # its world built and its nodes stepping
+        out = subprocess.run([*RUN, *episodes, "--clock-origin", "700000"], env=_env(28), cwd=ROOT,
+                             capture_output=True, text=True, timeout=240)
+        assert other.poll() is None, "the second loop ended before this run did"
+    finally:
+        other.kill()
+        other.wait()
+    assert alone.returncode == 0 and out.returncode == 0, out.stderr[-3000:]
+    calm, beside = _summary(alone.stdout), _summary(out.stdout)
+    assert beside["clock_origin_s"] == 700000 and beside["reached"] == 3
+    assert [(o["steps"], o["distance_to_target"]) for o in beside["outcomes"]] == \
+        [(o["steps"], o["distance_to_target"]) for o in calm["outcomes"]]
+    field = beside["rejected"]["field_node"]
+    assert field.get("/clock: before the clock origin", 0) > 0, field

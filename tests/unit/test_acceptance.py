@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from abf_ros.acceptance import RejectionLog, StampWindow
+from abf_ros.acceptance import ClockRule, RejectionLog, StampWindow
 from abf_ros.errors import MessageRejected
 from msgs_schema.contract import MAX_AGE_NS, MAX_LEAD_WALL_NS
 
@@ -59,3 +59,18 @@ def test_rejections_are_counted_per_reason_and_logged_once_a_second():
     assert len(lines) == 3
     assert "999 more refused since the last line" in lines[2]  # those between the two lines: counted, not lost
     assert len(lines[1]) < 300  # a 10 kB detail is cut
+
+
+def test_another_runs_clock_is_refused_rather_than_followed():
+    origin = 700_000 * 10**9
+    rule = ClockRule(origin)
+    for t, reason in ((5000 * 10**9, "before the clock origin"), (origin - 1, "before the clock origin")):
+        with pytest.raises(MessageRejected) as e:
+            rule.accept(t)
+        assert e.value.reason == reason and rule.now_ns is None
+    assert rule.accept(origin) == origin
+    assert rule.accept(origin + MAX_AGE_NS) == origin + MAX_AGE_NS  # a few lost clocks: at most the window
+    for t, reason in ((origin + 2 * MAX_AGE_NS + 1, "clock jumped ahead"), (origin, "clock went backwards")):
+        with pytest.raises(MessageRejected) as e:
+            rule.accept(t)
+        assert e.value.reason == reason and rule.now_ns == origin + MAX_AGE_NS

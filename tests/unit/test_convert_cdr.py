@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -39,6 +40,11 @@ def test_rotating_field_round_trip(answer):
     assert stamp == 1_250_000_000 and got_answer is answer
     assert back.axis == pytest.approx(cmd.axis) and back.frequency_hz == 950.0 and back.magnitude_t == 2.5e-3
     assert back.reference_time_s == 1.25 and back.phase_rad == -2.0
+    origin = 987_654 * 10**9  # the simulator's world counts from its clock origin, to the nanosecond
+    shifted = replace(cmd, reference_time_s=987_655.25)
+    _, back, _ = convert.rotating_field_from_cdr(serialize_message(
+        convert.rotating_field_msg(shifted, origin + 1_250_000_000)), clock_origin_ns=origin)
+    assert back.reference_time_s == 1.25
     off = serialize_message(convert.rotating_field_msg(None, 7, axis_if_off=np.array([0, 0, 1.0])))
     assert convert.rotating_field_from_cdr(off) == (7, None, True)
     assert convert.clock_from_cdr(serialize_message(convert.clock_msg(42))) == 42

@@ -31,6 +31,21 @@ def test_clock_is_exact_integer_nanoseconds():
     assert loop.t_ns == 1_000_000
 
 
+def test_the_clock_origin_shifts_the_stamps_not_the_world():
+    loops = {origin: _loop(clock_origin_ns=origin) for origin in (0, 654_321 * 10**9)}
+    runs = {}
+    for origin, loop in loops.items():
+        starts = [loop.start_next().t_ns]
+        poses = []
+        for k in range(50):
+            loop.advance(RotatingField(axis=(1.0, 0.1 * np.sin(k), 0.0), reference_time_s=k * 1e-4))
+            poses.append(loop.world.position.copy())
+        runs[origin] = (starts[0], loop.t_ns, np.array(poses))
+    (s0, t0, p0), (s1, t1, p1) = runs.values()
+    assert (s0, t0) == (0, 5_000_000) and (s1, t1) == (654_321 * 10**9, 654_321 * 10**9 + 5_000_000)
+    np.testing.assert_array_equal(p0, p1)
+
+
 def test_field_off_means_no_swimming_and_a_timeout():
     loop = _loop(t_max=20.0)
     loop.start_next()
