@@ -546,17 +546,33 @@ def part_figure(args: argparse.Namespace) -> dict:
 def _relaxed_rbc(args: argparse.Namespace) -> tuple:
     """(units, mesh, model, relaxed vertices, FIRE steps, seconds): from OUT/rbc_shape_<nv>.npz if an earlier
     rbc-shape run of this vertex count left it, else relaxed here (and saved there)."""
-    units, rbc = DPDUnitSystem(), RBCParameters()
+    units, rbc = DPDUnitSystem(), _rbc_parameters(args)
     mesh, model = RBC.cell_model(args.vertices, rbc, units, args.penalty_scale)
+    moduli = np.array([rbc.shear_modulus_n_m, rbc.dilation_modulus_n_m, rbc.bending_modulus_j, rbc.b2])
     cache = Path(args.out, f"rbc_shape_{args.vertices}.npz")
     t = time.time()
     d = np.load(cache, allow_pickle=False) if cache.is_file() else None
-    if d is not None and float(d["penalty_scale"]) == args.penalty_scale:
+    if (d is not None and float(d["penalty_scale"]) == args.penalty_scale
+            and np.array_equal(d.get("moduli", RBC.published_moduli()), moduli)):
         return units, mesh, model, d["x"], int(d["steps"]), float(d["seconds"])
     x, steps = RBC.relaxed_cell(model, mesh, max_steps=args.relax_steps)
     seconds = time.time() - t
-    np.savez(cache, x=x, steps=steps, seconds=seconds, penalty_scale=args.penalty_scale)
+    if np.array_equal(moduli, RBC.published_moduli()):  # other moduli (a cross-check) leave the cache alone
+        np.savez(cache, x=x, steps=steps, seconds=seconds, penalty_scale=args.penalty_scale, moduli=moduli)
     return units, mesh, model, x, steps, seconds
+
+
+def _rbc_parameters(args: argparse.Namespace) -> RBCParameters:
+    """The published set, or rbc-stretch's --shear-modulus (K_alpha = mu as published), --bending-modulus, --b2."""
+    rbc = RBCParameters()
+    mu = getattr(args, "shear_modulus", None)
+    if mu is not None:
+        rbc = replace(rbc, shear_modulus_n_m=mu * 1e-6, dilation_modulus_n_m=mu * 1e-6)
+    if getattr(args, "bending_modulus", None) is not None:
+        rbc = replace(rbc, bending_modulus_j=args.bending_modulus)
+    if getattr(args, "b2", None) is not None:
+        rbc = replace(rbc, b2=args.b2)
+    return rbc
 
 
 def part_rbc_shape(args: argparse.Namespace) -> dict:
@@ -576,7 +592,7 @@ def part_rbc_stretch(args: argparse.Namespace) -> dict:
     """Optical tweezers (Mills et al. 2004): opposite forces on the vertices at the two ends of the relaxed cell
     (``--fraction`` of them, or those within ``--contact-diameter`` of the end), the equilibrium (FIRE) at each of
     the data's forces in turn, the axial and transverse diameters against the data and the band of its scatter
-    (2 x the rms of the data about a smooth fit of each diameter)."""
+    (the largest deviation of a data point from a smooth fit of each diameter)."""
     units, mesh, model, x0, steps, seconds = _relaxed_rbc(args)
     data = RBC.mills_2004()
     forces = [float(f) for f in data["force_pn"]] if args.forces is None else args.forces
@@ -586,7 +602,9 @@ def part_rbc_stretch(args: argparse.Namespace) -> dict:
                           max_steps=args.max_steps)
     carriers = int(np.count_nonzero(RBC.tweezers_forces(x0, 1.0, fraction, None if args.contact_diameter is None
                                                         else args.contact_diameter / (units.length_m * 1e6)))) // 2
+    rbc = _rbc_parameters(args)
     out = {"machine": describe_machine("cpu"), "vertices": args.vertices, "penalty_scale": args.penalty_scale,
+           "shear_modulus_n_m": rbc.shear_modulus_n_m, "bending_modulus_j": rbc.bending_modulus_j, "b2": rbc.b2,
            "fraction": fraction, "contact_diameter_um": args.contact_diameter, "carriers_per_end": carriers,
            "relax_steps": steps, "relax_seconds": seconds, "seconds": time.time() - t,
            "rows": [r.__dict__ for r in rows], "data": {k: v.tolist() for k, v in data.items()}}
@@ -725,6 +743,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--contact-diameter", type=float, default=None,
                    help="instead: the vertices within this bead contact diameter (um) of each end")
     p.add_argument("--max-steps", type=int, default=20000, help="FIRE steps per force at most")
+    p.add_argument("--shear-modulus", type=float, default=None,
+                   help="mu and K_alpha, uN/m, instead of the published 4.99 (cross-checks against other runs)")
+    p.add_argument("--bending-modulus", type=float, default=None, help="kappa_b, J, instead of the published 2.10e-19")
+    p.add_argument("--b2", type=float, default=None, help="Lim's beta^2 coefficient instead of the published 1.84")
+    p.add_argument("--name", default="rbc_stretching", help="stem of the JSON in --out (default: %(default)s)")
     p = add("rbc-recovery", part_rbc_recovery, "shape recovery after release (CPU) -> rbc_recovery.json")
     _common(p)
     _rbc_flags(p, 162)
@@ -792,7 +815,8 @@ def main(argv: list[str] | None = None) -> None:
         name = {"rbc-shape": "rbc_shape", "rbc-stretch": "rbc_stretching", "rbc-recovery": "rbc_recovery"}
         part = {"rbc-shape": part_rbc_shape, "rbc-stretch": part_rbc_stretch, "rbc-recovery": part_rbc_recovery}
         out = part[args.experiment](args)
-        Path(args.out, f"{name[args.experiment]}.json").write_text(json.dumps(out, indent=1, default=float))
+        stem = getattr(args, "name", name[args.experiment])
+        Path(args.out, f"{stem}.json").write_text(json.dumps(out, indent=1, default=float))
     elif args.experiment == "calibrate":
         if args.density is not None:
             params = replace(params, number_density=args.density)

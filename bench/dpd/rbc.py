@@ -87,6 +87,12 @@ def compare_with_data(rows: list[Stretch], data: dict[str, np.ndarray]) -> dict:
     return out
 
 
+def published_moduli() -> np.ndarray:
+    """(mu, K_alpha, kappa_b, b2) of the published set: what a cached relaxed cell was made with."""
+    rbc = RBCParameters()
+    return np.array([rbc.shear_modulus_n_m, rbc.dilation_modulus_n_m, rbc.bending_modulus_j, rbc.b2])
+
+
 def cell_model(vertices: int, rbc: RBCParameters, units: DPDUnitSystem, penalty_scale: float = PENALTY_SCALE
                ) -> tuple[RBCMesh, MembraneModel]:
     mesh = rbc_mesh(vertices, rbc.diameter_um, rbc.area_um2).scaled(units.to_sim_length(1e-6))

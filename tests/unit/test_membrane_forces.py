@@ -137,3 +137,41 @@ def test_published_parameters_convert_through_the_dpd_energy_unit():
     assert 40 < p.kappa_b < 60  # about 50 k_B T: this unit system's energy unit is about k_B T at 300 K
     with pytest.raises(ConfigError, match="bending_modulus_j"):
         RBCParameters(bending_modulus_j=-1.0)
+
+
+def _linear_in_plane_energy(x0: np.ndarray, triangles: np.ndarray, strain: np.ndarray, k_alpha: float,
+                            mu: float) -> float:
+    """Continuum 2D linear elasticity of the affine strain ``strain`` (3, 3, symmetric) on every flat triangle of
+    x0: E = P strain P in the triangle's plane, W = K_alpha / 2 (tr E)^2 + mu / 2 ((tr E)^2 - 4 det E), det E =
+    ((tr E)^2 - tr E^2) / 2: the area modulus K_alpha and the shear modulus mu of the small-strain limit."""
+    p = x0[triangles]
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    area = 0.5 * np.linalg.norm(n, axis=1)
+    n /= 2.0 * area[:, None]
+    proj = np.eye(3)[None] - n[:, :, None] * n[:, None, :]
+    e = proj @ strain @ proj
+    tr = np.trace(e, axis1=1, axis2=2)
+    tr2 = np.einsum("tij,tji->t", e, e)
+    det = 0.5 * (tr * tr - tr2)
+    return float(np.sum(area * (0.5 * k_alpha * tr * tr + 0.5 * mu * (tr * tr - 4.0 * det))))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_lim_small_strains_give_the_area_and_shear_moduli(device):
+    """Affine strains of a sphere against its own stress-free state: the Lim energy's small-strain limit is 2D
+    linear elasticity with area modulus K_alpha and shear modulus mu (Lim et al. 2008: alpha = lambda1 lambda2 - 1,
+    beta = (lambda1 - lambda2)^2 / (2 lambda1 lambda2)); a wrong factor in either invariant or modulus fails. The
+    +-eps mean cancels the cubic terms (a3, b1)."""
+    v, t = geodesic_sphere(162)
+    x0 = 3.0 * v
+    e, d = mesh_tables(t)
+    sphere = RBCMesh(x0, x0, t, e, d)
+    eps = 0.01
+    shear = np.diag([1.0, -1.0, 0.0]) + 0.5 * (np.eye(3, k=1) + np.eye(3, k=-1))  # shear and dilation mixed
+    for strain in (np.eye(3), shear):
+        for k_alpha, mu in ((10.0, 0.0), (0.0, 10.0), (10.0, 10.0)):
+            model = _model(sphere, replace(OFF, k_alpha=k_alpha, mu=mu), device)
+            lim = 0.5 * sum(_energy(model, x0 @ (np.eye(3) + s * eps * strain).T, device)["lim"] for s in (1, -1))
+            want = _linear_in_plane_energy(x0, t, eps * strain, k_alpha, mu)
+            scale = _linear_in_plane_energy(x0, t, eps * strain, 10.0, 10.0)  # pure dilation: no shear energy
+            assert abs(lim - want) < 0.01 * scale, (strain.tolist(), k_alpha, mu, lim, want)

@@ -9,7 +9,7 @@ import pytest
 
 from abf_ros.errors import ConfigError
 from bench.dpd import rbc as RBC
-from bench.dpd_validation import parser
+from bench.dpd_validation import _rbc_parameters, parser
 from sim_node.worlds.dpd.rbc_mesh import RBC_DIAMETER_UM
 from sim_node.worlds.dpd.units import DPDUnitSystem, RBCParameters
 
@@ -74,5 +74,11 @@ def test_recovery_fit_finds_the_time_constant():
 def test_rbc_subcommands_have_their_flags():
     args = parser().parse_args(["rbc-stretch", "--vertices", "162", "--contact-diameter", "2"])
     assert args.vertices == 162 and args.contact_diameter == 2.0 and args.fraction == RBC.CONTACT_FRACTION
+    assert _rbc_parameters(args) == RBCParameters()  # the published set unless asked
+    args = parser().parse_args(["rbc-stretch", "--shear-modulus", "4", "--bending-modulus", "1.7e-19", "--b2", "1.5",
+                                "--name", "cross"])
+    rbc = _rbc_parameters(args)
+    assert rbc.shear_modulus_n_m == rbc.dilation_modulus_n_m == pytest.approx(4e-6)  # K_alpha = mu, as published
+    assert rbc.bending_modulus_j == 1.7e-19 and rbc.b2 == 1.5 and args.name == "cross"
     args = parser().parse_args(["rbc-recovery"])
     assert args.vertices == 162 and args.force > 0 and args.duration > 0
