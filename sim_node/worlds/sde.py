@@ -235,6 +235,10 @@ class DeviceStepResult:
     """(N,) int32, control steps since the episode's start (time = step * dt)."""
 
 
+#: The arrays ``SDEWorld.step`` writes or reads on the host every step.
+HOST_VIEWS = ("_x", "_p", "_speed", "_step", "_reward", "_reached", "_truncated")
+
+
 class SDEWorld:
     """N walkers in one capillary flow; state lives on ``device`` ('cpu' or 'cuda:0').
 
@@ -282,6 +286,19 @@ class SDEWorld:
         self.threads = threads if dev.is_cpu else 1
         self._launches = self._record_launches()
         self._pool = LaunchPool(self.threads)
+        self._views = {name: getattr(self, name).numpy() for name in HOST_VIEWS} if dev.is_cpu else None
+        """On the CPU, numpy views of the arrays a step reads and writes, made once: a loop of one walker spent
+        most of its step making array wrappers (213 us a step against 26 us for the launch)."""
+
+    def _host(self, name: str) -> np.ndarray:
+        """Array ``name`` on the host: the CPU's view (do not keep it across steps), or a copy from the device."""
+        return self._views[name] if self._views is not None else getattr(self, name).numpy()
+
+    def _write(self, name: str, value: np.ndarray) -> None:
+        if self._views is not None:
+            self._views[name][...] = value
+        else:
+            getattr(self, name).assign(value)
 
     def _record_launches(self) -> list:
         m, prm = self.model, self.params
@@ -304,7 +321,7 @@ class SDEWorld:
     # -- queries -------------------------------------------------------------------------------------------
     @property
     def position(self) -> np.ndarray:
-        return self._x.numpy().astype(float)
+        return self._host("_x").astype(float)
 
     @property
     def time(self) -> np.ndarray:
@@ -393,14 +410,13 @@ class SDEWorld:
         p = np.asarray(direction, dtype=np.float32).reshape(self.n, 3)
         if not np.all(np.isfinite(p)):
             raise ConfigError("direction", p[~np.all(np.isfinite(p), axis=1)][0].tolist(), "finite components")
-        self._p.assign(p)
+        self._write("_p", p)
         if swim_speed is not None:
-            self._speed.assign(np.broadcast_to(np.asarray(swim_speed, dtype=np.float32), (self.n,)).copy())
+            self._write("_speed", np.broadcast_to(np.asarray(swim_speed, dtype=np.float32), (self.n,)))
         self._launch()
-        steps = self._step.numpy()
-        return StepResult(position=self._x.numpy().astype(float), reward=self._reward.numpy().astype(float),
-                          reached=self._reached.numpy() != 0, truncated=self._truncated.numpy() != 0,
-                          time=steps * self.params.dt)
+        return StepResult(position=self._host("_x").astype(float), reward=self._host("_reward").astype(float),
+                          reached=self._host("_reached") != 0, truncated=self._host("_truncated") != 0,
+                          time=self._host("_step") * self.params.dt)
 
     def _as_vec3(self, a) -> wp.array:
         if not isinstance(a, wp.array):  # a torch tensor (N, 3)
