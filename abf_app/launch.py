@@ -106,8 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def fresh_clock_origin() -> int:
     """A clock origin of this run's own, 1 to MAX_CLOCK_ORIGIN_S s: another run's stamps then lie outside every
-    node's acceptance window (contract TIME_RULE), but for a chance of about 2 (T + 1 s) / 2^20 for runs of T
-    simulated seconds."""
+    node's acceptance window (contract TIME_RULE), but for a chance of about 2 (T + 1 s) / 2^30 for runs of T
+    simulated seconds, and its clock outside this run's span, but for about 2^20 / 2^30."""
     return 1 + secrets.randbelow(MAX_CLOCK_ORIGIN_S)
 
 

@@ -181,7 +181,7 @@ class LiveView:
     def episode(self, t_ns: int, event: dict) -> None:
         if event["outcome"] == "started":
             self.episode_index = event["episode"]
-        self.batch.events.append(event)
+        self.batch.events.append({**event, "t": run_time_s(t_ns, self.clock_origin_s)})
 
     def flush(self) -> None:
         """Hand what arrived to the drawing thread."""

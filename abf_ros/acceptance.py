@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from abf_ros.errors import MessageRejected
 from abf_ros.params import setting
-from abf_ros.units import MAX_CLOCK_ORIGIN_S
+from abf_ros.units import CLOCK_SPAN_S, MAX_CLOCK_ORIGIN_S
 from msgs_schema.contract import MAX_AGE_NS
 
 #: Longest detail a log line repeats from a message (a frame_id or error text can be megabytes).
@@ -99,20 +99,22 @@ class RunClock:
 
 
 class ClockRule:
-    """The time rule for /clock itself: at or after the run's clock origin, never backwards, and never more than
-    ``max_jump_ns`` ahead of the last one accepted, so that another run's clock (from another origin) is refused
-    rather than followed. ``accept`` raises MessageRejected and changes nothing when a clock is refused."""
+    """The time rule for /clock itself: within the run's span from its clock origin, never backwards, and never
+    more than ``max_jump_ns`` ahead of the last one accepted, so that another run's clock (from another origin) is
+    refused rather than followed. ``accept`` raises MessageRejected and changes nothing when a clock is refused."""
 
-    def __init__(self, origin_ns: int = 0, max_jump_ns: int = MAX_AGE_NS) -> None:
+    def __init__(self, origin_ns: int = 0, max_jump_ns: int = MAX_AGE_NS, span_ns: int = CLOCK_SPAN_S * 10**9) -> None:
         self.origin_ns = int(origin_ns)
         self.max_jump_ns = int(max_jump_ns)
+        self.span_ns = int(span_ns)
         self.now_ns: int | None = None
         """The newest clock accepted; None before the first."""
 
     def accept(self, t_ns: int) -> int:
-        if t_ns < self.origin_ns:
-            raise MessageRejected(f"clock {t_ns} ns is before this run's clock origin ({self.origin_ns} ns): another "
-                                  "run's", "before the clock origin")
+        if not self.origin_ns <= t_ns < self.origin_ns + self.span_ns:
+            raise MessageRejected(f"clock {t_ns} ns is outside this run's [{self.origin_ns}, "
+                                  f"{self.origin_ns + self.span_ns}) ns from its clock origin: another run's (or a "
+                                  "node given another --clock-origin)", "outside the run's clock span")
         if self.now_ns is not None and t_ns < self.now_ns:
             raise MessageRejected(f"clock {t_ns} ns goes back from {self.now_ns} ns", "clock went backwards")
         if self.now_ns is not None and t_ns > self.now_ns + self.max_jump_ns:

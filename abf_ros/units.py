@@ -73,8 +73,12 @@ class UnitSystem:
 #: The default mapping (1 unit = 1 um, U_in = 1 mm/s, so 1 time unit = 1 ms).
 PAPER_UNITS = UnitSystem()
 
-#: Largest clock origin (s): below 2^20 s a stamp in float seconds still holds its nanoseconds (ulp 0.23 ns).
-MAX_CLOCK_ORIGIN_S = 2**20
+#: Largest clock origin (s). Stamps are sec + nanosec (int32 seconds), nodes compute in time since the origin.
+MAX_CLOCK_ORIGIN_S = 2**30
+
+#: The simulated time a run may span from its clock origin (s): a node refuses a /clock outside it, so that a
+#: clock from another origin is taken for this run's only by a chance of about CLOCK_SPAN_S / MAX_CLOCK_ORIGIN_S.
+CLOCK_SPAN_S = 2**20
 
 
 def run_time_s(stamp_ns: int, clock_origin_s: int = 0) -> float:

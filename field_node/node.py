@@ -40,11 +40,12 @@ class FieldNode(Node):
         super().__init__(FIELD_NODE, parameter_overrides=parameter_overrides or [], **node_options)
         self.values = declare(self, FIELD_PARAMS)
         self.driver = FieldDriver(driver_config(self.values))
-        self._t_ns = 0  # latest time sampled, on the stamps' clock: samples never go back
+        self._origin_ns = int(self.values["clock_origin"]) * 1_000_000_000
+        """The driver counts time from the run's clock origin; stamps on the wire are origin + that."""
+        self._t_ns = self._origin_ns  # latest time sampled, on the stamps' clock: samples never go back
         self._stopped = False  # the emergency stop on the way out is sent once
         self.guard = Guard(self, stamp_ns=lambda: self._t_ns, state=lambda: self.driver.told_state.value)
-        self.clock = NodeClock(self, self.guard, str(self.values["time_source"]),
-                               int(self.values["clock_origin"]) * 1_000_000_000)
+        self.clock = NodeClock(self, self.guard, str(self.values["time_source"]), self._origin_ns)
         self._directions = StampWindow(contract.DIRECTION.name, self.clock.max_lead_ns)
         self._poses = StampWindow(contract.POSE.name, self.clock.max_lead_ns)
         self._cmd_pub = self.create_publisher(RotatingFieldMsg, contract.COMMAND.name, profile(contract.COMMAND.qos))
@@ -78,25 +79,29 @@ class FieldNode(Node):
                 self.get_logger().warning(f"{ev.kind}: {ev.detail}")
 
     def _now_ns(self) -> int:
-        return max(self._t_ns, self.clock.now_ns() or 0)
+        return max(self._t_ns, self.clock.now_ns() or self._origin_ns)
+
+    def _seconds(self, t_ns: int) -> float:
+        """The driver's time: seconds since the run's clock origin."""
+        return (t_ns - self._origin_ns) / convert.NS
 
     def _on_direction(self, cdr: bytes) -> None:
         stamp, p = convert.direction_from_cdr(cdr)
         self._directions.accept(stamp, self.clock.now_ns())
-        cmd = self.driver.on_direction(p, stamp / convert.NS, wall_s=time.monotonic())
+        cmd = self.driver.on_direction(p, self._seconds(stamp), wall_s=time.monotonic())
         self._log_events()
         if cmd is None:
             return
-        self._cmd_pub.publish(convert.rotating_field_msg(cmd, stamp, axis_if_off=p))
+        self._cmd_pub.publish(convert.rotating_field_msg(cmd, stamp, axis_if_off=p, clock_origin_ns=self._origin_ns))
         self._sample(stamp)
 
     def _on_pose(self, cdr: bytes) -> None:
         stamp, _, _ = convert.pose_from_cdr(cdr)
-        self.driver.on_pose(self._poses.accept(stamp, self.clock.now_ns()) / convert.NS)
+        self.driver.on_pose(self._seconds(self._poses.accept(stamp, self.clock.now_ns())))
 
     def _sample(self, t_ns: int) -> None:
         self._t_ns = max(self._t_ns, int(t_ns))
-        s = self.driver.sample(self._t_ns / convert.NS, time.monotonic())
+        s = self.driver.sample(self._seconds(self._t_ns), time.monotonic())
         coils = self.driver.coils
         self._b_pub.publish(convert.magnetic_field_msg(s.b_actual, self._t_ns))
         self._coil_pub.publish(convert.coil_state_msg(coils.coil_names, s.currents, coils.max_current_a,
@@ -107,9 +112,9 @@ class FieldNode(Node):
         """Tell the world (free-running sim, coils) at once what the field is after a state change or during a
         ramp: the command as it is now, marked as no answer, so a lockstep simulator does not step on it."""
         now = self._now_ns()
-        cmd = self.driver.command_at(now / convert.NS, time.monotonic())
+        cmd = self.driver.command_at(self._seconds(now), time.monotonic())
         if cmd is not None:
-            self._cmd_pub.publish(convert.rotating_field_msg(cmd, now, answer=False))
+            self._cmd_pub.publish(convert.rotating_field_msg(cmd, now, answer=False, clock_origin_ns=self._origin_ns))
         self._sample(now)
 
     def stop(self) -> None:
@@ -124,7 +129,7 @@ class FieldNode(Node):
         super().destroy_node()
 
     def _on_watchdog_tick(self) -> None:
-        if self.driver.watchdog_tick(self._now_ns() / convert.NS, time.monotonic()):
+        if self.driver.watchdog_tick(self._seconds(self._now_ns()), time.monotonic()):
             self._publish_now()
 
 

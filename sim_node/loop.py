@@ -20,7 +20,7 @@ from abf_ros.errors import ConfigError
 from abf_ros.field import RotatingField
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.periodic import minimum_image
-from abf_ros.units import UnitSystem
+from abf_ros.units import CLOCK_SPAN_S, UnitSystem
 
 
 class LoopWorld(Protocol):
@@ -118,6 +118,10 @@ class SimLoop:
         if self.dt_ns <= 0:
             raise ConfigError("dt", self.dt, "a control step of at least 1 ns of physical time")
         self.max_steps = int(np.ceil(self.t_max / self.dt - 1e-9))
+        if self.episodes * self.max_steps * self.dt_ns >= CLOCK_SPAN_S * 1_000_000_000:
+            raise ConfigError("episodes", self.episodes, f"at most {CLOCK_SPAN_S} s of simulated time in a run "
+                              f"(episodes x t_max; nodes refuse a /clock beyond it): fewer than "
+                              f"{CLOCK_SPAN_S * 1_000_000_000 // (self.max_steps * self.dt_ns)} episodes")
         self.k = 0  # global step counter: the clock never goes back, across episodes too
         self.episode = -1
         self.episode_start_k = 0

@@ -152,9 +152,11 @@ def direction_from_cdr(data: bytes, frame: str = WORLD_FRAME) -> tuple[int, np.n
 
 
 def rotating_field_msg(cmd: RotatingField | None, t_ns: int, frame: str = WORLD_FRAME,
-                       axis_if_off: np.ndarray | None = None, answer: bool = True) -> RotatingFieldMsg:
+                       axis_if_off: np.ndarray | None = None, answer: bool = True,
+                       clock_origin_ns: int = 0) -> RotatingFieldMsg:
     """A command message; ``cmd=None`` (or a zero magnitude) is the field held off: enabled false, magnitude 0.
-    ``answer``: it answers the direction stamped ``t_ns`` (false for the driver's own updates: ramps, states)."""
+    ``answer``: it answers the direction stamped ``t_ns`` (false for the driver's own updates: ramps, states).
+    ``cmd``'s reference time counts from ``clock_origin_ns``, as the field node computes."""
     m = RotatingFieldMsg()
     m.header.stamp = time_msg(t_ns)
     m.header.frame_id = frame
@@ -170,7 +172,7 @@ def rotating_field_msg(cmd: RotatingField | None, t_ns: int, frame: str = WORLD_
     m.axis.x, m.axis.y, m.axis.z = cmd.axis
     m.frequency = float(cmd.frequency_hz)
     m.magnitude = float(cmd.magnitude_t)
-    m.reference_time = time_msg(round(cmd.reference_time_s * NS))
+    m.reference_time = time_msg(clock_origin_ns + round(cmd.reference_time_s * NS))
     m.phase = float(math.remainder(cmd.phase_rad, 2 * math.pi))
     m.enabled = True
     return m

@@ -138,11 +138,10 @@ class LiveNode(Node):
 
     def _episode(self, data: bytes) -> None:
         m = deserialize_message(data, EpisodeEvent)
-        stamp = m.header.stamp
-        event = {"episode": int(m.episode), "outcome": m.outcome, "t": stamp.sec + 1e-9 * stamp.nanosec,
-                 "elapsed": m.elapsed, "distance_to_target": m.distance_to_target, "steps": int(m.steps),
-                 "reason": m.reason}  # the keys and the stamp in seconds as the recording reader has them
-        self.sink.episode(convert.time_ns(stamp), event)
+        event = {"episode": int(m.episode), "outcome": m.outcome, "elapsed": m.elapsed,
+                 "distance_to_target": m.distance_to_target, "steps": int(m.steps),
+                 "reason": m.reason}  # the keys as the recording reader has them; the sink adds the time "t"
+        self.sink.episode(convert.time_ns(m.header.stamp), event)
 
     def tick(self) -> None:
         """Flush the sink and draw the ABF where it is now, marker and frame (once per new pose)."""

@@ -256,4 +256,4 @@ def test_another_loop_under_other_names_is_refused_message_by_message(tmp_path):
     assert [(o["steps"], o["distance_to_target"]) for o in beside["outcomes"]] == \
         [(o["steps"], o["distance_to_target"]) for o in calm["outcomes"]]
     field = beside["rejected"]["field_node"]
-    assert field.get("/clock: before the clock origin", 0) > 0, field
+    assert field.get("/clock: outside the run's clock span", 0) > 0, field

@@ -64,7 +64,8 @@ def test_rejections_are_counted_per_reason_and_logged_once_a_second():
 def test_another_runs_clock_is_refused_rather_than_followed():
     origin = 700_000 * 10**9
     rule = ClockRule(origin)
-    for t, reason in ((5000 * 10**9, "before the clock origin"), (origin - 1, "before the clock origin")):
+    outside = "outside the run's clock span"
+    for t, reason in ((5000 * 10**9, outside), (origin - 1, outside), (origin + rule.span_ns, outside)):
         with pytest.raises(MessageRejected) as e:
             rule.accept(t)
         assert e.value.reason == reason and rule.now_ns is None
