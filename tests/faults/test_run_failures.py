@@ -198,62 +198,56 @@ def test_a_second_run_forced_onto_a_busy_domain_is_refused(tmp_path):
     assert not (tmp_path / "b.mcap").exists()
 
 
+def _alone_and_beside(fault: list[str], ready: str, offset: int, alone: list[str], beside: list[str],
+                      settle_s: float, outlast: bool = False) -> tuple[dict, dict]:
+    """The summaries of a run alone and of one beside an injector process (``fault``: its arguments), started
+    once the injector printed ``ready`` (on a loaded machine its imports take seconds) and ``settle_s`` later
+    (discovery); ``outlast``: the injector must still be running when the run ends."""
+    first = subprocess.run([*RUN, *alone], env=_env(offset), cwd=ROOT, capture_output=True, text=True, timeout=240)
+    injector = subprocess.Popen([sys.executable, "-m", "tests.faults.inject", *fault, "--domain-id",
+                                 _env(offset)["ROS_DOMAIN_ID"]], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL, text=True)
+    try:
+        up, _, _ = select.select([injector.stdout], [], [], 60.0)
+        assert up and injector.stdout.readline().strip() == ready, f"the injector did not start: {fault}"
+        time.sleep(settle_s)
+        second = subprocess.run([*RUN, *beside], env=_env(offset), cwd=ROOT, capture_output=True, text=True,
+                                timeout=240)
+        assert not outlast or injector.poll() is None, "the injector ended before the run did"
+    finally:
+        injector.kill()
+        injector.wait()
+    assert first.returncode == 0 and second.returncode == 0, (first.stderr + second.stderr)[-3000:]
+    return _summary(first.stdout), _summary(second.stdout)
+
+
 def test_the_lockstep_loop_reaches_the_target_through_a_flood(tmp_path):
     """A separate process floods every subscribed topic with bad messages, 2000 a second each (about 10x the
     loop's rate on a loaded 2-core machine, and 8000 messages a second into the loop's process): the run still
     reaches the target on the same trajectory, and the refusals are counted. How the loop's rate falls with the
     flood's: bench/fault_tolerance.py."""
-    path = tmp_path / "flood.mcap"
     # Three episodes: a run of one could end before the injector and its nodes have found each other (a
     # fresh-clone CI run counted no refusal at all, twice in this session).
-    episodes = ["--episodes", "3", "--seed", "5"]
-    quiet = subprocess.run([*RUN, "--output", str(tmp_path / "quiet.mcap"), "--quiet", *episodes], env=_env(27),
-                           cwd=ROOT, capture_output=True, text=True, timeout=240)
-    flood = subprocess.Popen([sys.executable, "-m", "tests.faults.inject", "flood", "--domain-id",
-                              _env(27)["ROS_DOMAIN_ID"], "--seconds", "60", "--rate", "2000"], cwd=ROOT,
-                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    try:
-        # On a loaded machine the injector's imports take seconds: start the run once the flood is on.
-        ready, _, _ = select.select([flood.stdout], [], [], 60.0)
-        assert ready and flood.stdout.readline().strip() == "flooding", "the flood did not start"
-        time.sleep(1.0)  # discovery between the injector and the run's nodes
-        out = subprocess.run([*RUN, "--output", str(path), "--quiet", *episodes], env=_env(27), cwd=ROOT,
-                             capture_output=True, text=True, timeout=240)
-    finally:
-        flood.kill()
-        flood.wait()
-    assert quiet.returncode == 0 and out.returncode == 0, out.stderr[-3000:]
-    calm, flooded = _summary(quiet.stdout), _summary(out.stdout)
+    episodes = ["--episodes", "3", "--seed", "5", "--quiet"]
+    calm, flooded = _alone_and_beside(["flood", "--seconds", "60", "--rate", "2000"], "flooding", 27,
+                                      [*episodes, "--output", str(tmp_path / "quiet.mcap")],
+                                      [*episodes, "--output", str(tmp_path / "flood.mcap")], settle_s=1.0)
     assert flooded["reached"] == 3
     assert [o["steps"] for o in flooded["outcomes"]] == [o["steps"] for o in calm["outcomes"]]
     assert [o["distance_to_target"] for o in flooded["outcomes"]] == [o["distance_to_target"] for o in calm["outcomes"]]
     assert sum(sum(c.values()) for c in flooded["rejected"].values()) > 1000
 
 
-def test_another_loop_under_other_names_is_refused_message_by_message(tmp_path):
+def test_another_loop_under_other_names_is_refused_message_by_message():
     """A second loop on this run's domain whose nodes have other names (so the graph check cannot take them for a
     second run): its stamps come from its own clock origin, every node of this run refuses its clock and its
     messages, and the run steps on its own answers only (the same episodes as a run alone, at another origin)."""
     episodes = ["--episodes", "3", "--seed", "5", "--quiet", "--no-record"]
-    alone = subprocess.run([*RUN, *episodes, "--clock-origin", "0"], env=_env(28), cwd=ROOT, capture_output=True,
-                           text=True, timeout=240)
-    other = subprocess.Popen([sys.executable, "-m", "tests.faults.inject", "second-loop", "--domain-id",
-                              _env(28)["ROS_DOMAIN_ID"], "--clock-origin", "5000", "--seconds", "120"], cwd=ROOT,
-                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    try:
-        ready, _, _ = select.select([other.stdout], [], [], 60.0)
-        assert ready and other.stdout.readline().strip() == "looping", "the second loop did not start"
-        time.sleep(2.0)  # its world built and its nodes stepping
-        out = subprocess.run([*RUN, *episodes, "--clock-origin", "700000"], env=_env(28), cwd=ROOT,
-                             capture_output=True, text=True, timeout=240)
-        assert other.poll() is None, "the second loop ended before this run did"
-    finally:
-        other.kill()
-        other.wait()
-    assert alone.returncode == 0 and out.returncode == 0, out.stderr[-3000:]
-    calm, beside = _summary(alone.stdout), _summary(out.stdout)
+    alone, beside = _alone_and_beside(["second-loop", "--clock-origin", "5000", "--seconds", "120"], "looping", 28,
+                                      [*episodes, "--clock-origin", "0"], [*episodes, "--clock-origin", "700000"],
+                                      settle_s=2.0, outlast=True)
     assert beside["clock_origin_s"] == 700000 and beside["reached"] == 3
     assert [(o["steps"], o["distance_to_target"]) for o in beside["outcomes"]] == \
-        [(o["steps"], o["distance_to_target"]) for o in calm["outcomes"]]
+        [(o["steps"], o["distance_to_target"]) for o in alone["outcomes"]]
     field = beside["rejected"]["field_node"]
     assert field.get("/clock: outside the run's clock span", 0) > 0, field
