@@ -324,6 +324,93 @@ def _calibration(ctx: Context) -> list[FigureResult]:
                          cmp, str(png), [_copy(numbers, ctx.out)])]
 
 
+def transfer_comparison(d: dict) -> str:
+    """The transfer run's numbers against the paper's claim, as the figure's title and the index state them."""
+    r, dpd, sde = d["ratio"], d["dpd"], d["reduced_model"]["crop"]
+    ratio = (f"travel-time ratio DPD / SDE median {r['travel_time_ratio']:.3g}" if r["travel_time_ratio"] is not None
+             else f"not at the target yet after {dpd['simulated_s'] * 1e3:.3g} ms (partial ratio to its furthest "
+                  f"progress {r['partial_ratio']:.3g})" if r["partial_ratio"] is not None
+             else f"left the route {dpd['distance_from_route_um']:.3g} um (another branch) after "
+                  f"{dpd['simulated_s'] * 1e3:.3g} ms" if dpd.get("left_the_route")
+             else f"not at the target yet after {dpd['simulated_s'] * 1e3:.3g} ms")
+    med = sde["median_travel_time_s"]
+    cfg = dpd["settings"]
+    return (f"ours: DPD crop of {d['crop']['parent']}, Ht {cfg['blood']:g}, Re {cfg['reynolds']:g}: "
+            f"{ratio}; SDE {sde['reached']}/{sde['trials']} reach it, median "
+            f"{'-' if med is None else f'{med * 1e3:.3g} ms'}; paper: the DPD trajectory stays within the "
+            "reduced model's spread and reaches the target")
+
+
+def plot_transfer(d: dict, path: Path) -> Path:
+    """The paper's transfer figure from a transfer record (``bench/transfer.py``): left, en face, the crop's
+    lumen, the reduced-model trajectories from the crop's inlet and the DPD trajectory, with the target's circle;
+    right, progress along the route to the target against time for both."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from abf_ros.geometry.routes import route_progress
+
+    fig, ax = plt.subplots(1, 2, figsize=(12, 5))
+    crop_file = d.get("crop_file")
+    if crop_file and Path(crop_file).is_file():
+        w = CapillaryFlow.load(crop_file)
+        g = w.grid
+        lumen = (w.sdf < 0).any(axis=2)
+        ext = (g.lower[0], g.lower[0] + g.spacing * g.shape[0], g.lower[1], g.lower[1] + g.spacing * g.shape[1])
+        ax[0].imshow(lumen.T, origin="lower", extent=ext, cmap="Greys", alpha=0.25)
+    lo, hi = d["crop"]["lower"], d["crop"]["upper"]
+    ax[0].add_patch(plt.Rectangle(lo[:2], hi[0] - lo[0], hi[1] - lo[1], fill=False, ls=":", color="k", lw=0.8))
+    route = np.asarray(d["route_um"])
+    ax[0].plot(route[:, 0], route[:, 1], "k--", lw=0.8, label="route to the target")
+    for name, style in (("crop", "C0"), ("parent", "C2")):
+        tr = np.asarray(d["reduced_model"][name]["trajectories_um"])
+        for i in range(tr.shape[1]):
+            ax[0].plot(tr[:, i, 0], tr[:, i, 1], color=style, lw=0.6, alpha=0.5,
+                       label=f"SDE ({name} world)" if i == 0 else None)
+    x = np.asarray(d["dpd"]["trajectory_um"]).reshape(-1, 3)
+    ax[0].plot(x[:, 0], x[:, 1], "r-", lw=1.8, label="DPD (blood), through the loop")
+    ax[0].plot(*d["inlet"][:2], "k^", label="crop inlet")
+    ax[0].add_patch(plt.Circle(d["target"][:2], d["target_radius"], fill=False, color="r"))
+    ax[0].set(xlabel="x (um)", ylabel="y (um)", aspect="equal", title="trajectories from the crop's inlet")
+    ax[0].legend(fontsize=7, loc="best")
+
+    for name, style in (("crop", "C0"), ("parent", "C2")):
+        r = d["reduced_model"][name]
+        tr = np.asarray(r["trajectories_um"])
+        t = np.arange(len(tr)) * r["trajectory_dt_s"] * 1e3
+        p = route_progress(route, tr)
+        for i in range(tr.shape[1]):
+            ax[1].plot(t, p[:, i], color=style, lw=0.6, alpha=0.5, label=f"SDE ({name})" if i == 0 else None)
+    if len(x):
+        ax[1].plot(np.asarray(d["dpd"]["t_s"]) * 1e3, route_progress(route, x), "r-", lw=1.8, label="DPD")
+    ax[1].axhline(d["route_length"], color="k", ls=":", lw=0.8, label="target")
+    ends = [v for v in d["reduced_model"]["crop"]["travel_times_s"] if v is not None] + [d["dpd"]["simulated_s"]]
+    ax[1].set_xlim(0.0, 1.2e3 * max(ends))
+    ax[1].set(xlabel="t (ms)", ylabel="progress along the route (um)", title="progress to the target")
+    ax[1].legend(fontsize=7)
+    fig.suptitle(_wrapped(transfer_comparison(d)), fontsize=8.5)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _transfer(ctx: Context) -> list[FigureResult]:
+    """The transfer figure of every transfer record bench/transfer.py left in bench/results."""
+    records = sorted((ctx.root / BENCH_RESULTS).glob("transfer_*.json"))
+    if not records:
+        raise Missing("no transfer record in bench/results: run `bench/transfer.py` (a DPD crop run, resumable)")
+    out = []
+    for numbers in records:
+        d = json.loads(numbers.read_text())
+        png = plot_transfer(d, ctx.out / f"{numbers.stem}.png")
+        out.append(FigureResult(numbers.stem, "main Fig. 'transfer' (DPD trajectory against reduced-model ones)",
+                                transfer_comparison(d), str(png), [_copy(numbers, ctx.out)]))
+    return out
+
+
 def _training(ctx: Context) -> list[FigureResult]:
     """Training curves: the newest abf-train run under runs/ (re-plotted), else the shipped policies' own."""
     paper = "paper: V-RACER over 10,000 episodes of about 500 experiences; 100% success at D = D_sim"
@@ -570,6 +657,8 @@ SOURCES: tuple[Source, ...] = (
     Source("calibration", "supplementary Fig. 'diffusion:tube:x' (U and D of the ABF in a tube)", _calibration),
     Source("policy_streamlines", "main Fig. 'rl:policy' and 'rl:policy:value' (policy streamlines, state value)",
            _policy_streamlines),
+    Source("transfer", "main Fig. 'transfer' (the policy in a DPD crop with blood against the reduced model)",
+           _transfer),
     Source("rbc", "red blood cell membrane checks (relaxed shape, stretching, recovery)", _rbc),
     Source("blood", "main Fig. 1 (blood in a tube), Fig. 9 (ABF in blood)",
            _not_yet("the DPD world's red blood cells are single membranes (rbc group above); cells in the flow "

@@ -19,6 +19,8 @@ through it, on one periodic grid, in one .npz file that every command and the SD
 
   generate   a procedural retina-like network (seeded), e.g. the default 576 x 528 x 24 one
   import     a vessel mesh (STL/OBJ/PLY) or a 2D vessel mask (PNG/TIFF/NPY) from a fundus segmentation
+  crop       the region of a world around its target (its last bifurcations) as a closed world of its own, with
+             its Stokes flow under the parent's fluxes and its inlet where the parent's trajectories enter
   info       what a world holds: grid, ports, target, flow statistics, provenance
   figures    the SDF slice with its zero isoline and the x, y velocity slices (PNG)
 
@@ -141,6 +143,8 @@ def parser() -> argparse.ArgumentParser:
                          "(default: the vessel depth at the ports)")
     _add_flow_options(im)
 
+    add_crop_parser(sub)
+
     info = sub.add_parser("info", help="describe a world", description="Print a world's grid, ports, target, "
                           "flow statistics and provenance.")
     info.add_argument("world", help="a saved .npz world or a catalogue name (retina, retina-small, "
@@ -154,6 +158,116 @@ def parser() -> argparse.ArgumentParser:
     fig.add_argument("-o", "--out", type=Path, default=Path("figures"), help="output directory (default figures/)")
     fig.add_argument("--z", type=float, default=12.0, help="height of the slice (default 12, the slab's middle)")
     return ap
+
+
+def add_crop_parser(sub) -> None:
+    c = sub.add_parser("crop", help="a region around the target as a world of its own",
+                       description="Cut the region of a world that holds its last bifurcations before the target and "
+                                   "make it a closed periodic world (abf_ros.geometry.crop): every vessel crossing the "
+                                   "region's faces is routed through a padding beyond its high faces to one "
+                                   "manifold, so the flow re-enters as in the parent's seam; the crop's Stokes flow "
+                                   "carries the parent's flux through every opening (the routes' radii tuned over "
+                                   "--rounds solves) in the parent's U_in units, and keeps the parent's coordinates, "
+                                   "so the parent's policy steers in it (`abf-run --geometry CROP.npz --policy "
+                                   "vracer`). Its inlet, where episodes start, is where the parent's reduced-model "
+                                   "trajectories from the network inlet (--policy, --entry-trials) enter the region: "
+                                   "the route point nearest their median entry, moved --inset along the route. Its "
+                                   "target is the parent's if the region holds it, else the route's last point inside.")
+    c.add_argument("world", help="the parent: a catalogue name (retina, retina-small, toy-bifurcation) or a .npz")
+    c.add_argument("--lower", type=_point, help="the region's low corner 'x,y,z' (parent coordinates; default: "
+                                                "from --bifurcations and --margin)")
+    c.add_argument("--upper", type=_point, help="the region's high corner 'x,y,z'")
+    c.add_argument("--bifurcations", type=int, default=1,
+                   help="without --lower/--upper: the region is the box around the target and the last this many "
+                        "bifurcations of the route to it, widened by --margin in x and y, the whole slab in z "
+                        "(default 1)")
+    c.add_argument("--margin", type=float, default=10.0, help="widening of that box, length units (default 10)")
+    c.add_argument("--start", type=_point, help="the crop's inlet 'x,y,z' (default: from the parent's trajectories)")
+    c.add_argument("--policy", default="vracer", help="the policy of the parent's trajectories (default vracer)")
+    c.add_argument("--entry-trials", type=int, default=32, help="parent trajectories from its inlet (default 32)")
+    c.add_argument("--noise-D", type=float, default=None, help="their noise D (default D_sim)")
+    c.add_argument("--inset", type=float, default=10.0,
+                   help="how far along the route past the entry the inlet lies, so the ABF's body starts inside "
+                        "the region (default 10 length units)")
+    c.add_argument("--rounds", type=int, default=4, help="Stokes solves that tune the flux split (default 4)")
+    c.add_argument("--pad", type=float, default=0.0, help="padding width (default: twice the widest opening's "
+                                                          "diameter)")
+    c.add_argument("--name", help="the crop's world name (default <parent>-crop)")
+    c.add_argument("-o", "--out", type=Path, help="output .npz (default <name>.npz)")
+    c.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def crop_region(parent: CapillaryFlow, route: np.ndarray, bifurcations: int, margin: float) -> tuple[
+        np.ndarray, np.ndarray]:
+    """The box around the target and the last ``bifurcations`` junctions of ``route``, widened by ``margin`` in x
+    and y, the parent's whole slab in z."""
+    from abf_ros.geometry.routes import find_bifurcations
+
+    found = find_bifurcations(parent, route)
+    if len(found) < bifurcations:
+        raise GeometryError(f"the route to the target has {len(found)} bifurcations, fewer than {bifurcations}")
+    pts = np.array([b.centre for b in found[len(found) - bifurcations:]] + [parent.target.tolist()])
+    g = parent.grid
+    top = g.lower + g.spacing * (np.asarray(g.shape) - 1)
+    lower = np.maximum(np.r_[pts[:, :2].min(axis=0) - margin, g.lower[2]], g.lower)
+    upper = np.minimum(np.r_[pts[:, :2].max(axis=0) + margin, top[2]], top)
+    return lower, upper
+
+
+def crop_start(parent: CapillaryFlow, route: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+               args: argparse.Namespace) -> tuple[np.ndarray, dict]:
+    """The crop's inlet: the route point nearest the median entry into the region of the parent's trajectories
+    from its inlet, moved ``args.inset`` along the route; and how it was found."""
+    from abf_app.evaluation import run_episodes
+    from abf_ros.geometry.crop import entry_point
+    from abf_ros.sde_params import SDEParams
+    from abf_ros.units import D_SIM
+    from policy_node.policies import load_policy
+    from sim_node.worlds.sde import SDEWorld
+
+    params = SDEParams(noise_D=D_SIM if args.noise_D is None else args.noise_D)
+    world = SDEWorld(parent, params, num_walkers=args.entry_trials, seed=0)
+    episodes = run_episodes(world, load_policy(args.policy, parent), record=args.entry_trials,
+                            desc=None if args.quiet else "parent trajectories")
+    median, entries = entry_point(lower, upper, episodes.trajectories)
+    seg = np.linalg.norm(np.diff(route, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    s0 = s[int(np.argmin(np.linalg.norm(route - median, axis=1)))] + args.inset
+    start = np.array([np.interp(s0, s, route[:, a]) for a in range(3)])
+    return start, {"policy": args.policy, "trials": args.entry_trials, "noise_D": params.noise_D,
+                   "entered": len(entries), "median_entry": median.tolist(), "inset": args.inset,
+                   "entry_spread": float(np.linalg.norm(entries - median, axis=1).max())}
+
+
+def crop_command(args: argparse.Namespace) -> int:
+    from abf_ros.geometry.crop import CropConfig, crop_world
+    from abf_ros.geometry.routes import target_route
+
+    parent = load_any(args.world, progress=not args.quiet)
+    route, _ = target_route(parent)
+    if (args.lower is None) != (args.upper is None):
+        raise GeometryError("give both --lower and --upper, or neither")
+    lower, upper = ((args.lower, args.upper) if args.lower is not None
+                    else crop_region(parent, route, args.bifurcations, args.margin))
+    entry = None
+    start = args.start
+    if start is None:
+        start, entry = crop_start(parent, route, lower, upper, args)
+    from abf_ros.geometry.catalog import WORLD_NAMES
+
+    ref = args.world if args.world in WORLD_NAMES else str(Path(args.world).resolve())
+    world = crop_world(parent, lower, upper, start=start, name=args.name, parent_ref=ref, route=route,
+                       config=CropConfig(pad=args.pad, rounds=args.rounds), progress=not args.quiet)
+    world.meta["crop"]["entry"] = entry or {"given": np.asarray(start).tolist()}
+    out = args.out if args.out is not None else Path(f"{world.name}.npz")
+    world.save(out)
+    print(f"wrote {out}")
+    print(summary(world))
+    c = world.meta["crop"]
+    print(f"crop       region {np.round(c['lower'], 2).tolist()} - {np.round(c['upper'], 2).tolist()}, "
+          f"{len(c['openings'])} openings, flux split within {100 * c['flux_split_error'][-1]:.2g}% of the "
+          f"parent's inlet flux")
+    return 0
 
 
 def load_any(name: str, progress: bool = True) -> CapillaryFlow:
@@ -226,6 +340,8 @@ def _run(args: argparse.Namespace) -> int:
         return finish(retina_geometry(spec, progress=not args.quiet), args, spec)
     if args.command == "import":
         return finish(import_geometry(args.path, args, progress=not args.quiet), args)
+    if args.command == "crop":
+        return crop_command(args)
     if args.command == "info":
         world = load_any(args.world)
         if args.json:

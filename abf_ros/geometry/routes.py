@@ -110,6 +110,19 @@ def lumen_route(world: CapillaryFlow) -> np.ndarray:
     return np.concatenate([world.inlet[None], points[chain[::-1]], world.target[None]])
 
 
+def route_progress(route: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Arc length along ``route`` (K, 3) of the route point nearest each position (..., 3): how far along the way
+    to the target a swimmer is, whatever its distance from the centreline."""
+    a, b = route[:-1], route[1:]
+    ab = b - a
+    length = np.linalg.norm(ab, axis=1)
+    s0 = np.concatenate([[0.0], np.cumsum(length)])
+    p = np.asarray(x, dtype=float)[..., None, :]
+    t = np.clip(np.einsum("...kj,kj->...k", p - a, ab) / np.maximum(length**2, 1e-12), 0.0, 1.0)
+    k = np.argmin(np.linalg.norm(p - (a + t[..., None] * ab), axis=-1), axis=-1)
+    return s0[k] + np.take_along_axis(t, k[..., None], axis=-1)[..., 0] * length[k]
+
+
 def _resample(route: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
     """Points every ``step`` along a polyline and their arc lengths."""
     seg = np.linalg.norm(np.diff(route, axis=0), axis=1)

@@ -162,7 +162,7 @@ def load_policy(path: str | Path, flow: CapillaryFlow | None = None, check_world
     net = PolicyValueNet.of(config, np.asarray(obs["centre"]), np.asarray(obs["half_length"]))
     net.load_state_dict(d["state_dict"])
     if flow is not None and check_world:
-        ident = world_identity(flow)
+        ident = world_identity(trained_world(flow))
         if ident["name"] != d["world"]["name"]:
             raise ConfigError("policy", str(path), f"a policy trained on world {ident['name']!r}; this one was "
                               f"trained on {d['world']['name']!r} (pass check_world=False to use it anyway)")
@@ -191,6 +191,18 @@ def initial_weights(config: VRacerConfig, flow: CapillaryFlow) -> dict[str, torc
     return policy.net.state_dict()
 
 
+def trained_world(flow: CapillaryFlow) -> CapillaryFlow:
+    """The world a policy for ``flow`` was trained on: ``flow`` itself, or the parent of a crop
+    (``abf_ros.geometry.crop``: a crop keeps its parent's coordinates, so the parent's policy reads it unchanged),
+    loaded again so that the policy file is still checked against the world it learned."""
+    crop = flow.meta.get("crop")
+    if not crop:
+        return flow
+    from abf_ros.geometry.catalog import get_world
+
+    return get_world(crop["parent"], progress=False)
+
+
 def user_policy_dir() -> Path:
     """Where a user's own policies live (``abf-pipeline`` ships there): ``policies/`` of the user data directory
     (``abf_ros.geometry.catalog.data_dir``: $ABF_ROS_DATA, else ~/.local/share/abf-ros)."""
@@ -203,6 +215,7 @@ def shipped_policy(flow: CapillaryFlow, **options) -> LearnedPolicy:
     """The V-RACER policy for ``flow``'s world (the registered policy name "vracer"): ``<world>-vracer.pt`` from
     the user's policy folder, else from the shipped ones; the first trained on this very world (a user's file
     for a rebuilt network of the same name does not hide the shipped one, nor the other way round)."""
+    flow = trained_world(flow)  # a crop's policy is its parent's
     candidates = [d / f"{flow.name}-vracer.pt" for d in (user_policy_dir(), SHIPPED_DIR)]
     found = [p for p in candidates if p.is_file()]
     if not found:

@@ -47,7 +47,7 @@ from sim_node.worlds.dpd.blood import BloodSpec, blood_dt
 from sim_node.worlds.dpd.config import DPDWorldConfig
 from sim_node.worlds.dpd.membrane import Membranes
 from sim_node.worlds.dpd.membrane_frames import write_frame
-from sim_node.worlds.dpd.parts import PressureGradientForce, SDFWall
+from sim_node.worlds.dpd.parts import BondedSet, PressureGradientForce, SDFWall, Solvent
 from sim_node.worlds.dpd.simulation import Simulation
 from sim_node.worlds.dpd.suspension import lumen_volume
 from sim_node.worlds.dpd.swimmer import build_abf_simulation
@@ -55,6 +55,13 @@ from sim_node.worlds.dpd.units import DPDParams, DPDUnitSystem, RBCParameters, p
 
 #: The navigating ABF's magnetic moment (main text: 1e-11 N m/T, a nickel head).
 NETWORK_MOMENT_N_M_PER_T = 1e-11
+
+
+def scaled_cell(scale: float) -> RBCParameters:
+    """The published red cell with its lengths scaled by ``scale`` (area by its square, volume by its cube)."""
+    rbc = RBCParameters()
+    return replace(rbc, diameter_um=rbc.diameter_um * scale, area_um2=rbc.area_um2 * scale**2,
+                   volume_um3=rbc.volume_um3 * scale**3)
 
 
 def _fields(obj) -> dict:
@@ -81,7 +88,7 @@ class DPDLoopWorld:
         self.box = config.box_lengths()
         self.params = params or DPDParams(number_density=config.density)
         self.blood = None if config.blood <= 0 else BloodSpec(config.blood, config.blood_vertices,
-                                                               rbc=rbc or RBCParameters())
+                                                               rbc=rbc or scaled_cell(config.blood_cell_scale))
         if self.blood is not None:  # the cytosol's gamma needs a shorter step
             self.params = replace(self.params, dt=blood_dt(self.params, self.blood))
         diameter_m = -2.0 * float(flow.sdf_at(flow.inlet)) * units.length_m
@@ -108,6 +115,7 @@ class DPDLoopWorld:
                         "moment_n_m_per_t": self.moment, "params": _fields(self.params),
                         "time_s": self.units.time_s, "seed": self.seed, "inlet_velocity": self.inlet_velocity,
                         "flow": None if self.box else flow.name,
+                        "start_flow": bool(config.start_flow and not self.box),
                         "blood": None if self.blood is None else {"hematocrit": self.blood.hematocrit,
                                                                   "vertices": self.blood.vertices,
                                                                   "rbc": _fields(self.blood.rbc)}}
@@ -256,8 +264,21 @@ class DPDLoopWorld:
         self.cells = next((p for p in self.sim.sets if isinstance(p, Membranes)), None)
         if self.cells is not None:
             self.suspension_line = _suspension_line(self.sim, self.cells)
+        if self._wall is not None and self.config.start_flow:
+            self._start_in_flow()
         self.sim.build()
         return self._pose()
+
+    def _start_in_flow(self) -> None:
+        """Give the fluid and the cells, before the build, thermal velocities plus the Stokes flow at their
+        positions (DPD units), so the run starts in the developed flow the body force sustains."""
+        rng = np.random.default_rng(self.seed + 104729)
+        s = self.units.to_dpd_from_sde_length(1.0)
+        for p in self.sim.sets:
+            if isinstance(p, (Solvent, BondedSet)):
+                thermal = rng.normal(0.0, np.sqrt(p.kBT / p.mass), size=p.positions.shape)
+                thermal -= thermal.mean(axis=0) if len(thermal) else 0.0
+                p.velocities = thermal + self.inlet_velocity * self.flow.velocity_at(p.positions / s)
 
     def _require(self) -> Simulation:
         if self.sim is None:

@@ -25,6 +25,13 @@ class DPDWorldConfig:
                            (0.0, 0.6))
     blood_vertices: int = setting(162, "Vertices per red cell mesh, 10 n^2 + 2 (42, 162, 642: the published "
                                   "models' size, GPU-sized)", "", (12, 2562))
+    blood_cell_scale: float = setting(1.0, "Size of the red cells relative to the published 7.82 um cell (lengths "
+                                      "scaled, moduli kept; below 1 for reduced runs in narrow CPU-sized "
+                                      "vessels, where the published cells cannot be placed)", "", (0.2, 1.0))
+    start_flow: bool = setting(True, "Network set-up: start the fluid in the Stokes flow (plus thermal velocities) "
+                               "rather than at rest; from rest the flow takes about Re/4 diameter-transit times "
+                               "to develop, longer than a crop's transit at the raised Reynolds numbers of "
+                               "reduced runs")
     membranes_dir: str = setting("", "Folder the red cells' meshes are written to after every control step, one "
                                  ".npz each (abf-replay --membranes shows them); empty: none")
 

@@ -254,11 +254,12 @@ class ReversePoiseuilleForce:
 
 
 class PressureGradientForce:
-    """Acceleration -grad p / rho from a Stokes pressure (``CapillaryFlow.pressure``), scaled so that the DPD flow
+    """Acceleration (f - grad p) / rho from a Stokes solution (``CapillaryFlow.pressure`` and the uniform driving
+    force density f, ``meta["body_force"]``, which a periodic pressure needs), scaled so that the DPD flow
     reaches ``mean_inlet_velocity`` (DPD units) where the Stokes flow has its unit inlet velocity.
 
     The Stokes pressure is taken in units of eta U_in / L (L: the flow grid's length unit), so in DPD units the
-    force per unit mass is -grad p * eta U / (s^2 rho_m), with U the DPD inlet speed and s = ``grid_unit_length``
+    force per unit mass is (f - grad p) eta U / (s^2 rho_m), with U the DPD inlet speed and s = ``grid_unit_length``
     DPD lengths per flow length unit; the field is sampled on the flow grid scaled by s."""
 
     mode = 3
@@ -270,7 +271,8 @@ class PressureGradientForce:
         g = flow.grid
         s = check_range("grid_unit_length", grid_unit_length, 0.0, None, lo_open=True)
         grads = np.gradient(flow.pressure.astype(float), g.spacing)
-        acc = -np.stack(grads, axis=-1)
+        # the solver's driving force density: the periodic pressure alone has no net push around the seam
+        acc = np.asarray(flow.meta.get("body_force", (0.0, 0.0, 0.0)), dtype=float) - np.stack(grads, axis=-1)
         acc[flow.sdf >= 0] = 0.0
         self.grid = Grid(g.shape, g.spacing * s, tuple((g.lower * s).tolist()), g.periodic)
         self.field = acc.astype(np.float32)
