@@ -172,7 +172,10 @@ def add_crop_parser(sub) -> None:
                                    "vracer`). Its inlet, where episodes start, is where the parent's reduced-model "
                                    "trajectories from the network inlet (--policy, --entry-trials) enter the region: "
                                    "the route point nearest their median entry, moved --inset along the route. Its "
-                                   "target is the parent's if the region holds it, else the route's last point inside.")
+                                   "target is the parent's if the region holds it, else the route's last point inside. "
+                                   "Keep the region's faces a vessel's width or more from the target: a face closes "
+                                   "the vessel around its route with a flat cap, where swimmers pressing on past the "
+                                   "target stick.")
     c.add_argument("world", help="the parent: a catalogue name (retina, retina-small, toy-bifurcation) or a .npz")
     c.add_argument("--lower", type=_point, help="the region's low corner 'x,y,z' (parent coordinates; default: "
                                                 "from --bifurcations and --margin)")

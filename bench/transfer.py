@@ -139,6 +139,23 @@ def dpd_trajectory(out: Path) -> tuple[np.ndarray, np.ndarray]:
     return t, x[first]
 
 
+def differences(args: argparse.Namespace, crop: CapillaryFlow) -> str:
+    """What this run changes from the paper's, from its settings."""
+    from sim_node.worlds.dpd.units import plasma_reynolds
+
+    units = UnitSystem()
+    real = plasma_reynolds(-2.0 * float(crop.sdf_at(crop.inlet)) * units.length_m, units.velocity_m_s)
+    c = crop.meta["crop"]
+    size = " x ".join(f"{b - a:g}" for a, b in zip(c["lower"], c["upper"], strict=True))
+    re = (f"inlet Reynolds number {args.reynolds:g} ({args.reynolds / real:.3g}x the real plasma flow's {real:.2g} "
+          "here, so that a control step takes that many times fewer DPD steps)" if args.reynolds > 0 else
+          f"the real inlet Reynolds number {real:.2g}")
+    return (f"a {size} um crop of {c['parent']} (closed by routes through a padding, abf_ros.geometry.crop) instead "
+            f"of the whole network; DPD number density {args.density:g} (paper 10); {re}; red cells at Ht "
+            f"{args.blood:g} (paper 0.25) of {args.blood_vertices} vertices (paper 500-650) at "
+            f"{args.blood_cell_scale:g} of the published size; the fluid starts in the crop's Stokes flow.")
+
+
 def first_time(t: np.ndarray, hit: np.ndarray) -> float | None:
     return float(t[int(np.argmax(hit))]) if hit.any() else None
 
@@ -199,15 +216,15 @@ def report(args: argparse.Namespace, crop: CapillaryFlow, sde: dict, out: Path, 
                       "of the route (None once it has left the route, e.g. into the other branch)"}
     res["dpd"] = dpd
     res["paper"] = PAPER
-    res["differences"] = args.differences
+    res["differences"] = differences(args, crop) + (f" {args.differences}" if args.differences else "")
     for r in reduced.values():
         tr = r.pop("trajectories")
         r.pop("t_s")
-        every = max(1, len(tr) // 400)
-        r["trajectories_um"] = np.round(tr[::every, : args.figure_trials], 3).tolist()
+        every = max(1, len(tr) // 60)
+        r["trajectories_um"] = np.round(tr[::every, : args.figure_trials], 2).tolist()
         r["trajectory_dt_s"] = every * dt_s
     res["reduced_model"] = reduced
-    every = max(1, len(t_d) // 800)
+    every = max(1, len(t_d) // 200)
     res["dpd"]["t_s"] = np.round(t_d[::every], 7).tolist()
     res["dpd"]["trajectory_um"] = np.round(x_d[::every], 3).tolist()
     res["route_um"] = np.round(route, 3).tolist()
@@ -237,10 +254,11 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--target-radius", type=float, default=5.0, help="delta, as the loop's (default 5)")
     ap.add_argument("--seed", type=int, default=0, help="DPD seed and first SDE noise seed (default 0)")
     ap.add_argument("--sde-trials", type=int, default=32, help="reduced-model trials (default 32)")
-    ap.add_argument("--figure-trials", type=int, default=16, help="SDE trajectories kept for the figure")
+    ap.add_argument("--figure-trials", type=int, default=8, help="SDE trajectories kept for the figure")
     ap.add_argument("--budget-s", type=float, default=480.0, help="wall seconds of DPD this call (default 480)")
     ap.add_argument("--report-only", action="store_true", help="no new DPD sitting: the report of what ran")
-    ap.add_argument("--differences", default="", help="what this run changes from the paper, and why (JSON)")
+    ap.add_argument("--differences", default="", help="why this run changes what it changes from the paper (added to "
+                                                       "the JSON's list of the changes, which the settings give)")
     return ap
 
 
