@@ -337,8 +337,8 @@ def transfer_comparison(d: dict) -> str:
     cfg = dpd["settings"]
     return (f"ours: DPD crop of {d['crop']['parent']}, Ht {cfg['blood']:g}, Re {cfg['reynolds']:g}: "
             f"{ratio}; SDE {sde['reached']}/{sde['trials']} reach it, median "
-            f"{'-' if med is None else f'{med * 1e3:.3g} ms'}; paper: the DPD trajectory stays within the "
-            "reduced model's spread and reaches the target")
+            f"{'-' if med is None else f'{med * 1e3:.3g} ms'}; paper: the DPD ABF follows the reduced model's "
+            "trajectory with a similar travel time and reaches the target")
 
 
 def plot_transfer(d: dict, path: Path) -> Path:
