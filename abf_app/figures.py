@@ -370,7 +370,8 @@ def plot_transfer(d: dict, path: Path) -> Path:
             ax[0].plot(tr[:, i, 0], tr[:, i, 1], color=style, lw=0.6, alpha=0.5,
                        label=f"SDE ({name} world)" if i == 0 else None)
     x = np.asarray(d["dpd"]["trajectory_um"]).reshape(-1, 3)
-    ax[0].plot(x[:, 0], x[:, 1], "r-", lw=1.8, label="DPD (blood), through the loop")
+    fluid = "blood" if d["dpd"]["settings"]["blood"] > 0 else "plasma"
+    ax[0].plot(x[:, 0], x[:, 1], "r-", lw=1.8, label=f"DPD ({fluid}), through the loop")
     ax[0].plot(*d["inlet"][:2], "k^", label="crop inlet")
     ax[0].add_patch(plt.Circle(d["target"][:2], d["target_radius"], fill=False, color="r"))
     ax[0].set(xlabel="x (um)", ylabel="y (um)", aspect="equal", title="trajectories from the crop's inlet")
