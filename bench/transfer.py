@@ -15,9 +15,9 @@ One command, resumable; each call does what is not done yet and stops within --b
      saved every control step), a recording per sitting (OUT/dpd-NNN.mcap); the next call resumes it;
   4. the report: the DPD trajectory against the reduced-model ones (abf-figures' ``transfer`` figure) and the
      travel-time ratio DPD / reduced model (median SDE travel time over the trials that reach the target), in
-     OUT/transfer.json and bench/results/transfer_<crop name>[_plasma].json. While the DPD run has not reached the
-     target, the ratio is the partial one: DPD time to its furthest progress along the route over the SDE median
-     time to the same progress.
+     OUT/transfer.json and bench/results/transfer_<crop>_<bloodHT|plasma>_re<Re>.json. While the DPD run has not
+     reached the target, the ratio is the partial one: DPD time to its furthest progress along the route over the
+     SDE median time to the same progress.
 """
 
 from __future__ import annotations
@@ -291,7 +291,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"transfer: error: {e}", file=sys.stderr)
         return 2
     (out / "transfer.json").write_text(json.dumps(res, indent=1))
-    path = write_result(f"transfer_{crop.name}" + ("" if args.blood > 0 else "_plasma"), res, device=args.device)
+    fluid = f"blood{args.blood:g}" if args.blood > 0 else "plasma"
+    path = write_result(f"transfer_{crop.name}_{fluid}_re{args.reynolds:g}", res, device=args.device)
     from abf_app.figures import plot_transfer
 
     png = plot_transfer(res, out / "transfer.png")
