@@ -269,6 +269,8 @@ def calibration_comparison(d: dict) -> str:
     """The calibration's numbers against the paper's, as the figure's title and the index state them."""
     r, p, c = d["result"], d["paper"], d["config"]
     where = (f"Ht {100 * c['hematocrit']:g}%" if c["hematocrit"] else "plasma") + f", R = {c['radius_um']:g} um"
+    if "hematocrit_measured" in r:  # what the cells placed in the tube make of the hematocrit asked for
+        where += f", {100 * r['hematocrit_measured']:.1f}% made by {r['cells'][0]} cells"
     return (f"ours ({where}, {r['trials']} trials): U = {r['U_l_omega']:.3g} +- {r['U_sem_l_omega']:.2g} l omega "
             f"({r['U_um_s']:.3g} um/s), D = {r['D_l2_omega']:.3g} +- {r['D_sem_l2_omega']:.2g} l^2 omega "
             f"({r['D_um2_s']:.3g} um^2/s); paper: (Ht {100 * p['hematocrit']:g}%, R = {p['tube_radius_um']:g} um, "

@@ -62,6 +62,7 @@ from bench.dpd.experiments import (  # noqa: E402
 from bench.dpd.experiments import FIG2_MOMENT_N_M_PER_T as FIG2_MOMENT  # noqa: E402
 from bench.dpd.stokeslets import StokesReference, swimmer_reference  # noqa: E402
 from sim_node.worlds.dpd.abf import FIG2_ABF, HelixShape, SphereShape, fig2_abf  # noqa: E402
+from sim_node.worlds.dpd.blood import BLOOD_VERTICES, BloodSpec  # noqa: E402
 from sim_node.worlds.dpd.units import (  # noqa: E402
     WATER_VISCOSITY_PA_S,
     DPDParams,
@@ -308,8 +309,8 @@ def part_stokes(args: argparse.Namespace) -> dict:
 
 
 #: The calibrate settings a resumed run must share with the trials already in its file.
-_CALIBRATION_SETUP = ("hematocrit", "warmup_periods", "radius_um", "length_um", "rc_um", "density", "rotation_rate",
-                      "samples_per_period", "periods", "frequency_hz")
+_CALIBRATION_SETUP = ("hematocrit", "blood_vertices", "cell_start_scale", "warmup_periods", "radius_um", "length_um",
+                      "rc_um", "density", "rotation_rate", "samples_per_period", "periods", "frequency_hz")
 
 
 def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
@@ -324,15 +325,21 @@ def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
     figure (OUT/NAME.png) and the result are rewritten after every trial. A trial whose simulation blows up
     (non-finite positions) is listed under "failed", left out, and the next seed replaces it.
 
-    Hematocrit: the tube's red cells are not placed yet (sim_node/worlds/dpd/blood.py has them coupled to the
-    solvent, but this set-up does not build them), so the default is 0, plasma, and only 0 runs for now.
+    --hematocrit > 0 fills the tube around the ABF with red cells (sim_node/worlds/dpd/blood.py: --blood-vertices
+    per cell, the published moduli with membrane sub-steps, cytosol 5x as viscous as the plasma, so the DPD step
+    is blood_dt, 5x shorter), placed anew at each seed; each trial records the cells, the hematocrit they make in
+    the tube's lumen (the suspension's measure) and their least distance from the wall and the ABF at its end.
     The Stokes time scaling (the field turns at --rotation-rate per DPD time) makes the DPD fluid hotter than
     plasma by the JSON's thermal_energy_ratio: in plasma, D is thermal and scales with it."""
     from abf_app.figures import plot_calibration
 
+    blood = (BloodSpec(args.hematocrit, args.blood_vertices, start_scale=args.cell_start_scale)
+             if args.hematocrit > 0 else None)
     setup = cal.tube_setup(params, args.radius_um, args.length_um, args.rc_um, args.rotation_rate,
-                           args.samples_per_period, args.frequency_hz)
-    config = {"hematocrit": args.hematocrit, "warmup_periods": args.warmup_periods, "radius_um": args.radius_um,
+                           args.samples_per_period, args.frequency_hz, blood=blood)
+    config = {"hematocrit": args.hematocrit, "blood_vertices": args.blood_vertices if blood else None,
+              "cell_start_scale": args.cell_start_scale if blood else None,
+              "warmup_periods": args.warmup_periods, "radius_um": args.radius_um,
               "length_um": args.length_um,
               "rc_um": args.rc_um, "density": params.number_density, "rotation_rate": args.rotation_rate,
               "samples_per_period": args.samples_per_period, "periods": args.periods,
@@ -347,7 +354,7 @@ def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
     abf = {f.name: getattr(setup.shape, f.name) for f in fields(setup.shape)}
     out.update({"format": "abf-ros/dpd-calibration", "params": params.__dict__, "abf": abf,
                 "moment_n_m_per_t": cal.NETWORK_MOMENT_N_M_PER_T, "field_t": FIG2_FIELD_T,
-                "time_unit_s": setup.units.time_s, "steps_per_period": setup.steps_per_period,
+                "time_unit_s": setup.units.time_s, "dt": setup.params.dt, "steps_per_period": setup.steps_per_period,
                 "thermal_energy_ratio": setup.thermal_energy_ratio,
                 "paper": {"U_l_omega": cal.PAPER_U_L_OMEGA, "D_l2_omega": cal.PAPER_D_L2_OMEGA,
                           "U_um_s": cal.PAPER_U_L_OMEGA * cal.l_omega_um_s(),
@@ -368,7 +375,7 @@ def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
                   flush=True)
             break
         t = time.time()
-        trial = cal.tube_trial(setup, args.periods, seed, args.hematocrit, args.frequency_hz, device=args.device,
+        trial = cal.tube_trial(setup, args.periods, seed, args.frequency_hz, device=args.device,
                                warmup_periods=args.warmup_periods)
         if not np.all(np.isfinite(trial.x_um)):
             # the simulation blew up: kept out of the analysis, said so, and replaced by the next seed
@@ -379,10 +386,13 @@ def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
         else:
             out["trials"].append({"seed": seed, "t_s": trial.t_s.tolist(), "x_um": trial.x_um.tolist(),
                                   "r_um": trial.r_um.tolist(), "rotation_hz": trial.rotation_hz,
-                                  "seconds": time.time() - t})
+                                  "cells": trial.cells, "hematocrit": trial.hematocrit,
+                                  "cell_clearance_um": trial.cell_clearance_um, "seconds": time.time() - t})
+            cells = (f", {trial.cells} cells (hematocrit {trial.hematocrit:.3f}, {trial.cell_clearance_um:.2f} um "
+                     "from the wall and the ABF at least)" if trial.cells else "")
             print(f"trial {seed}: x = {trial.x_um[-1]:.3f} um after {trial.t_s[-1] * 1e3:.3g} ms, off-axis "
-                  f"{trial.r_um.max():.3f} um at most, rotation {trial.rotation_hz:.4g} Hz, {time.time() - t:.0f} s",
-                  flush=True)
+                  f"{trial.r_um.max():.3f} um at most, rotation {trial.rotation_hz:.4g} Hz{cells}, "
+                  f"{time.time() - t:.0f} s", flush=True)
         if len(out["trials"]) >= 2:
             out["result"] = _calibration_result(out)
             plot_calibration(out, Path(args.out, f"{args.name}.png"))
@@ -402,6 +412,10 @@ def _calibration_result(out: dict) -> dict:
          "window_s": list(res.window_s), "window_rule": res.window_rule,
          "msd_intercept_um2": res.msd_intercept_um2, "t_s": res.t_s.tolist(), "mean_x_um": res.mean_x_um.tolist(),
          "msd_um2": res.msd_um2.tolist(), "per_trial_U_um_s": res.per_trial_speeds_um_s.tolist()}
+    if any(t.get("cells") for t in trials):  # the hematocrit the cells made in the tube, over the trials
+        d["hematocrit_measured"] = float(np.mean([t["hematocrit"] for t in trials]))
+        d["cells"] = [t["cells"] for t in trials]
+        d["cell_clearance_um_min"] = min(t["cell_clearance_um"] for t in trials)
     d["U_over_paper"] = d["U_l_omega"] / paper["U_l_omega"]
     d["D_over_paper"] = d["D_l2_omega"] / paper["D_l2_omega"]
     d["within_25_percent_of_paper"] = {"U": abs(d["U_over_paper"] - 1) <= 0.25, "D": abs(d["D_over_paper"] - 1) <= 0.25}
@@ -742,8 +756,15 @@ def parser() -> argparse.ArgumentParser:
                    help="file name (no suffix) of the JSON and figure in OUT (default %(default)s, the one "
                         "abf-figures reads)")
     p.add_argument("--hematocrit", type=float, default=0.0,
-                   help="red-cell volume fraction (paper: 0.25). Default 0 = plasma, for now the only value that "
-                        "runs: the tube's cells are not placed yet (blood.py is not wired into this set-up)")
+                   help="red-cell volume fraction asked for (paper: 0.25; default 0: plasma); each trial records "
+                        "the one its cells make in the tube")
+    p.add_argument("--blood-vertices", type=int, default=BLOOD_VERTICES,
+                   help="mesh vertices per red cell, 10 n^2 + 2 (default %(default)s; 42: coarse and cheap). The "
+                        "cells keep one mean edge apart, so finer meshes pack denser: the paper's tube (R = 10 um) "
+                        "takes 25%% at 642, not at 162")
+    p.add_argument("--cell-start-scale", type=float, default=0.3,
+                   help="size at which the cells are placed before they grow to full size (default %(default)s: "
+                        "0.5 places too few for 25%% around the ABF)")
     p.add_argument("--trials", type=int, default=cal.PAPER_TRIALS,
                    help="independent trials (paper and default: %(default)s)")
     p.add_argument("--periods", type=int, default=20, help="measured field periods per trial (default %(default)s)")

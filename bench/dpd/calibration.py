@@ -14,7 +14,7 @@ The reduced model's parameters from a result: ``abf_ros.units.sde_from_calibrati
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -22,8 +22,11 @@ from abf_ros.errors import ConfigError, check_range
 from abf_ros.field import RotatingField
 from bench.dpd.experiments import FIG2_FIELD_T, rotation_angle, stokes_units, tube_grid
 from sim_node.worlds.dpd.abf import NETWORK_ABF, HelixShape
+from sim_node.worlds.dpd.blood import BloodSpec, blood_dt
+from sim_node.worlds.dpd.membrane import Membranes
 from sim_node.worlds.dpd.parts import SDFWall
-from sim_node.worlds.dpd.swimmer import build_abf_simulation
+from sim_node.worlds.dpd.suspension import lumen_volume
+from sim_node.worlds.dpd.swimmer import body_distance, build_abf_simulation
 from sim_node.worlds.dpd.units import PLASMA_VISCOSITY_PA_S, DPDParams, DPDUnitSystem
 from sim_node.worlds.dpd_loop import NETWORK_MOMENT_N_M_PER_T
 
@@ -66,6 +69,11 @@ class Trial:
     """Distance of the centre of mass from the tube axis (um): how far the ABF drifted off the centre."""
     rotation_hz: float
     """Mean rotation rate about the axis: the field's frequency while the ABF turns in step."""
+    cells: int = 0
+    hematocrit: float = 0.0
+    """Measured: the cells' mesh volume over the tube's lumen (``suspension.Suspension.hematocrit``)."""
+    cell_clearance_um: float = math.inf
+    """At the end, the least distance of a membrane vertex from the wall or the ABF (um; < 0: inside one)."""
 
 
 @dataclass
@@ -81,6 +89,8 @@ class TubeSetup:
     shape: HelixShape
     steps_per_period: int
     samples_per_period: int
+    blood: BloodSpec | None = None
+    """The red cells in the tube (None: plasma); the step is then ``blood_dt``."""
 
     @property
     def thermal_energy_ratio(self) -> float:
@@ -91,10 +101,13 @@ class TubeSetup:
 
 def tube_setup(params: DPDParams, radius_um: float, length_um: float, rc_um: float = 1.0,
                rotation_rate: float = 0.2, samples_per_period: int = 8, frequency_hz: float = PAPER_FREQUENCY_HZ,
-               shape: HelixShape = NETWORK_ABF) -> TubeSetup:
-    """The tube and ABF at ``rc_um`` um per r_c, in plasma; the field turns at ``rotation_rate`` rad per DPD time
-    (the period rounded to whole samples of whole steps), which sets the time unit (``stokes_units``)."""
+               shape: HelixShape = NETWORK_ABF, blood: BloodSpec | None = None) -> TubeSetup:
+    """The tube and ABF at ``rc_um`` um per r_c, in plasma or with the red cells of ``blood`` (the step then
+    ``blood_dt``, for the cytosol's gamma); the field turns at ``rotation_rate`` rad per DPD time (the period
+    rounded to whole samples of whole steps), which sets the time unit (``stokes_units``)."""
     check_range("radius_um", radius_um, 0.0, 1e3, lo_open=True)
+    if blood is not None:
+        params = replace(params, dt=blood_dt(params, blood))
     body = shape if rc_um == 1.0 else shape.scaled(1.0 / rc_um)
     radius, length = radius_um / rc_um, length_um / rc_um
     if body.bounding_radius >= radius:
@@ -110,19 +123,18 @@ def tube_setup(params: DPDParams, radius_um: float, length_um: float, rc_um: flo
     rate = 2 * math.pi / (n_period * params.dt)
     base = DPDUnitSystem(params=params, length_m=rc_um * 1e-6, viscosity_pa_s=PLASMA_VISCOSITY_PA_S)
     return TubeSetup(params, stokes_units(base, frequency_hz, rate), radius, length, body, n_period,
-                     samples_per_period)
+                     samples_per_period, blood)
 
 
-def tube_trial(setup: TubeSetup, periods: int, seed: int, hematocrit: float = 0.0,
-               frequency_hz: float = PAPER_FREQUENCY_HZ, field_t: float = FIG2_FIELD_T,
-               moment_n_m_per_t: float = NETWORK_MOMENT_N_M_PER_T, device: str | None = None,
-               thickness: float = 1.5, warmup_periods: int = 1) -> Trial:
+def tube_trial(setup: TubeSetup, periods: int, seed: int, frequency_hz: float = PAPER_FREQUENCY_HZ,
+               field_t: float = FIG2_FIELD_T, moment_n_m_per_t: float = NETWORK_MOMENT_N_M_PER_T,
+               device: str | None = None, thickness: float = 1.5, warmup_periods: int = 1) -> Trial:
     """The ABF starts at the tube centre along its axis e_x; the field rotates about e_x for ``warmup_periods`` +
     ``periods``, and x(t), t count from the end of the warm-up: the fluid settles around the body and the lag
-    behind the field sets in (a start from fresh fluid can kick the body by micrometres in its first steps)."""
-    if hematocrit != 0.0:
-        raise ConfigError("hematocrit", hematocrit, "0 (plasma): the tube's red cells are not coupled yet "
-                          "(sim_node/worlds/dpd/blood.py has them; this set-up does not build them)")
+    behind the field sets in (a start from fresh fluid can kick the body by micrometres in its first steps).
+    With ``setup.blood`` the cells are placed around the ABF in the tube (``swimmer.build_abf_simulation``'s
+    blood), their own at each seed; the trial reports how many, the hematocrit they make and how close they came
+    to the wall and the ABF by the end."""
     check_range("periods", periods, 1, 10**6)
     check_range("warmup_periods", warmup_periods, 0, 10**6)
     rng = np.random.default_rng(seed)
@@ -134,7 +146,7 @@ def tube_trial(setup: TubeSetup, periods: int, seed: int, hematocrit: float = 0.
     sim, _, traj = build_abf_simulation(setup.params, setup.units, (0.0, 0.0, 0.0), setup.shape, com=centre,
                                         moment_n_m_per_t=moment_n_m_per_t, device=device,
                                         seed=int(rng.integers(2**31)), trajectory_every=every, wall=wall,
-                                        wall_thickness=thickness)
+                                        wall_thickness=thickness, blood=setup.blood)
     sim.set_field(RotatingField(axis=(1.0, 0.0, 0.0), frequency_hz=frequency_hz, magnitude_t=field_t))
     sim.run((warmup_periods + periods) * setup.steps_per_period)
     time_s = np.concatenate([[0.0], np.asarray(traj.time) * setup.units.time_s])
@@ -147,7 +159,14 @@ def tube_trial(setup: TubeSetup, periods: int, seed: int, hematocrit: float = 0.
     r = np.hypot(com[k0:, 1] - centre[1], com[k0:, 2] - centre[2]) * um
     ang = rotation_angle(quats[max(k0 - 1, 0):])
     rot = float((ang[-1] - ang[0]) / (2 * math.pi) / (time_s[-1] - time_s[max(k0, 1)]))
-    return Trial(seed, t, x, r, rot)
+    cells = next((p for p in sim.sets if isinstance(p, Membranes)), None)
+    if cells is None:
+        return Trial(seed, t, x, r, rot)
+    v = sim.positions(cells)
+    body_com, body_quat = sim.body_pose()
+    clear = np.minimum(-wall.sdf_at(v), body_distance(setup.shape, body_com[0], body_quat[0], sim.domain.box)(v))
+    hematocrit = cells.ncells * cells.mesh.volume / lumen_volume(sim.domain, wall)
+    return Trial(seed, t, x, r, rot, cells.ncells, hematocrit, float(clear.min()) * um)
 
 
 @dataclass

@@ -9,13 +9,17 @@ import math
 import numpy as np
 import pytest
 
-from abf_app.figures import CALIBRATION_RESULTS, Context, _calibration
+from abf_app.figures import CALIBRATION_RESULTS, Context, _calibration, calibration_comparison
 from abf_ros.errors import ConfigError
 from bench.dpd import calibration as cal
 from bench.dpd_validation import main as validation_main
 from bench.dpd_validation import parser
+from sim_node.worlds.dpd.blood import STABLE_GAMMA_DT, BloodSpec, blood_dt
 from sim_node.worlds.dpd.units import DPDParams
 
+BLOOD = ("--rc-um", "2", "--density", "3", "--radius-um", "5", "--length-um", "30", "--rotation-rate", "6.0",
+         "--samples-per-period", "8", "--periods", "1", "--warmup-periods", "0", "--device", "cpu",
+         "--blood-vertices", "162", "--hematocrit", "0.05")
 TINY = ("--rc-um", "2", "--density", "3", "--radius-um", "4", "--length-um", "22", "--rotation-rate", "2.0",
         "--samples-per-period", "8", "--periods", "1", "--warmup-periods", "0", "--device", "cpu")
 
@@ -72,8 +76,7 @@ def test_tube_trial_swims_along_the_axis_in_step():
     assert trial.x_um[-1] > 0.05  # it swims forward (about 0.3 um per period)
     assert trial.rotation_hz == pytest.approx(1000.0, rel=0.05)
     assert trial.r_um.max() < 1.0
-    with pytest.raises(ConfigError, match="coupled"):
-        cal.tube_trial(setup, 1, seed=0, hematocrit=0.25, device="cpu")
+    assert trial.cells == 0 and trial.hematocrit == 0.0  # plasma
     with pytest.raises(ConfigError):
         cal.tube_setup(DPDParams(), 1.5, 40.0)  # the 2 um head does not fit
 
@@ -99,8 +102,37 @@ def test_calibrate_resumes_and_its_figure_is_drawn(tmp_path):
     assert math.isfinite(d["result"]["D_um2_s"])
 
 
-def test_calibrate_help_says_plasma_only_for_now():
+def test_calibrate_in_blood_keeps_the_cells_in_the_lumen(tmp_path):
+    # one coarse cell beside the ABF in a 5 um tube (the paper's cells; 162 vertices keep one 1 um edge apart, so a
+    # 42-vertex cell does not fit there), two trials of one period at a fast DPD rotation rate
+    validation_main(["calibrate", "--out", str(tmp_path), "--trials", "2", *BLOOD])
+    d = json.loads((tmp_path / "dpd_calibration.json").read_text())
+    assert d["config"]["hematocrit"] == 0.05 and d["config"]["blood_vertices"] == 162
+    cyto_gamma = DPDParams(number_density=3.0).with_viscosity_ratio(5.0).gamma
+    assert d["dt"] == pytest.approx(blood_dt(DPDParams(number_density=3.0), BloodSpec(0.05)))
+    assert d["dt"] * cyto_gamma <= STABLE_GAMMA_DT * (1 + 1e-9) and d["dt"] < DPDParams().dt
+    for t in d["trials"]:
+        assert t["cells"] == 1 and 0.02 < t["hematocrit"] < 0.06  # the suspension's measure in the tube
+        assert t["cell_clearance_um"] > 0.0  # no vertex in the wall or in the ABF at the end
+        assert np.isfinite(t["x_um"]).all() and np.isfinite(t["r_um"]).all()
+        assert t["rotation_hz"] == pytest.approx(1000.0, rel=0.05)  # the ABF turns in step beside the cell
+        assert max(t["r_um"]) < 2.0  # and stays near the axis
+    r = d["result"]
+    assert r["hematocrit_measured"] == pytest.approx(np.mean([t["hematocrit"] for t in d["trials"]]))
+    assert r["cells"] == [1, 1] and r["cell_clearance_um_min"] > 0.0 and math.isfinite(r["U_um_s"])
+    assert "Ht 5%" in calibration_comparison(d)
+    assert (tmp_path / "dpd_calibration.png").stat().st_size > 0
+
+
+def test_calibrate_help_tells_the_blood_flags():
     ap = parser()
     assert ap.parse_args(["calibrate"]).hematocrit == 0.0
     text = ap._subparsers._group_actions[0].choices["calibrate"].format_help()
-    assert "coupled" in text and "--budget-s" in text
+    assert "--blood-vertices" in text and "blood_dt" in text and "--budget-s" in text
+
+
+def test_calibrate_refuses_a_hematocrit_out_of_range(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        validation_main(["calibrate", "--out", str(tmp_path), "--trials", "2", *BLOOD[:-1], "0.9"])
+    assert "hematocrit=0.9" in capsys.readouterr().err
+    assert not (tmp_path / "dpd_calibration.json").exists()

@@ -53,6 +53,9 @@ class BloodSpec:
     mesh's own area and volume as the penalties' targets."""
     rbc: RBCParameters = field(default_factory=RBCParameters)
     viscosity_ratio: float = CYTOSOL_VISCOSITY_RATIO
+    start_scale: float = 0.5
+    """The cells' size when placed, before they grow (``suspension.build_suspension``): smaller reaches higher
+    hematocrits in narrow lumens (the paper's tube at 25% needs 0.3), in more growth steps."""
 
     def __post_init__(self) -> None:
         check_range("hematocrit", self.hematocrit, 0.0, 0.7, lo_open=True)
@@ -113,7 +116,8 @@ def add_blood(sim: Simulation, spec: BloodSpec, fluid: np.ndarray, params: DPDPa
     # hundreds of kT in two steps
     membrane = spec.membrane or replace(rbc_sim_params(spec.rbc, units), area=mesh.area, volume=mesh.volume)
     gap = mean_edge_length(mesh)  # the contacts' default range: the cells start just out of contact
-    susp = build_suspension(mesh, sim.domain, spec.hematocrit, rng, wall=wall, gap=gap, keep_out=keep_out)
+    susp = build_suspension(mesh, sim.domain, spec.hematocrit, rng, wall=wall, gap=gap, keep_out=keep_out,
+                            start_scale=spec.start_scale)
     cells = Membranes("rbc", mesh, membrane, susp.centers, susp.quats, mass=params.mass, kBT=params.kBT)
     inside = inside_cells(fluid, cells.positions.reshape(cells.ncells, -1, 3), mesh.triangles,
                           np.asarray(sim.domain.box))

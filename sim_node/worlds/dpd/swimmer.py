@@ -5,6 +5,8 @@ both build their simulations with ``build_abf_simulation``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from abf_ros.frames import matrix_from_quaternion
@@ -35,6 +37,21 @@ def wall_interaction(params: DPDParams) -> DPD:
     """Solvent-wall DPD: the solvent's parameters with the calibrated wall dissipation ``params.wall_gamma``."""
     return DPD("wall", params, gamma=params.wall_gamma)
 
+
+def body_distance(shape: GriddedShape, com: np.ndarray, quat: np.ndarray,
+                  box: tuple[float, float, float]) -> Callable[[np.ndarray], np.ndarray]:
+    """Distance of points (m, 3) from the body at ``com``, ``quat`` in a periodic ``box``: its gridded SDF within 2
+    of its bounding ball (the cells keep about 1 from it), the distance to that ball, a lower bound, beyond."""
+    rot = matrix_from_quaternion(np.asarray(quat))
+
+    def distance(x: np.ndarray) -> np.ndarray:
+        d = minimum_image(x - np.asarray(com), box)
+        out = np.linalg.norm(d, axis=1) - shape.bounding_radius
+        near = out < 2.0
+        out[near] = shape.grid_sdf_at(d[near] @ rot)
+        return out
+
+    return distance
 
 
 def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[float, float, float],
@@ -75,18 +92,8 @@ def build_abf_simulation(params: DPDParams, units: DPDUnitSystem, box: tuple[flo
         sim.set_integrator(vv, s)
         fluids = [s]
     else:
-        rot = matrix_from_quaternion(np.asarray(quat))
-
-        def keep_out(x: np.ndarray) -> np.ndarray:
-            """Distance from the ABF: its gridded SDF within 2 of its bounding ball (the cells keep about 1 from
-            it), the distance to that ball, a lower bound, beyond."""
-            d = minimum_image(x - com, dom.box)
-            out = np.linalg.norm(d, axis=1) - shape.bounding_radius
-            near = out < 2.0
-            out[near] = shape.grid_sdf_at(d[near] @ rot)
-            return out
-
-        b = add_blood(sim, blood, pts[keep], params, units, rng, vv, wall=wall, keep_out=keep_out,
+        b = add_blood(sim, blood, pts[keep], params, units, rng, vv, wall=wall,
+                      keep_out=body_distance(shape, com, quat, dom.box),
                       plasma_name="solvent", cell_integrator=MultiRateVerlet("membranes", forcing=forcing))
         fluids = [b.plasma, b.cytosol]
     abf = sim.register(RigidBodies("abf", shape, com[None], np.asarray(quat)[None], params.number_density, rng,
