@@ -37,7 +37,7 @@ from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.params import check_settings, setting
 from abf_ros.progress import progress as progress_bar
 from abf_ros.sde_params import SDEParams
-from abf_ros.units import D_SIM, sde_from_calibration
+from abf_ros.units import D_SIM, read_calibration, sde_from_calibration
 from policy_node.policies.base import POLICY_NAMES, load_policy
 from sim_node.worlds.sde import SDEWorld
 from sim_node.worlds.starts import StartSampler
@@ -226,14 +226,9 @@ def calibrated_config(path: Path, config: EvalConfig) -> tuple[EvalConfig, dict]
     """``config`` at the U and noise of a DPD calibration record (``bench/dpd_validation.py calibrate``), converted
     by ``abf_ros.units.sde_from_calibration``: its swim speed and one noise level, noise_D / D_sim; and what was
     read, for the results."""
-    try:
-        record = json.loads(Path(path).read_text())
-        result = record["result"]
-        speed, diffusivity = float(result["U_m_s"]), float(result["D_m2_s"])
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ConfigError("calibration", str(path), f"a calibration record with a result ({e!r})") from e
+    speed, diffusivity, record = read_calibration(path)
     sde = sde_from_calibration(speed, diffusivity, config.sde)
-    source = {"file": str(path), "U_m_s": speed, "D_m2_s": diffusivity, "trials": result.get("trials"),
+    source = {"file": str(path), "U_m_s": speed, "D_m2_s": diffusivity, "trials": record["result"].get("trials"),
               "hematocrit": record.get("config", {}).get("hematocrit"), "swim_speed": sde.swim_speed,
               "noise_D": sde.noise_D, "noise_level": sde.noise_D / D_SIM}
     return replace(config, swim_speed=sde.swim_speed, noise_levels=(sde.noise_D / D_SIM,)), source

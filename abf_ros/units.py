@@ -19,7 +19,9 @@ noise_D = 3.25 = 264 D_sim: the paper's D_sim = 0.0123 does not follow from its 
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
 from abf_ros.errors import ConfigError, check_range
 from abf_ros.sde_params import SDEParams
@@ -72,6 +74,17 @@ class UnitSystem:
 
 #: The default mapping (1 unit = 1 um, U_in = 1 mm/s, so 1 time unit = 1 ms).
 PAPER_UNITS = UnitSystem()
+
+
+def read_calibration(path: str | Path) -> tuple[float, float, dict]:
+    """(U in m/s, D in m^2/s, the record) of a DPD calibration record (``bench/dpd_validation.py calibrate``'s
+    JSON, once it has a result: two trials or more)."""
+    try:
+        record = json.loads(Path(path).read_text())
+        result = record["result"]
+        return float(result["U_m_s"]), float(result["D_m2_s"]), record
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ConfigError("calibration", str(path), f"a calibration record with a result ({e!r})") from e
 
 
 def sde_from_calibration(speed_m_s: float, diffusivity_m2_s: float, base: SDEParams | None = None,

@@ -387,9 +387,11 @@ def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
             out["trials"].append({"seed": seed, "t_s": trial.t_s.tolist(), "x_um": trial.x_um.tolist(),
                                   "r_um": trial.r_um.tolist(), "rotation_hz": trial.rotation_hz,
                                   "cells": trial.cells, "hematocrit": trial.hematocrit,
-                                  "cell_clearance_um": trial.cell_clearance_um, "seconds": time.time() - t})
-            cells = (f", {trial.cells} cells (hematocrit {trial.hematocrit:.3f}, {trial.cell_clearance_um:.2f} um "
-                     "from the wall and the ABF at least)" if trial.cells else "")
+                                  "cell_wall_um": trial.cell_wall_um, "cell_abf_um": trial.cell_abf_um,
+                                  "seconds": time.time() - t})
+            cells = (f", {trial.cells} cells (hematocrit {trial.hematocrit:.3f}; at the end a vertex "
+                     f"{trial.cell_wall_um:.2f} um from the wall, {trial.cell_abf_um:.2f} um from the ABF at least)"
+                     if trial.cells else "")
             print(f"trial {seed}: x = {trial.x_um[-1]:.3f} um after {trial.t_s[-1] * 1e3:.3g} ms, off-axis "
                   f"{trial.r_um.max():.3f} um at most, rotation {trial.rotation_hz:.4g} Hz{cells}, "
                   f"{time.time() - t:.0f} s", flush=True)
@@ -415,7 +417,8 @@ def _calibration_result(out: dict) -> dict:
     if any(t.get("cells") for t in trials):  # the hematocrit the cells made in the tube, over the trials
         d["hematocrit_measured"] = float(np.mean([t["hematocrit"] for t in trials]))
         d["cells"] = [t["cells"] for t in trials]
-        d["cell_clearance_um_min"] = min(t["cell_clearance_um"] for t in trials)
+        d["cell_wall_um_min"] = min(t["cell_wall_um"] for t in trials)
+        d["cell_abf_um_min"] = min(t["cell_abf_um"] for t in trials)
     d["U_over_paper"] = d["U_l_omega"] / paper["U_l_omega"]
     d["D_over_paper"] = d["D_l2_omega"] / paper["D_l2_omega"]
     d["within_25_percent_of_paper"] = {"U": abs(d["U_over_paper"] - 1) <= 0.25, "D": abs(d["D_over_paper"] - 1) <= 0.25}

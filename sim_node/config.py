@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.params import Param, params_of, setting
 from abf_ros.sde_params import SDEParams
-from abf_ros.units import D_SIM, UnitSystem
+from abf_ros.units import D_SIM, UnitSystem, read_calibration, sde_from_calibration
 from sim_node.loop import LoopCheckpoint, SimLoop
 from sim_node.worlds.dpd.config import DPDWorldConfig
 from sim_node.worlds.stepout import DEFAULT_STEP_OUT_FREQUENCY_HZ, StepOutModel, swim_speed
@@ -46,6 +46,9 @@ class SimConfig:
                                     "aborting", "s", (0.01, 3600.0))
     min_subscribers: int = setting(1, "Start only once this many subscribers listen to the pose (policy, "
                                    "recorder)", "", (0, 100))
+    calibration: str = setting("", "A DPD calibration record (bench/dpd_validation.py calibrate's JSON): the SDE "
+                               "world swims at its U and noise (sde.swim_speed = U / U_in, sde.noise_D = 6 D; "
+                               "abf_ros.units.sde_from_calibration), over sde.*; empty: sde.* as given")
     sde: SDEParams = SDEParams(noise_D=D_SIM)
     """The reduced-order model, at the blood noise level D_sim (training uses the paper's 0.1)."""
     dpd: DPDWorldConfig = DPDWorldConfig()
@@ -63,6 +66,8 @@ def build_loop(config: SimConfig, flow: CapillaryFlow | None = None, units: Unit
 
         flow = get_world(config.geometry)
     params = config.sde
+    if config.calibration:
+        params = sde_from_calibration(*read_calibration(config.calibration)[:2], params, units)
     if config.world == "dpd":
         from sim_node.worlds.dpd_loop import make_loop_world  # heavy; only when asked for
 

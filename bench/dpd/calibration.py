@@ -72,8 +72,10 @@ class Trial:
     cells: int = 0
     hematocrit: float = 0.0
     """Measured: the cells' mesh volume over the tube's lumen (``suspension.Suspension.hematocrit``)."""
-    cell_clearance_um: float = math.inf
-    """At the end, the least distance of a membrane vertex from the wall or the ABF (um; < 0: inside one)."""
+    cell_wall_um: float = math.inf
+    """At the end, the least distance of a membrane vertex from the wall (um; < 0: a vertex inside it)."""
+    cell_abf_um: float = math.inf
+    """At the end, the least distance of a membrane vertex from the ABF (um; < 0: a vertex inside it)."""
 
 
 @dataclass
@@ -164,9 +166,10 @@ def tube_trial(setup: TubeSetup, periods: int, seed: int, frequency_hz: float = 
         return Trial(seed, t, x, r, rot)
     v = sim.positions(cells)
     body_com, body_quat = sim.body_pose()
-    clear = np.minimum(-wall.sdf_at(v), body_distance(setup.shape, body_com[0], body_quat[0], sim.domain.box)(v))
+    to_abf = body_distance(setup.shape, body_com[0], body_quat[0], sim.domain.box)(v)
     hematocrit = cells.ncells * cells.mesh.volume / lumen_volume(sim.domain, wall)
-    return Trial(seed, t, x, r, rot, cells.ncells, hematocrit, float(clear.min()) * um)
+    return Trial(seed, t, x, r, rot, cells.ncells, hematocrit, float(-wall.sdf_at(v).max()) * um,
+                 float(to_abf.min()) * um)
 
 
 @dataclass

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import math
 
 import pytest
@@ -10,7 +11,7 @@ import pytest
 from abf_ros.errors import ConfigError, check_range
 from abf_ros.params import Param, add_arguments, overrides_from_args, resolve
 from abf_ros.sde_params import SDEParams
-from abf_ros.units import D_SIM, PAPER_UNITS, UnitSystem, sde_from_calibration
+from abf_ros.units import D_SIM, PAPER_UNITS, UnitSystem, read_calibration, sde_from_calibration
 
 TABLE = (Param("swim_speed", 0.2, "U", (0.0, 100.0)), Param("episodes", 1, "n", (1, 10)),
          Param("mode", "lockstep", "m", None, ("lockstep", "free")), Param("enabled", True, "on"))
@@ -66,6 +67,22 @@ def test_calibration_converts_to_the_reduced_model():
     assert sde_from_calibration(0.969e-3, 542e-12, units=coarse).noise_D == pytest.approx(3.252 / 2)
     with pytest.raises(ConfigError, match="diffusivity_m2_s"):
         sde_from_calibration(1e-3, -1e-13)
+
+
+def test_a_calibration_record_is_the_sde_worlds_preset(tmp_path):
+    # abf-sim --calibration FILE: the SDE world swims at the record's U and noise, the rest of sde.* as given
+    from abf_ros.geometry.toy import bifurcation
+    from sim_node.config import SimConfig, build_loop
+
+    record = tmp_path / "calibration.json"
+    record.write_text(json.dumps({"config": {"hematocrit": 0.1}, "result": {"U_m_s": 3.845e-4, "D_m2_s": 1.03e-11}}))
+    loop = build_loop(SimConfig(calibration=str(record), sde=SDEParams(dt=0.05)), bifurcation())
+    assert loop.world.params.swim_speed == pytest.approx(0.3845) and loop.world.params.dt == 0.05
+    assert loop.world.params.noise_D == pytest.approx(6 * 1.03e-11 / 1e-9)  # 6 D in um^2/ms
+    assert read_calibration(record)[:2] == (3.845e-4, 1.03e-11)
+    record.write_text(json.dumps({"config": {}, "trials": []}))  # fewer than two trials: no result yet
+    with pytest.raises(ConfigError, match="calibration"):
+        build_loop(SimConfig(calibration=str(record)), bifurcation())
 
 
 def test_integer_parameters_take_integral_floats_and_refuse_fractions():

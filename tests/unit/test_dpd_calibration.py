@@ -113,13 +113,13 @@ def test_calibrate_in_blood_keeps_the_cells_in_the_lumen(tmp_path):
     assert d["dt"] * cyto_gamma <= STABLE_GAMMA_DT * (1 + 1e-9) and d["dt"] < DPDParams().dt
     for t in d["trials"]:
         assert t["cells"] == 1 and 0.02 < t["hematocrit"] < 0.06  # the suspension's measure in the tube
-        assert t["cell_clearance_um"] > 0.0  # no vertex in the wall or in the ABF at the end
+        assert t["cell_wall_um"] > 0.0 and t["cell_abf_um"] > 0.0  # no vertex in the wall or the ABF at the end
         assert np.isfinite(t["x_um"]).all() and np.isfinite(t["r_um"]).all()
         assert t["rotation_hz"] == pytest.approx(1000.0, rel=0.05)  # the ABF turns in step beside the cell
         assert max(t["r_um"]) < 2.0  # and stays near the axis
     r = d["result"]
     assert r["hematocrit_measured"] == pytest.approx(np.mean([t["hematocrit"] for t in d["trials"]]))
-    assert r["cells"] == [1, 1] and r["cell_clearance_um_min"] > 0.0 and math.isfinite(r["U_um_s"])
+    assert r["cells"] == [1, 1] and r["cell_wall_um_min"] > 0.0 and math.isfinite(r["U_um_s"])
     assert "Ht 5%" in calibration_comparison(d)
     assert (tmp_path / "dpd_calibration.png").stat().st_size > 0
 
