@@ -316,14 +316,16 @@ _CALIBRATION_SETUP = ("hematocrit", "blood_vertices", "cell_start_scale", "warmu
 def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
     """The supplementary's calibration of the reduced model: the network ABF (r = 2 um, l = 18.37 um, m = 1e-11
     N m/T) at the centre of a periodic tube, the field (3 mT, --frequency-hz) rotating about the tube's axis, over
-    --trials independent trials (seed = trial index: its own fluid, and cells once coupled). U is the slope of the
+    --trials independent trials (seed = trial index: its own fluid and cells). U is the slope of the
     mean displacement (standard error from the per-trial slopes); D the slope of <dx^2> against 6t, dx = x - U t,
     over the non-ballistic window (from where the MSD's log-log slope falls below 1.5), with a bootstrap-over-trials
     standard error; both in um/s and the paper's l omega units (paper: U = 8.40e-3 l omega, D = 2.56e-4 l^2 omega,
-    in blood at Ht 25% in a tube of R = 10 um). Resumable: each trial is one piece, saved to OUT/NAME.json as it
-    ends; a call stops starting trials past --budget-s and the next call with the same settings goes on. The
-    figure (OUT/NAME.png) and the result are rewritten after every trial. A trial whose simulation blows up
-    (non-finite positions) is listed under "failed", left out, and the next seed replaces it.
+    in blood at Ht 25% in a tube of R = 10 um). Resumable: each trial is saved to OUT/NAME.json as it ends; a
+    call stops after the field period that passes --budget-s, the trial in progress saved to OUT/NAME.trial.npz,
+    and the next call with the same settings goes on from there (pieces of bounded length, a trial longer than
+    one of them included). The figure (OUT/NAME.png) and the result are rewritten after every trial. A trial
+    whose simulation blows up (non-finite positions) is listed under "failed", left out, and the next seed
+    replaces it.
 
     --hematocrit > 0 fills the tube around the ABF with red cells (sim_node/worlds/dpd/blood.py: --blood-vertices
     per cell, the published moduli with membrane sub-steps, cytosol 5x as viscous as the plasma, so the DPD step
@@ -363,24 +365,31 @@ def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
                           "trials": cal.PAPER_TRIALS}})
     start = time.time()
     failed = out.setdefault("failed", [])
+    checkpoint = Path(args.out, f"{args.name}.trial.npz")
     seed = 0
     while len(out["trials"]) < args.trials:
         if seed in {t["seed"] for t in out["trials"]} | {f["seed"] for f in failed}:
             seed += 1
             continue
-        spent = time.time() - start
-        per_trial = np.mean([t["seconds"] for t in out["trials"]]) if out["trials"] else 0.0
-        if spent + per_trial > args.budget_s:
+        if time.time() - start > args.budget_s:
             print(f"time budget reached: {len(out['trials'])} of {args.trials} trials done; run again to go on",
                   flush=True)
             break
         t = time.time()
         trial = cal.tube_trial(setup, args.periods, seed, args.frequency_hz, device=args.device,
-                               warmup_periods=args.warmup_periods)
+                               warmup_periods=args.warmup_periods, checkpoint=checkpoint,
+                               deadline=start + args.budget_s)
+        if trial is None:
+            out.setdefault("pieces", []).append({"seed": seed, "seconds": time.time() - t})
+            path.write_text(json.dumps(out, default=float))
+            print(f"time budget reached in trial {seed}: saved to {checkpoint} after a field period; run again to "
+                  "go on", flush=True)
+            break
+        seconds = time.time() - t + sum(p["seconds"] for p in out.get("pieces", []) if p["seed"] == seed)
         if not np.all(np.isfinite(trial.x_um)):
             # the simulation blew up: kept out of the analysis, said so, and replaced by the next seed
             first = int(np.argmin(np.isfinite(trial.x_um)))
-            failed.append({"seed": seed, "first_nonfinite_t_s": float(trial.t_s[first]), "seconds": time.time() - t})
+            failed.append({"seed": seed, "first_nonfinite_t_s": float(trial.t_s[first]), "seconds": seconds})
             print(f"trial {seed}: the simulation blew up (non-finite position at {trial.t_s[first] * 1e3:.3g} ms); "
                   "left out, the next seed replaces it", flush=True)
         else:
@@ -388,13 +397,13 @@ def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
                                   "r_um": trial.r_um.tolist(), "rotation_hz": trial.rotation_hz,
                                   "cells": trial.cells, "hematocrit": trial.hematocrit,
                                   "cell_wall_um": trial.cell_wall_um, "cell_abf_um": trial.cell_abf_um,
-                                  "seconds": time.time() - t})
+                                  "seconds": seconds})
             cells = (f", {trial.cells} cells (hematocrit {trial.hematocrit:.3f}; at the end a vertex "
                      f"{trial.cell_wall_um:.2f} um from the wall, {trial.cell_abf_um:.2f} um from the ABF at least)"
                      if trial.cells else "")
             print(f"trial {seed}: x = {trial.x_um[-1]:.3f} um after {trial.t_s[-1] * 1e3:.3g} ms, off-axis "
                   f"{trial.r_um.max():.3f} um at most, rotation {trial.rotation_hz:.4g} Hz{cells}, "
-                  f"{time.time() - t:.0f} s", flush=True)
+                  f"{seconds:.0f} s", flush=True)
         if len(out["trials"]) >= 2:
             out["result"] = _calibration_result(out)
             plot_calibration(out, Path(args.out, f"{args.name}.png"))
@@ -790,7 +799,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--frequency-hz", type=float, default=cal.PAPER_FREQUENCY_HZ,
                    help="field frequency, Hz (paper and default: %(default)s)")
     p.add_argument("--budget-s", type=float, default=420.0,
-                   help="start no trial past this many seconds of this call (one piece; default %(default)s)")
+                   help="seconds of this call (one piece): it stops after the field period that passes them, the "
+                        "trial in progress saved to OUT/NAME.trial.npz for the next call (default %(default)s)")
     return ap
 
 

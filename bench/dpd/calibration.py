@@ -14,7 +14,9 @@ The reduced model's parameters from a result: ``abf_ros.units.sde_from_calibrati
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -25,6 +27,8 @@ from sim_node.worlds.dpd.abf import NETWORK_ABF, HelixShape
 from sim_node.worlds.dpd.blood import BloodSpec, blood_dt
 from sim_node.worlds.dpd.membrane import Membranes
 from sim_node.worlds.dpd.parts import SDFWall
+from sim_node.worlds.dpd.plugins import Trajectory
+from sim_node.worlds.dpd.simulation import Simulation
 from sim_node.worlds.dpd.suspension import lumen_volume
 from sim_node.worlds.dpd.swimmer import body_distance, build_abf_simulation
 from sim_node.worlds.dpd.units import PLASMA_VISCOSITY_PA_S, DPDParams, DPDUnitSystem
@@ -130,13 +134,18 @@ def tube_setup(params: DPDParams, radius_um: float, length_um: float, rc_um: flo
 
 def tube_trial(setup: TubeSetup, periods: int, seed: int, frequency_hz: float = PAPER_FREQUENCY_HZ,
                field_t: float = FIG2_FIELD_T, moment_n_m_per_t: float = NETWORK_MOMENT_N_M_PER_T,
-               device: str | None = None, thickness: float = 1.5, warmup_periods: int = 1) -> Trial:
+               device: str | None = None, thickness: float = 1.5, warmup_periods: int = 1,
+               checkpoint: Path | None = None, deadline: float | None = None) -> Trial | None:
     """The ABF starts at the tube centre along its axis e_x; the field rotates about e_x for ``warmup_periods`` +
     ``periods``, and x(t), t count from the end of the warm-up: the fluid settles around the body and the lag
     behind the field sets in (a start from fresh fluid can kick the body by micrometres in its first steps).
     With ``setup.blood`` the cells are placed around the ABF in the tube (``swimmer.build_abf_simulation``'s
     blood), their own at each seed; the trial reports how many, the hematocrit they make and how close they came
-    to the wall and the ABF by the end."""
+    to the wall and the ABF by the end.
+
+    ``checkpoint``: the trial is saved there after every field period (the simulation's state and the samples so
+    far) and resumed from it when it exists, then removed at the end; past ``deadline`` (a ``time.time()``) the
+    trial stops after the period in progress and returns None, so one trial can span several sittings."""
     check_range("periods", periods, 1, 10**6)
     check_range("warmup_periods", warmup_periods, 0, 10**6)
     rng = np.random.default_rng(seed)
@@ -150,7 +159,17 @@ def tube_trial(setup: TubeSetup, periods: int, seed: int, frequency_hz: float = 
                                         seed=int(rng.integers(2**31)), trajectory_every=every, wall=wall,
                                         wall_thickness=thickness, blood=setup.blood)
     sim.set_field(RotatingField(axis=(1.0, 0.0, 0.0), frequency_hz=frequency_hz, magnitude_t=field_t))
-    sim.run((warmup_periods + periods) * setup.steps_per_period)
+    total = (warmup_periods + periods) * setup.steps_per_period
+    if checkpoint is not None and checkpoint.is_file():
+        _resume(sim, traj, checkpoint, seed)
+    while sim.state.step < total:
+        sim.run(min(setup.steps_per_period, total - sim.state.step))
+        if checkpoint is not None and sim.state.step < total:
+            _save(sim, traj, checkpoint, seed)
+            if deadline is not None and time.time() > deadline:
+                return None
+    if checkpoint is not None:
+        checkpoint.unlink(missing_ok=True)
     time_s = np.concatenate([[0.0], np.asarray(traj.time) * setup.units.time_s])
     com = np.concatenate([np.asarray(centre)[None], np.array([c[0] for c in traj.com])])
     quats = np.array([q[0] for q in traj.quat])
@@ -170,6 +189,30 @@ def tube_trial(setup: TubeSetup, periods: int, seed: int, frequency_hz: float = 
     hematocrit = cells.ncells * cells.mesh.volume / lumen_volume(sim.domain, wall)
     return Trial(seed, t, x, r, rot, cells.ncells, hematocrit, float(-wall.sdf_at(v).max()) * um,
                  float(to_abf.min()) * um)
+
+
+def _save(sim: Simulation, traj: Trajectory, path: Path, seed: int) -> None:
+    """The trial so far: the ``State``, its seed and the trajectory's samples (written aside, then renamed)."""
+    d = sim.save_state()
+    d.update(trial_seed=np.array(seed), traj_time=np.asarray(traj.time), traj_com=np.asarray(traj.com),
+             traj_quat=np.asarray(traj.quat))
+    tmp = path.with_name(path.name + ".part")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **d)
+    tmp.replace(path)
+
+
+def _resume(sim: Simulation, traj: Trajectory, path: Path, seed: int) -> None:
+    """Continue the trial saved at ``path`` (``_save``) in ``sim``, built anew from the same seed."""
+    with np.load(path, allow_pickle=False) as z:
+        d = {k: z[k] for k in z.files}
+    if int(d.pop("trial_seed")) != seed:
+        raise ConfigError(f"{path}: trial seed", seed, "the seed of the trial saved there (remove the file to "
+                          "start that trial afresh)")
+    traj.time[:] = d.pop("traj_time").tolist()
+    traj.com[:] = list(d.pop("traj_com"))
+    traj.quat[:] = list(d.pop("traj_quat"))
+    sim.load_state(d)
 
 
 @dataclass

@@ -102,6 +102,34 @@ def test_calibrate_resumes_and_its_figure_is_drawn(tmp_path):
     assert math.isfinite(d["result"]["D_um2_s"])
 
 
+def test_a_trial_resumes_from_its_checkpoint_as_if_never_stopped(tmp_path):
+    setup = cal.tube_setup(DPDParams(number_density=3.0), 4.0, 22.0, rc_um=2.0, rotation_rate=2.0,
+                           samples_per_period=4)
+    whole = cal.tube_trial(setup, 1, seed=3, device="cpu")
+    saved = tmp_path / "trial.npz"
+    assert cal.tube_trial(setup, 1, seed=3, device="cpu", checkpoint=saved, deadline=0.0) is None  # 1 of 2 periods
+    assert saved.is_file()
+    with pytest.raises(ConfigError, match="seed"):  # another trial's file is not taken for this one
+        cal.tube_trial(setup, 1, seed=4, device="cpu", checkpoint=saved)
+    resumed = cal.tube_trial(setup, 1, seed=3, device="cpu", checkpoint=saved)
+    assert not saved.exists()
+    np.testing.assert_array_equal(resumed.t_s, whole.t_s)
+    np.testing.assert_allclose(resumed.x_um, whole.x_um, rtol=0, atol=1e-9)  # the CPU run continues bit for bit
+
+
+def test_calibrate_stops_inside_a_trial_and_goes_on(tmp_path):
+    args = ["calibrate", "--out", str(tmp_path), "--trials", "2", *TINY[:-6], "--periods", "1", "--warmup-periods",
+            "1", "--device", "cpu"]
+    validation_main([*args, "--budget-s", "0.5"])  # the first period of trial 0 outlasts the budget
+    d = json.loads((tmp_path / "dpd_calibration.json").read_text())
+    assert d["trials"] == [] and [p["seed"] for p in d["pieces"]] == [0]
+    assert (tmp_path / "dpd_calibration.trial.npz").is_file()
+    validation_main(args)
+    d = json.loads((tmp_path / "dpd_calibration.json").read_text())
+    assert [t["seed"] for t in d["trials"]] == [0, 1] and not (tmp_path / "dpd_calibration.trial.npz").exists()
+    assert d["trials"][0]["seconds"] > d["pieces"][0]["seconds"]  # both sittings counted
+
+
 def test_calibrate_in_blood_keeps_the_cells_in_the_lumen(tmp_path):
     # one coarse cell beside the ABF in a 5 um tube (the paper's cells; 162 vertices keep one 1 um edge apart, so a
     # 42-vertex cell does not fit there), two trials of one period at a fast DPD rotation rate
