@@ -263,6 +263,9 @@ def _rbc(ctx: Context) -> list[FigureResult]:
 
 #: The calibration of the reduced model (bench/dpd_validation.py calibrate, default --name).
 CALIBRATION_RESULTS = BENCH_RESULTS / "dpd_calibration.json"
+#: The calibration in blood at the paper's size (calibrate --hematocrit 0.25 --name dpd_calibration_blood): drawn
+#: instead of CALIBRATION_RESULTS once it has a result.
+BLOOD_CALIBRATION_RESULTS = BENCH_RESULTS / "dpd_calibration_blood.json"
 
 
 def calibration_comparison(d: dict) -> str:
@@ -314,9 +317,11 @@ def plot_calibration(d: dict, path: Path) -> Path:
 
 def _calibration(ctx: Context) -> list[FigureResult]:
     """The calibration figure, drawn here from the record that bench/dpd_validation.py calibrate writes."""
-    numbers = ctx.root / CALIBRATION_RESULTS
+    blood = ctx.root / BLOOD_CALIBRATION_RESULTS
+    numbers = blood if blood.is_file() and "result" in json.loads(blood.read_text()) else ctx.root / CALIBRATION_RESULTS
     if not numbers.is_file():
-        raise Missing(f"no calibration record at {numbers}: run `bench/dpd_validation.py calibrate` (plasma for now)")
+        raise Missing(f"no calibration record at {numbers}: run `bench/dpd_validation.py calibrate` "
+                      "(--hematocrit 0.25 for blood)")
     d = json.loads(numbers.read_text())
     if "result" not in d:
         raise Missing(f"{numbers} has fewer than two trials: run `bench/dpd_validation.py calibrate` again to go on")

@@ -324,8 +324,8 @@ def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
     call stops after the field period that passes --budget-s, the trial in progress saved to OUT/NAME.trial.npz,
     and the next call with the same settings goes on from there (pieces of bounded length, a trial longer than
     one of them included). The figure (OUT/NAME.png) and the result are rewritten after every trial. A trial
-    whose simulation blows up (non-finite positions) is listed under "failed", left out, and the next seed
-    replaces it.
+    whose simulation blows up (non-finite positions) or whose cells cannot be placed is listed under "failed",
+    left out, and the next seed replaces it.
 
     --hematocrit > 0 fills the tube around the ABF with red cells (sim_node/worlds/dpd/blood.py: --blood-vertices
     per cell, the published moduli with membrane sub-steps, cytosol 5x as viscous as the plasma, so the DPD step
@@ -376,9 +376,22 @@ def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
                   flush=True)
             break
         t = time.time()
-        trial = cal.tube_trial(setup, args.periods, seed, args.frequency_hz, device=args.device,
-                               warmup_periods=args.warmup_periods, checkpoint=checkpoint,
-                               deadline=start + args.budget_s)
+        try:
+            trial = cal.tube_trial(setup, args.periods, seed, args.frequency_hz, device=args.device,
+                                   warmup_periods=args.warmup_periods, checkpoint=checkpoint,
+                                   deadline=start + args.budget_s)
+        except ConfigError as e:
+            # this seed's cells could not be placed without overlaps (suspension.build_suspension): the next
+            # seed replaces it, unless as many seeds failed as trials are asked for (out of this tube's reach)
+            if blood is None or e.field != "hematocrit":
+                raise
+            failed.append({"seed": seed, "placement": str(e), "seconds": time.time() - t})
+            print(f"trial {seed}: {e}; left out, the next seed replaces it", flush=True)
+            if sum("placement" in f for f in failed) >= args.trials:
+                raise
+            path.write_text(json.dumps(out, default=float))
+            seed += 1
+            continue
         if trial is None:
             out.setdefault("pieces", []).append({"seed": seed, "seconds": time.time() - t})
             path.write_text(json.dumps(out, default=float))

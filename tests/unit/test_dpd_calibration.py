@@ -9,7 +9,13 @@ import math
 import numpy as np
 import pytest
 
-from abf_app.figures import CALIBRATION_RESULTS, Context, _calibration, calibration_comparison
+from abf_app.figures import (
+    BLOOD_CALIBRATION_RESULTS,
+    CALIBRATION_RESULTS,
+    Context,
+    _calibration,
+    calibration_comparison,
+)
 from abf_ros.errors import ConfigError
 from bench.dpd import calibration as cal
 from bench.dpd_validation import main as validation_main
@@ -99,6 +105,12 @@ def test_calibrate_resumes_and_its_figure_is_drawn(tmp_path):
                   eval_trials=0, eval_results=None)
     (fig,) = _calibration(ctx)
     assert "paper:" in fig.comparison and f"{cal.PAPER_U_L_OMEGA:.3g}" in fig.comparison
+    assert "plasma" in fig.comparison
+    blood = {**d, "config": {**d["config"], "hematocrit": 0.25}}
+    (root / BLOOD_CALIBRATION_RESULTS).write_text(json.dumps({k: v for k, v in d.items() if k != "result"}))
+    assert "plasma" in _calibration(ctx)[0].comparison  # a blood record without a result yet is passed over
+    (root / BLOOD_CALIBRATION_RESULTS).write_text(json.dumps(blood))
+    assert "Ht 25%" in _calibration(ctx)[0].comparison  # then drawn in its place
     assert math.isfinite(d["result"]["D_um2_s"])
 
 
