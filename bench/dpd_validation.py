@@ -366,16 +366,16 @@ def part_calibrate(args: argparse.Namespace, params: DPDParams) -> dict:
     start = time.time()
     failed = out.setdefault("failed", [])
     checkpoint = Path(args.out, f"{args.name}.trial.npz")
-    seed = 0
+    seed, started = 0, False
     while len(out["trials"]) < args.trials:
         if seed in {t["seed"] for t in out["trials"]} | {f["seed"] for f in failed}:
             seed += 1
             continue
-        if time.time() - start > args.budget_s:
+        if started and time.time() - start > args.budget_s:  # each call runs one field period at least
             print(f"time budget reached: {len(out['trials'])} of {args.trials} trials done; run again to go on",
                   flush=True)
             break
-        t = time.time()
+        t, started = time.time(), True
         try:
             trial = cal.tube_trial(setup, args.periods, seed, args.frequency_hz, device=args.device,
                                    warmup_periods=args.warmup_periods, checkpoint=checkpoint,
@@ -812,8 +812,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--frequency-hz", type=float, default=cal.PAPER_FREQUENCY_HZ,
                    help="field frequency, Hz (paper and default: %(default)s)")
     p.add_argument("--budget-s", type=float, default=420.0,
-                   help="seconds of this call (one piece): it stops after the field period that passes them, the "
-                        "trial in progress saved to OUT/NAME.trial.npz for the next call (default %(default)s)")
+                   help="seconds of this call (one piece): it stops after the field period that passes them (one "
+                        "period at least), the trial in progress saved to OUT/NAME.trial.npz for the next call "
+                        "(default %(default)s)")
     return ap
 
 

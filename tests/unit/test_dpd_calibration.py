@@ -132,7 +132,7 @@ def test_a_trial_resumes_from_its_checkpoint_as_if_never_stopped(tmp_path):
 def test_calibrate_stops_inside_a_trial_and_goes_on(tmp_path):
     args = ["calibrate", "--out", str(tmp_path), "--trials", "2", *TINY[:-6], "--periods", "1", "--warmup-periods",
             "1", "--device", "cpu"]
-    validation_main([*args, "--budget-s", "0.5"])  # the first period of trial 0 outlasts the budget
+    validation_main([*args, "--budget-s", "0"])  # a call runs one period at least: trial 0's first, then stops
     d = json.loads((tmp_path / "dpd_calibration.json").read_text())
     assert d["trials"] == [] and [p["seed"] for p in d["pieces"]] == [0]
     assert (tmp_path / "dpd_calibration.trial.npz").is_file()
