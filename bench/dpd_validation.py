@@ -786,7 +786,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--blood-vertices", type=int, default=BLOOD_VERTICES,
                    help="mesh vertices per red cell, 10 n^2 + 2 (default %(default)s; 42: coarse and cheap). The "
                         "cells keep one mean edge apart, so finer meshes pack denser: the paper's tube (R = 10 um) "
-                        "takes 25%% at 642, not at 162")
+                        "takes 25%% at 642 (at --rc-um 2; not yet at 1), not at 162")
     p.add_argument("--cell-start-scale", type=float, default=0.3,
                    help="size at which the cells are placed before they grow to full size (default %(default)s: "
                         "0.5 places too few for 25%% around the ABF)")

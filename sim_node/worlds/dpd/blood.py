@@ -55,7 +55,8 @@ class BloodSpec:
     viscosity_ratio: float = CYTOSOL_VISCOSITY_RATIO
     start_scale: float = 0.5
     """The cells' size when placed, before they grow (``suspension.build_suspension``): smaller reaches higher
-    hematocrits in narrow lumens (the paper's tube at 25% needs 0.3), in more growth steps."""
+    hematocrits in narrow lumens (the paper's tube at 25%, 642 vertices, 2 um per r_c, needs 0.3), in more
+    growth steps."""
 
     def __post_init__(self) -> None:
         check_range("hematocrit", self.hematocrit, 0.0, 0.7, lo_open=True)
