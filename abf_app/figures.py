@@ -263,12 +263,17 @@ def _rbc(ctx: Context) -> list[FigureResult]:
 
 #: The calibration of the reduced model (bench/dpd_validation.py calibrate, default --name).
 CALIBRATION_RESULTS = BENCH_RESULTS / "dpd_calibration.json"
+#: The calibration in blood at the paper's size (calibrate --hematocrit 0.25 --name dpd_calibration_blood): drawn
+#: instead of CALIBRATION_RESULTS once it has a result.
+BLOOD_CALIBRATION_RESULTS = BENCH_RESULTS / "dpd_calibration_blood.json"
 
 
 def calibration_comparison(d: dict) -> str:
     """The calibration's numbers against the paper's, as the figure's title and the index state them."""
     r, p, c = d["result"], d["paper"], d["config"]
     where = (f"Ht {100 * c['hematocrit']:g}%" if c["hematocrit"] else "plasma") + f", R = {c['radius_um']:g} um"
+    if "hematocrit_measured" in r:  # what the cells placed in the tube make of the hematocrit asked for
+        where += f", {100 * r['hematocrit_measured']:.1f}% made by {r['cells'][0]} cells"
     return (f"ours ({where}, {r['trials']} trials): U = {r['U_l_omega']:.3g} +- {r['U_sem_l_omega']:.2g} l omega "
             f"({r['U_um_s']:.3g} um/s), D = {r['D_l2_omega']:.3g} +- {r['D_sem_l2_omega']:.2g} l^2 omega "
             f"({r['D_um2_s']:.3g} um^2/s); paper: (Ht {100 * p['hematocrit']:g}%, R = {p['tube_radius_um']:g} um, "
@@ -312,9 +317,11 @@ def plot_calibration(d: dict, path: Path) -> Path:
 
 def _calibration(ctx: Context) -> list[FigureResult]:
     """The calibration figure, drawn here from the record that bench/dpd_validation.py calibrate writes."""
-    numbers = ctx.root / CALIBRATION_RESULTS
+    blood = ctx.root / BLOOD_CALIBRATION_RESULTS
+    numbers = blood if blood.is_file() and "result" in json.loads(blood.read_text()) else ctx.root / CALIBRATION_RESULTS
     if not numbers.is_file():
-        raise Missing(f"no calibration record at {numbers}: run `bench/dpd_validation.py calibrate` (plasma for now)")
+        raise Missing(f"no calibration record at {numbers}: run `bench/dpd_validation.py calibrate` "
+                      "(--hematocrit 0.25 for blood)")
     d = json.loads(numbers.read_text())
     if "result" not in d:
         raise Missing(f"{numbers} has fewer than two trials: run `bench/dpd_validation.py calibrate` again to go on")

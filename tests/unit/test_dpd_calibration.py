@@ -9,13 +9,23 @@ import math
 import numpy as np
 import pytest
 
-from abf_app.figures import CALIBRATION_RESULTS, Context, _calibration
+from abf_app.figures import (
+    BLOOD_CALIBRATION_RESULTS,
+    CALIBRATION_RESULTS,
+    Context,
+    _calibration,
+    calibration_comparison,
+)
 from abf_ros.errors import ConfigError
 from bench.dpd import calibration as cal
 from bench.dpd_validation import main as validation_main
 from bench.dpd_validation import parser
+from sim_node.worlds.dpd.blood import STABLE_GAMMA_DT, BloodSpec, blood_dt
 from sim_node.worlds.dpd.units import DPDParams
 
+BLOOD = ("--rc-um", "2", "--density", "3", "--radius-um", "5", "--length-um", "30", "--rotation-rate", "6.0",
+         "--samples-per-period", "8", "--periods", "1", "--warmup-periods", "0", "--device", "cpu",
+         "--blood-vertices", "162", "--hematocrit", "0.05")
 TINY = ("--rc-um", "2", "--density", "3", "--radius-um", "4", "--length-um", "22", "--rotation-rate", "2.0",
         "--samples-per-period", "8", "--periods", "1", "--warmup-periods", "0", "--device", "cpu")
 
@@ -72,8 +82,7 @@ def test_tube_trial_swims_along_the_axis_in_step():
     assert trial.x_um[-1] > 0.05  # it swims forward (about 0.3 um per period)
     assert trial.rotation_hz == pytest.approx(1000.0, rel=0.05)
     assert trial.r_um.max() < 1.0
-    with pytest.raises(ConfigError, match="coupled"):
-        cal.tube_trial(setup, 1, seed=0, hematocrit=0.25, device="cpu")
+    assert trial.cells == 0 and trial.hematocrit == 0.0  # plasma
     with pytest.raises(ConfigError):
         cal.tube_setup(DPDParams(), 1.5, 40.0)  # the 2 um head does not fit
 
@@ -96,11 +105,74 @@ def test_calibrate_resumes_and_its_figure_is_drawn(tmp_path):
                   eval_trials=0, eval_results=None)
     (fig,) = _calibration(ctx)
     assert "paper:" in fig.comparison and f"{cal.PAPER_U_L_OMEGA:.3g}" in fig.comparison
+    assert "plasma" in fig.comparison
+    blood = {**d, "config": {**d["config"], "hematocrit": 0.25}}
+    (root / BLOOD_CALIBRATION_RESULTS).write_text(json.dumps({k: v for k, v in d.items() if k != "result"}))
+    assert "plasma" in _calibration(ctx)[0].comparison  # a blood record without a result yet is passed over
+    (root / BLOOD_CALIBRATION_RESULTS).write_text(json.dumps(blood))
+    assert "Ht 25%" in _calibration(ctx)[0].comparison  # then drawn in its place
     assert math.isfinite(d["result"]["D_um2_s"])
 
 
-def test_calibrate_help_says_plasma_only_for_now():
+def test_a_trial_resumes_from_its_checkpoint_as_if_never_stopped(tmp_path):
+    setup = cal.tube_setup(DPDParams(number_density=3.0), 4.0, 22.0, rc_um=2.0, rotation_rate=2.0,
+                           samples_per_period=4)
+    whole = cal.tube_trial(setup, 1, seed=3, device="cpu")
+    saved = tmp_path / "trial.npz"
+    assert cal.tube_trial(setup, 1, seed=3, device="cpu", checkpoint=saved, deadline=0.0) is None  # 1 of 2 periods
+    assert saved.is_file()
+    with pytest.raises(ConfigError, match="seed"):  # another trial's file is not taken for this one
+        cal.tube_trial(setup, 1, seed=4, device="cpu", checkpoint=saved)
+    resumed = cal.tube_trial(setup, 1, seed=3, device="cpu", checkpoint=saved)
+    assert not saved.exists()
+    np.testing.assert_array_equal(resumed.t_s, whole.t_s)
+    np.testing.assert_allclose(resumed.x_um, whole.x_um, rtol=0, atol=1e-9)  # the CPU run continues bit for bit
+
+
+def test_calibrate_stops_inside_a_trial_and_goes_on(tmp_path):
+    args = ["calibrate", "--out", str(tmp_path), "--trials", "2", *TINY[:-6], "--periods", "1", "--warmup-periods",
+            "1", "--device", "cpu"]
+    validation_main([*args, "--budget-s", "0"])  # a call runs one period at least: trial 0's first, then stops
+    d = json.loads((tmp_path / "dpd_calibration.json").read_text())
+    assert d["trials"] == [] and [p["seed"] for p in d["pieces"]] == [0]
+    assert (tmp_path / "dpd_calibration.trial.npz").is_file()
+    validation_main(args)
+    d = json.loads((tmp_path / "dpd_calibration.json").read_text())
+    assert [t["seed"] for t in d["trials"]] == [0, 1] and not (tmp_path / "dpd_calibration.trial.npz").exists()
+    assert d["trials"][0]["seconds"] > d["pieces"][0]["seconds"]  # both sittings counted
+
+
+def test_calibrate_in_blood_keeps_the_cells_in_the_lumen(tmp_path):
+    # one coarse cell beside the ABF in a 5 um tube (the paper's cells; 162 vertices keep one 1 um edge apart, so a
+    # 42-vertex cell does not fit there), two trials of one period at a fast DPD rotation rate
+    validation_main(["calibrate", "--out", str(tmp_path), "--trials", "2", *BLOOD])
+    d = json.loads((tmp_path / "dpd_calibration.json").read_text())
+    assert d["config"]["hematocrit"] == 0.05 and d["config"]["blood_vertices"] == 162
+    cyto_gamma = DPDParams(number_density=3.0).with_viscosity_ratio(5.0).gamma
+    assert d["dt"] == pytest.approx(blood_dt(DPDParams(number_density=3.0), BloodSpec(0.05)))
+    assert d["dt"] * cyto_gamma <= STABLE_GAMMA_DT * (1 + 1e-9) and d["dt"] < DPDParams().dt
+    for t in d["trials"]:
+        assert t["cells"] == 1 and 0.02 < t["hematocrit"] < 0.06  # the suspension's measure in the tube
+        assert t["cell_wall_um"] > 0.0 and t["cell_abf_um"] > 0.0  # no vertex in the wall or the ABF at the end
+        assert np.isfinite(t["x_um"]).all() and np.isfinite(t["r_um"]).all()
+        assert t["rotation_hz"] == pytest.approx(1000.0, rel=0.05)  # the ABF turns in step beside the cell
+        assert max(t["r_um"]) < 2.0  # and stays near the axis
+    r = d["result"]
+    assert r["hematocrit_measured"] == pytest.approx(np.mean([t["hematocrit"] for t in d["trials"]]))
+    assert r["cells"] == [1, 1] and r["cell_wall_um_min"] > 0.0 and math.isfinite(r["U_um_s"])
+    assert "Ht 5%" in calibration_comparison(d)
+    assert (tmp_path / "dpd_calibration.png").stat().st_size > 0
+
+
+def test_calibrate_help_tells_the_blood_flags():
     ap = parser()
     assert ap.parse_args(["calibrate"]).hematocrit == 0.0
     text = ap._subparsers._group_actions[0].choices["calibrate"].format_help()
-    assert "coupled" in text and "--budget-s" in text
+    assert "--blood-vertices" in text and "blood_dt" in text and "--budget-s" in text
+
+
+def test_calibrate_refuses_a_hematocrit_out_of_range(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        validation_main(["calibrate", "--out", str(tmp_path), "--trials", "2", *BLOOD[:-1], "0.9"])
+    assert "hematocrit=0.9" in capsys.readouterr().err
+    assert not (tmp_path / "dpd_calibration.json").exists()
