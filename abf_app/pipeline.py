@@ -34,11 +34,11 @@ from abf_ros.geometry.world import FORMAT_VERSION, CapillaryFlow
 
 DESCRIPTION = """\
 From a user's vessels to a validated policy in one command: build the world (a generated network, or a vessel
-mesh or mask as `abf-geometry import` reads it) and solve its Stokes flow, train a V-RACER policy with
-abf-train's default recipe, evaluate it against the time-optimal (optimal-control) and success-optimal
-(max-success) controllers and passive tracers on fresh noise seeds at the paper's noise levels, write a report
-(report.md: the paper's table for this network, training curve, success against noise, trajectories) and ship
-the policy, so that `abf-run --geometry <name> --policy vracer` runs it.
+mesh or mask as `abf-geometry import` reads it) and solve its Stokes flow, train a V-RACER policy with the
+retina's first-stage recipe (or --config's), evaluate it against the time-optimal (optimal-control) and
+success-optimal (max-success) controllers and passive tracers on fresh noise seeds at the paper's noise levels,
+write a report (report.md: the paper's table for this network, training curve, success against noise,
+trajectories) and ship the policy, so that `abf-run --geometry <name> --policy vracer` runs it.
 
   abf-pipeline --geometry retina-small --seed 3          a generated network (another seed)
   abf-pipeline --geometry vessels.stl --max-minutes 30   an imported mesh, training stopped after 30 minutes
@@ -49,6 +49,11 @@ stderr and a non-zero exit (2: a value or file refused, 1: a step broke, 130: in
 """
 
 STEPS = ("world", "train", "evaluate", "report", "ship")
+DEFAULT_RECIPE, DEFAULT_BUDGET = "retina-vracer-stage1.json", 3_500_000
+"""The recipe without --config: the shipped retina policy's first stage (in policy_node/data) for its 3.5M
+experiences. abf-train's own defaults are the paper's (gamma 1 at dt 0.1), which took the wrong branch on the retina
+and had 0% from the inlet after 64k experiences on retina-small-s1 at half this recipe's rate (policy_node/data/README,
+"Other networks")."""
 BASELINES = ("optimal-control", "max-success", "passive")
 """What the learned policy is evaluated against, on the same trials."""
 STEP_RECORD = "steps.json"
@@ -75,9 +80,10 @@ def parser() -> argparse.ArgumentParser:
     add_import_options(ap.add_argument_group("imported mesh or mask"))
     tr = ap.add_argument_group("training (abf-train)")
     tr.add_argument("--config", metavar="JSON", help="the recipe: a run's config.json or a policy sidecar (default: "
-                                                     "abf-train's defaults, VRacerConfig)")
+                                                     f"the retina's first stage, policy_node/data/{DEFAULT_RECIPE})")
     tr.add_argument("--budget", type=int, metavar="EXPERIENCES",
-                    help="total experiences of the training run (default: the recipe's total_experiences)")
+                    help="total experiences of the training run (default: the recipe's total_experiences; "
+                         f"{DEFAULT_BUDGET:,} without --config)")
     tr.add_argument("--max-minutes", type=float, help="stop training after this much wall time (then evaluate and "
                                                       "ship the best so far; a rerun resumes the run)")
     tr.add_argument("--train-seed", type=int, help="the training run's seed (default: the recipe's)")
@@ -162,11 +168,17 @@ def world_key(world: CapillaryFlow) -> str:
 
 
 def train_config(args: argparse.Namespace, world_path: Path):
-    """abf-train's VRacerConfig for this world: its defaults, then --config, then the pipeline's flags."""
+    """abf-train's VRacerConfig for this world: its defaults, then the recipe (--config, or DEFAULT_RECIPE), then
+    the pipeline's flags."""
     from abf_app.train import config_from_args
+    from policy_node.rl.policy import SHIPPED_DIR
 
     argv = ["--geometry", str(world_path)]
-    for flag, value in (("--config", args.config), ("--total-experiences", args.budget),
+    recipe, budget = args.config, args.budget
+    if recipe is None:
+        recipe = SHIPPED_DIR / DEFAULT_RECIPE
+        budget = DEFAULT_BUDGET if budget is None else budget
+    for flag, value in (("--config", recipe), ("--total-experiences", budget),
                         ("--seed", args.train_seed), ("--torch-threads", args.torch_threads)):
         if value is not None:
             argv += [flag, str(value)]
@@ -358,7 +370,7 @@ def run(args: argparse.Namespace, state: dict) -> int:
     figures = {"training": out / f"{policy.stem}-training.png",
                "success": Path(evaluation["success_figure"]),
                "trajectories": Path(evaluation["results"][0]["figures"]["trajectories"])}
-    recipe = f"--config {args.config}" if args.config else "abf-train's defaults (VRacerConfig)"
+    recipe = f"--config {args.config}" if args.config else f"the retina's first stage ({DEFAULT_RECIPE})"
     report = write_report(out, world, config, recipe, training, evaluation, policy, figures)
     _say("report", str(report))
 

@@ -31,6 +31,7 @@ from abf_app.evaluation import policy_options, run_episodes
 from abf_ros.cli import Parser, add_geometry_argument
 from abf_ros.errors import AbfError, ConfigError
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.parallel import LaunchPool, resolve_threads, usable_cpus
 from abf_ros.progress import progress as progress_bar
 from abf_ros.sde_params import SDEParams
 from policy_node.policies.base import load_policy
@@ -91,7 +92,10 @@ def evaluate(act, flow: CapillaryFlow, params: SDEParams, walkers: int, seed: in
 class Trainer:
     """One training run: the world, the walkers, the learner and the bookkeeping; ``run`` drives it."""
 
-    def __init__(self, config: VRacerConfig, out_dir: str | Path, flow: CapillaryFlow | None = None) -> None:
+    def __init__(self, config: VRacerConfig, out_dir: str | Path, flow: CapillaryFlow | None = None,
+                 threads: int | None = None) -> None:
+        """``threads``: 2 runs a control step's SDE integration beside the learner's updates (``step``), 1 runs
+        them one after the other; by default 2 where this process may use two CPUs. Results do not depend on it."""
         self.config = config
         self.out = Path(out_dir)
         self.flow = flow if flow is not None else load_world(config.world)
@@ -104,6 +108,7 @@ class Trainer:
                               potential=self.potential)
         g = self.flow.grid
         self.agent = VRacer(config, g.lower + 0.5 * g.lengths, 0.5 * g.lengths)
+        self._threads = LaunchPool(min(2, usable_cpus()) if threads is None else resolve_threads(threads, 2, 1))
         if config.init_policy:
             self.agent.net.load_state_dict(initial_weights(config, self.flow))
         # The supplementary's starts: around the inlet (inlet_probability, paper 20 %) or seeds along the vessels
@@ -132,10 +137,17 @@ class Trainer:
 
     # -- one control step of every walker, then the updates it pays for ------------------------------------
     def step(self, learn: bool = True) -> None:
-        """One control step of every walker; with ``learn``, then the gradient updates it pays for."""
+        """One control step of every walker; with ``learn``, the gradient updates it pays for run meanwhile.
+
+        The SDE integrates the step on one thread while the learner updates on another (two cores; the engine's
+        launch and numpy's kernels release the GIL), so those updates draw their mini-batches from the
+        experiences stored before this step: the policy acts exactly as before, the learner sees a step later.
+        """
         cfg, agent = self.config, self.agent
         a, mu, sigma, v, s = agent.act(self.x)
-        res = self.world.step(a)
+        stepped: list = []
+        self._threads.run([lambda: stepped.append(self.world.step(a))] + ([self.learn] if learn else []))
+        res = stepped[0]
         cut = TERMINAL if cfg.time_limit == "terminal" else TRUNCATED
         ending = np.where(res.reached, TERMINAL, np.where(res.truncated, cut, CONTINUES)).astype(np.int8)
         agent.memory.append(s, a, res.reward / cfg.reward_scale, mu, sigma, ending, res.position, v)
@@ -158,13 +170,17 @@ class Trainer:
         self.x = self.world.position
         self.experiences += cfg.num_walkers
 
-        if not learn or agent.memory.size < LEARNING_STARTS_BATCHES * cfg.batch_size:
+    def learn(self) -> None:
+        """The gradient updates one control step pays for (updates_per_experience per walker), with the Retrace
+        sweeps they fall due for; none until the replay holds LEARNING_STARTS_BATCHES mini-batches."""
+        cfg, agent = self.config, self.agent
+        if agent.memory.size < LEARNING_STARTS_BATCHES * cfg.batch_size:
             return
         if agent.updates == 0:
             agent.refresh_targets(self.x)
         self.owed_updates += cfg.num_walkers * cfg.updates_per_experience
-        while self.owed_updates >= 1.0:
-            agent.update()
+        for idx in agent.draw_batches(int(self.owed_updates)):
+            agent.update(idx)
             self.owed_updates -= 1.0
             self.since_sweep += 1
             if self.since_sweep >= cfg.retrace_interval:

@@ -14,7 +14,7 @@ Read beside the paper (symbols as there; mu_t, sigma_t are the behaviour policy 
   c_max(t)   = 1 + (c_max - 1) / (1 + A t),  eta(t) = eta / (1 + A t)  optional annealing (A = 0 in the paper)
 
 The replay memory is a FIFO laid out as (rows, walkers): column k is walker k's stream of consecutive
-experiences, episode after episode, so the backward Retrace sweep is one loop over rows, vectorised over walkers.
+experiences, episode after episode, so the backward Retrace sweep runs down each column independently.
 As in Korali, each experience keeps the V(s_t) and rho_t it had when last drawn into a mini-batch; the sweep
 turns these into V_tbc and Q_ret every ``retrace_interval`` updates, and the far-policy fraction counts them.
 Rewards enter the memory divided by ``reward_scale``, so V is in those learning units.
@@ -26,12 +26,15 @@ import math
 
 import numpy as np
 import torch
+import warp as wp
 
+from abf_ros import warp_init
 from policy_node.rl.config import VRacerConfig
 from policy_node.rl.network import ACTION_DIM, SIGMA_FLOOR, PolicyValueNet
 
 CONTINUES, TERMINAL, TRUNCATED = 0, 1, 2
 """How an experience's episode goes on: to the next row of its column, to a terminal state, or to a time limit."""
+_TERMINAL, _TRUNCATED = wp.constant(TERMINAL), wp.constant(TRUNCATED)
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
@@ -69,25 +72,51 @@ def annealed(value: float, annealing: float, updates: int) -> float:
     return value / (1.0 + annealing * updates)
 
 
+@wp.kernel
+def _retrace_columns(reward: wp.array2d(dtype=float), value: wp.array2d(dtype=float),
+                     rho: wp.array2d(dtype=float), ending: wp.array2d(dtype=wp.int8),
+                     truncated_value: wp.array2d(dtype=float), bootstrap: wp.array(dtype=float), gamma: float,
+                     v_tbc: wp.array2d(dtype=float), q_ret: wp.array2d(dtype=float)):
+    """``retrace`` for one walker's column, newest row first."""
+    w = wp.tid()
+    next_v = bootstrap[w]
+    rows = reward.shape[0]
+    for k in range(rows):
+        t = rows - 1 - k
+        end = wp.int32(ending[t, w])
+        if end == _TERMINAL:
+            next_v = wp.float32(0.0)
+        elif end == _TRUNCATED:
+            next_v = truncated_value[t, w]
+        q = reward[t, w] + gamma * next_v
+        v = value[t, w]
+        q_ret[t, w] = q
+        next_v = v + wp.min(wp.float32(1.0), rho[t, w]) * (q - v)
+        v_tbc[t, w] = next_v
+
+
 def retrace(reward: np.ndarray, value: np.ndarray, rho: np.ndarray, ending: np.ndarray,
             truncated_value: np.ndarray, bootstrap: np.ndarray, gamma: float) -> tuple[np.ndarray, np.ndarray]:
-    """Retrace targets (V_tbc, Q_ret) for experience streams stored chronologically along axis 0.
+    """Retrace targets (V_tbc, Q_ret) for experience streams stored chronologically along axis 0, in float32.
 
     reward, value, rho, ending, truncated_value: (T, W), row t of column w is experience t of walker w's stream;
     ending[t] says whether row t+1 continues its episode (CONTINUES), or it ended at a terminal state (TERMINAL) or
     at the time limit (TRUNCATED, bootstrapped from truncated_value[t] = V(s_T)). bootstrap (W,) is V of each
     stream's current state, the continuation of a last row that CONTINUES (an episode still running).
+    A Warp kernel runs the backward recursion, one column per thread: as a numpy loop over rows it cost ~10 ms per
+    sweep of the 131072-experience replay, a tenth of the learner's time at 256 updates per sweep.
     """
-    v_tbc = np.empty_like(value)
-    q_ret = np.empty_like(value)
-    c = np.minimum(1.0, rho)
-    next_v = np.asarray(bootstrap, dtype=value.dtype)
-    for t in range(value.shape[0] - 1, -1, -1):
-        end = ending[t]
-        next_v = np.where(end == CONTINUES, next_v, np.where(end == TRUNCATED, truncated_value[t], 0.0))
-        q_ret[t] = reward[t] + gamma * next_v
-        v_tbc[t] = value[t] + c[t] * (q_ret[t] - value[t])
-        next_v = v_tbc[t]
+    warp_init.init()
+    arrays = [wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=float, device="cpu")
+              for a in (reward, value, rho)]
+    ends = wp.array(np.ascontiguousarray(ending, dtype=np.int8), dtype=wp.int8, device="cpu")
+    cut = wp.array(np.ascontiguousarray(truncated_value, dtype=np.float32), dtype=float, device="cpu")
+    start = wp.array(np.ascontiguousarray(bootstrap, dtype=np.float32), dtype=float, device="cpu")
+    v_tbc = np.empty(np.shape(reward), np.float32)
+    q_ret = np.empty_like(v_tbc)
+    outputs = [wp.array(a, dtype=float, device="cpu", copy=False) for a in (v_tbc, q_ret)]
+    wp.launch(_retrace_columns, dim=v_tbc.shape[1], device="cpu",
+              inputs=[*arrays, ends, cut, start, float(gamma), *outputs])
     return v_tbc, q_ret
 
 
@@ -100,27 +129,37 @@ class ReplayMemory:
       learning units, behaviour_mean/sigma (R, W, 3), ending (R, W) int8 (CONTINUES / TERMINAL / TRUNCATED),
       final_position (R, W, 3): the position x_T after a TRUNCATED experience,
       value, rho, v_tbc, q_ret (R, W): the latest V(s_t), rho_t and their Retrace targets,
-      far (R, W) bool: whether rho_t was outside ReF-ER's trust region, with far_count its sum.
+      far (R, W) bool: whether rho_t was outside ReF-ER's trust region, with far_count its sum,
+      behaviour_log_prob (R, W): log mu_t(a_t | s_t), fixed once the experience is stored (so not checkpointed).
+    What a mini-batch reads and writes back (state, action, behaviour_mean/sigma, v_tbc, q_ret, value, rho) are
+    views of one array ``record`` (R, W, RECORD) with an experience's fields side by side: a mini-batch is one
+    gather of a few adjacent cache lines per sample, where separate arrays cost a cache miss per field (the
+    update's largest cost with a replay of 131072 experiences far beyond the caches).
     """
 
     ARRAYS = ("state", "action", "reward", "behaviour_mean", "behaviour_sigma", "ending", "final_position",
               "value", "rho", "v_tbc", "q_ret", "far")
+    RECORD_FIELDS = (("action", ACTION_DIM), ("behaviour_mean", ACTION_DIM), ("behaviour_sigma", ACTION_DIM),
+                     ("behaviour_log_prob", 0), ("v_tbc", 0), ("q_ret", 0), ("value", 0), ("rho", 0))
+    """The record's fields after the state, with their widths (0: a scalar per experience)."""
 
     def __init__(self, capacity: int, walkers: int, state_dim: int = 3) -> None:
         self.walkers = int(walkers)
         self.rows = max(2, int(capacity) // self.walkers)
         r, w = self.rows, self.walkers
-        self.state = np.zeros((r, w, state_dim), np.float32)
-        self.action = np.zeros((r, w, ACTION_DIM), np.float32)
+        self.columns = {"state": slice(0, state_dim)}
+        width = state_dim
+        for name, k in self.RECORD_FIELDS:
+            self.columns[name] = slice(width, width + k) if k else width
+            width += max(k, 1)
+        self.record = np.zeros((r, w, width), np.float32)
+        for name, column in self.columns.items():
+            setattr(self, name, self.record[:, :, column])
+        self.behaviour_sigma[...] = 1.0
+        self.rho[...] = 1.0
         self.reward = np.zeros((r, w), np.float32)
-        self.behaviour_mean = np.zeros((r, w, ACTION_DIM), np.float32)
-        self.behaviour_sigma = np.ones((r, w, ACTION_DIM), np.float32)
         self.ending = np.zeros((r, w), np.int8)
         self.final_position = np.zeros((r, w, 3), np.float32)
-        self.value = np.zeros((r, w), np.float32)
-        self.rho = np.ones((r, w), np.float32)
-        self.v_tbc = np.zeros((r, w), np.float32)
-        self.q_ret = np.zeros((r, w), np.float32)
         self.far = np.zeros((r, w), bool)
         self.far_count = 0
         self.head = 0
@@ -138,6 +177,7 @@ class ReplayMemory:
         h = self.head
         self.state[h], self.action[h], self.reward[h] = state, action, reward
         self.behaviour_mean[h], self.behaviour_sigma[h] = behaviour_mean, behaviour_sigma
+        self.behaviour_log_prob[h] = gaussian_log_prob(self.action[h], self.behaviour_mean[h], self.behaviour_sigma[h])
         self.ending[h], self.final_position[h], self.value[h] = ending, final_position, value
         self.rho[h] = 1.0  # the behaviour policy is the current one when it acts
         self.far_count -= int(self.far[h].sum())
@@ -164,6 +204,8 @@ class ReplayMemory:
 
     def flat(self, name: str) -> np.ndarray:
         """A view of one array with rows and walkers merged (index = row * walkers + walker)."""
+        if name in self.columns:
+            return self.record.reshape(self.rows * self.walkers, -1)[:, self.columns[name]]
         a = getattr(self, name)
         return a.reshape(self.rows * self.walkers, *a.shape[2:])
 
@@ -176,6 +218,7 @@ class ReplayMemory:
             if d[k].shape != getattr(self, k).shape:
                 raise ValueError(f"replay array {k} has shape {d[k].shape}, expected {getattr(self, k).shape}")
             getattr(self, k)[...] = d[k]
+        self.behaviour_log_prob[...] = gaussian_log_prob(self.action, self.behaviour_mean, self.behaviour_sigma)
         self.head, self.filled, self.far_count = int(d["head"]), int(d["filled"]), int(d["far_count"])
 
 
@@ -205,8 +248,9 @@ class VRacer:
         self.rng = np.random.default_rng([config.seed, 1])
         self.beta = float(config.beta)
         self.updates = 0
-        self._last: dict[str, float] = {}
-        self._flat = {k: self.memory.flat(k) for k in ReplayMemory.ARRAYS}
+        self._last: tuple[np.ndarray, ...] = ()
+        self._record = self.memory.record.reshape(-1, self.memory.record.shape[-1])  # a view: row * walkers + walker
+        self._far = self.memory.flat("far")
         # One flat parameter vector theta (the torch parameters become views of it), its gradient and Adam's moments.
         linears = [m for m in self.net.trunk if isinstance(m, torch.nn.Linear)] + [self.net.head]
         params = [p for lin in linears for p in (lin.weight, lin.bias)]
@@ -270,20 +314,32 @@ class VRacer:
         m.v_tbc[rows], m.q_ret[rows] = v_tbc, q_ret
         m.count_far(self.c_max)
 
-    def update(self) -> None:
-        """One mini-batch gradient step of V-RACER with ReF-ER, then the beta update."""
-        cfg, t = self.config, self._flat
+    def draw_batches(self, count: int) -> np.ndarray:
+        """The experience indices of the next ``count`` mini-batches (count, batch_size), uniform over the memory:
+        one draw for a control step's updates, the same numbers as ``count`` calls of ``update()`` draw."""
+        return self.rng.integers(0, self.memory.size, (count, self.config.batch_size))
+
+    def update(self, idx: np.ndarray | None = None) -> None:
+        """One mini-batch gradient step of V-RACER with ReF-ER on the experiences ``idx`` (default: drawn here),
+        then the beta update."""
+        cfg, memory = self.config, self.memory
         n = cfg.batch_size
-        idx = self.rng.integers(0, self.memory.size, n)
-        a, mu_b, sigma_b = t["action"][idx], t["behaviour_mean"][idx], t["behaviour_sigma"][idx]
-        v_tbc, q_ret = t["v_tbc"][idx], t["q_ret"][idx]
+        if idx is None:
+            idx = self.draw_batches(1)[0]
+        batch = self._record[idx]  # one gather: the fields of a sample lie side by side (ReplayMemory)
+        col = memory.columns
+        a, mu_b, sigma_b = batch[:, col["action"]], batch[:, col["behaviour_mean"]], batch[:, col["behaviour_sigma"]]
+        v_tbc, q_ret = batch[:, col["v_tbc"]], batch[:, col["q_ret"]]
 
         # forward: h_0 = s, h_l = tanh(W_l h_{l-1} + b_l), [V, mu, sigma'] = W h_L + b, sigma = softplus(sigma') + floor
-        hidden = [t["state"][idx]]
+        hidden = [batch[:, col["state"]]]
         for w, b, _, _ in self._layers[:-1]:
-            hidden.append(np.tanh(hidden[-1] @ w.T + b))
+            z = hidden[-1] @ w.T
+            z += b
+            hidden.append(np.tanh(z, out=z))
         w_head, b_head, dw_head, db_head = self._layers[-1]
-        out = hidden[-1] @ w_head.T + b_head
+        out = hidden[-1] @ w_head.T
+        out += b_head
         value, mean, pre = out[:, 0], out[:, 1:1 + ACTION_DIM], out[:, 1 + ACTION_DIM:]
         bound = self.net.mean_bound
         if bound > 0.0:
@@ -297,10 +353,9 @@ class VRacer:
             sigma = np.logaddexp(0.0, pre) + SIGMA_FLOOR
 
         log_pi = gaussian_log_prob(a, mean, sigma)
-        rho = np.exp(log_pi - gaussian_log_prob(a, mu_b, sigma_b))
+        rho = np.exp(log_pi - batch[:, col["behaviour_log_prob"]])
         near = near_policy(rho, self.c_max)
         advantage = q_ret - value
-        kl = gaussian_kl(mu_b, sigma_b, mean, sigma)
 
         # backward: dL/d[V, mu, sigma'] per sample, then through the layers
         inv_var = 1.0 / sigma**2
@@ -322,7 +377,9 @@ class VRacer:
         d_h = d_out @ w_head
         for k in range(len(self._layers) - 2, -1, -1):
             w, _, dw, db = self._layers[k]
-            d_z = d_h * (1.0 - hidden[k + 1] ** 2)
+            d_z = np.square(hidden[k + 1])
+            np.subtract(1.0, d_z, out=d_z)
+            d_z *= d_h
             np.matmul(d_z.T, hidden[k], out=dw)
             d_z.sum(0, out=db)
             if k:
@@ -331,18 +388,21 @@ class VRacer:
 
         # What this mini-batch learnt about its samples feeds the next Retrace sweep and the far-policy count
         # (counted over distinct samples: a mini-batch may draw one experience twice).
-        t["value"][idx] = value
-        t["rho"][idx] = rho
-        distinct = np.unique(idx)
-        far = t["far"]
-        self.memory.far_count -= int(far[distinct].sum())
+        record = self._record
+        record[idx, col["value"]] = value
+        record[idx, col["rho"]] = rho
+        ordered = np.sort(idx)
+        first = np.empty(n, bool)
+        first[0] = True
+        np.not_equal(ordered[1:], ordered[:-1], out=first[1:])
+        distinct = ordered[first]
+        far = self._far
+        memory.far_count -= int(np.count_nonzero(far[distinct]))
         far[idx] = ~near
-        self.memory.far_count += int(far[distinct].sum())
+        memory.far_count += int(np.count_nonzero(far[distinct]))
         self.beta = updated_beta(self.beta, self.far_fraction, cfg.far_policy_tolerance, self.eta)
         self.updates += 1
-        self._last = {"value_loss": 0.5 * float(np.mean((v_tbc - value) ** 2)),
-                      "policy_loss": float(-np.mean(np.where(near, rho * advantage * log_pi, 0.0))),
-                      "kl": float(kl.mean()), "batch_near_fraction": float(near.mean()), "sigma": float(sigma.mean())}
+        self._last = (v_tbc, value, near, rho, advantage, log_pi, mu_b, sigma_b, mean, sigma)  # for losses()
 
     def _adam_step(self, lr: float) -> None:
         """theta -= lr m_hat / (sqrt(v_hat) + eps), Adam's moments updated in place from self.grad."""
@@ -357,8 +417,14 @@ class VRacer:
         self.theta -= (lr / (1.0 - b1**step)) * m / denom
 
     def losses(self) -> dict[str, float]:
-        """The latest update's losses and batch statistics."""
-        return dict(self._last)
+        """The latest update's losses and batch statistics (none before the first update)."""
+        if not self._last:
+            return {}
+        v_tbc, value, near, rho, advantage, log_pi, mu_b, sigma_b, mean, sigma = self._last
+        kl = gaussian_kl(mu_b, sigma_b, mean, sigma)
+        return {"value_loss": 0.5 * float(np.mean((v_tbc - value) ** 2)),
+                "policy_loss": float(-np.mean(np.where(near, rho * advantage * log_pi, 0.0))),
+                "kl": float(kl.mean()), "batch_near_fraction": float(near.mean()), "sigma": float(sigma.mean())}
 
     def state_dict(self) -> dict:
         return {"theta": self.theta.copy(), "adam_m": self.adam_m.copy(), "adam_v": self.adam_v.copy(),

@@ -110,3 +110,19 @@ def test_a_users_policy_for_another_world_of_the_same_name_does_not_hide_the_shi
     assert load_policy("vracer", moved).metrics == {"mine": 1}  # the user's, for the user's world
     shipped = load_policy("vracer", toy_world)  # the shipped one, for the shipped world
     assert shipped.world["hash"] == world_identity(toy_world)["hash"] and "mine" not in shipped.metrics
+
+
+def test_without_config_the_recipe_is_the_retinas_first_stage(tmp_path):
+    """The default recipe is the one that learnt on the retina and the other networks (policy_node/data/README),
+    for its 3.5M experiences; --budget and --train-seed still override it."""
+    from abf_app.pipeline import DEFAULT_BUDGET, parser, train_config
+    from policy_node.rl.config import VRacerConfig
+    from policy_node.rl.policy import SHIPPED_DIR
+
+    world = tmp_path / "mine.npz"
+    stage1 = VRacerConfig.from_dict(json.loads((SHIPPED_DIR / "retina-vracer-stage1.json").read_text())["config"])
+    config = train_config(parser().parse_args(TINY), world)
+    assert config.gamma == stage1.gamma == 0.99 and config.dt == stage1.dt and config.shaping == "lumen"
+    assert config.total_experiences == DEFAULT_BUDGET == 3_500_000 and config.world == str(world)
+    config = train_config(parser().parse_args([*TINY, "--budget", "1000", "--train-seed", "5"]), world)
+    assert (config.total_experiences, config.seed, config.gamma) == (1000, 5, 0.99)
