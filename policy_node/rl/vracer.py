@@ -73,26 +73,27 @@ def annealed(value: float, annealing: float, updates: int) -> float:
 
 
 @wp.kernel
-def _retrace_columns(reward: wp.array2d(dtype=float), value: wp.array2d(dtype=float),
-                     rho: wp.array2d(dtype=float), ending: wp.array2d(dtype=wp.int8),
-                     truncated_value: wp.array2d(dtype=float), bootstrap: wp.array(dtype=float), gamma: float,
-                     v_tbc: wp.array2d(dtype=float), q_ret: wp.array2d(dtype=float)):
-    """``retrace`` for one walker's column, newest row first."""
-    w = wp.tid()
-    next_v = bootstrap[w]
+def _retrace_rows(reward: wp.array2d(dtype=float), value: wp.array2d(dtype=float), rho: wp.array2d(dtype=float),
+                  ending: wp.array2d(dtype=wp.int8), truncated_value: wp.array2d(dtype=float), gamma: float,
+                  next_v: wp.array(dtype=float), v_tbc: wp.array2d(dtype=float), q_ret: wp.array2d(dtype=float)):
+    """``retrace`` in one thread, newest row first and along each row (the arrays' order in memory); next_v
+    starts as the bootstrap values and holds each column's V_tbc(t + 1)."""
     rows = reward.shape[0]
     for k in range(rows):
         t = rows - 1 - k
-        end = wp.int32(ending[t, w])
-        if end == _TERMINAL:
-            next_v = wp.float32(0.0)
-        elif end == _TRUNCATED:
-            next_v = truncated_value[t, w]
-        q = reward[t, w] + gamma * next_v
-        v = value[t, w]
-        q_ret[t, w] = q
-        next_v = v + wp.min(wp.float32(1.0), rho[t, w]) * (q - v)
-        v_tbc[t, w] = next_v
+        for w in range(reward.shape[1]):
+            end = wp.int32(ending[t, w])
+            after = next_v[w]
+            if end == _TERMINAL:
+                after = wp.float32(0.0)
+            elif end == _TRUNCATED:
+                after = truncated_value[t, w]
+            q = reward[t, w] + gamma * after
+            v = value[t, w]
+            q_ret[t, w] = q
+            after = v + wp.min(wp.float32(1.0), rho[t, w]) * (q - v)
+            v_tbc[t, w] = after
+            next_v[w] = after
 
 
 def retrace(reward: np.ndarray, value: np.ndarray, rho: np.ndarray, ending: np.ndarray,
@@ -103,20 +104,19 @@ def retrace(reward: np.ndarray, value: np.ndarray, rho: np.ndarray, ending: np.n
     ending[t] says whether row t+1 continues its episode (CONTINUES), or it ended at a terminal state (TERMINAL) or
     at the time limit (TRUNCATED, bootstrapped from truncated_value[t] = V(s_T)). bootstrap (W,) is V of each
     stream's current state, the continuation of a last row that CONTINUES (an episode still running).
-    A Warp kernel runs the backward recursion, one column per thread: as a numpy loop over rows it cost ~10 ms per
-    sweep of the 131072-experience replay, a tenth of the learner's time at 256 updates per sweep.
+    A Warp kernel runs the backward recursion: as a numpy loop over rows it cost 10-20 ms per sweep of the
+    131072-experience replay, 5-7% of the learner's time at 256 updates per sweep.
     """
     warp_init.init()
     arrays = [wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=float, device="cpu")
               for a in (reward, value, rho)]
     ends = wp.array(np.ascontiguousarray(ending, dtype=np.int8), dtype=wp.int8, device="cpu")
     cut = wp.array(np.ascontiguousarray(truncated_value, dtype=np.float32), dtype=float, device="cpu")
-    start = wp.array(np.ascontiguousarray(bootstrap, dtype=np.float32), dtype=float, device="cpu")
+    start = wp.array(np.array(bootstrap, dtype=np.float32).reshape(-1), dtype=float, device="cpu")
     v_tbc = np.empty(np.shape(reward), np.float32)
     q_ret = np.empty_like(v_tbc)
     outputs = [wp.array(a, dtype=float, device="cpu", copy=False) for a in (v_tbc, q_ret)]
-    wp.launch(_retrace_columns, dim=v_tbc.shape[1], device="cpu",
-              inputs=[*arrays, ends, cut, start, float(gamma), *outputs])
+    wp.launch(_retrace_rows, dim=1, device="cpu", inputs=[*arrays, ends, cut, float(gamma), start, *outputs])
     return v_tbc, q_ret
 
 
