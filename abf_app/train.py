@@ -145,9 +145,9 @@ class Trainer:
         """
         cfg, agent = self.config, self.agent
         a, mu, sigma, v, s = agent.act(self.x)
-        stepped: list = []
-        self._threads.run([lambda: stepped.append(self.world.step(a))] + ([self.learn] if learn else []))
-        res = stepped[0]
+        self.world.set_direction(a)
+        self._threads.run([self.world.step_device, self.learn] if learn else [self.world.step_device])
+        res = self.world.result()
         cut = TERMINAL if cfg.time_limit == "terminal" else TRUNCATED
         ending = np.where(res.reached, TERMINAL, np.where(res.truncated, cut, CONTINUES)).astype(np.int8)
         agent.memory.append(s, a, res.reward / cfg.reward_scale, mu, sigma, ending, res.position, v)

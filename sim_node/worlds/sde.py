@@ -390,13 +390,23 @@ class SDEWorld:
 
     def step(self, direction: np.ndarray, swim_speed: np.ndarray | float | None = None) -> StepResult:
         """Hold ``direction`` (N, 3; normalised here, zero means no swimming) for one control step."""
+        self.set_direction(direction, swim_speed)
+        self._launch()
+        return self.result()
+
+    def set_direction(self, direction: np.ndarray, swim_speed: np.ndarray | float | None = None) -> None:
+        """The first part of ``step``: the direction (and speed) the next ``step_device()`` holds. With
+        ``step_device()`` (the launch alone, which releases the GIL) on another thread and ``result()`` after it,
+        a trainer runs other Python work beside the integration with the fewest hand-overs of the GIL."""
         p = np.asarray(direction, dtype=np.float32).reshape(self.n, 3)
         if not np.all(np.isfinite(p)):
             raise ConfigError("direction", p[~np.all(np.isfinite(p), axis=1)][0].tolist(), "finite components")
         self._p.assign(p)
         if swim_speed is not None:
             self._speed.assign(np.broadcast_to(np.asarray(swim_speed, dtype=np.float32), (self.n,)).copy())
-        self._launch()
+
+    def result(self) -> StepResult:
+        """The walkers after the last control step, as host arrays (the last part of ``step``)."""
         steps = self._step.numpy()
         return StepResult(position=self._x.numpy().astype(float), reward=self._reward.numpy().astype(float),
                           reached=self._reached.numpy() != 0, truncated=self._truncated.numpy() != 0,
