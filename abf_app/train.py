@@ -94,8 +94,10 @@ class Trainer:
 
     def __init__(self, config: VRacerConfig, out_dir: str | Path, flow: CapillaryFlow | None = None,
                  threads: int | None = None) -> None:
-        """``threads``: 2 runs a control step's SDE integration beside the learner's updates (``step``), 1 runs
-        them one after the other; by default 2 where this process may use two CPUs. Results do not depend on it."""
+        """``threads``: 2 runs a control step's SDE integration beside the learner's updates (``step``), 1 (the
+        default) one after the other. Results do not depend on it; the speed does: on the shared 2-core machine
+        two threads gained ~5% at load 2.4 and lost ~25% at load 3.5-4 (GIL hand-overs wait for the OS to run the
+        other thread; bench/train_throughput.py --recipe)."""
         self.config = config
         self.out = Path(out_dir)
         self.flow = flow if flow is not None else load_world(config.world)
@@ -108,7 +110,7 @@ class Trainer:
                               potential=self.potential)
         g = self.flow.grid
         self.agent = VRacer(config, g.lower + 0.5 * g.lengths, 0.5 * g.lengths)
-        self._threads = LaunchPool(min(2, usable_cpus()) if threads is None else resolve_threads(threads, 2, 1))
+        self._threads = LaunchPool(1 if threads is None else min(resolve_threads(threads, 2, 1), usable_cpus()))
         if config.init_policy:
             self.agent.net.load_state_dict(initial_weights(config, self.flow))
         # The supplementary's starts: around the inlet (inlet_probability, paper 20 %) or seeds along the vessels
@@ -137,11 +139,12 @@ class Trainer:
 
     # -- one control step of every walker, then the updates it pays for ------------------------------------
     def step(self, learn: bool = True) -> None:
-        """One control step of every walker; with ``learn``, the gradient updates it pays for run meanwhile.
+        """One control step of every walker; with ``learn``, the gradient updates it pays for, during the SDE step.
 
-        The SDE integrates the step on one thread while the learner updates on another (two cores; the engine's
-        launch and numpy's kernels release the GIL), so those updates draw their mini-batches from the
-        experiences stored before this step: the policy acts exactly as before, the learner sees a step later.
+        The updates draw their mini-batches from the experiences stored before this step (the policy acts exactly
+        as before; the learner sees each experience one step later), so that with two threads the SDE can
+        integrate the step on one while the learner updates on the other (the engine's launch and numpy's
+        kernels release the GIL); with one they run in turn, to the same results.
         """
         cfg, agent = self.config, self.agent
         a, mu, sigma, v, s = agent.act(self.x)
@@ -508,6 +511,10 @@ def build_parser(with_defaults: bool = True) -> argparse.ArgumentParser:
     p.add_argument("--max-minutes", type=float, default=None,
                    help="stop (checkpoint, evaluate, save) after this much wall time")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--threads", type=int, choices=(1, 2), default=1,
+                   help="2: integrate each control step's SDE on a second core beside the learner's updates "
+                        "(faster where a core is free, slower where other processes keep both busy); the results "
+                        "are the same (default: 1)")
     p.add_argument("--ship", metavar="DIR", default=None,
                    help="at the end, copy the best policy to DIR/<world>-vracer.pt with its config, metrics and "
                         "figure (the shipped default is policy_node/data)")
@@ -553,7 +560,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args, config = config_from_args(argv)
         out = Path(args.out or f"runs/{Path(config.world).stem}-vracer-seed{config.seed}")
-        trainer = Trainer(config, out)
+        trainer = Trainer(config, out, threads=args.threads)
         if args.resume:
             trainer.resume()
         summary = trainer.run(None if args.max_minutes is None else 60.0 * args.max_minutes,

@@ -111,6 +111,21 @@ def per_call(fn, calls: int) -> float:
     return statistics.median(times)
 
 
+def step_parts(trainer) -> dict[str, float]:
+    """Milliseconds per call of each part of a control step: act, SDE step, the rest of a step without learning
+    (store and episode bookkeeping), one update, one Retrace sweep."""
+    agent, world = trainer.agent, trainer.world
+    a = agent.act(trainer.x)[0]
+    walkers = world.state()  # bare SDE steps end episodes the trainer would not restart: put the walkers back
+    sde_ms = 1e3 * per_call(lambda: world.step(a), 10)
+    world.load_state(walkers)
+    parts = {"act_ms": 1e3 * per_call(lambda: agent.act(trainer.x), 20), "sde_step_ms": sde_ms,
+             "update_ms": 1e3 * per_call(agent.update, 50),
+             "retrace_sweep_ms": 1e3 * per_call(lambda: agent.refresh_targets(trainer.x), 1)}
+    parts["store_ms"] = 1e3 * per_call(lambda: trainer.step(learn=False), 10) - parts["act_ms"] - parts["sde_step_ms"]
+    return parts
+
+
 def measure_stage(path: str, budget: int, rounds: int, steps: int, baseline: type | None, tmp: Path) -> dict:
     """One recipe stage: the step's parts, the training rate of each variant (alternating), one evaluation."""
     _, cfg = config_from_args(["--config", str(ROOT / path)])
@@ -125,26 +140,21 @@ def measure_stage(path: str, budget: int, rounds: int, steps: int, baseline: typ
         while memory.filled < memory.rows:  # a full replay, as in a long run (the update's cost is the same
             trainer.step(learn=False)      # whatever the experiences)
         trainers[name] = trainer
-    trainer = trainers["one_thread"]
-    agent = trainer.agent
-    a = agent.act(trainer.x)[0]
-    parts = {"act_ms": 1e3 * per_call(lambda: agent.act(trainer.x), 50),
-             "sde_step_ms": 1e3 * per_call(lambda: trainer.world.step(a), 20),
-             "update_ms": 1e3 * per_call(agent.update, 200),
-             "retrace_sweep_ms": 1e3 * per_call(lambda: agent.refresh_targets(trainer.x), 5)}
-    step_ms = 1e3 * per_call(lambda: trainer.step(learn=False), 20)
-    parts["store_ms"] = step_ms - parts["act_ms"] - parts["sde_step_ms"]
+    # The parts of a control step, this tree's learner and the baseline's alternately (medians over rounds).
+    timed = {"this": trainers["one_thread"]} | ({"baseline": trainers["baseline"]} if baseline is not None else {})
+    samples: dict[str, list[dict]] = {k: [] for k in timed}
+    for _ in range(rounds):
+        for name, trainer in timed.items():
+            samples[name].append(step_parts(trainer))
+    parts = {name: {k: statistics.median(p[k] for p in runs) for k in runs[0]} for name, runs in samples.items()}
     per_step = cfg.num_walkers * cfg.updates_per_experience
+    for p in parts.values():
+        ms = {"act": p["act_ms"], "sde_step": p["sde_step_ms"], "store": p["store_ms"],
+              "updates": per_step * p["update_ms"],
+              "retrace_sweeps": per_step / cfg.retrace_interval * p["retrace_sweep_ms"]}
+        p["share_of_a_sequential_step"] = {k: v / sum(ms.values()) for k, v in ms.items()}
     parts["updates_per_step"] = per_step
     parts["sweeps_per_step"] = per_step / cfg.retrace_interval
-    ms = {"act": parts["act_ms"], "sde_step": parts["sde_step_ms"], "store": parts["store_ms"],
-          "updates": per_step * parts["update_ms"],
-          "retrace_sweeps": parts["sweeps_per_step"] * parts["retrace_sweep_ms"]}
-    parts["share_of_a_sequential_step"] = {k: v / sum(ms.values()) for k, v in ms.items()}
-    if baseline is not None:
-        base = trainers["baseline"].agent
-        parts["baseline_update_ms"] = 1e3 * per_call(base.update, 200)
-        parts["baseline_retrace_sweep_ms"] = 1e3 * per_call(lambda: base.refresh_targets(trainers["baseline"].x), 5)
 
     wall: dict[str, list[float]] = {k: [] for k in trainers}
     cpu: dict[str, list[float]] = {k: [] for k in trainers}
