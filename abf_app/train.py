@@ -31,6 +31,7 @@ from abf_app.evaluation import policy_options, run_episodes
 from abf_ros.cli import Parser, add_geometry_argument
 from abf_ros.errors import AbfError, ConfigError
 from abf_ros.geometry.world import CapillaryFlow
+from abf_ros.parallel import LaunchPool, resolve_threads, usable_cpus
 from abf_ros.progress import progress as progress_bar
 from abf_ros.sde_params import SDEParams
 from policy_node.policies.base import load_policy
@@ -91,7 +92,12 @@ def evaluate(act, flow: CapillaryFlow, params: SDEParams, walkers: int, seed: in
 class Trainer:
     """One training run: the world, the walkers, the learner and the bookkeeping; ``run`` drives it."""
 
-    def __init__(self, config: VRacerConfig, out_dir: str | Path, flow: CapillaryFlow | None = None) -> None:
+    def __init__(self, config: VRacerConfig, out_dir: str | Path, flow: CapillaryFlow | None = None,
+                 threads: int | None = None) -> None:
+        """``threads``: 2 runs a control step's SDE integration beside the learner's updates (``step``), 1 (the
+        default) one after the other. Results do not depend on it; the speed does: on the shared 2-core machine
+        two threads gained ~5% at load 2.4 and lost ~25% at load 3.5-4 (GIL hand-overs wait for the OS to run the
+        other thread; bench/train_throughput.py --recipe)."""
         self.config = config
         self.out = Path(out_dir)
         self.flow = flow if flow is not None else load_world(config.world)
@@ -104,6 +110,7 @@ class Trainer:
                               potential=self.potential)
         g = self.flow.grid
         self.agent = VRacer(config, g.lower + 0.5 * g.lengths, 0.5 * g.lengths)
+        self._threads = LaunchPool(1 if threads is None else min(resolve_threads(threads, 2, 1), usable_cpus()))
         if config.init_policy:
             self.agent.net.load_state_dict(initial_weights(config, self.flow))
         # The supplementary's starts: around the inlet (inlet_probability, paper 20 %) or seeds along the vessels
@@ -132,10 +139,18 @@ class Trainer:
 
     # -- one control step of every walker, then the updates it pays for ------------------------------------
     def step(self, learn: bool = True) -> None:
-        """One control step of every walker; with ``learn``, then the gradient updates it pays for."""
+        """One control step of every walker; with ``learn``, the gradient updates it pays for, during the SDE step.
+
+        The updates draw their mini-batches from the experiences stored before this step (the policy acts exactly
+        as before; the learner sees each experience one step later), so that with two threads the SDE can
+        integrate the step on one while the learner updates on the other (the engine's launch and numpy's
+        kernels release the GIL); with one they run in turn, to the same results.
+        """
         cfg, agent = self.config, self.agent
         a, mu, sigma, v, s = agent.act(self.x)
-        res = self.world.step(a)
+        self.world.set_direction(a)
+        self._threads.run([self.world.step_device, self.learn] if learn else [self.world.step_device])
+        res = self.world.result()
         cut = TERMINAL if cfg.time_limit == "terminal" else TRUNCATED
         ending = np.where(res.reached, TERMINAL, np.where(res.truncated, cut, CONTINUES)).astype(np.int8)
         agent.memory.append(s, a, res.reward / cfg.reward_scale, mu, sigma, ending, res.position, v)
@@ -158,13 +173,17 @@ class Trainer:
         self.x = self.world.position
         self.experiences += cfg.num_walkers
 
-        if not learn or agent.memory.size < LEARNING_STARTS_BATCHES * cfg.batch_size:
+    def learn(self) -> None:
+        """The gradient updates one control step pays for (updates_per_experience per walker), with the Retrace
+        sweeps they fall due for; none until the replay holds LEARNING_STARTS_BATCHES mini-batches."""
+        cfg, agent = self.config, self.agent
+        if agent.memory.size < LEARNING_STARTS_BATCHES * cfg.batch_size:
             return
         if agent.updates == 0:
             agent.refresh_targets(self.x)
         self.owed_updates += cfg.num_walkers * cfg.updates_per_experience
-        while self.owed_updates >= 1.0:
-            agent.update()
+        for idx in agent.draw_batches(int(self.owed_updates)):
+            agent.update(idx)
             self.owed_updates -= 1.0
             self.since_sweep += 1
             if self.since_sweep >= cfg.retrace_interval:
@@ -492,6 +511,10 @@ def build_parser(with_defaults: bool = True) -> argparse.ArgumentParser:
     p.add_argument("--max-minutes", type=float, default=None,
                    help="stop (checkpoint, evaluate, save) after this much wall time")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--threads", type=int, choices=(1, 2), default=1,
+                   help="2: integrate each control step's SDE on a second core beside the learner's updates "
+                        "(faster where a core is free, slower where other processes keep both busy); the results "
+                        "are the same (default: 1)")
     p.add_argument("--ship", metavar="DIR", default=None,
                    help="at the end, copy the best policy to DIR/<world>-vracer.pt with its config, metrics and "
                         "figure (the shipped default is policy_node/data)")
@@ -537,7 +560,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args, config = config_from_args(argv)
         out = Path(args.out or f"runs/{Path(config.world).stem}-vracer-seed{config.seed}")
-        trainer = Trainer(config, out)
+        trainer = Trainer(config, out, threads=args.threads)
         if args.resume:
             trainer.resume()
         summary = trainer.run(None if args.max_minutes is None else 60.0 * args.max_minutes,

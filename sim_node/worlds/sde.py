@@ -407,13 +407,23 @@ class SDEWorld:
 
     def step(self, direction: np.ndarray, swim_speed: np.ndarray | float | None = None) -> StepResult:
         """Hold ``direction`` (N, 3; normalised here, zero means no swimming) for one control step."""
+        self.set_direction(direction, swim_speed)
+        self._launch()
+        return self.result()
+
+    def set_direction(self, direction: np.ndarray, swim_speed: np.ndarray | float | None = None) -> None:
+        """The first part of ``step``: the direction (and speed) the next ``step_device()`` holds. With
+        ``step_device()`` (the launch alone, which releases the GIL) on another thread and ``result()`` after it,
+        a trainer runs other Python work beside the integration with the fewest hand-overs of the GIL."""
         p = np.asarray(direction, dtype=np.float32).reshape(self.n, 3)
         if not np.all(np.isfinite(p)):
             raise ConfigError("direction", p[~np.all(np.isfinite(p), axis=1)][0].tolist(), "finite components")
         self._write("_p", p)
         if swim_speed is not None:
             self._write("_speed", np.broadcast_to(np.asarray(swim_speed, dtype=np.float32), (self.n,)))
-        self._launch()
+
+    def result(self) -> StepResult:
+        """The walkers after the last control step, as host arrays (the last part of ``step``)."""
         return StepResult(position=self._host("_x").astype(float), reward=self._host("_reward").astype(float),
                           reached=self._host("_reached") != 0, truncated=self._host("_truncated") != 0,
                           time=self._host("_step") * self.params.dt)
