@@ -73,7 +73,7 @@ def reduced_model(args: argparse.Namespace, crop: CapillaryFlow, out: Path) -> d
     trajectories (steps + 1, N, 3) at the control step."""
     path = out / "sde.npz"
     if path.is_file():
-        with np.load(path) as z:
+        with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
     from abf_app.evaluation import run_episodes
     from abf_ros.sde_params import SDEParams

@@ -116,15 +116,25 @@ class McapRecorder:
             self._file = _FlushingFile(self.path)
         except OSError as e:
             raise ConfigError("output", str(self.path), f"a file this user can write ({e.strerror or e})") from None
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile="ros2", library="abf-ros")
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
         self.counts: dict[str, int] = {}
         self.closed = False
-        for name, data in (metadata or {}).items():
-            self.add_metadata(name, data)
+        try:
+            self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+            self._writer.start(profile="ros2", library="abf-ros")
+            for name, data in (metadata or {}).items():
+                self.add_metadata(name, data)
+        except BaseException:  # Ctrl-C included: no half-begun file stays behind
+            self.discard()
+            raise
+
+    def discard(self) -> None:
+        """Close and remove a recording that never started (its recorder failed or was stopped while it was made)."""
+        self._file.close()
+        self.path.unlink(missing_ok=True)
+        self.closed = True
 
     def add_metadata(self, name: str, data: dict[str, object]) -> None:
         """MCAP metadata is string -> string; non-strings are stored as JSON."""

@@ -87,7 +87,6 @@ class RecorderNode(Node):
                         "start_time_ns": start_ns, "log_time": self.values["log_time"],
                         "start_time": datetime.fromtimestamp(start_ns / 1e9, UTC).isoformat()},
                 "config": config, **(extra_metadata or {})}
-        self.recorder = McapRecorder(path, meta)
         self.error: str | None = None
         """Why the recording stopped (a write failed); the launcher stops the run on it."""
         self.receive_time_logged: dict[str, int] = {}
@@ -95,18 +94,23 @@ class RecorderNode(Node):
         self._newest_ns = 0
         self._wall = self.values["log_time"] == "wall"
         self.events: list[dict] = []
-        for topic in contract.TOPICS:
-            self.recorder.add_channel(topic.name, topic.type, qos_yaml(topic))
-            if topic.name != contract.POSE.name:
-                self._subscribe(topic)
-        wait_s = float(self.values["await_publishers_s"])
-        if wait_s <= 0.0:
-            self._subscribe(contract.POSE)
-        else:
-            self._pose_deadline = time.monotonic() + wait_s
-            # Wall-clock: the simulation clock starts only once the pose is subscribed.
-            self._pose_timer = self.create_timer(0.05, self._subscribe_pose_when_heard,
-                                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.recorder = McapRecorder(path, meta)
+        try:
+            for topic in contract.TOPICS:
+                self.recorder.add_channel(topic.name, topic.type, qos_yaml(topic))
+                if topic.name != contract.POSE.name:
+                    self._subscribe(topic)
+            wait_s = float(self.values["await_publishers_s"])
+            if wait_s <= 0.0:
+                self._subscribe(contract.POSE)
+            else:
+                self._pose_deadline = time.monotonic() + wait_s
+                # Wall-clock: the simulation clock starts only once the pose is subscribed.
+                self._pose_timer = self.create_timer(0.05, self._subscribe_pose_when_heard,
+                                                     clock=Clock(clock_type=ClockType.STEADY_TIME))
+        except BaseException:  # a Ctrl-C while the node is made: the run never started, so no file of it stays
+            self.recorder.discard()
+            raise
 
     def _subscribe(self, topic) -> None:
         self.create_subscription(message_class(topic.type), topic.name, self._writer_for(topic.name),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import rclpy
 
 from abf_ros.ros.qos import profile
@@ -30,3 +31,16 @@ def test_pose_is_subscribed_after_the_wait_even_if_a_node_is_missing(ros, tmp_pa
     _recorder(ros, tmp_path / "r.mcap", 0.5)
     probe = ros.add(rclpy.create_node("probe", context=ros.context))
     assert ros.spin_until(lambda: probe.count_subscribers(contract.POSE.name) == 1)
+
+
+def test_a_recorder_stopped_while_it_is_made_leaves_no_file(ros, tmp_path, monkeypatch):
+    """Ctrl-C in the first second of a run can land while the recorder subscribes (a fresh clone's CI run hit
+    it): the run never started, so no half-written recording may stay behind."""
+    def interrupted(self, topic):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(RecorderNode, "_subscribe", interrupted)
+    path = tmp_path / "early.mcap"
+    with pytest.raises(KeyboardInterrupt):
+        _recorder(ros, path, 0.0)
+    assert not path.exists()
