@@ -23,6 +23,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from abf_ros.errors import ConfigError, check_range
 from abf_ros.sde_params import SDEParams
 
@@ -83,10 +85,11 @@ MAX_CLOCK_ORIGIN_S = 2**30
 CLOCK_SPAN_S = 2**20
 
 
-def run_time_s(stamp_ns: int, clock_origin_s: int = 0) -> float:
-    """A simulation stamp as seconds of the run (since its clock origin), computed one way wherever it is shown
-    (recordings, the live view): whole seconds first, so it is the same float to the nanosecond."""
-    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+def run_time_s(stamp_ns: int | np.ndarray, clock_origin_s: int = 0) -> float | np.ndarray:
+    """A simulation stamp (an int, or an int64 array of them) as seconds of the run (since its clock origin),
+    computed one way wherever it is shown (recordings, the live view): whole seconds first, so it is the same
+    float to the nanosecond."""
+    sec, nanosec = divmod(stamp_ns, 1_000_000_000)
     return (sec - clock_origin_s) + 1e-9 * nanosec
 
 

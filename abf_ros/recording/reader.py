@@ -256,9 +256,7 @@ def read_recording(path: str | Path, progress: bool | None = None) -> Recording:
     origin_s = int(metadata.get("config", {}).get("clock_origin", 0))
 
     def seconds(stamps: list[int]) -> np.ndarray:
-        """Seconds of the run: the stamps less the run's clock origin, as ``run_time_s`` computes them."""
-        sec, nanosec = np.divmod(np.asarray(stamps, dtype=np.int64), 1_000_000_000)
-        return (sec - origin_s).astype(float) + 1e-9 * nanosec.astype(float)
+        return run_time_s(np.asarray(stamps, dtype=np.int64), origin_s)
 
     for ev in events:
         ev["t"] = run_time_s(ev["t"], origin_s)
