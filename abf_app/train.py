@@ -30,6 +30,7 @@ from threadpoolctl import threadpool_limits
 from abf_app.evaluation import policy_options, run_episodes
 from abf_ros.cli import Parser, add_geometry_argument
 from abf_ros.errors import AbfError, ConfigError
+from abf_ros.files import write_aside
 from abf_ros.geometry.world import CapillaryFlow
 from abf_ros.parallel import LaunchPool, resolve_threads, usable_cpus
 from abf_ros.progress import progress as progress_bar
@@ -267,11 +268,7 @@ class Trainer:
         torch.set_rng_state(d["torch_rng"])
 
     def save_checkpoint(self) -> Path:
-        path = self.out / "checkpoint.pt"
-        tmp = path.with_name(path.name + ".part")
-        torch.save(_to_tensors(self.state_dict()), tmp)
-        tmp.replace(path)
-        return path
+        return write_aside(self.out / "checkpoint.pt", lambda f: torch.save(_to_tensors(self.state_dict()), f))
 
     def resume(self) -> None:
         path = self.out / "checkpoint.pt"

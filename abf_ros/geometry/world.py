@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from abf_ros.errors import GeometryError
+from abf_ros.files import write_aside
 from abf_ros.geometry.grid import Grid, trilinear
 
 FORMAT = "abf-ros/capillary-flow"
@@ -87,11 +88,8 @@ class CapillaryFlow:
         arrays = {"sdf": self.sdf, "velocity": self.velocity}
         if self.pressure is not None:
             arrays["pressure"] = self.pressure
-        tmp = path.with_name(path.name + ".part")
-        with open(tmp, "wb") as f:
-            np.savez_compressed(f, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
-        tmp.replace(path)
-        return path
+        return write_aside(path, lambda f: np.savez_compressed(
+            f, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays))
 
     @classmethod
     def load(cls, path: str | Path) -> CapillaryFlow:

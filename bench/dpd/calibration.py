@@ -22,6 +22,7 @@ import numpy as np
 
 from abf_ros.errors import ConfigError, check_range
 from abf_ros.field import RotatingField
+from abf_ros.files import write_aside
 from bench.dpd.experiments import FIG2_FIELD_T, rotation_angle, stokes_units, tube_grid
 from sim_node.worlds.dpd.abf import NETWORK_ABF, HelixShape
 from sim_node.worlds.dpd.blood import BloodSpec, blood_dt
@@ -196,10 +197,7 @@ def _save(sim: Simulation, traj: Trajectory, path: Path, seed: int) -> None:
     d = sim.save_state()
     d.update(trial_seed=np.array(seed), traj_time=np.asarray(traj.time), traj_com=np.asarray(traj.com),
              traj_quat=np.asarray(traj.quat))
-    tmp = path.with_name(path.name + ".part")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **d)
-    tmp.replace(path)
+    write_aside(path, lambda f: np.savez(f, **d))
 
 
 def _resume(sim: Simulation, traj: Trajectory, path: Path, seed: int) -> None:

@@ -36,6 +36,7 @@ import numpy as np
 from abf_ros import interrupt, warp_init
 from abf_ros.errors import ConfigError, GeometryError
 from abf_ros.field import RotatingField
+from abf_ros.files import write_aside
 from abf_ros.frames import quaternion_from_x
 from abf_ros.geometry.grid import Grid
 from abf_ros.geometry.world import CapillaryFlow
@@ -47,7 +48,7 @@ from sim_node.worlds.dpd.blood import BloodSpec, blood_dt
 from sim_node.worlds.dpd.config import DPDWorldConfig
 from sim_node.worlds.dpd.membrane import Membranes
 from sim_node.worlds.dpd.membrane_frames import write_frame
-from sim_node.worlds.dpd.parts import BondedSet, PressureGradientForce, SDFWall, Solvent
+from sim_node.worlds.dpd.parts import BondedSet, PressureGradientForce, SDFWall, Solvent, maxwell_velocities
 from sim_node.worlds.dpd.simulation import Simulation
 from sim_node.worlds.dpd.suspension import lumen_volume
 from sim_node.worlds.dpd.swimmer import build_abf_simulation
@@ -199,11 +200,7 @@ class DPDLoopWorld:
             d[key] = np.frombuffer(json.dumps(value).encode(), dtype=np.uint8)
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".part")
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **d)
-        tmp.replace(path)
-        return path
+        return write_aside(path, lambda f: np.savez(f, **d))
 
     def load_state(self, path: str | Path) -> dict:
         """Rebuild the checkpointed episode (same start and seed, so the same particle sets), take its state and
@@ -276,9 +273,8 @@ class DPDLoopWorld:
         s = self.units.to_dpd_from_sde_length(1.0)
         for p in self.sim.sets:
             if isinstance(p, (Solvent, BondedSet)):
-                thermal = rng.normal(0.0, np.sqrt(p.kBT / p.mass), size=p.positions.shape)
-                thermal -= thermal.mean(axis=0) if len(thermal) else 0.0
-                p.velocities = thermal + self.inlet_velocity * self.flow.velocity_at(p.positions / s)
+                p.velocities = (maxwell_velocities(len(p.positions), p.kBT, p.mass, rng)
+                                + self.inlet_velocity * self.flow.velocity_at(p.positions / s))
 
     def _require(self) -> Simulation:
         if self.sim is None:

@@ -61,6 +61,13 @@ def uniform_positions(domain: Domain, number_density: float, rng: np.random.Gene
     return np.asarray(domain.lower) + rng.random((n, 3)) * np.asarray(domain.box)
 
 
+def maxwell_velocities(n: int, kBT: float, mass: float, rng: np.random.Generator) -> np.ndarray:
+    """Velocities (n, 3) from the Maxwell-Boltzmann distribution at ``kBT``, less their mean (no net momentum)."""
+    v = rng.normal(0.0, math.sqrt(kBT / mass), size=(n, 3))
+    v -= v.mean(axis=0) if n else 0.0
+    return v
+
+
 # -- particle sets -------------------------------------------------------------------------------------------------
 
 

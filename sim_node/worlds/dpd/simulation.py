@@ -60,6 +60,7 @@ from sim_node.worlds.dpd.parts import (
     SDFWall,
     Solvent,
     VelocityVerlet,
+    maxwell_velocities,
 )
 from sim_node.worlds.dpd.plugins import Plugin
 
@@ -214,11 +215,7 @@ class Simulation:
         xs, vs, kinds, body_of, local = [], [], [], [], []
         for p in self.sets:
             x = np.asarray(dom.lower) + np.mod(p.positions - np.asarray(dom.lower), np.asarray(dom.box))
-            if p.velocities is None:
-                v = rng.normal(0.0, math.sqrt(p.kBT / p.mass), size=x.shape)
-                v -= v.mean(axis=0) if len(v) else 0.0
-            else:
-                v = p.velocities
+            v = maxwell_velocities(len(x), p.kBT, p.mass, rng) if p.velocities is None else p.velocities
             xs.append(x)
             vs.append(v)
             kinds.append(np.full(len(x), p.kind))
