@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from abf_app.launch import RECORDER, _flags, _start, _stop_all, _watch, finish_run
+from abf_app.launch import RECORDER, _start, _stop_all, _watch, finish_run, flag_args
 from abf_ros.errors import LoopError
 from sim_node.lab.config import LAB_FREQUENCY_HZ
 
@@ -65,7 +65,7 @@ def run_hil(values: dict, lab_flags: dict, output: Path | None, fault_time_s: fl
             "--episodes", str(values["episodes"]),
             "--sde.noise-D", str(values["sde.noise_D"]), "--sde.swim-speed", str(values["sde.swim_speed"]),
             "--coil-model", str(values["coil_model"]), "--amp-port", "0", "--ready-file", str(ready),
-            *_flags(lab_flags, lab_flags)], stdout=subprocess.PIPE, text=True)
+            *flag_args(lab_flags, lab_flags)], stdout=subprocess.PIPE, text=True)
         cal = subprocess.run([_python(), "-m", "tracker_node.calibrate", "--emulated", "--geometry", geometry,
                               "--out", str(calibration)], capture_output=True, text=True)
         if cal.returncode != 0:
@@ -80,7 +80,7 @@ def run_hil(values: dict, lab_flags: dict, output: Path | None, fault_time_s: fl
             "coil_node.node", "--backend", "tcp", "--port", str(port), "--coil-model", str(values["coil_model"]),
             "--rate-hz", str(HIL_COIL_RATE_HZ), "--link-timeout", str(HIL_LINK_TIMEOUT_S),
             "--fault-time", str(fault_time_s), "--start-enabled"])
-        procs["abf-field"] = _start(["field_node.node", *_flags(field, field)])
+        procs["abf-field"] = _start(["field_node.node", *flag_args(field, field)])
         procs["abf-policy"] = _start(["policy_node.node", "--policy", str(values["policy"]),
                                                     "--geometry", geometry])
         procs["abf-track"] = _start(["tracker_node.node", "--calibration", str(calibration)])

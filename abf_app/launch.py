@@ -293,7 +293,8 @@ def _drain(executor, recorder, episodes_ended: int, timeout_s: float = 2.0) -> N
         executor.spin_once(timeout_sec=0.005)
 
 
-def _flags(values: dict, names) -> list[str]:
+def flag_args(values: dict, names) -> list[str]:
+    """The command-line flags that give a node (or abf-run) ``values[name]`` for each of ``names``."""
     out = []
     for k in names:
         v = values[k]
@@ -341,9 +342,9 @@ def run_processes(values: dict, output: Path | None, ros_args: list[str] | None 
                 str(RECORDER_AWAIT_PUBLISHERS_S), "--log-time", log_time], stdout=subprocess.PIPE, text=True)
         sim_v = _await_listeners(sim_v, output is not None, live is not None)
         ros = list(ros_args or [])
-        procs["abf-field"] = _start(["field_node.node", *_flags(fld_v, fld_v), *ros])
-        procs["abf-policy"] = _start(["policy_node.node", *_flags(pol_v, pol_v), *ros])
-        sim = procs["abf-sim"] = _start(["sim_node.node", *_flags(sim_v, sim_v), *ros],
+        procs["abf-field"] = _start(["field_node.node", *flag_args(fld_v, fld_v), *ros])
+        procs["abf-policy"] = _start(["policy_node.node", *flag_args(pol_v, pol_v), *ros])
+        sim = procs["abf-sim"] = _start(["sim_node.node", *flag_args(sim_v, sim_v), *ros],
                                         stdout=subprocess.PIPE, text=True)
         failed, signalled = _watch(procs, "abf-sim")
         out = sim.communicate()[0] if sim.stdout else ""

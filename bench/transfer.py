@@ -47,11 +47,6 @@ PAPER = ("paper: the whole retinal network in DPD (about 2e7 particles, 64 P100 
          "with 500-650-vertex cells, the real inlet Reynolds number, the ABF from the network inlet to the target")
 
 
-def _sh(values: dict) -> list[str]:
-    return [f"--{k.replace('_', '-')}" if v is True else f"--{k.replace('_', '-')}={v}"
-            for k, v in values.items() if v is not None and v is not False]
-
-
 def make_crop(args: argparse.Namespace, out: Path) -> CapillaryFlow:
     path = out / "crop.npz"
     if not path.is_file():
@@ -95,6 +90,8 @@ def reduced_model(args: argparse.Namespace, crop: CapillaryFlow, out: Path) -> d
 
 def dpd_sitting(args: argparse.Namespace, crop_path: Path, out: Path) -> dict:
     """One sitting of the DPD run through abf-run (a child process), at most --budget-s of wall time."""
+    from abf_app.launch import flag_args
+
     done = out / "dpd-done.json"
     if done.is_file():
         return json.loads(done.read_text())
@@ -104,7 +101,7 @@ def dpd_sitting(args: argparse.Namespace, crop_path: Path, out: Path) -> dict:
              "dpd.blood": args.blood, "dpd.blood_vertices": args.blood_vertices,
              "dpd.blood_cell_scale": args.blood_cell_scale, "sde.t_max": args.t_max, "sde.noise_D": args.noise_D,
              "checkpoint": str(out / "dpd.ckpt.npz"), "checkpoint_every": 1, "output": str(out / f"dpd-{k:03d}.mcap")}
-    cmd = [sys.executable, "-m", "abf_app.launch", *_sh(flags)]
+    cmd = [sys.executable, "-m", "abf_app.launch", *flag_args(flags, flags)]
     print("transfer: " + " ".join(cmd[2:]), file=sys.stderr)
     t0 = time.perf_counter()
     with open(out / f"dpd-{k:03d}.log", "w") as log:
