@@ -275,13 +275,15 @@ def main(argv: list[str] | None = None) -> int:
         crop = make_crop(args, out)
         sde = reduced_model(args, crop, out)
         log = out / "sittings.jsonl"
+        failed = False
         if not args.report_only:
             s = dpd_sitting(args, out / "crop.npz", out)
             if not (out / "dpd-done.json").is_file() or s.get("sitting_wall_s"):
                 with open(log, "a") as f:
                     f.write(json.dumps(s) + "\n")
-            if s.get("error") and not str(s["error"]).startswith("interrupted"):
-                print(f"transfer: the DPD sitting stopped: {s['error']}", file=sys.stderr)
+            failed = bool(s.get("error")) and not str(s["error"]).startswith("interrupted")
+            if failed:
+                print(f"transfer: error: the DPD sitting stopped: {s['error']}", file=sys.stderr)
         sittings = [json.loads(line) for line in log.read_text().splitlines()] if log.is_file() else []
         res = report(args, crop, sde, out, sittings)
     except AbfError as e:
@@ -297,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"transfer: DPD {res['dpd']['simulated_s'] * 1e3:.3g} ms simulated over {res['dpd']['sittings']} "
           f"sitting(s), reached {res['dpd']['reached']}; ratio {r['travel_time_ratio']}, partial "
           f"{r['partial_ratio']}; {path}, {png}")
-    return 0
+    return 3 if failed else 0  # the report of what ran is written either way
 
 
 if __name__ == "__main__":

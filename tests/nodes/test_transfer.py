@@ -57,3 +57,21 @@ def test_the_policy_steers_the_abf_through_blood_in_the_dpd_crop(crop, tmp_path)
     assert not res["dpd"]["reached"] and res["ratio"]["travel_time_ratio"] is None  # 0.4 ms is too short for that
     assert res["ratio"]["partial_ratio"] > 0 and res["dpd"]["furthest_progress"] == pytest.approx(progress.max())
     json.dumps(res)  # the record is JSON
+
+
+def test_a_dpd_sitting_that_fails_ends_the_transfer_command_non_zero(crop, tmp_path, capsys, monkeypatch):
+    """A sitting whose abf-run stops on an error (here a cell mesh of 43 vertices, not 10 n^2 + 2) is reported and
+    the command exits 3, with the report of what ran written all the same: never a failure with exit 0."""
+    from bench import transfer
+
+    world, path = crop
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "crop.npz").write_bytes(path.read_bytes())
+    monkeypatch.setattr("abf_ros.benchmarking.RESULTS", tmp_path / "results")  # not the repository's records
+    rc = transfer.main(["--out", str(out), "--sde-trials", "2", "--t-max", "60", "--density", "3", "--reynolds", "40",
+                        "--blood", "0.05", "--blood-vertices", "43", "--budget-s", "120"])
+    assert rc == 3
+    assert "transfer: error: the DPD sitting stopped" in capsys.readouterr().err
+    assert not json.loads((out / "transfer.json").read_text())["dpd"]["reached"]
+    assert len(list((tmp_path / "results").glob("transfer_*.json"))) == 1
